@@ -1,0 +1,40 @@
+# OmniFit: two-command setup. Every target bootstraps .venv idempotently.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.omnifit-installed
+TORCH_PIN := torch==2.13.0
+SYSTEM_LIBS := libosmesa6 libgl1 libopengl0
+
+.PHONY: demo test test-all bench lint system-libs venv clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	@$(BIN)/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+	@# CPU machines: the pinned CPU wheel first (a plain `torch` pulls a multi-GB CUDA build).
+	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q $(TORCH_PIN)
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+venv: system-libs $(STAMP)
+
+system-libs:
+	@bash scripts/system_libs.sh $(SYSTEM_LIBS)
+
+demo: venv
+	PYOPENGL_PLATFORM=osmesa $(BIN)/omnifit demo --out runs/demo
+
+test: venv
+	PYOPENGL_PLATFORM=osmesa $(BIN)/python -m pytest -q -m "not slow"
+
+test-all: venv
+	PYOPENGL_PLATFORM=osmesa $(BIN)/python -m pytest -q
+
+bench: venv
+	PYOPENGL_PLATFORM=osmesa $(BIN)/python benchmarks/run_all.py
+
+lint: venv
+	$(BIN)/ruff check src tests benchmarks
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

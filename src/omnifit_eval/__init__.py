@@ -1,0 +1,1 @@
+"""OmniFit evaluation: metrics, benchmark splits, leaderboard and reports."""

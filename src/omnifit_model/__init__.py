@@ -1,0 +1,1 @@
+"""OmniFit model: the compact landmark/scale/image network and SMPL-X fitting."""
