@@ -1,0 +1,448 @@
+"""Config -> many samples -> HDF5 shards, on a local process pool or a Ray cluster (DESIGN.md §3).
+
+A data config (YAML, see ``configs/data/``) holds::
+
+    name: cape_like            # free text
+    num_samples: 1000          # total samples
+    samples_per_shard: 64      # samples per shard file (the last one may hold fewer)
+    seed: 0                    # root seed; sample i gets sample_seed(seed, i), nothing else
+    body_model: open           # a load_body_model spec (its checksum goes into the manifest)
+    generator: omnifit_data.synth.sample:make_sample   # "module:function" or "path/to/file.py:function"
+    filter: auto               # shard compression filter (omnifit_data.shards.writer.FILTERS)
+    synth: {...}               # passed to the generator (through its config loader, see below)
+
+Shard *k* holds samples ``k*samples_per_shard ...``; each shard is made by one task from the
+seeds alone, so ``--workers 1``, ``--workers 16`` and Ray give byte-identical shards. Every
+worker process loads the body model, resolves the generator and builds its synthesis config
+once (:func:`_context`), and runs single-threaded (torch and BLAS) so that floating-point
+results cannot depend on thread counts.
+
+Resumable: finished shards are recorded in ``manifest.json`` as they complete; a rerun with
+the same config keeps every shard whose file still matches its recorded sha256 (or, for a
+finished file the manifest had not recorded yet, passes :func:`verify_shard`), deletes stray
+temporary files and redoes the rest. A different config in the same folder is an error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import fcntl
+import importlib
+import importlib.util
+import inspect
+import os
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from omnifit_data.body.fileio import atomic_write, sha256_file
+from omnifit_data.shards.manifest import (
+    FORMAT,
+    MANIFEST,
+    SEED_RULE,
+    config_hash,
+    load_manifest,
+    sample_seed,
+    write_manifest,
+)
+from omnifit_data.shards.schema import SCHEMA_VERSION, sample_to_record
+from omnifit_data.shards.writer import DEFAULT_FILTER, ShardWriter, filter_options, shard_name
+
+__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "generate_shard", "generate", "resolve_generator"]
+
+DEFAULTS: dict[str, Any] = {
+    "name": "unnamed",
+    "num_samples": None,
+    "samples_per_shard": 64,
+    "seed": 0,
+    "body_model": "open",
+    "generator": "omnifit_data.synth.sample:make_sample",
+    "synth_loader": "auto",
+    "filter": "auto",
+    "synth": {},
+}
+CONFIG_COPY = "config.yaml"
+_SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                      "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "BLOSC_NTHREADS": "1"}
+
+
+# ----------------------------------------------------------------------------- config
+
+def _set_dotted(cfg: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    d = cfg
+    for p in parts[:-1]:
+        d = d.setdefault(p, {})
+        if not isinstance(d, dict):
+            raise ValueError(f"override '{key}': '{p}' is not a section")
+    d[parts[-1]] = value
+
+
+def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), source: str = "config") -> dict[str, Any]:
+    """Defaults + ``raw`` + ``key.sub=value`` overrides (values parsed as YAML), checked."""
+    if not isinstance(raw, dict):
+        raise ValueError(f"{source}: a data config must be a mapping, got {type(raw).__name__}")
+    unknown = sorted(set(raw) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(DEFAULTS)}")
+    cfg = copy.deepcopy(DEFAULTS)
+    cfg.update(copy.deepcopy(raw))
+    for ov in overrides:
+        if "=" not in ov:
+            raise ValueError(f"override '{ov}' must look like key=value (e.g. num_samples=100, synth.image_size=128)")
+        k, v = ov.split("=", 1)
+        if k.split(".")[0] not in DEFAULTS:
+            raise ValueError(f"override '{ov}': unknown field '{k.split('.')[0]}'")
+        _set_dotted(cfg, k.strip(), yaml.safe_load(v))
+    for key in ("num_samples", "samples_per_shard", "seed"):
+        v = cfg[key]
+        if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key == "seed" else 1):
+            raise ValueError(f"{source}: field '{key}' must be an integer >= {0 if key == 'seed' else 1}, got {v!r}")
+    if not isinstance(cfg["synth"], dict):
+        raise ValueError(f"{source}: field 'synth' must be a mapping")
+    if not isinstance(cfg["generator"], str) or ":" not in cfg["generator"]:
+        raise ValueError(f"{source}: field 'generator' must be 'module:function' or 'file.py:function', got {cfg['generator']!r}")
+    filter_options(cfg["filter"])  # raises for an unknown filter
+    cfg["body_model"] = str(cfg["body_model"])
+    return cfg
+
+
+def load_config(path: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """Read a data-config YAML file and resolve it (see :func:`resolve_config`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"data config not found: {path}")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: invalid YAML ({e})") from None
+    return resolve_config(raw, overrides, source=str(path))
+
+
+def plan_shards(config: dict[str, Any]) -> list[tuple[int, int, int]]:
+    """``[(shard id, start, count)]`` for a resolved config."""
+    n, per = config["num_samples"], config["samples_per_shard"]
+    return [(k, s, min(per, n - s)) for k, s in enumerate(range(0, n, per))]
+
+
+# ----------------------------------------------------------------------------- worker side
+
+def resolve_generator(spec: str) -> Callable[..., Any]:
+    """``"pkg.module:function"`` or ``"path/to/file.py:function"`` -> the function."""
+    mod_name, _, attr = spec.rpartition(":")
+    if mod_name.endswith(".py"):
+        path = Path(mod_name).resolve()
+        if not path.is_file():
+            raise FileNotFoundError(f"generator file not found: {path} (field 'generator')")
+        name = "omnifit_generator_" + path.stem
+        mod = sys.modules.get(name)
+        if mod is None:
+            spec_ = importlib.util.spec_from_file_location(name, path)
+            mod = importlib.util.module_from_spec(spec_)
+            sys.modules[name] = mod
+            spec_.loader.exec_module(mod)
+    else:
+        mod = importlib.import_module(mod_name)
+    obj = mod
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"field 'generator': {mod_name} has no attribute '{attr}'")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _synth_loader(config: dict[str, Any], generator: Callable[..., Any]) -> Callable[[dict[str, Any]], Any]:
+    """What turns the ``synth:`` mapping into the generator's config object.
+
+    ``synth_loader: auto`` uses the generator module's ``load_synth_config`` or
+    ``SynthConfig.from_dict`` when it has one, else passes the mapping itself.
+    """
+    spec = config.get("synth_loader", "auto")
+    if spec in (None, "none"):
+        return lambda d: d
+    if spec != "auto":
+        return resolve_generator(spec)
+    mod = inspect.getmodule(generator)
+    for cand in ("load_synth_config",):
+        if mod is not None and callable(getattr(mod, cand, None)):
+            return getattr(mod, cand)
+    sc = getattr(mod, "SynthConfig", None) if mod is not None else None
+    if sc is not None and callable(getattr(sc, "from_dict", None)):
+        return sc.from_dict
+    return lambda d: d
+
+
+def generator_version(generator: Callable[..., Any]) -> str:
+    mod = inspect.getmodule(generator)
+    for name in ("GENERATOR_VERSION", "__version__"):
+        v = getattr(mod, name, None)
+        if isinstance(v, str):
+            return v
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"omnifit {version('omnifit')}"
+    except PackageNotFoundError:
+        return "unknown"
+
+
+_CTX: dict[str, tuple[Callable[..., Any], Any, Any]] = {}
+
+
+def _context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
+    """(generator, synth config, body model), built once per process and config."""
+    key = config_hash(config)
+    if key not in _CTX:
+        import torch
+
+        from omnifit_data.body import load_body_model
+
+        torch.set_num_threads(1)
+        gen = resolve_generator(config["generator"])
+        synth = _synth_loader(config, gen)(copy.deepcopy(config["synth"]))
+        body = load_body_model(config["body_model"])
+        _CTX.clear()
+        _CTX[key] = (gen, synth, body)
+    return _CTX[key]
+
+
+def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
+                   on_sample: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Make shard ``shard`` of a resolved config in folder ``out``; return its manifest entry."""
+    plan = plan_shards(config)
+    if not 0 <= shard < len(plan):
+        raise ValueError(f"shard {shard} does not exist (config has {len(plan)} shards)")
+    _, start, count = plan[shard]
+    gen, synth, body = _context(config)
+    root = int(config["seed"])
+    attrs = {"shard": shard, "config_hash": config_hash(config)}
+    with ShardWriter(Path(out) / shard_name(shard), count, start=start, filter=config["filter"], attrs=attrs) as w:
+        for i in range(start, start + count):
+            seed = sample_seed(root, i)
+            w.add(sample_to_record(gen(seed, synth, body), i, seed))
+            if on_sample is not None:
+                on_sample()
+        info = w.close()
+    return info.to_dict()
+
+
+_QUEUE: Any = None
+
+
+def _init_pool_worker(queue: Any) -> None:
+    global _QUEUE
+    _QUEUE = queue
+    os.environ.update(_SINGLE_THREAD_ENV)
+
+
+def _pool_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
+    q = _QUEUE
+    return generate_shard(config, out, shard, on_sample=(lambda: q.put(1)) if q is not None else None)
+
+
+def _ray_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
+    return generate_shard(config, out, shard)
+
+
+# ----------------------------------------------------------------------------- driver side
+
+@contextlib.contextmanager
+def _folder_lock(out: Path) -> Iterator[None]:
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"{out}: another `omnifit data generate` is writing this folder") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _new_manifest(config: dict[str, Any], body_checksum: str, gen_version: str) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "config": config,
+        "config_hash": config_hash(config),
+        "body_model": {"spec": config["body_model"], "checksum": body_checksum},
+        "generator": {"function": config["generator"], "version": gen_version},
+        "seed_rule": SEED_RULE,
+        "root_seed": config["seed"],
+        "num_samples": config["num_samples"],
+        "samples_per_shard": config["samples_per_shard"],
+        "filter": DEFAULT_FILTER if config["filter"] == "auto" else config["filter"],
+        "complete": False,
+        "shards": [],
+    }
+
+
+def _keep_existing(out: Path, config: dict[str, Any], man: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """Finished shards that can be kept: ``{shard id: entry}``. Removes stray temporaries."""
+    from omnifit_data.shards.verify import verify_shard
+
+    for tmp in out.glob(".shard-*.tmp"):
+        tmp.unlink()
+    plan = {k: (s, c) for k, s, c in plan_shards(config)}
+    recorded = {s["shard"]: s for s in man.get("shards", []) if "shard" in s}
+    keep: dict[int, dict[str, Any]] = {}
+    for k, (start, count) in plan.items():
+        p = out / shard_name(k)
+        if not p.is_file():
+            continue
+        e = recorded.get(k)
+        if e is not None and e["start"] == start and e["count"] == count and p.stat().st_size == e["bytes"] \
+                and sha256_file(p) == e["sha256"]:
+            keep[k] = e
+            continue
+        # finished (renamed into place) but not recorded, or damaged: adopt only if it verifies
+        probe = {"start": start, "count": count, "bytes": p.stat().st_size, "sha256": ""}
+        probs = verify_shard(p, probe, config["seed"], checksum=False)
+        if not probs:
+            import json
+
+            import h5py
+
+            with h5py.File(p, "r") as h5:
+                dims = json.loads(h5.attrs["dims"])
+                same = json.loads(h5.attrs["extra"]).get("config_hash") == config_hash(config)
+            if same:
+                keep[k] = {"file": p.name, "shard": k, "start": start, "count": count, "sha256": sha256_file(p),
+                           "bytes": p.stat().st_size, "dims": dims}
+                continue
+        p.unlink()
+    return keep
+
+
+def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, executor: str = "local",
+             address: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Generate (or finish) the shards of a resolved config in ``out``; return the manifest.
+
+    Args:
+        config: from :func:`load_config` / :func:`resolve_config`.
+        out: output folder (gets ``manifest.json``, ``config.yaml``, ``shard-*.h5``).
+        workers: local processes (``local``; 0 = in this process, for debugging), or CPUs of the
+            local Ray instance started when ``address`` is None (``ray``).
+        executor: ``"local"`` (process pool) or ``"ray"`` (one ``ray.remote`` task per shard).
+        address: Ray cluster address (``"auto"`` or ``HOST:PORT``); None starts a local instance.
+        progress: show a rich progress bar with ETA.
+    """
+    if executor not in ("local", "ray"):
+        raise ValueError(f"unknown executor '{executor}'; valid: local, ray")
+    if workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {workers}")
+    out = Path(out)
+    with _folder_lock(out):
+        from omnifit_data.body import load_body_model
+
+        body = load_body_model(config["body_model"])
+        gen = resolve_generator(config["generator"])
+        man = _new_manifest(config, body.checksum, generator_version(gen))
+        old_path = out / MANIFEST
+        if old_path.is_file():
+            old = load_manifest(out)
+            if old["config_hash"] != man["config_hash"]:
+                raise ValueError(f"{old_path}: folder holds shards of a different config (hash {old['config_hash'][:12]}..., "
+                                 f"new {man['config_hash'][:12]}...); use a new --out folder or delete this one")
+        elif any(out.glob("shard-*.h5")):
+            raise ValueError(f"{out}: holds shard files but no manifest.json; use a new --out folder or delete them")
+        with atomic_write(out / CONFIG_COPY, "w") as f:
+            yaml.safe_dump(config, f, sort_keys=False)
+        keep = _keep_existing(out, config, load_manifest(out) if old_path.is_file() else {})
+        man["shards"] = list(keep.values())
+        write_manifest(out, man)
+        plan = plan_shards(config)
+        todo = [k for k, _, _ in plan if k not in keep]
+        total = config["num_samples"]
+        done_samples = sum(e["count"] for e in keep.values())
+        with _progress(progress, total, done_samples, f"{config['name']} -> {out}") as advance:
+            def finished(entry: dict[str, Any]) -> None:
+                man["shards"].append(entry)
+                write_manifest(out, man)
+
+            if todo:
+                if executor == "ray":
+                    _run_ray(config, out, todo, workers, address, finished, advance)
+                elif workers == 0:
+                    for k in todo:
+                        finished(generate_shard(config, out, k, on_sample=lambda: advance(1)))
+                else:
+                    _run_pool(config, out, todo, workers, finished, advance)
+        man["complete"] = len(man["shards"]) == len(plan)
+        write_manifest(out, man)
+        return load_manifest(out)
+
+
+@contextlib.contextmanager
+def _progress(show: bool, total: int, completed: int, label: str) -> Iterator[Callable[[int], None]]:
+    if not show:
+        yield lambda n: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*cols) as prog:
+        task = prog.add_task(label, total=total, completed=completed)
+        yield lambda n: prog.advance(task, n)
+
+
+def _run_pool(config, out, todo, workers, finished, advance) -> None:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import queue as queue_mod
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
+    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the spawned workers before they import numpy/torch
+    try:
+        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                    initializer=_init_pool_worker, initargs=(q,)) as pool:
+            pending = {pool.submit(_pool_task, config, str(out), k) for k in todo}
+            while pending:
+                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                with contextlib.suppress(queue_mod.Empty):
+                    while True:
+                        advance(q.get_nowait())
+                for fut in done:
+                    finished(fut.result())
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'omnifit[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
+        if address:
+            ray.init(address=address, runtime_env=env, log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(1, workers), runtime_env=env, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=2)(_ray_task)
+        refs = {task.remote(config, str(out.resolve()), k): k for k in todo}
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+            for r in done:
+                entry = ray.get(r)
+                refs.pop(r)
+                finished(entry)
+                advance(entry["count"])
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,220 @@
+"""``omnifit data generate | verify | inspect | stats`` (joined into the ``data`` group by omnifit.cli)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["register", "load_sample", "meta_stats", "contact_sheet"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("generate", help="generate HDF5 shards from a data config (resumable)")
+    p.add_argument("--config", required=True, help="data config YAML (configs/data/*.yaml)")
+    p.add_argument("--out", required=True, help="output folder (a rerun finishes an interrupted run)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes, or CPUs of a local Ray instance (default 1)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local", help="local process pool or Ray (default local)")
+    p.add_argument("--address", default=None, help="Ray cluster address: auto or HOST:PORT (default: start a local instance)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set num_samples=100 --set synth.image_size=128")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_generate)
+
+    p = subparsers.add_parser("verify", help="check a shard folder: checksums, schema, NaN/inf, ranges, counts")
+    p.add_argument("dir", help="shard folder")
+    p.add_argument("--no-checksum", action="store_true", help="skip the sha256 comparison (faster)")
+    p.set_defaults(func=_verify)
+
+    p = subparsers.add_parser("inspect", help="render one stored sample's contact sheet")
+    p.add_argument("dir", help="shard folder")
+    p.add_argument("--index", type=int, default=0, help="global sample index (default 0)")
+    p.add_argument("--out", required=True, help="output image (.png)")
+    p.set_defaults(func=_inspect)
+
+    p = subparsers.add_parser("stats", help="statistics of a shard folder from the samples' meta")
+    p.add_argument("dir", help="shard folder")
+    p.add_argument("--json", dest="json_out", default=None, help="also write the statistics as JSON here")
+    p.set_defaults(func=_stats)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from omnifit_data.pipeline import generate, load_config
+
+    cfg = load_config(args.config, args.overrides)
+    t0 = time.perf_counter()
+    man = generate(cfg, args.out, workers=args.workers, executor=args.executor, address=args.address,
+                   progress=not args.no_progress)
+    dt = time.perf_counter() - t0
+    n = sum(s["count"] for s in man["shards"])
+    size = sum(s["bytes"] for s in man["shards"])
+    print(f"{args.out}: {n} samples in {len(man['shards'])} shards, {size / 1e6:.1f} MB "
+          f"({size / max(n, 1) / 1e3:.1f} kB/sample), {dt:.1f} s this run, complete={man['complete']}")
+    return 0 if man["complete"] else 1
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from omnifit_data.shards.verify import verify_dir
+
+    man, probs = verify_dir(args.dir, checksum=not args.no_checksum, progress=True)
+    n = sum(s["count"] for s in man["shards"])
+    if probs:
+        for p in probs:
+            print(f"FAIL {Path(args.dir) / p.file}{' field ' + repr(p.field) if p.field else ''}: {p.message}")
+        print(f"{args.dir}: {len(probs)} problem(s) in {len(man['shards'])} shards")
+        return 1
+    print(f"{args.dir}: OK, {n} samples in {len(man['shards'])} shards (schema {man['schema_version']}, "
+          f"checksums {'skipped' if args.no_checksum else 'match'})")
+    return 0
+
+
+# ----------------------------------------------------------------------------- inspect
+
+def load_sample(root: str | Path, index: int):
+    """One stored sample as a :class:`~omnifit_data.synth.sample.Sample` (``clothed_mesh`` None), unrotated."""
+    from omnifit_data.shards.reader import READER_FIELDS, ShardDataset
+    from omnifit_data.synth.sample import Sample
+
+    fields = [f for f in READER_FIELDS if f not in ("points", "normals", "colors")]
+    ds = ShardDataset(root, fields=fields, num_points=1, partial_ratio=0.0, rotate=None, allow_incomplete=True)
+    if not 0 <= index < len(ds):
+        raise ValueError(f"{root}: --index {index} is outside 0..{len(ds) - 1}")
+    d = ds[index]
+    k = next(i for i, s in enumerate(ds.shards) if s["start"] <= index < s["start"] + s["count"])
+    h = ds._shard(k)
+    j = index - ds.shards[k]["start"]
+    f = h["file"]
+    full = {name: f[name][j] for name in ("points_full", "normals_full", "colors_full", "points_partial")}
+    ds.close()
+    return Sample(points_full=full["points_full"], normals_full=full["normals_full"], colors_full=full["colors_full"],
+                  points_partial=full["points_partial"], view_dir=d["view_dir"].numpy(), image=d["image"].numpy(),
+                  mask=d["mask"].numpy(), camera=d["camera"], landmarks=d["landmarks"].numpy(), joints=d["joints"].numpy(),
+                  vertices=d["vertices"].numpy(), params={k: v.numpy() for k, v in d["params"].items()},
+                  norm_center=d["norm_center"].numpy(), norm_scale=np.float32(d["norm_scale"].item()), meta=d["meta"])
+
+
+def contact_sheet(sample: Any, out: str | Path, title: str = "") -> Path:
+    """A simple matplotlib sheet: image, full cloud, partial cloud + view direction, body with landmarks/joints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from omnifit_data.body.fileio import atomic_write
+
+    fig, ax = plt.subplots(1, 4, figsize=(16, 4.6))
+    ax[0].imshow(sample.image)
+    ax[0].set_title(f"render {sample.image.shape[1]}x{sample.image.shape[0]}")
+    pf = sample.points_full
+    ax[1].scatter(pf[:, 0], pf[:, 1], s=0.3, c=sample.colors_full / 255.0)
+    ax[1].set_title(f"full cloud (N={len(pf)}), front")
+    pp = sample.points_partial
+    ax[2].scatter(pp[:, 2], pp[:, 1], s=0.3, c="tab:blue")
+    c = pp.mean(axis=0)
+    v = sample.view_dir
+    ax[2].annotate("", xy=(c[2] + 0.5 * v[2], c[1] + 0.5 * v[1]), xytext=(c[2], c[1]),
+                   arrowprops={"arrowstyle": "->", "color": "red"})
+    ax[2].set_title(f"partial (Np={len(pp)}), side; red = view_dir")
+    vv = sample.vertices
+    ax[3].scatter(vv[:, 0], vv[:, 1], s=0.2, c="0.75")
+    ax[3].scatter(sample.landmarks[:, 0], sample.landmarks[:, 1], s=2, c="tab:green", label="landmarks")
+    ax[3].scatter(sample.joints[:, 0], sample.joints[:, 1], s=8, c="tab:red", label="joints")
+    ax[3].legend(loc="lower right", fontsize=7)
+    ax[3].set_title("body (front): landmarks, joints")
+    for a in ax[1:]:
+        a.set_aspect("equal")
+        a.set_xticks([])
+        a.set_yticks([])
+    ax[0].axis("off")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    with atomic_write(out, "wb") as f:
+        fig.savefig(f, format=out.suffix.lstrip(".") or "png", dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    s = load_sample(args.dir, args.index)
+    sheet = None
+    try:  # the synthesis package's own contact sheet, when it has one
+        from omnifit_data.synth import preview  # type: ignore[attr-defined]
+
+        sheet = getattr(preview, "contact_sheet", None)
+    except ImportError:
+        pass
+    title = f"{args.dir} sample {args.index}: " + json.dumps({k: s.meta[k] for k in list(s.meta)[:6]})[:160]
+    if sheet is not None:
+        sheet(s, args.out)
+    else:
+        contact_sheet(s, args.out, title=title)
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- stats
+
+def meta_stats(metas: list[dict[str, Any]]) -> dict[str, Any]:
+    """Summaries of every meta key: numbers -> mean/std/min/max, strings and string lists -> counts."""
+    keys: list[str] = []
+    for m in metas:
+        keys += [k for k in m if k not in keys]
+    out: dict[str, Any] = {}
+    for k in keys:
+        vals = [m[k] for m in metas if k in m]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            if k in ("seed", "index"):
+                continue
+            a = np.asarray(vals, dtype=np.float64)
+            out[k] = {"n": len(a), "mean": float(a.mean()), "std": float(a.std()), "min": float(a.min()), "max": float(a.max())}
+        elif all(isinstance(v, (str, bool)) for v in vals):
+            c = Counter(str(v) for v in vals)
+            if len(c) <= 50 and not (len(vals) > 1 and len(c) == len(vals)):  # skip per-sample ids
+                out[k] = dict(c.most_common())
+        elif all(isinstance(v, list) and all(isinstance(x, str) for x in v) for v in vals):
+            out[k] = dict(Counter(x for v in vals for x in v).most_common())
+        elif all(isinstance(v, dict) for v in vals):
+            sub = meta_stats(vals)
+            for sk, sv in sub.items():
+                out[f"{k}.{sk}"] = sv
+    return out
+
+
+def _stats(args: argparse.Namespace) -> int:
+    import h5py
+    from rich.console import Console
+    from rich.table import Table
+
+    from omnifit_data.shards.manifest import load_manifest
+    from omnifit_data.shards.verify import open_shard
+
+    root = Path(args.dir)
+    man = load_manifest(root)
+    metas: list[dict[str, Any]] = []
+    for s in man["shards"]:
+        with open_shard(root / s["file"], s["bytes"]) as f:
+            assert isinstance(f, h5py.File)
+            metas += [json.loads(b.decode("utf-8")) for b in f["meta"][()]]
+    st = meta_stats(metas)
+    con = Console()
+    con.print(f"{root}: {len(metas)} samples, {len(man['shards'])} shards, config '{man['config'].get('name')}'")
+    num = Table("meta key", "mean", "std", "min", "max", title="numeric")
+    cat = Table("meta key", "counts", title="categories")
+    for k, v in st.items():
+        if "mean" in v:
+            num.add_row(k, *(f"{v[x]:.4g}" for x in ("mean", "std", "min", "max")))
+        else:
+            cat.add_row(k, ", ".join(f"{a}: {b}" for a, b in list(v.items())[:12]) + (" ..." if len(v) > 12 else ""))
+    con.print(num)
+    con.print(cat)
+    if args.json_out:
+        from omnifit_data.body.fileio import write_json
+
+        write_json(args.json_out, {"num_samples": len(metas), "stats": st})
+    return 0

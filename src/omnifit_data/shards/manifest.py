@@ -1,0 +1,77 @@
+"""``manifest.json``: what a shard folder holds and how it was made.
+
+Keys: ``format``, ``schema_version``, ``config`` (the resolved config) and ``config_hash``,
+``body_model`` (spec and checksum), ``generator`` (function and version), ``seed_rule`` (text)
+and ``root_seed``, ``num_samples``, ``samples_per_shard``, ``filter``, and ``shards``: one entry
+per finished shard (``file, shard, start, count, sha256, bytes, dims``), sorted by shard.
+
+The seed rule (:func:`sample_seed`) makes sample *i* depend on (root seed, *i*) only, so any
+number of workers, in any order, on any machine, produce the same samples.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omnifit_data.body.fileio import write_json
+from omnifit_data.shards.schema import SCHEMA_VERSION, SchemaError, encode_json
+
+__all__ = ["MANIFEST", "FORMAT", "SEED_RULE", "sample_seed", "config_hash", "load_manifest", "write_manifest"]
+
+MANIFEST = "manifest.json"
+FORMAT = "omnifit-shards"
+SEED_RULE = ("seed_i = SeedSequence([root_seed, i]).generate_state(1, uint64)[0] >> 1 "
+             "(numpy.random.SeedSequence; a 63-bit int that depends on (root_seed, i) only)")
+
+
+def sample_seed(root_seed: int, index: int) -> int:
+    """Seed of sample ``index`` under root seed ``root_seed`` (see :data:`SEED_RULE`)."""
+    if root_seed < 0 or index < 0:
+        raise ValueError(f"seed rule needs root_seed >= 0 and index >= 0, got {root_seed}, {index}")
+    state = np.random.SeedSequence([int(root_seed), int(index)]).generate_state(1, np.uint64)[0]
+    return int(state) >> 1
+
+
+def config_hash(config: dict[str, Any]) -> str:
+    """sha256 of the canonical JSON of a resolved config."""
+    return hashlib.sha256(encode_json(config)).hexdigest()
+
+
+_REQUIRED = ("format", "schema_version", "config", "config_hash", "root_seed", "num_samples", "samples_per_shard", "shards")
+
+
+def load_manifest(root: str | os.PathLike) -> dict[str, Any]:
+    """Read and check ``root/manifest.json`` (format, schema version, required keys, shard entries)."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(f"no shard manifest at {path} (is {root} a folder made by `omnifit data generate`?)")
+    try:
+        man = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(man, dict) or man.get("format") != FORMAT:
+        raise ValueError(f"{path}: field 'format' must be '{FORMAT}'")
+    if man.get("schema_version") != SCHEMA_VERSION:
+        raise SchemaError(f"{path}: schema_version {man.get('schema_version')} is not supported "
+                          f"(this OmniFit reads {SCHEMA_VERSION}); regenerate or use the matching version")
+    lack = [k for k in _REQUIRED if k not in man]
+    if lack:
+        raise ValueError(f"{path}: missing field(s) {lack}")
+    for j, s in enumerate(man["shards"]):
+        miss = [k for k in ("file", "start", "count", "sha256", "bytes") if k not in s]
+        if miss:
+            raise ValueError(f"{path}: shards[{j}] lacks {miss}")
+    return man
+
+
+def write_manifest(root: str | os.PathLike, man: dict[str, Any]) -> Path:
+    """Write the manifest atomically (shards sorted by start index)."""
+    man = dict(man)
+    man["shards"] = sorted(man["shards"], key=lambda s: s["start"])
+    return write_json(Path(root) / MANIFEST, man)
