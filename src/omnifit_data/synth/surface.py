@@ -1,0 +1,149 @@
+"""Area-uniform point sampling on triangle meshes, with normals and colours.
+
+Pure numpy functions. A point is drawn by picking a face with probability
+proportional to its area (inverse CDF on the cumulative areas) and a uniform
+point inside it (the square-root barycentric map), so the points are i.i.d.
+uniform over the surface area. Normals are either the exact face normals or the
+barycentric interpolation of area-weighted vertex normals (re-normalised);
+colours are the barycentric interpolation of vertex colours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+__all__ = ["FaceGeometry", "SurfaceSamples", "face_geometry", "vertex_normals", "sample_faces", "sample_surface"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FaceGeometry:
+    """Per-face quantities of a triangle mesh, computed once and shared by the stages.
+
+    Attributes:
+        normals: Fx3 float64 unit face normals (zero for degenerate faces).
+        areas: F float64 face areas, m^2.
+    """
+
+    normals: np.ndarray
+    areas: np.ndarray
+
+    @property
+    def total_area(self) -> float:
+        return float(self.areas.sum())
+
+
+def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
+    """Unit normals and areas of every face (Vx3 vertices, Fx3 faces)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = v[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    dbl = np.linalg.norm(cross, axis=1)
+    normals = np.divide(cross, dbl[:, None], out=np.zeros_like(cross), where=dbl[:, None] > 0)
+    return FaceGeometry(normals=normals, areas=0.5 * dbl)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, geometry: FaceGeometry | None = None) -> np.ndarray:
+    """Vx3 float64 unit vertex normals, the area-weighted mean of the adjacent face normals."""
+    g = geometry if geometry is not None else face_geometry(vertices, faces)
+    weighted = g.normals * g.areas[:, None]
+    vn = np.zeros((len(vertices), 3))
+    # scatter-add with bincount per coordinate (np.add.at is ~10x slower)
+    idx = faces.reshape(-1)
+    rep = np.repeat(weighted, 3, axis=0)
+    for c in range(3):
+        vn[:, c] = np.bincount(idx, weights=rep[:, c], minlength=len(vertices))
+    n = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, n, out=np.zeros_like(vn), where=n > 0)
+
+
+@dataclasses.dataclass
+class SurfaceSamples:
+    """Points on a mesh surface.
+
+    Attributes:
+        points: Nx3 float64 positions, same units as the mesh.
+        face_index: N int64 face of each point.
+        bary: Nx3 float64 barycentric coordinates of each point in its face.
+        normals: Nx3 float64 unit normals.
+        colors: Nx3 uint8 colours, or None when the mesh has none.
+    """
+
+    points: np.ndarray
+    face_index: np.ndarray
+    bary: np.ndarray
+    normals: np.ndarray
+    colors: np.ndarray | None
+
+
+def sample_faces(weights: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Draw ``count`` faces with probability proportional to ``weights`` (F, e.g. areas) and
+    a uniform barycentric point in each.
+
+    Returns:
+        face_index: count int64; bary: countx3 float64 (rows sum to 1).
+    """
+    cdf = np.cumsum(weights, dtype=np.float64)
+    total = cdf[-1] if len(cdf) else 0.0
+    if not total > 0:
+        raise ValueError("cannot sample points on a surface of zero area")
+    u = rng.random((count, 3))
+    face = np.searchsorted(cdf, u[:, 0] * total, side="right")
+    np.minimum(face, len(cdf) - 1, out=face)
+    s = np.sqrt(u[:, 1])
+    bary = np.empty((count, 3))
+    bary[:, 0] = 1.0 - s
+    bary[:, 1] = s * (1.0 - u[:, 2])
+    bary[:, 2] = s * u[:, 2]
+    return face.astype(np.int64), bary
+
+
+def interpolate(values: np.ndarray, faces: np.ndarray, face_index: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Barycentric interpolation of per-vertex ``values`` (VxC) at points (face_index, bary); NxC float64."""
+    corner = faces[face_index]
+    v = np.asarray(values, dtype=np.float64)
+    return (v[corner[:, 0]] * bary[:, :1]) + (v[corner[:, 1]] * bary[:, 1:2]) + (v[corner[:, 2]] * bary[:, 2:3])
+
+
+def sample_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    count: int,
+    rng: np.random.Generator,
+    vertex_colors: np.ndarray | None = None,
+    normals: str = "smooth",
+    geometry: FaceGeometry | None = None,
+    vertex_normal_array: np.ndarray | None = None,
+    face_weights: np.ndarray | None = None,
+) -> SurfaceSamples:
+    """``count`` points area-uniform on the mesh (Vx3 vertices, Fx3 faces).
+
+    Args:
+        vertex_colors: Vx3 (or Vx4) uint8 colours to interpolate; None for no colours.
+        normals: "smooth" (interpolated area-weighted vertex normals) or "face" (exact face normals).
+        geometry: precomputed :func:`face_geometry` (computed when None).
+        vertex_normal_array: precomputed :func:`vertex_normals` for ``normals="smooth"``.
+        face_weights: F sampling weights replacing the areas (e.g. areas masked to visible faces);
+            points stay uniform per unit area on the faces with weight = area.
+    """
+    if normals not in ("smooth", "face"):
+        raise ValueError(f"normals must be 'smooth' or 'face', got {normals!r}")
+    faces = np.asarray(faces)
+    g = geometry if geometry is not None else face_geometry(vertices, faces)
+    face_index, bary = sample_faces(g.areas if face_weights is None else face_weights, count, rng)
+    points = interpolate(vertices, faces, face_index, bary)
+    if normals == "face":
+        nrm = g.normals[face_index]
+    else:
+        vn = vertex_normal_array if vertex_normal_array is not None else vertex_normals(vertices, faces, g)
+        nrm = interpolate(vn, faces, face_index, bary)
+        length = np.linalg.norm(nrm, axis=1, keepdims=True)
+        bad = length[:, 0] < 1e-8  # opposite normals cancelling: fall back to the face normal
+        nrm = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 1e-8)
+        nrm[bad] = g.normals[face_index[bad]]
+    colors = None
+    if vertex_colors is not None:
+        c = interpolate(np.asarray(vertex_colors)[:, :3], faces, face_index, bary)
+        colors = np.clip(np.rint(c), 0, 255).astype(np.uint8)
+    return SurfaceSamples(points=points, face_index=face_index, bary=bary, normals=nrm, colors=colors)
