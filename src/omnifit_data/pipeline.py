@@ -10,6 +10,9 @@ A data config (YAML, see ``configs/data/``) holds::
     generator: omnifit_data.synth.sample:make_sample   # "module:function" or "path/to/file.py:function"
     filter: auto               # shard compression filter (omnifit_data.shards.writer.FILTERS)
     synth: {...}               # passed to the generator (through its config loader, see below)
+    mix:                       # optional, instead of one synth: weighted components, e.g. a training mix
+      - {name: cape, weight: 0.5, synth: {...}}   # sample i's component: component_of(seed, i, weights)
+    reader: {partial_ratio: 0.5}  # optional defaults for ShardDataset (recorded in the manifest)
 
 Shard *k* holds samples ``k*samples_per_shard ...``; each shard is made by one task from the
 seeds alone, so ``--workers 1``, ``--workers 16`` and Ray give byte-identical shards. Every
@@ -37,6 +40,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
@@ -52,7 +56,7 @@ from omnifit_data.shards.manifest import (
 from omnifit_data.shards.schema import SCHEMA_VERSION, sample_to_record
 from omnifit_data.shards.writer import DEFAULT_FILTER, ShardWriter, filter_options, shard_name
 
-__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "generate_shard", "generate", "resolve_generator"]
+__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "component_of", "generate_shard", "generate", "resolve_generator"]
 
 DEFAULTS: dict[str, Any] = {
     "name": "unnamed",
@@ -64,6 +68,8 @@ DEFAULTS: dict[str, Any] = {
     "synth_loader": "auto",
     "filter": "auto",
     "synth": {},
+    "mix": None,
+    "reader": {},
 }
 CONFIG_COPY = "config.yaml"
 _SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
@@ -104,6 +110,21 @@ def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] =
             raise ValueError(f"{source}: field '{key}' must be an integer >= {0 if key == 'seed' else 1}, got {v!r}")
     if not isinstance(cfg["synth"], dict):
         raise ValueError(f"{source}: field 'synth' must be a mapping")
+    if cfg["mix"] is not None:
+        mix = cfg["mix"]
+        if not isinstance(mix, list) or not mix:
+            raise ValueError(f"{source}: field 'mix' must be a non-empty list of {{name, weight, synth}}")
+        for j, c in enumerate(mix):
+            if not isinstance(c, dict) or set(c) - {"name", "weight", "synth"} or not isinstance(c.get("synth", {}), dict):
+                raise ValueError(f"{source}: mix[{j}] must be a mapping with keys name, weight, synth")
+            w = c.get("weight", 1.0)
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0:
+                raise ValueError(f"{source}: mix[{j}].weight must be a number > 0, got {w!r}")
+            c.setdefault("name", f"component{j}")
+            c["weight"] = float(w)
+            c["synth"] = {**cfg["synth"], **c.get("synth", {})}  # the top-level synth is the shared base
+    if not isinstance(cfg["reader"], dict) or set(cfg["reader"]) - {"partial_ratio", "num_points", "rotate"}:
+        raise ValueError(f"{source}: field 'reader' may hold partial_ratio, num_points, rotate")
     if not isinstance(cfg["generator"], str) or ":" not in cfg["generator"]:
         raise ValueError(f"{source}: field 'generator' must be 'module:function' or 'file.py:function', got {cfg['generator']!r}")
     filter_options(cfg["filter"])  # raises for an unknown filter
@@ -121,6 +142,13 @@ def load_config(path: str | os.PathLike, overrides: list[str] | tuple[str, ...] 
     except yaml.YAMLError as e:
         raise ValueError(f"{path}: invalid YAML ({e})") from None
     return resolve_config(raw, overrides, source=str(path))
+
+
+def component_of(root_seed: int, index: int, weights: list[float]) -> int:
+    """Mix component of sample ``index``: from (root seed, index) only (SeedSequence([root, index, 1]))."""
+    u = np.random.default_rng(np.random.SeedSequence([int(root_seed), int(index), 1])).random()
+    c = np.cumsum(np.asarray(weights, dtype=np.float64))
+    return int(min(np.searchsorted(c / c[-1], u, side="right"), len(c) - 1))
 
 
 def plan_shards(config: dict[str, Any]) -> list[tuple[int, int, int]]:
@@ -194,7 +222,7 @@ _CTX: dict[str, tuple[Callable[..., Any], Any, Any]] = {}
 
 
 def _context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
-    """(generator, synth config, body model), built once per process and config."""
+    """(generator, synth config — a list of them for a ``mix`` —, body model), built once per process and config."""
     key = config_hash(config)
     if key not in _CTX:
         import torch
@@ -203,7 +231,11 @@ def _context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
 
         torch.set_num_threads(1)
         gen = resolve_generator(config["generator"])
-        synth = _synth_loader(config, gen)(copy.deepcopy(config["synth"]))
+        load = _synth_loader(config, gen)
+        if config.get("mix"):
+            synth = [load(copy.deepcopy(c["synth"])) for c in config["mix"]]
+        else:
+            synth = load(copy.deepcopy(config["synth"]))
         body = load_body_model(config["body_model"])
         _CTX.clear()
         _CTX[key] = (gen, synth, body)
@@ -219,11 +251,13 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
     _, start, count = plan[shard]
     gen, synth, body = _context(config)
     root = int(config["seed"])
+    weights = [c["weight"] for c in config["mix"]] if config.get("mix") else None
     attrs = {"shard": shard, "config_hash": config_hash(config)}
     with ShardWriter(Path(out) / shard_name(shard), count, start=start, filter=config["filter"], attrs=attrs) as w:
         for i in range(start, start + count):
             seed = sample_seed(root, i)
-            w.add(sample_to_record(gen(seed, synth, body), i, seed))
+            cfg = synth[component_of(root, i, weights)] if weights else synth
+            w.add(sample_to_record(gen(seed, cfg, body), i, seed))
             if on_sample is not None:
                 on_sample()
         info = w.close()
@@ -272,7 +306,10 @@ def _new_manifest(config: dict[str, Any], body_checksum: str, gen_version: str) 
         "config_hash": config_hash(config),
         "body_model": {"spec": config["body_model"], "checksum": body_checksum},
         "generator": {"function": config["generator"], "version": gen_version},
-        "seed_rule": SEED_RULE,
+        "seed_rule": SEED_RULE + ("; mix component_i = component_of(root_seed, i, weights): "
+                                  "the first c with u < cumsum(w)/sum(w), u = default_rng(SeedSequence([root_seed, i, 1])).random()"
+                                  if config.get("mix") else ""),
+        "reader": config.get("reader", {}),
         "root_seed": config["seed"],
         "num_samples": config["num_samples"],
         "samples_per_shard": config["samples_per_shard"],
@@ -383,7 +420,14 @@ def _progress(show: bool, total: int, completed: int, label: str) -> Iterator[Ca
     if not show:
         yield lambda n: None
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"),
             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
@@ -397,10 +441,16 @@ def _run_pool(config, out, todo, workers, finished, advance) -> None:
     import multiprocessing as mp
     import queue as queue_mod
 
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
-    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the spawned workers before they import numpy/torch
+    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers' server before it imports numpy/torch
+    # forkserver: one clean server process (no threads, heavy modules preloaded) forks the workers,
+    # so a pool starts in milliseconds after the first; spawn where forkserver does not exist.
+    try:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["omnifit_data.pipeline", "torch", "omnifit_data.body"])
+    except ValueError:
+        ctx = mp.get_context("spawn")
+    q = ctx.Queue()
     try:
         with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
                                     initializer=_init_pool_worker, initargs=(q,)) as pool:

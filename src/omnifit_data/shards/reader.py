@@ -104,7 +104,8 @@ class ShardDataset(Dataset):
         num_points: points per sample: an int, or ``(lo, hi)`` for a count drawn per batch by
             :class:`ShardBatchSampler` (with plain int indices, per sample; :func:`collate` then
             trims a batch to its smallest count). A count above the stored one samples with replacement.
-        partial_ratio: probability that a sample gives its partial (visible-side) cloud.
+        partial_ratio: probability that a sample gives its partial (visible-side) cloud; None = the
+            manifest's ``reader.partial_ratio`` (set by the data config, e.g. 0.5 in ``mixed.yaml``), else 0.5.
         rotate: ``"yaw"``, ``"so3"`` or None.
         seed: root of all per-sample randomness.
         verify: compare each shard's sha256 with the manifest when it is opened (reads it once per process).
@@ -112,7 +113,7 @@ class ShardDataset(Dataset):
     """
 
     def __init__(self, root: str | os.PathLike, fields: Sequence[str] = DEFAULT_FIELDS,
-                 num_points: int | tuple[int, int] = (5000, 20000), partial_ratio: float = 0.5,
+                 num_points: int | tuple[int, int] = (5000, 20000), partial_ratio: float | None = None,
                  rotate: str | None = "yaw", seed: int = 0, verify: bool = False, allow_incomplete: bool = False) -> None:
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
@@ -120,6 +121,8 @@ class ShardDataset(Dataset):
             raise ValueError(f"{self.root / 'manifest.json'}: generation is not complete "
                              f"({sum(s['count'] for s in self.manifest['shards'])} of {self.manifest['num_samples']} samples); "
                              "finish it with `omnifit data generate` or pass allow_incomplete=True")
+        if partial_ratio is None:
+            partial_ratio = float((self.manifest.get("reader") or {}).get("partial_ratio", 0.5))
         unknown = [f for f in fields if f not in READER_FIELDS]
         if unknown:
             raise ValueError(f"unknown field(s) {unknown}; valid: {list(READER_FIELDS)}")

@@ -26,7 +26,13 @@ import hdf5plugin
 import numpy as np
 
 from omnifit_data.body.fileio import atomic_write
-from omnifit_data.shards.schema import FIELDS, SCHEMA_VERSION, SchemaError, encode_json, validate_record
+from omnifit_data.shards.schema import (
+    FIELDS,
+    SCHEMA_VERSION,
+    SchemaError,
+    encode_json,
+    validate_record,
+)
 
 __all__ = ["FILTERS", "DEFAULT_FILTER", "ShardInfo", "ShardWriter", "filter_options", "shard_name"]
 

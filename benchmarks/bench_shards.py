@@ -1,0 +1,233 @@
+"""Shards: compression filter choice, bytes per sample, reader throughput, generation scaling.
+
+1. **Filters**: the same samples written with every filter in ``FILTERS`` (one sample per chunk,
+   Fletcher-32 on): write time, bytes per sample, time to read one sample's fields back.
+   The rule: the smallest file among the filters that read within 25 % of the fastest.
+2. **Reader**: ``ShardDataset`` + ``ShardBatchSampler`` + ``collate`` in a DataLoader with 2
+   workers, 20,000 points per sample, batch 32: points, landmarks, joints, params; then also
+   the 256x256 image. Samples are real ``make_sample`` outputs (``configs/data/smoke.yaml``,
+   points raised to 20k), written cyclically into shards so that the folder is large enough.
+3. **Generation**: ``omnifit data generate`` throughput with ``--workers 1`` and ``--workers 2``,
+   the ratio, and the time for 250,000 samples here and on a Ray cluster (per-core rate x cores).
+
+Run: ``python benchmarks/bench_shards.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import machine, machine_line, write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
+    from omnifit_data.pipeline import _context, load_config
+    from omnifit_data.shards.manifest import sample_seed
+    from omnifit_data.shards.schema import sample_to_record
+
+    cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml")
+    source = "real make_sample (configs/data/smoke.yaml)"
+    if use_real:
+        for key in ("num_points", "num_points_full"):
+            if key in cfg["synth"]:
+                cfg["synth"][key] = n_points
+        cfg["synth"].setdefault("image_size", 256)
+    if not use_real:
+        sys.path.insert(0, str(ROOT / "tests"))
+        cfg["generator"] = str(ROOT / "tests" / "shards_fake_generator.py") + ":make_sample"
+        cfg["synth"] = {"num_points": n_points, "num_points_partial": n_points // 2, "image_size": 256}
+        source = "tests/shards_fake_generator.py (random data: sizes are NOT representative)"
+    gen, synth, body = _context(cfg)
+    recs = []
+    for i in range(n):
+        s = sample_seed(0, i)
+        recs.append(sample_to_record(gen(s, synth, body), i, s))
+    return recs, source
+
+
+def bench_filters(recs: list[dict], tmp: Path) -> list[dict]:
+    import h5py
+
+    from omnifit_data.shards.schema import FIELDS
+    from omnifit_data.shards.writer import FILTERS, ShardWriter
+
+    rows = []
+    for name in FILTERS:
+        path = tmp / f"f-{name}.h5"
+        t0 = time.perf_counter()
+        with ShardWriter(path, len(recs), filter=name) as w:
+            for r in recs:
+                w.add(r)
+        wt = (time.perf_counter() - t0) / len(recs)
+        size = path.stat().st_size
+        with h5py.File(path, "r") as f:
+            ds = [f[x.name] for x in FIELDS]
+            t0 = time.perf_counter()
+            reps = 3
+            for _ in range(reps):
+                for i in range(len(recs)):
+                    for d in ds:
+                        d[i]
+            rt = (time.perf_counter() - t0) / (reps * len(recs))
+        rows.append({"filter": name, "write_ms": 1e3 * wt, "read_ms": 1e3 * rt, "bytes_per_sample": size / len(recs)})
+        path.unlink()
+    best = min(r["read_ms"] for r in rows)
+    ok = [r for r in rows if r["read_ms"] <= 1.25 * best]
+    choice = min(ok, key=lambda r: r["bytes_per_sample"])["filter"]
+    for r in rows:
+        r["chosen"] = r["filter"] == choice
+    return rows
+
+
+def _folder(recs: list[dict], n_total: int, per_shard: int, filt: str, out: Path) -> Path:
+    from omnifit_data.shards.manifest import FORMAT, SEED_RULE, write_manifest
+    from omnifit_data.shards.schema import SCHEMA_VERSION
+    from omnifit_data.shards.writer import ShardWriter, shard_name
+
+    shards = []
+    for k, start in enumerate(range(0, n_total, per_shard)):
+        cnt = min(per_shard, n_total - start)
+        with ShardWriter(out / shard_name(k), cnt, start=start, filter=filt, attrs={"shard": k}) as w:
+            for i in range(start, start + cnt):
+                r = dict(recs[i % len(recs)])
+                r["index"] = np.int64(i)
+                w.add(r)
+        shards.append(w.info.to_dict())
+    write_manifest(out, {"format": FORMAT, "schema_version": SCHEMA_VERSION, "config": {}, "config_hash": "bench",
+                         "root_seed": 0, "num_samples": n_total, "samples_per_shard": per_shard, "seed_rule": SEED_RULE,
+                         "complete": True, "shards": shards})
+    return out
+
+
+def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: int, batch: int, epochs: int) -> dict:
+    import torch
+
+    from omnifit_data.shards.reader import ShardDataset
+
+    torch.set_num_threads(1)
+    ds = ShardDataset(root, fields=fields, num_points=n_points, partial_ratio=0.5, rotate="yaw", seed=0)
+    loader = ds.loader(batch_size=batch, shuffle=True, num_workers=workers, persistent_workers=workers > 0,
+                       prefetch_factor=4 if workers else None)
+    n = 0
+    loader.batch_sampler.set_epoch(0)
+    for _b in loader:  # warm-up epoch: workers start, handles open
+        pass
+    t0 = time.perf_counter()
+    for e in range(1, epochs + 1):
+        loader.batch_sampler.set_epoch(e)
+        for b in loader:
+            n += len(b["index"])
+    dt = time.perf_counter() - t0
+    return {"fields": list(fields), "num_points": n_points, "workers": workers, "batch": batch, "samples": n,
+            "seconds": dt, "samples_per_s": n / dt}
+
+
+def bench_generation(n: int, workers: int, tmp: Path) -> dict:
+    from omnifit_data.pipeline import generate, load_config
+
+    cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml", [f"num_samples={n}", f"samples_per_shard={max(1, n // (2 * workers))}"])
+    out = tmp / f"gen-w{workers}"
+    t0 = time.perf_counter()
+    man = generate(cfg, out, workers=workers, progress=False)
+    dt = time.perf_counter() - t0
+    return {"workers": workers, "samples": n, "seconds": dt, "samples_per_s": n / dt,
+            "bytes_per_sample": sum(s["bytes"] for s in man["shards"]) / n, "shas": [s["sha256"] for s in man["shards"]]}
+
+
+def _real_generator_works() -> bool:
+    try:
+        from omnifit_data.pipeline import _context, load_config
+
+        gen, synth, body = _context(load_config(ROOT / "configs" / "data" / "smoke.yaml"))
+        gen(0, synth, body)
+        return True
+    except NotImplementedError:
+        return False
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run of the benchmark)")
+    ap.add_argument("--gen-samples", type=int, default=24, help="samples per generation run")
+    ap.add_argument("--cluster-nodes", type=int, default=8, help="N for the Ray-cluster extrapolation")
+    ap.add_argument("--cores-per-node", type=int, default=32)
+    args = ap.parse_args()
+    from omnifit_data.shards.writer import DEFAULT_FILTER
+
+    mach = machine()
+    load0 = os.getloadavg()[0]
+    real = _real_generator_works()
+    n_unique = 8 if args.quick else 24
+    recs, source = _records(n_unique, 20000, real)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_shards_"))
+    try:
+        filters = bench_filters(recs, tmp)
+        root = _folder(recs, 256 if args.quick else 1024, 64, DEFAULT_FILTER, tmp / "reader")
+        epochs = 1 if args.quick else 2
+        rd_pts = bench_reader(root, ("points", "landmarks", "joints", "params"), 20000, 2, 32, epochs)
+        rd_img = bench_reader(root, ("points", "landmarks", "joints", "params", "image"), 20000, 2, 32, epochs)
+        gen = None
+        if real:
+            g1 = bench_generation(args.gen_samples, 1, tmp)
+            g2 = bench_generation(args.gen_samples, 2, tmp)
+            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"]}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    load1 = os.getloadavg()[0]
+    chosen = next(r["filter"] for r in filters if r["chosen"])
+    dims = {k: int(np.shape(recs[0][f])[0]) for k, f in (("N", "points_full"), ("Np", "points_partial"), ("V", "vertices"), ("M", "landmarks"))}
+    dims["HxW"] = "x".join(str(s) for s in recs[0]["image"].shape[:2])
+
+    lines = ["## Shards (HDF5) and generation\n", f"Machine: {machine_line(mach)}. Load average {load0:.1f} -> {load1:.1f} "
+             "(other jobs shared the CPUs during the run). Samples: " + source + f"; sizes {dims}.\n",
+             "### Compression filter (one sample per chunk, Fletcher-32 on every chunk)\n",
+             "| filter | write [ms/sample] | read all fields [ms/sample] | bytes/sample | chosen |", "|---|---|---|---|---|"]
+    for r in filters:
+        lines.append(f"| {r['filter']} | {r['write_ms']:.1f} | {r['read_ms']:.2f} | {r['bytes_per_sample'] / 1e3:.1f} kB | {'**yes**' if r['chosen'] else ''} |")
+    lines.append(f"\nRule: the smallest among the filters that read within 25 % of the fastest -> **{chosen}** "
+                 f"(default in `omnifit_data.shards.writer.DEFAULT_FILTER` = `{DEFAULT_FILTER}`).\n")
+    lines += ["### Reader (DataLoader, 2 workers, batch 32, 20,000 points, yaw rotation, 50 % partial)\n",
+              "| fields | samples/s | target |", "|---|---|---|",
+              f"| points, landmarks, joints, params | {rd_pts['samples_per_s']:.0f} | >= 1,000 ({'pass' if rd_pts['samples_per_s'] >= 1000 else 'FAIL'}) |",
+              f"| + 256x256 image | {rd_img['samples_per_s']:.0f} | >= 500 ({'pass' if rd_img['samples_per_s'] >= 500 else 'FAIL'}) |", ""]
+    summary = {"filter_chosen": chosen, "bytes_per_sample": next(r["bytes_per_sample"] for r in filters if r["filter"] == DEFAULT_FILTER),
+               "reader_points_samples_per_s": rd_pts["samples_per_s"], "reader_image_samples_per_s": rd_img["samples_per_s"],
+               "real_generator": real}
+    if gen:
+        per_core = gen["w1"]["samples_per_s"]
+        cores = mach["cores"] or 1
+        here_h = 250_000 / (per_core * cores) / 3600
+        N, C = args.cluster_nodes, args.cores_per_node
+        cluster_h = 250_000 / (per_core * N * C) / 3600
+        lines += ["### Generation (`omnifit data generate`, configs/data/smoke.yaml)\n",
+                  "| workers | samples | seconds | samples/s |", "|---|---|---|---|",
+                  f"| 1 | {gen['w1']['samples']} | {gen['w1']['seconds']:.1f} | {gen['w1']['samples_per_s']:.2f} |",
+                  f"| 2 | {gen['w2']['samples']} | {gen['w2']['seconds']:.1f} | {gen['w2']['samples_per_s']:.2f} |",
+                  f"\n`--workers 2` / `--workers 1` = **{gen['speedup']:.2f}x** (target >= 1.8x: {'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); "
+                  f"identical shards: {gen['identical']}. Per-core rate {per_core:.2f} samples/s, "
+                  f"{gen['w1']['bytes_per_sample'] / 1e3:.0f} kB/sample on disk.\n",
+                  f"**250,000 samples** (smoke-config sample size): this machine ({cores} cores) about **{here_h:.1f} h**; "
+                  f"a Ray cluster of N nodes x {C} cores about 250,000 / ({per_core:.2f} x {C} x N) s = **{here_h * cores / C:.1f} h / N** "
+                  f"(N = {N}: {cluster_h:.2f} h). Per-core rate x cores assumes generation is CPU-bound and shards go to shared storage "
+                  "(no coordination between tasks: one task per shard).\n"]
+        summary.update({"gen_w1_samples_per_s": per_core, "gen_w2_samples_per_s": gen["w2"]["samples_per_s"],
+                        "gen_speedup": gen["speedup"], "hours_250k_here": here_h, "hours_250k_ray_per_node_count": here_h * cores / C})
+    else:
+        lines += ["### Generation\n", "Not measured: `make_sample` is not implemented yet.\n"]
+    write_result("bench_shards", {"machine": mach, "filters": filters, "reader": [rd_pts, rd_img], "generation": gen,
+                                  "summary": summary}, "\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
