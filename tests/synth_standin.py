@@ -14,7 +14,7 @@ from omnifit_data.synth.mesh import ClothedMesh
 TINY = Path(__file__).parent / "fixtures" / "tiny_smplx.npz"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def model():
     """The open model when it is built, else the tiny fixture."""
     return load_body_model("open") if Path(OPEN_MODEL_PATH).exists() else load_body_model(TINY)

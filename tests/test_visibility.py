@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from synth_standin import model, naked, posed_params
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from omnifit_data.synth import visibility as vis
+from synth_standin import model, naked, posed_params
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from omnifit_data.synth.surface import FaceGeometry, face_geometry, sample_faces, interpolate
+from omnifit_data.synth.surface import FaceGeometry, face_geometry, interpolate, sample_faces
 
 __all__ = [
     "PARTIAL_MODES",
