@@ -151,7 +151,8 @@ def _real_generator_works() -> bool:
         gen, synth, body = _context(load_config(ROOT / "configs" / "data" / "smoke.yaml"))
         gen(0, synth, body)
         return True
-    except NotImplementedError:
+    except (NotImplementedError, ImportError) as e:
+        print(f"real generator not usable yet ({e!r}); using the fake one")
         return False
 
 

@@ -140,20 +140,72 @@ def contact_sheet(sample: Any, out: str | Path, title: str = "") -> Path:
     return out
 
 
+STORED_TITLES = ("full front", "full left", "full back", "full right", "partial", "render", "body")
+
+
+def stored_sheet(sample: Any, body_faces: np.ndarray | None, out: str | Path, title: str = "", size: int = 192) -> Path:
+    """The synthesis contact sheet's layout (:mod:`omnifit_data.synth.sheet`) for a *stored* sample.
+
+    Shards keep no clothed mesh, so the four side views show the stored full cloud (splatted,
+    shaded by depth) instead of the mesh; then the partial cloud seen from 90 degrees beside its
+    viewer, the stored front render and the ground-truth body (rendered with the body model's
+    faces when an OpenGL context is available, else splatted).
+    """
+    import math
+
+    from omnifit_data.synth import render as rd
+    from omnifit_data.synth import sheet as sh
+
+    def yaw(d: np.ndarray, a: float) -> np.ndarray:
+        c, s_ = math.cos(a), math.sin(a)
+        return np.array([c * d[0] + s_ * d[2], d[1], -s_ * d[0] + c * d[2]])
+
+    front = np.asarray(sample.camera["direction"], dtype=np.float64)
+    pf = sample.points_full
+    panels = [sh.splat_points(pf, rd.front_camera(pf, yaw(front, k * math.pi / 2), size)) for k in range(4)]
+    side = yaw(np.asarray(sample.view_dir, dtype=np.float64), math.pi / 2)
+    side[1] = 0.0
+    side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else front
+    panels.append(sh.splat_points(sample.points_partial, rd.front_camera(sample.points_partial, side, size)))
+    from PIL import Image
+
+    img = sample.image.copy()
+    img[~sample.mask] = 255
+    panels.append(np.asarray(Image.fromarray(img).resize((size, size), Image.BILINEAR)))
+    cam = rd.front_camera(sample.vertices, front, size)
+    body = None
+    if body_faces is not None:
+        try:
+            im, mk = rd.render_mesh(sample.vertices, body_faces, None, cam)
+            body = im.copy()
+            body[~mk] = 255
+        except Exception:  # no OpenGL context here: fall back to points
+            body = None
+    panels.append(body if body is not None else sh.splat_points(sample.vertices, cam))
+    png = sh.compose_sheet([panels], labels=[title[:120]], title=None, titles=STORED_TITLES)
+    sh.write_sheet(out, png)
+    return Path(out)
+
+
 def _inspect(args: argparse.Namespace) -> int:
     s = load_sample(args.dir, args.index)
-    sheet = None
-    try:  # the synthesis package's own contact sheet, when it has one
-        from omnifit_data.synth import preview  # type: ignore[attr-defined]
-
-        sheet = getattr(preview, "contact_sheet", None)
+    meta = {k: s.meta[k] for k in ("id", "preset", "garments", "pose_family", "stature") if k in s.meta}
+    title = f"sample {args.index}: " + json.dumps(meta)
+    try:
+        import omnifit_data.synth.sheet  # noqa: F401
     except ImportError:
-        pass
-    title = f"{args.dir} sample {args.index}: " + json.dumps({k: s.meta[k] for k in list(s.meta)[:6]})[:160]
-    if sheet is not None:
-        sheet(s, args.out)
-    else:
         contact_sheet(s, args.out, title=title)
+    else:
+        from omnifit_data.shards.manifest import load_manifest
+
+        faces = None
+        try:
+            from omnifit_data.body import load_body_model
+
+            faces = load_body_model(load_manifest(args.dir)["body_model"]["spec"]).faces
+        except (FileNotFoundError, ValueError, KeyError):
+            pass
+        stored_sheet(s, faces, args.out, title=title)
     print(f"wrote {args.out}")
     return 0
 

@@ -81,17 +81,60 @@ def random_rotation(rng: np.random.Generator, mode: str | None) -> np.ndarray:
     raise ValueError(f"rotate must be 'yaw', 'so3' or None, got {mode!r}")
 
 
+def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(v))
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    K /= th
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+
+
+def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Axis-angle of a rotation matrix through a unit quaternion (Shepperd's method: stable at every angle)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    k = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
+    if k == 0:
+        w = 0.5 * np.sqrt(1.0 + tr)
+        q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
+    else:
+        i, j, m = (k - 1, k % 3, (k + 1) % 3)
+        x = 0.5 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 0.0))
+        q = np.empty(4)
+        q[0] = (R[m, j] - R[j, m]) / (4 * x)
+        q[1 + i] = x
+        q[1 + j] = (R[j, i] + R[i, j]) / (4 * x)
+        q[1 + m] = (R[m, i] + R[i, m]) / (4 * x)
+    if q[0] < 0:
+        q = -q
+    s = float(np.linalg.norm(q[1:]))
+    if s < 1e-12:
+        return 2.0 * q[1:]
+    return q[1:] / s * 2.0 * np.arctan2(s, q[0])
+
+
 def rotate_params(R: np.ndarray, global_orient: np.ndarray, transl: np.ndarray, pelvis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """SMPL-X ``global_orient`` [3] and ``transl`` [3] after rotating the posed body by R about the origin.
 
     The root joint is not moved by its own rotation, so with the posed pelvis ``J0`` (joint 0,
     metres): ``orient' = R * orient`` and ``transl' = transl + R J0 - J0``.
     """
-    from scipy.spatial.transform import Rotation
-
-    go = (Rotation.from_matrix(R) * Rotation.from_rotvec(global_orient.astype(np.float64))).as_rotvec()
+    go = _matrix_to_rotvec(R @ _rotvec_to_matrix(global_orient.astype(np.float64)))
     p = pelvis.astype(np.float64)
     return go.astype(np.float32), (transl + R @ p - p).astype(np.float32)
+
+
+def _subset(rng: np.random.Generator, stored: int, count: int) -> np.ndarray | None:
+    """Row ids of a uniform random subset of ``count`` of ``stored`` points (None = all, in stored order).
+
+    The stored clouds are i.i.d. samples, so asking for all of them needs no shuffle; asking for
+    more than stored repeats rows (all rows once, plus a random draw for the rest).
+    """
+    if count == stored:
+        return None
+    if count < stored:
+        return rng.choice(stored, size=count, replace=False)
+    return np.concatenate([np.arange(stored), rng.integers(0, stored, count - stored)])
 
 
 class ShardDataset(Dataset):
@@ -225,22 +268,27 @@ class ShardDataset(Dataset):
         out: dict[str, Any] = {"index": torch.tensor(stored), "is_partial": torch.tensor(partial)}
         Rf = R.astype(np.float32)
         rot = self.rotate is not None
+        Rt = torch.from_numpy(np.ascontiguousarray(Rf.T))
+
+        def rotated(a: np.ndarray) -> torch.Tensor:  # rows @ R^T; torch.mm is ~2x numpy's matmul for Nx3
+            t = torch.from_numpy(a)
+            return torch.mm(t, Rt) if rot else t
 
         if any(f in self.fields for f in _POINT_FIELDS):
             src = self._read(h, "points_partial" if partial else "points_full", j)
-            K = len(src)
-            sel = rng.choice(K, size=count, replace=count > K)
-            if "points" in self.fields:
-                out["points"] = torch.from_numpy(src[sel] @ Rf.T if rot else src[sel])
+            sel = _subset(rng, len(src), count)
+            if "points" in self.fields:  # np.take is ~3x faster than fancy indexing here
+                out["points"] = rotated(src if sel is None else np.take(src, sel, axis=0))
             if "normals" in self.fields:
-                nrm = self._read(h, "normals_full", j)[sel]
-                out["normals"] = torch.from_numpy(nrm @ Rf.T if rot else nrm)
+                nrm = self._read(h, "normals_full", j)
+                out["normals"] = rotated(nrm if sel is None else np.take(nrm, sel, axis=0))
             if "colors" in self.fields:
-                out["colors"] = torch.from_numpy(self._read(h, "colors_full", j)[sel])
+                col = self._read(h, "colors_full", j)
+                out["colors"] = torch.from_numpy(col if sel is None else np.take(col, sel, axis=0))
         for name in ("landmarks", "joints", "vertices", "view_dir", "norm_center"):
             if name in self.fields:
                 a = self._read(h, name, j)
-                out[name] = torch.from_numpy(a @ Rf.T if rot else a)
+                out[name] = rotated(a.reshape(-1, 3)).reshape(a.shape)
         for name in ("image", "mask"):
             if name in self.fields:
                 out[name] = torch.from_numpy(self._read(h, name, j))
@@ -300,11 +348,22 @@ class ShardBatchSampler(Sampler):
             yield [(int(i), count, self.epoch) for i in idx]
 
 
+def _stack(vals: list[torch.Tensor]) -> torch.Tensor:
+    """torch.stack; inside a DataLoader worker straight into shared memory (saves one copy per batch)."""
+    if torch.utils.data.get_worker_info() is None:
+        return torch.stack(vals)
+    shape = (len(vals), *vals[0].shape)
+    storage = torch.UntypedStorage._new_shared(int(np.prod(shape)) * vals[0].element_size())
+    out = torch.empty(0, dtype=vals[0].dtype).set_(storage, 0, shape)
+    return torch.stack(vals, out=out)
+
+
 def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
     """Stack a list of samples; point fields are trimmed to the batch's smallest count.
 
-    Points are a random subset in random order, so their first ``m`` rows are a random subset too.
-    ``camera`` and ``meta`` stay lists of dicts; ``params`` a dict of stacked tensors.
+    A sample's points are a uniform random subset in random order (the stored clouds are i.i.d.
+    draws), so their first ``m`` rows are a uniform random subset too. ``camera`` and ``meta``
+    stay lists of dicts; ``params`` a dict of stacked tensors.
     """
     out: dict[str, Any] = {}
     m = min((len(s["points"]) for s in batch if "points" in s), default=None)
@@ -313,9 +372,9 @@ def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
         if key in ("camera", "meta"):
             out[key] = vals
         elif key == "params":
-            out[key] = {k: torch.stack([v[k] for v in vals]) for k in vals[0]}
+            out[key] = {k: _stack([v[k] for v in vals]) for k in vals[0]}
         elif key in _POINT_FIELDS and m is not None:
-            out[key] = torch.stack([v[:m] for v in vals])
+            out[key] = _stack([v[:m] for v in vals])
         else:
-            out[key] = torch.stack(vals)
+            out[key] = _stack(vals)
     return out
