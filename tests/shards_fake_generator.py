@@ -5,7 +5,7 @@ drawn from ``numpy.random.default_rng(seed)`` (points on a seeded ellipsoid, so 
 true unit normals). It exercises the storage layer and the executors without the cost of
 real synthesis; the acceptance tests that need real samples use the real generator.
 Config keys (all optional): ``num_points``, ``num_points_partial``, ``image_size``,
-``num_landmarks``, ``sleep`` (seconds per sample, to give crash tests time to strike).
+``num_landmarks``, ``sleep`` (seconds per sample, to give crash tests time to strike), ``preset`` (copied into meta).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def make_sample(seed: int, config: Any, body_model: Any) -> Sample:
         landmarks=verts[rng.integers(0, V, M)], joints=joints, vertices=verts,
         params={k: v.astype(np.float32) for k, v in params.items()},
         norm_center=np.zeros(3, np.float32), norm_scale=np.float32(1.0),
-        meta={"id": f"fake-{seed}", "seed": int(seed), "preset": "fake", "garments": garments,
+        meta={"id": f"fake-{seed}", "seed": int(seed), "preset": str(cfg.get("preset", "fake")), "garments": garments,
               "stature": float(1.5 + 0.4 * rng.random()), "pose_family": str(rng.choice(["standing", "walking", "sitting"])),
               "visible_share": float(len(vis) / N), "generator_version": GENERATOR_VERSION},
     )

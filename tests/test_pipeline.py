@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from omnifit_data.pipeline import generate, load_config, plan_shards, resolve_config
+from omnifit_data.pipeline import component_of, generate, load_config, plan_shards, resolve_config
 from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.verify import verify_dir
 from test_shards import FAKE, TINY, _flip_in_chunk, copy_dir, fake_config, fake_dir  # noqa: F401
@@ -107,3 +107,25 @@ def test_sigkill_mid_shard_then_rerun(tmp_path):
     assert sorted(idx) == list(range(12)) and len(idx) == 12  # nothing missing, nothing twice
     clean = generate(load_config(path), tmp_path / "clean", workers=0, progress=False)
     assert shas(out) == {s["file"]: s["sha256"] for s in clean["shards"]}
+
+
+def test_mix_components_follow_the_seed_rule(tmp_path):
+    w = [0.7, 0.2, 0.1]
+    comps = [component_of(5, i, w) for i in range(4000)]
+    assert comps == [component_of(5, i, w) for i in range(4000)]
+    share = [comps.count(c) / 4000 for c in range(3)]
+    assert abs(share[0] - 0.7) < 0.03 and abs(share[2] - 0.1) < 0.02
+    mix = [{"name": "a", "weight": 1.0, "synth": {"preset": "A"}}, {"name": "b", "weight": 1.0, "synth": {"preset": "B"}}]
+    cfg = fake_config(num_samples=6, samples_per_shard=3, mix=mix)
+    assert cfg["mix"][1]["synth"] == {**cfg["synth"], "preset": "B"}  # top-level synth is the base
+    man = generate(cfg, tmp_path / "m", workers=0, progress=False)
+    assert "component_of" in man["seed_rule"]
+    import h5py
+
+    got = []
+    for s in man["shards"]:
+        with h5py.File(tmp_path / "m" / s["file"], "r") as f:
+            got += [json.loads(b)["preset"] for b in f["meta"][()]]
+    assert got == ["AB"[component_of(cfg["seed"], i, [1.0, 1.0])] for i in range(6)]
+    with pytest.raises(ValueError, match=r"mix\[0\].weight must be a number > 0"):
+        fake_config(mix=[{"weight": 0, "synth": {}}])

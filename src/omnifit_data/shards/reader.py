@@ -230,6 +230,10 @@ class ShardDataset(Dataset):
             if n != e["count"] or int(f.attrs["start"]) != e["start"]:
                 raise ValueError(f"{path}: holds samples {int(f.attrs['start'])}..+{n}, manifest says {e['start']}..+{e['count']}")
             h = {"file": f, "path": path, "start": e["start"], "ds": {name: f[name] for name in self._needed}}
+            idx = self._read(h, "index", slice(None))  # n int64: checked once per shard and process
+            if not np.array_equal(idx, np.arange(e["start"], e["start"] + n)):
+                raise ValueError(f"{path}: field 'index' is not {e['start']}..{e['start'] + n - 1} "
+                                 "(missing or duplicated samples; run `omnifit data verify`)")
             self._handles[k] = h
         return h
 
@@ -237,7 +241,8 @@ class ShardDataset(Dataset):
         try:
             a = h["ds"][name][j]
         except (OSError, RuntimeError) as e:
-            raise ValueError(f"{h['path']}: field '{name}' sample {h['start'] + j}: cannot be read (damaged chunk? {e})") from None
+            where = f"sample {h['start'] + j}" if isinstance(j, int) else "samples"
+            raise ValueError(f"{h['path']}: field '{name}' {where}: cannot be read (damaged chunk? {e})") from None
         if FIELD_BY_NAME[name].is_float and not np.isfinite(a).all():
             raise ValueError(f"{h['path']}: field '{name}' sample {h['start'] + j}: NaN or inf values")
         return a
@@ -262,10 +267,7 @@ class ShardDataset(Dataset):
         rng = np.random.default_rng([self.seed, epoch, index])
         partial = bool(rng.random() < self.partial_ratio)
         R = random_rotation(rng, self.rotate)
-        stored = int(self._read(h, "index", j))
-        if stored != self.shards[k]["start"] + j:
-            raise ValueError(f"{h['path']}: field 'index' sample {j} is {stored}, expected {self.shards[k]['start'] + j}")
-        out: dict[str, Any] = {"index": torch.tensor(stored), "is_partial": torch.tensor(partial)}
+        out: dict[str, Any] = {"index": torch.tensor(h["start"] + j), "is_partial": torch.tensor(partial)}
         Rf = R.astype(np.float32)
         rot = self.rotate is not None
         Rt = torch.from_numpy(np.ascontiguousarray(Rf.T))
