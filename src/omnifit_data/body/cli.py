@@ -1,0 +1,122 @@
+"""``omnifit body ...``: info, export, landmarks, build-open."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["register", "export_mesh"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="vertices, faces, joints, region counts, stature, checksum")
+    p.add_argument("spec", nargs="?", default="open", help="open (default), smplx, or a model file path")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_info)
+
+    p = sub.add_parser("export", help="pose a body from a parameter file and write a mesh")
+    p.add_argument("spec", nargs="?", default="open")
+    p.add_argument("--params", required=True, help=".npz with SMPL-X keys (betas, body_pose [B,63], ...)")
+    p.add_argument("--out", required=True, help="output mesh (.obj or .ply); a batch writes name_000.obj, ...")
+    p.set_defaults(func=_export)
+
+    p = sub.add_parser("landmarks", help="choose a dense landmark set and save it as JSON")
+    p.add_argument("spec", nargs="?", default="open")
+    p.add_argument("--count", type=int, default=600)
+    p.add_argument("--allocation", default=None, help='JSON, e.g. \'{"head": 120, "body": 300, "hands": 180}\'')
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .json")
+    p.set_defaults(func=_landmarks)
+
+    p = sub.add_parser("build-open", help="rebuild the open model from anny (needs the 'build' extra)")
+    p.add_argument("--out", default=None, help="output folder (default: the package's open_model/)")
+    p.add_argument("--samples", type=int, default=None, help="phenotype samples (default: the shipped build's)")
+    p.set_defaults(func=_build_open)
+
+
+def _info(args: argparse.Namespace) -> int:
+    from omnifit_data.body.registry import load_body_model
+
+    info = load_body_model(args.spec).info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"body model: {args.spec}", show_header=False)
+    for k, v in info.items():
+        t.add_row(k, ", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else str(v))
+    Console().print(t)
+    return 0
+
+
+def export_mesh(path: str | Path, vertices, faces) -> Path:
+    """Write a mesh (.obj / .ply) atomically, vertex order untouched."""
+    import trimesh
+
+    from omnifit_data.body.fileio import atomic_write
+
+    path = Path(path)
+    kind = path.suffix.lower().lstrip(".")
+    if kind not in ("obj", "ply"):
+        raise ValueError(f"{path}: mesh format must be .obj or .ply")
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    data = trimesh.exchange.export.export_mesh(mesh, file_type=kind)
+    with atomic_write(path, "wb") as f:
+        f.write(data if isinstance(data, bytes) else data.encode())
+    return path
+
+
+def _export(args: argparse.Namespace) -> int:
+    import torch
+
+    from omnifit_data.body.params import BodyParams
+    from omnifit_data.body.registry import load_body_model
+
+    model = load_body_model(args.spec)
+    params = BodyParams.load_npz(args.params, num_betas=model.num_betas, num_expression=model.num_expression)
+    with torch.no_grad():
+        out = model(params)
+    out_path = Path(args.out)
+    verts = out.vertices.numpy()
+    if len(verts) == 1:
+        export_mesh(out_path, verts[0], model.faces)
+        print(f"wrote {out_path}")
+    else:
+        for i, v in enumerate(verts):
+            p = out_path.with_name(f"{out_path.stem}_{i:03d}{out_path.suffix}")
+            export_mesh(p, v, model.faces)
+        print(f"wrote {len(verts)} meshes next to {out_path}")
+    return 0
+
+
+def _landmarks(args: argparse.Namespace) -> int:
+    from omnifit_data.body.registry import load_body_model
+
+    model = load_body_model(args.spec)
+    allocation = None
+    if args.allocation:
+        try:
+            allocation = {str(k): int(v) for k, v in json.loads(args.allocation).items()}
+        except (json.JSONDecodeError, AttributeError, ValueError) as e:
+            raise ValueError(f"--allocation must be a JSON object of region counts, got {args.allocation!r}") from e
+    lm = model.landmarks(count=args.count, allocation=allocation, seed=args.seed)
+    lm.save_json(args.out)
+    print(f"wrote {args.out}: {lm.count} landmarks {lm.allocation}")
+    return 0
+
+
+def _build_open(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from omnifit_data.body.open_model.build import BuildConfig, write_open_model
+
+    cfg = BuildConfig()
+    if args.samples:
+        cfg = dataclasses.replace(cfg, num_samples=args.samples)
+    out = Path(args.out) if args.out else Path(__file__).parent / "open_model"
+    path = write_open_model(out, cfg)
+    print(f"wrote {path}")
+    return 0
