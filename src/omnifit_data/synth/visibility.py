@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from omnifit_data.synth.surface import FaceGeometry, face_geometry, interpolate, sample_faces
+from omnifit_data.synth.surface import FaceGeometry, face_geometry, sample_faces
 
 __all__ = [
     "PARTIAL_MODES",
@@ -95,10 +95,33 @@ def random_view_direction(rng: np.random.Generator, max_elevation_deg: float = 3
     return d, az, el
 
 
-def rays_escape(intersector, origins: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """N bool: True where the ray from ``origins`` (Nx3) along ``direction`` (3 or Nx3) hits nothing."""
-    dirs = np.broadcast_to(np.asarray(direction, dtype=np.float64), origins.shape)
-    return ~intersector.intersects_any(origins, dirs)
+def _embree_frame(intersector):
+    """trimesh's embreex scene wrapper (``scene``, ``origin``, ``scale``) of a RayMeshIntersector, or None."""
+    wrap = getattr(intersector, "_scene", None)
+    if wrap is not None and all(hasattr(wrap, a) for a in ("scene", "origin", "scale")):
+        return wrap
+    return None
+
+
+def rays_escape(intersector, origins: np.ndarray, direction: np.ndarray, offset: float = 0.0) -> np.ndarray:
+    """N bool: True where the ray from ``origins + offset * direction`` (Nx3, metres) along the unit
+    ``direction`` (3) hits nothing.
+
+    Casts through the intersector's embreex scene in trimesh's own precision frame (origins shifted
+    and scaled exactly as ``RayMeshIntersector`` does, the same INTERSECT query), skipping only its
+    float64 -> float32 -> float64 round trip and re-normalisation; any other intersector goes
+    through the public ``intersects_any``.
+    """
+    d = np.asarray(direction, dtype=np.float64).reshape(-1)
+    d = d / np.linalg.norm(d)
+    wrap = _embree_frame(intersector)
+    if wrap is None:
+        dirs = np.broadcast_to(d, origins.shape)
+        return ~intersector.intersects_any(origins + offset * d, dirs)
+    o = ((origins - (wrap.origin - offset * d)) * wrap.scale).astype(np.float32)
+    dirs = np.empty_like(o)
+    dirs[:] = d.astype(np.float32)
+    return wrap.scene.run(o, dirs) == -1
 
 
 def visible_points(
@@ -109,7 +132,7 @@ def visible_points(
     rng: np.random.Generator,
     intersector=None,
     geometry: FaceGeometry | None = None,
-    oversample: float = 1.1,
+    oversample: float = 1.04,
     max_rounds: int = 8,
 ) -> PartialCloud:
     """``count`` points area-uniform on the surface visible from far along ``view_dir`` (see module doc).
@@ -126,33 +149,39 @@ def visible_points(
     d = d / np.linalg.norm(d)
     g = geometry if geometry is not None else face_geometry(vertices, faces)
     inter = intersector if intersector is not None else make_intersector(vertices, faces)
-    facing = g.normals @ d
-    weights = np.where(facing > 0.0, g.areas, 0.0)
+    front = np.flatnonzero(g.normals @ d > 0.0)  # front-facing faces
+    weights = g.areas[front]
     front_area = float(weights.sum())
     if not front_area > 0:
         raise ValueError("no face of the mesh faces the viewer")
     got_p: list[np.ndarray] = []
     got_f: list[np.ndarray] = []
-    n_ok = tested = rounds = 0
-    rate = 0.9  # first guess of the share of front-facing area that is unoccluded (~0.9-0.95 for a body)
+    got_i: list[np.ndarray] = []
+    n_ok = tested = rounds = offset = 0
+    rate = 0.93  # first guess of the share of front-facing area that is unoccluded (~0.9-0.95 for a body)
     while n_ok < count:
         if rounds >= max_rounds:
             raise RuntimeError(f"visibility: only {n_ok} of {count} visible points after {rounds} rounds")
         want = count - n_ok
-        m = int(math.ceil(want / max(rate, 0.02) * oversample)) + 64
-        fi, bary = sample_faces(weights, m, rng)
-        pts = interpolate(vertices, faces, fi, bary)
-        origins = pts + RAY_OFFSET * d
-        ok = rays_escape(inter, origins, d)
-        k = int(ok.sum())
+        m = int(math.ceil(want / max(rate, 0.02) * oversample)) + 32
+        fi, bary = sample_faces(weights, m, rng)  # faces sorted: coherent gathers and rays
+        fi = front[fi]
+        pts = g.points(fi, bary)
+        ok = rays_escape(inter, pts, d, offset=RAY_OFFSET)
         tested += m
         rounds += 1
-        got_p.append(pts[ok])
-        got_f.append(fi[ok])
-        n_ok += k
+        idx = np.flatnonzero(ok)
+        got_p.append(pts)
+        got_f.append(fi)
+        got_i.append(idx + offset)
+        offset += m
+        n_ok += len(idx)
         rate = max(n_ok / tested, 1e-3)
-    points = np.concatenate(got_p)[:count]
-    face_index = np.concatenate(got_f)[:count]
+    # the accepted points are i.i.d. on the visible surface; a random subset of `count` in random order
+    one = rounds == 1
+    keep = (got_i[0] if one else np.concatenate(got_i))[rng.choice(n_ok, size=count, replace=False)]
+    points = (got_p[0] if one else np.concatenate(got_p))[keep]
+    face_index = (got_f[0] if one else np.concatenate(got_f))[keep]
     share = front_area * (n_ok / tested) / g.total_area
     stats = {"mode": "view", "rounds": rounds, "tested": tested, "accepted": n_ok,
              "front_facing_share": front_area / g.total_area}
