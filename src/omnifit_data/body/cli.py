@@ -63,7 +63,7 @@ def export_mesh(path: str | Path, vertices, faces) -> Path:
     if kind not in ("obj", "ply"):
         raise ValueError(f"{path}: mesh format must be .obj or .ply")
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    data = trimesh.exchange.export.export_mesh(mesh, file_type=kind)
+    data = mesh.export(file_type=kind, **({"include_normals": False, "include_texture": False} if kind == "obj" else {}))
     with atomic_write(path, "wb") as f:
         f.write(data if isinstance(data, bytes) else data.encode())
     return path
