@@ -30,6 +30,34 @@ from common import machine, machine_line, write_result
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def naked_sample(seed: int, config, body_model):
+    """Stand-in while clothing is unfinished: ``make_sample``'s stages on the *unclothed* body.
+
+    Real shapes, poses, surface sampling, visibility, render and normalisation (so sizes and
+    compression are realistic); only the garments are missing.
+    """
+    from omnifit_data.synth import sample as sm
+    from omnifit_data.synth.mesh import ClothedMesh
+    from omnifit_data.synth.poses import sample_expression, sample_pose
+    from omnifit_data.synth.shapes import sample_betas
+
+    cfg = sm.load_synth_config(config)
+    betas = sample_betas(sm.stage_rng(seed, "shape"), body_model)
+    pose = sample_pose(sm.stage_rng(seed, "pose"), cfg.resolved_pose_preset, body_model=body_model)
+    expr = sample_expression(sm.stage_rng(seed, "expression"), body_model.num_expression)
+    params = sm._params_dict(pose.full_pose, betas, expr, body_model.num_betas, body_model.num_expression)
+    vertices, joints, _ = sm.body_forward(body_model, params)
+    faces = np.asarray(body_model.faces)
+    skin = np.tile(np.array([[200, 160, 140]], np.uint8), (len(vertices), 1))
+    clothed = ClothedMesh(vertices, faces, skin, np.zeros(len(faces), np.int16), ())
+    sampled = sm.sample_clothed(seed, cfg, clothed, params["global_orient"])
+    info = sampled.pop("info")
+    meta = {"id": f"naked-{seed}", "seed": seed, "preset": cfg.preset, "pose_family": pose.family, "garments": [],
+            "visible_share": info["visible_share"], "generator_version": "bench-naked"}
+    return sm.Sample(landmarks=vertices[sm.landmark_indices(body_model, cfg.num_landmarks)], joints=joints,
+                     vertices=vertices, params=params, meta=meta, **sampled)
+
+
 def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
     from omnifit_data.pipeline import _context, load_config
     from omnifit_data.shards.manifest import sample_seed
@@ -37,16 +65,11 @@ def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
 
     cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml")
     source = "real make_sample (configs/data/smoke.yaml)"
-    if use_real:
-        for key in ("num_points", "num_points_full"):
-            if key in cfg["synth"]:
-                cfg["synth"][key] = n_points
-        cfg["synth"].setdefault("image_size", 256)
+    cfg["synth"].update({"num_points": n_points, "num_partial": n_points // 2, "image_size": 256})
     if not use_real:
-        sys.path.insert(0, str(ROOT / "tests"))
-        cfg["generator"] = str(ROOT / "tests" / "shards_fake_generator.py") + ":make_sample"
-        cfg["synth"] = {"num_points": n_points, "num_points_partial": n_points // 2, "image_size": 256}
-        source = "tests/shards_fake_generator.py (random data: sizes are NOT representative)"
+        cfg["generator"] = str(Path(__file__).resolve()) + ":naked_sample"
+        source = ("make_sample's stages on the unclothed body (clothing was not finished when this ran: "
+                  "real geometry, no garments)")
     gen, synth, body = _context(cfg)
     recs = []
     for i in range(n):
@@ -109,7 +132,12 @@ def _folder(recs: list[dict], n_total: int, per_shard: int, filt: str, out: Path
     return out
 
 
-def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: int, batch: int, epochs: int) -> dict:
+def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: int, batch: int, epochs: int,
+                 repeats: int = 3) -> dict:
+    """Samples/s of a DataLoader over ``root``: ``repeats`` timed runs of ``epochs`` epochs each after a warm-up
+    epoch (workers started, shard handles open); best and median (other tenants share this machine)."""
+    import statistics
+
     import torch
 
     from omnifit_data.shards.reader import ShardDataset
@@ -118,24 +146,27 @@ def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: in
     ds = ShardDataset(root, fields=fields, num_points=n_points, partial_ratio=0.5, rotate="yaw", seed=0)
     loader = ds.loader(batch_size=batch, shuffle=True, num_workers=workers, persistent_workers=workers > 0,
                        prefetch_factor=4 if workers else None)
-    n = 0
     loader.batch_sampler.set_epoch(0)
-    for _b in loader:  # warm-up epoch: workers start, handles open
+    for _b in loader:
         pass
-    t0 = time.perf_counter()
-    for e in range(1, epochs + 1):
-        loader.batch_sampler.set_epoch(e)
-        for b in loader:
-            n += len(b["index"])
-    dt = time.perf_counter() - t0
-    return {"fields": list(fields), "num_points": n_points, "workers": workers, "batch": batch, "samples": n,
-            "seconds": dt, "samples_per_s": n / dt}
+    rates = []
+    for r in range(repeats):
+        n = 0
+        t0 = time.perf_counter()
+        for e in range(epochs):
+            loader.batch_sampler.set_epoch(1 + r * epochs + e)
+            for b in loader:
+                n += len(b["index"])
+        rates.append(n / (time.perf_counter() - t0))
+    del loader
+    return {"fields": list(fields), "num_points": n_points, "workers": workers, "batch": batch, "samples_per_run": n,
+            "rates": rates, "samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates)}
 
 
-def bench_generation(n: int, workers: int, tmp: Path) -> dict:
+def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
     from omnifit_data.pipeline import generate, load_config
 
-    cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml", [f"num_samples={n}", f"samples_per_shard={max(1, n // (2 * workers))}"])
+    cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml", [f"num_samples={n}", f"samples_per_shard={per_shard}"])
     out = tmp / f"gen-w{workers}"
     t0 = time.perf_counter()
     man = generate(cfg, out, workers=workers, progress=False)
@@ -173,14 +204,19 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench_shards_"))
     try:
         filters = bench_filters(recs, tmp)
-        root = _folder(recs, 256 if args.quick else 1024, 64, DEFAULT_FILTER, tmp / "reader")
+        root_n = 256 if args.quick else 1024
+        root = _folder(recs, root_n, 64, DEFAULT_FILTER, tmp / "reader")
         epochs = 1 if args.quick else 2
-        rd_pts = bench_reader(root, ("points", "landmarks", "joints", "params"), 20000, 2, 32, epochs)
-        rd_img = bench_reader(root, ("points", "landmarks", "joints", "params", "image"), 20000, 2, 32, epochs)
+        pts_fields = ("points", "landmarks", "joints", "params")
+        rd_pts = bench_reader(root, pts_fields, 20000, 2, 32, epochs)
+        rd_img = bench_reader(root, (*pts_fields, "image"), 20000, 2, 32, epochs)
+        rd_one = bench_reader(root, pts_fields, 20000, 0, 32, epochs)  # in-process: the per-core rate
         gen = None
         if real:
-            g1 = bench_generation(args.gen_samples, 1, tmp)
-            g2 = bench_generation(args.gen_samples, 2, tmp)
+            bench_generation(2, 1, 1, tmp / "warm")  # starts the forkserver once, so neither timed run pays it
+            per = max(1, args.gen_samples // 6)
+            g1 = bench_generation(args.gen_samples, 1, per, tmp)
+            g2 = bench_generation(args.gen_samples, 2, per, tmp)
             gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"]}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -200,9 +236,14 @@ def main() -> int:
     lines += ["### Reader (DataLoader, 2 workers, batch 32, 20,000 points, yaw rotation, 50 % partial)\n",
               "| fields | samples/s | target |", "|---|---|---|",
               f"| points, landmarks, joints, params | {rd_pts['samples_per_s']:.0f} | >= 1,000 ({'pass' if rd_pts['samples_per_s'] >= 1000 else 'FAIL'}) |",
-              f"| + 256x256 image | {rd_img['samples_per_s']:.0f} | >= 500 ({'pass' if rd_img['samples_per_s'] >= 500 else 'FAIL'}) |", ""]
+              f"| + 256x256 image | {rd_img['samples_per_s']:.0f} | >= 500 ({'pass' if rd_img['samples_per_s'] >= 500 else 'FAIL'}) |",
+              f"| points, landmarks, joints, params, in-process (num_workers=0: one core) | {rd_one['samples_per_s']:.0f} | |",
+              "", f"Best of {len(rd_pts['rates'])} timed runs (medians {rd_pts['median_samples_per_s']:.0f}, "
+              f"{rd_img['median_samples_per_s']:.0f}, {rd_one['median_samples_per_s']:.0f}); "
+              f"{rd_pts['samples_per_run']} samples per run from {root_n} stored samples in shards of 64.", ""]
     summary = {"filter_chosen": chosen, "bytes_per_sample": next(r["bytes_per_sample"] for r in filters if r["filter"] == DEFAULT_FILTER),
                "reader_points_samples_per_s": rd_pts["samples_per_s"], "reader_image_samples_per_s": rd_img["samples_per_s"],
+               "reader_in_process_samples_per_s": rd_one["samples_per_s"],
                "real_generator": real}
     if gen:
         per_core = gen["w1"]["samples_per_s"]
@@ -225,7 +266,7 @@ def main() -> int:
                         "gen_speedup": gen["speedup"], "hours_250k_here": here_h, "hours_250k_ray_per_node_count": here_h * cores / C})
     else:
         lines += ["### Generation\n", "Not measured: `make_sample` is not implemented yet.\n"]
-    write_result("bench_shards", {"machine": mach, "filters": filters, "reader": [rd_pts, rd_img], "generation": gen,
+    write_result("bench_shards", {"machine": mach, "filters": filters, "reader": [rd_pts, rd_img, rd_one], "generation": gen,
                                   "summary": summary}, "\n".join(lines))
     return 0
 

@@ -1,4 +1,8 @@
-"""Generation pipeline: config resolution, determinism across executors, resume, SIGKILL crash safety."""
+"""Generation pipeline: config resolution, determinism across executors, resume, SIGKILL crash safety.
+
+The acceptance checks (``--workers 1`` == ``--workers 2`` == Ray, SIGKILL mid-shard) use the real
+``make_sample`` with ``configs/data/smoke.yaml``; resume and mixing use the light fake generator.
+"""
 
 from __future__ import annotations
 
@@ -8,27 +12,23 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 import yaml
 
 from omnifit_data.pipeline import component_of, generate, load_config, plan_shards, resolve_config
 from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.verify import verify_dir
-from test_shards import FAKE, TINY, _flip_in_chunk, copy_dir, fake_config, fake_dir  # noqa: F401
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def shas(d: Path) -> dict[str, str]:
-    return {s["file"]: s["sha256"] for s in load_manifest(d)["shards"]}
+from shards_helpers import ROOT, SMOKE, copy_dir, fake_config, flip_in_chunk, shas, smoke_config
 
 
 def test_config_resolution_and_errors(tmp_path):
     cfg = fake_config()
     assert cfg["filter"] == "auto" and cfg["samples_per_shard"] == 4
     assert plan_shards(cfg) == [(0, 0, 4), (1, 4, 4), (2, 8, 2)]
+    assert load_config(SMOKE)["synth"]["num_points"] == 2000
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump({"num_samples": 5, "synth": {"a": 1}}))
     c = load_config(p, ["synth.b=2", "seed=9", "samples_per_shard=2"])
@@ -49,19 +49,46 @@ def test_shipped_configs_resolve(name):
     assert cfg["num_samples"] >= 1 and cfg["generator"] == "omnifit_data.synth.sample:make_sample"
 
 
-def test_pool_workers_1_and_2_give_identical_shards(fake_dir, tmp_path):  # noqa: F811
-    ref = shas(fake_dir)
-    for w in (1, 2):
-        man = generate(fake_config(), tmp_path / f"w{w}", workers=w, progress=False)
-        assert man["complete"] and shas(tmp_path / f"w{w}") == ref, w
-    assert (tmp_path / "w2" / "config.yaml").read_text() == (fake_dir / "config.yaml").read_text()
+def test_real_smoke_workers_1_and_2_identical(smoke_shards, tmp_path):
+    man = load_manifest(smoke_shards)
+    assert man["complete"] and [s["count"] for s in man["shards"]] == [4, 4]
+    assert man["generator"]["version"].startswith("omnifit-synth")
+    assert verify_dir(smoke_shards)[1] == []
+    man2 = generate(smoke_config(), tmp_path / "w2", workers=2, progress=False)
+    assert man2["complete"] and shas(tmp_path / "w2") == shas(smoke_shards)
+    assert (tmp_path / "w2" / "config.yaml").read_text() == (smoke_shards / "config.yaml").read_text()
 
 
-def test_resume_keeps_good_shards_and_redoes_the_rest(fake_dir, tmp_path):  # noqa: F811
-    d = copy_dir(fake_dir, tmp_path / "d")
-    ref = shas(fake_dir)
+def test_real_smoke_schema_matches_make_sample(smoke_shards):
+    """Stored params reproduce the stored body: the schema keeps exactly what make_sample returned."""
+    import torch
+
+    from omnifit_data.body import BodyParams, load_body_model
+    from omnifit_data.shards.reader import ShardDataset
+
+    m = load_body_model("open")
+    ds = ShardDataset(smoke_shards, fields=("points", "vertices", "joints", "params", "meta", "image", "mask"),
+                      num_points=500, partial_ratio=0.5, rotate="so3", seed=1)
+    b = next(iter(ds.loader(batch_size=4, shuffle=False)))
+    p = BodyParams.from_numpy({k: v.numpy() for k, v in b["params"].items()})
+    with torch.no_grad():
+        out = m(p.to(dtype=m.dtype))
+    np.testing.assert_allclose(out.vertices.numpy(), b["vertices"].numpy(), atol=2e-5)
+    np.testing.assert_allclose(out.joints.numpy(), b["joints"].numpy(), atol=2e-5)
+    assert b["image"].shape == (4, 64, 64, 3) and b["mask"].dtype == torch.bool and b["mask"].any()
+    assert [x["seed"] for x in b["meta"]] == [int(s) for s in _stored(smoke_shards, "seed", 4)]
+
+
+def _stored(d, field, n):
+    with h5py.File(d / "shard-00000.h5", "r") as f:
+        return f[field][:n].tolist()
+
+
+def test_resume_keeps_good_shards_and_redoes_the_rest(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
+    ref = shas(fake_shards)
     (d / "shard-00001.h5").unlink()
-    _flip_in_chunk(d / "shard-00002.h5", "points_full", 0)
+    flip_in_chunk(d / "shard-00002.h5", "points_full", 0)
     (d / ".shard-00003.h5.abc.tmp").write_bytes(b"half a shard")
     mtime0 = (d / "shard-00000.h5").stat().st_mtime_ns
     man = generate(fake_config(), d, workers=0, progress=False)
@@ -72,41 +99,36 @@ def test_resume_keeps_good_shards_and_redoes_the_rest(fake_dir, tmp_path):  # no
         generate(fake_config(seed=8), d, workers=0, progress=False)
 
 
-def test_sigkill_mid_shard_then_rerun(tmp_path):
-    cfg = {"name": "crash", "num_samples": 12, "samples_per_shard": 4, "seed": 11, "body_model": TINY,
-           "generator": FAKE, "synth": {"num_points": 300, "num_points_partial": 100, "image_size": 8, "sleep": 0.25}}
-    path = tmp_path / "crash.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+def test_sigkill_mid_shard_then_rerun(smoke_shards, tmp_path):
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
-    proc = subprocess.Popen([sys.executable, "-m", "omnifit.cli", "data", "generate", "--config", str(path), "--out", str(out),
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), PYOPENGL_PLATFORM="osmesa")
+    proc = subprocess.Popen([sys.executable, "-m", "omnifit.cli", "data", "generate", "--config", str(SMOKE), "--out", str(out),
                              "--workers", "1", "--no-progress"], cwd=ROOT, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 90
+    deadline = time.time() + 120
     killed_mid_shard = False
     while time.time() < deadline and proc.poll() is None:
         man = out / "manifest.json"
         if man.is_file() and json.loads(man.read_text())["shards"] and list(out.glob(".shard-*.tmp")):
+            time.sleep(0.3)  # let the second shard get some samples in
             os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool worker, mid-shard
             killed_mid_shard = True
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     proc.wait(timeout=30)
     assert killed_mid_shard, f"never caught it mid-shard: {proc.stderr.read().decode()[-2000:]}"
     before = load_manifest(out)
-    assert not before["complete"] and 1 <= len(before["shards"]) < 3
-    assert list(out.glob(".shard-*.tmp"))  # the interrupted shard never appeared under its name
-    man = generate(load_config(path), out, workers=1, progress=False)
+    assert not before["complete"] and len(before["shards"]) == 1
+    assert list(out.glob(".shard-*.tmp")) and not (out / "shard-00001.h5").exists()  # never half a shard under its name
+    man = generate(smoke_config(), out, workers=1, progress=False)
     assert man["complete"] and verify_dir(out)[1] == []
-    import h5py
-
     idx = []
     for s in man["shards"]:
         with h5py.File(out / s["file"], "r") as f:
             idx += f["index"][()].tolist()
-    assert sorted(idx) == list(range(12)) and len(idx) == 12  # nothing missing, nothing twice
-    clean = generate(load_config(path), tmp_path / "clean", workers=0, progress=False)
-    assert shas(out) == {s["file"]: s["sha256"] for s in clean["shards"]}
+    assert sorted(idx) == list(range(8)) and len(idx) == 8  # nothing missing, nothing twice
+    assert shas(out) == shas(smoke_shards)  # and the same bytes as an uninterrupted run
+    assert not list(out.glob(".shard-*.tmp"))
 
 
 def test_mix_components_follow_the_seed_rule(tmp_path):
@@ -120,8 +142,6 @@ def test_mix_components_follow_the_seed_rule(tmp_path):
     assert cfg["mix"][1]["synth"] == {**cfg["synth"], "preset": "B"}  # top-level synth is the base
     man = generate(cfg, tmp_path / "m", workers=0, progress=False)
     assert "component_of" in man["seed_rule"]
-    import h5py
-
     got = []
     for s in man["shards"]:
         with h5py.File(tmp_path / "m" / s["file"], "r") as f:

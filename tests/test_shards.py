@@ -8,16 +8,12 @@ layer's tests need correct shapes and dtypes, not real synthesis. Real-sample ch
 from __future__ import annotations
 
 import json
-import shutil
-import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
 from omnifit_data.body import load_body_model
-from omnifit_data.pipeline import generate, resolve_config
 from omnifit_data.shards.manifest import load_manifest, sample_seed
 from omnifit_data.shards.reader import ShardDataset
 from omnifit_data.shards.schema import (
@@ -29,21 +25,8 @@ from omnifit_data.shards.schema import (
 )
 from omnifit_data.shards.verify import verify_dir, verify_shard
 from omnifit_data.shards.writer import FILTERS, ShardWriter
-
-TESTS = Path(__file__).parent
-sys.path.insert(0, str(TESTS))
-from shards_fake_generator import make_sample  # noqa: E402
-
-TINY = str(TESTS / "fixtures" / "tiny_smplx.npz")
-FAKE = str(TESTS / "shards_fake_generator.py") + ":make_sample"
-SYNTH = {"num_points": 600, "num_points_partial": 300, "image_size": 16, "num_landmarks": 20}
-
-
-def fake_config(**kw):
-    cfg = {"name": "fake", "num_samples": 10, "samples_per_shard": 4, "seed": 7, "body_model": TINY,
-           "generator": FAKE, "synth": dict(SYNTH)}
-    cfg.update(kw)
-    return resolve_config(cfg)
+from shards_fake_generator import make_sample
+from shards_helpers import SYNTH, TINY, copy_dir, flip_in_chunk
 
 
 @pytest.fixture(scope="session")
@@ -51,22 +34,9 @@ def tiny():
     return load_body_model(TINY)
 
 
-@pytest.fixture(scope="session")
-def fake_dir(tmp_path_factory):
-    """A 10-sample, 3-shard folder made in-process (workers=0) with the fake generator."""
-    out = tmp_path_factory.mktemp("shards") / "fake"
-    generate(fake_config(), out, workers=0, progress=False)
-    return out
-
-
 def records(tiny, n, start=0, **synth):
     cfg = {**SYNTH, **synth}
     return [sample_to_record(make_sample(sample_seed(0, i), cfg, tiny), i, sample_seed(0, i)) for i in range(start, start + n)]
-
-
-def copy_dir(src: Path, dst: Path) -> Path:
-    shutil.copytree(src, dst)
-    return dst
 
 
 # ----------------------------------------------------------------------------- schema
@@ -157,30 +127,20 @@ def test_seed_rule_golden_and_independent():
 
 # ----------------------------------------------------------------------------- verify & corruption
 
-def test_verify_clean_dir(fake_dir):
-    man, probs = verify_dir(fake_dir)
+def test_verify_clean_dir(fake_shards):
+    man, probs = verify_dir(fake_shards)
     assert probs == []
     assert [s["count"] for s in man["shards"]] == [4, 4, 2] and man["complete"]
     assert man["schema_version"] == SCHEMA_VERSION and len(man["config_hash"]) == 64
     assert man["body_model"]["checksum"] == load_body_model(TINY).checksum
     assert man["generator"]["version"] == "fake-1" and "SeedSequence" in man["seed_rule"]
-    assert (fake_dir / "config.yaml").is_file()
-
-
-def _flip_in_chunk(path: Path, field: str, sample: int) -> None:
-    with h5py.File(path, "r") as f:
-        info = f[field].id.get_chunk_info(sample)
-    with open(path, "r+b") as fh:
-        fh.seek(info.byte_offset + info.size // 2)
-        b = fh.read(1)
-        fh.seek(-1, 1)
-        fh.write(bytes([b[0] ^ 0xFF]))
+    assert (fake_shards / "config.yaml").is_file()
 
 
 @pytest.mark.parametrize("field", ["landmarks", "params/betas", "meta"])
-def test_flipped_bytes_named_by_verify_and_refused_by_reader(fake_dir, tmp_path, field):
-    d = copy_dir(fake_dir, tmp_path / "d")
-    _flip_in_chunk(d / "shard-00001.h5", field, 2)
+def test_flipped_bytes_named_by_verify_and_refused_by_reader(fake_shards, tmp_path, field):
+    d = copy_dir(fake_shards, tmp_path / "d")
+    flip_in_chunk(d / "shard-00001.h5", field, 2)
     _, probs = verify_dir(d)
     bad = {(p.file, p.field) for p in probs}
     assert ("shard-00001.h5", field) in bad, probs
@@ -191,8 +151,8 @@ def test_flipped_bytes_named_by_verify_and_refused_by_reader(fake_dir, tmp_path,
         ds[6]
 
 
-def test_truncated_file(fake_dir, tmp_path):
-    d = copy_dir(fake_dir, tmp_path / "d")
+def test_truncated_file(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
     p = d / "shard-00002.h5"
     p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
     _, probs = verify_dir(d)
@@ -207,8 +167,8 @@ def test_truncated_file(fake_dir, tmp_path):
         open_shard(p)
 
 
-def test_wrong_schema_version(fake_dir, tmp_path):
-    d = copy_dir(fake_dir, tmp_path / "d")
+def test_wrong_schema_version(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
     with h5py.File(d / "shard-00000.h5", "r+") as f:
         f.attrs["schema_version"] = SCHEMA_VERSION + 1
     man = json.loads((d / "manifest.json").read_text())
@@ -223,8 +183,8 @@ def test_wrong_schema_version(fake_dir, tmp_path):
         load_manifest(d)
 
 
-def test_missing_field(fake_dir, tmp_path):
-    d = copy_dir(fake_dir, tmp_path / "d")
+def test_missing_field(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
     with h5py.File(d / "shard-00000.h5", "r+") as f:
         del f["joints"]
     man = json.loads((d / "manifest.json").read_text())
@@ -236,8 +196,8 @@ def test_missing_field(fake_dir, tmp_path):
     assert ("shard-00000.h5", "joints") in {(p.file, p.field) for p in verify_dir(d)[1]}
 
 
-def test_nan_written_after_the_fact_is_refused(fake_dir, tmp_path):
-    d = copy_dir(fake_dir, tmp_path / "d")
+def test_nan_written_after_the_fact_is_refused(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
     with h5py.File(d / "shard-00000.h5", "r+") as f:  # rewrites the chunk with a valid checksum
         a = f["joints"][3]
         a[4, 0] = np.inf
@@ -252,8 +212,8 @@ def test_nan_written_after_the_fact_is_refused(fake_dir, tmp_path):
         ShardDataset(d, num_points=64, verify=True)[0]
 
 
-def test_verify_reports_missing_samples_and_unlisted_files(fake_dir, tmp_path):
-    d = copy_dir(fake_dir, tmp_path / "d")
+def test_verify_reports_missing_samples_and_unlisted_files(fake_shards, tmp_path):
+    d = copy_dir(fake_shards, tmp_path / "d")
     man = json.loads((d / "manifest.json").read_text())
     man["shards"] = man["shards"][:2]
     (d / "manifest.json").write_text(json.dumps(man))
@@ -262,19 +222,19 @@ def test_verify_reports_missing_samples_and_unlisted_files(fake_dir, tmp_path):
     assert any(m.startswith("shard-00002.h5: not listed") for m in msgs)
 
 
-def test_cli_verify_and_stats_and_inspect(fake_dir, tmp_path, capsys):
+def test_cli_verify_and_stats_and_inspect(fake_shards, tmp_path, capsys):
     from omnifit.cli import main
 
-    assert main(["data", "verify", str(fake_dir)]) == 0
+    assert main(["data", "verify", str(fake_shards)]) == 0
     assert "OK, 10 samples in 3 shards" in capsys.readouterr().out
-    assert main(["data", "stats", str(fake_dir), "--json", str(tmp_path / "st.json")]) == 0
+    assert main(["data", "stats", str(fake_shards), "--json", str(tmp_path / "st.json")]) == 0
     st = json.loads((tmp_path / "st.json").read_text())["stats"]
     assert sum(st["pose_family"].values()) == 10 and sum(st["garments"].values()) == 20
     assert 1.5 <= st["stature"]["min"] <= st["stature"]["max"] <= 1.9
     png = tmp_path / "x.png"
-    assert main(["data", "inspect", str(fake_dir), "--index", "7", "--out", str(png)]) == 0
+    assert main(["data", "inspect", str(fake_shards), "--index", "7", "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000
-    d = copy_dir(fake_dir, tmp_path / "d")
-    _flip_in_chunk(d / "shard-00000.h5", "points_full", 1)
+    d = copy_dir(fake_shards, tmp_path / "d")
+    flip_in_chunk(d / "shard-00000.h5", "points_full", 1)
     assert main(["data", "verify", str(d)]) == 1
     assert "shard-00000.h5 field 'points_full'" in capsys.readouterr().out

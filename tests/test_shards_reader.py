@@ -17,7 +17,7 @@ from omnifit_data.shards.reader import (
     random_rotation,
     rotate_params,
 )
-from test_shards import TINY, fake_config  # noqa: F401  (shared helpers)
+from shards_helpers import TINY, fake_config
 
 
 @pytest.fixture(scope="module")

@@ -48,7 +48,7 @@ FILTERS: dict[str, dict[str, Any]] = {
     "zstd": dict(hdf5plugin.Zstd(clevel=3)),
 }
 # Chosen by benchmarks/bench_shards.py on real samples (read speed first, then size); see BENCHMARKS.md.
-DEFAULT_FILTER = "blosc-lz4"
+DEFAULT_FILTER = "shuffle-lz4"
 
 
 def filter_options(name: str) -> dict[str, Any]:
