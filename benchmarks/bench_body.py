@@ -8,8 +8,8 @@ the full forward. Both measured here in one run.
 from __future__ import annotations
 
 import torch
-from common import machine, machine_line, time_it, write_result
 
+from common import machine, machine_line, time_it, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.registry import OPEN_MODEL_PATH
 
@@ -41,8 +41,8 @@ def main() -> None:
                   body_pose=p.body_pose.reshape(B, 63), left_hand_pose=p.left_hand_pose.reshape(B, 45),
                   right_hand_pose=p.right_hand_pose.reshape(B, 45), jaw_pose=p.jaw_pose.reshape(B, 3),
                   leye_pose=p.leye_pose.reshape(B, 3), reye_pose=p.reye_pose.reshape(B, 3))
-        ours = time_it(lambda: model(p), repeats=20, min_time=1.0)
-        theirs = time_it(lambda: sm(**kw), repeats=20, min_time=1.0)
+        ours = time_it(lambda: model(p), repeats=20, min_time=1.0)  # noqa: B023
+        theirs = time_it(lambda: sm(**kw), repeats=20, min_time=1.0)  # noqa: B023
         data[f"forward_b{B}"] = {"omnifit_s": ours["median_s"], "smplx_s": theirs["median_s"], "speedup": theirs["median_s"] / ours["median_s"]}
         rows.append(f"| full forward, batch {B} | {ours['median_s'] * 1e3:.2f} ms | {theirs['median_s'] * 1e3:.2f} ms (smplx) | {theirs['median_s'] / ours['median_s']:.2f}× |")
     ids = model.landmarks(600).indices
