@@ -175,6 +175,22 @@ def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
             "bytes_per_sample": sum(s["bytes"] for s in man["shards"]) / n, "shas": [s["sha256"] for s in man["shards"]]}
 
 
+def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
+    """Steady-state samples/s of one process for a shipped config: the generator context is built
+    (and one sample made) first, then ``n`` samples are generated and written into a shard."""
+    from omnifit_data.pipeline import _context, generate_shard, load_config
+
+    cfg = load_config(ROOT / "configs" / "data" / f"{config_name}.yaml", [f"num_samples={n}", f"samples_per_shard={n}"])
+    gen, synth, body = _context(cfg)
+    gen(10**6, synth[0] if isinstance(synth, list) else synth, body)  # warm caches (renderer, BVH code paths)
+    out = tmp / f"rate-{config_name}"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    e = generate_shard(cfg, out, 0)
+    dt = time.perf_counter() - t0
+    return {"config": config_name, "samples": n, "seconds": dt, "samples_per_s": n / dt, "bytes_per_sample": e["bytes"] / n}
+
+
 def _real_generator_works() -> bool:
     try:
         from omnifit_data.pipeline import _context, load_config
@@ -191,6 +207,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run of the benchmark)")
     ap.add_argument("--gen-samples", type=int, default=24, help="samples per generation run")
+    ap.add_argument("--mixed-samples", type=int, default=6, help="samples of configs/data/mixed.yaml for the per-core rate")
     ap.add_argument("--cluster-nodes", type=int, default=8, help="N for the Ray-cluster extrapolation")
     ap.add_argument("--cores-per-node", type=int, default=32)
     args = ap.parse_args()
@@ -217,7 +234,8 @@ def main() -> int:
             per = max(1, args.gen_samples // 6)
             g1 = bench_generation(args.gen_samples, 1, per, tmp)
             g2 = bench_generation(args.gen_samples, 2, per, tmp)
-            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"]}
+            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"],
+                   "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load1 = os.getloadavg()[0]
@@ -246,24 +264,31 @@ def main() -> int:
                "reader_in_process_samples_per_s": rd_one["samples_per_s"],
                "real_generator": real}
     if gen:
-        per_core = gen["w1"]["samples_per_s"]
         cores = mach["cores"] or 1
-        here_h = 250_000 / (per_core * cores) / 3600
         N, C = args.cluster_nodes, args.cores_per_node
-        cluster_h = 250_000 / (per_core * N * C) / 3600
-        lines += ["### Generation (`omnifit data generate`, configs/data/smoke.yaml)\n",
-                  "| workers | samples | seconds | samples/s |", "|---|---|---|---|",
-                  f"| 1 | {gen['w1']['samples']} | {gen['w1']['seconds']:.1f} | {gen['w1']['samples_per_s']:.2f} |",
-                  f"| 2 | {gen['w2']['samples']} | {gen['w2']['seconds']:.1f} | {gen['w2']['samples_per_s']:.2f} |",
-                  f"\n`--workers 2` / `--workers 1` = **{gen['speedup']:.2f}x** (target >= 1.8x: {'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); "
-                  f"identical shards: {gen['identical']}. Per-core rate {per_core:.2f} samples/s, "
-                  f"{gen['w1']['bytes_per_sample'] / 1e3:.0f} kB/sample on disk.\n",
-                  f"**250,000 samples** (smoke-config sample size): this machine ({cores} cores) about **{here_h:.1f} h**; "
-                  f"a Ray cluster of N nodes x {C} cores about 250,000 / ({per_core:.2f} x {C} x N) s = **{here_h * cores / C:.1f} h / N** "
-                  f"(N = {N}: {cluster_h:.2f} h). Per-core rate x cores assumes generation is CPU-bound and shards go to shared storage "
-                  "(no coordination between tasks: one task per shard).\n"]
-        summary.update({"gen_w1_samples_per_s": per_core, "gen_w2_samples_per_s": gen["w2"]["samples_per_s"],
-                        "gen_speedup": gen["speedup"], "hours_250k_here": here_h, "hours_250k_ray_per_node_count": here_h * cores / C})
+        rm = gen["rate_mixed"]
+        per_core = rm["samples_per_s"]
+        here_h = 250_000 / (per_core * cores) / 3600
+        node_h = 250_000 / (per_core * C) / 3600
+        lines += ["### Generation (`omnifit data generate`, real `make_sample`)\n",
+                  "| run | workers | samples | seconds | samples/s |", "|---|---|---|---|---|",
+                  f"| smoke.yaml, pool | 1 | {gen['w1']['samples']} | {gen['w1']['seconds']:.1f} | {gen['w1']['samples_per_s']:.2f} |",
+                  f"| smoke.yaml, pool | 2 | {gen['w2']['samples']} | {gen['w2']['seconds']:.1f} | {gen['w2']['samples_per_s']:.2f} |",
+                  f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} |",
+                  f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {per_core:.3f} |",
+                  f"\n`--workers 2` / `--workers 1` (smoke, {gen['w1']['samples']} samples in shards of {gen['w1']['samples'] // len(gen['w1']['shas'])}, "
+                  f"pool start and per-worker setup included) = **{gen['speedup']:.2f}x** (target >= 1.8x: "
+                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); identical shards: {gen['identical']}. "
+                  f"Bytes per sample on disk: smoke {gen['w1']['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
+                  f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured per-core rate of {per_core:.3f} samples/s: "
+                  f"this machine ({cores} cores) about **{here_h:.0f} h** ({here_h / 24:.1f} days); a Ray cluster of N nodes with {C} cores each "
+                  f"about **{node_h:.1f} h / N** (N = {N}: {node_h / N:.1f} h; N = 32: {node_h / 32:.2f} h). "
+                  "Per-core rate x cores: generation is CPU-bound and embarrassingly parallel (one task per shard, no coordination); "
+                  f"it assumes cores as fast as this machine's and shared storage for the shards ({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 "
+                  f"= {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
+        summary.update({"gen_w1_samples_per_s": gen["w1"]["samples_per_s"], "gen_w2_samples_per_s": gen["w2"]["samples_per_s"],
+                        "gen_speedup": gen["speedup"], "per_core_mixed_samples_per_s": per_core, "hours_250k_here": here_h,
+                        "hours_250k_one_node_of_cluster": node_h})
     else:
         lines += ["### Generation\n", "Not measured: `make_sample` is not implemented yet.\n"]
     write_result("bench_shards", {"machine": mach, "filters": filters, "reader": [rd_pts, rd_img, rd_one], "generation": gen,

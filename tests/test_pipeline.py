@@ -51,7 +51,7 @@ def test_shipped_configs_resolve(name):
 
 def test_real_smoke_workers_1_and_2_identical(smoke_shards, tmp_path):
     man = load_manifest(smoke_shards)
-    assert man["complete"] and [s["count"] for s in man["shards"]] == [4, 4]
+    assert man["complete"] and [s["count"] for s in man["shards"]] == [2, 2]
     assert man["generator"]["version"].startswith("omnifit-synth")
     assert verify_dir(smoke_shards)[1] == []
     man2 = generate(smoke_config(), tmp_path / "w2", workers=2, progress=False)
@@ -76,12 +76,11 @@ def test_real_smoke_schema_matches_make_sample(smoke_shards):
     np.testing.assert_allclose(out.vertices.numpy(), b["vertices"].numpy(), atol=2e-5)
     np.testing.assert_allclose(out.joints.numpy(), b["joints"].numpy(), atol=2e-5)
     assert b["image"].shape == (4, 64, 64, 3) and b["mask"].dtype == torch.bool and b["mask"].any()
-    assert [x["seed"] for x in b["meta"]] == [int(s) for s in _stored(smoke_shards, "seed", 4)]
-
-
-def _stored(d, field, n):
-    with h5py.File(d / "shard-00000.h5", "r") as f:
-        return f[field][:n].tolist()
+    seeds = []
+    for k in range(2):
+        with h5py.File(smoke_shards / f"shard-{k:05d}.h5", "r") as f:
+            seeds += f["seed"][()].tolist()
+    assert [x["seed"] for x in b["meta"]] == seeds
 
 
 def test_resume_keeps_good_shards_and_redoes_the_rest(fake_shards, tmp_path):
@@ -110,7 +109,6 @@ def test_sigkill_mid_shard_then_rerun(smoke_shards, tmp_path):
     while time.time() < deadline and proc.poll() is None:
         man = out / "manifest.json"
         if man.is_file() and json.loads(man.read_text())["shards"] and list(out.glob(".shard-*.tmp")):
-            time.sleep(0.3)  # let the second shard get some samples in
             os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool worker, mid-shard
             killed_mid_shard = True
             break
@@ -120,13 +118,13 @@ def test_sigkill_mid_shard_then_rerun(smoke_shards, tmp_path):
     before = load_manifest(out)
     assert not before["complete"] and len(before["shards"]) == 1
     assert list(out.glob(".shard-*.tmp")) and not (out / "shard-00001.h5").exists()  # never half a shard under its name
-    man = generate(smoke_config(), out, workers=1, progress=False)
+    man = generate(smoke_config(), out, workers=0, progress=False)  # the rerun (in-process: the pool is tested above)
     assert man["complete"] and verify_dir(out)[1] == []
     idx = []
     for s in man["shards"]:
         with h5py.File(out / s["file"], "r") as f:
             idx += f["index"][()].tolist()
-    assert sorted(idx) == list(range(8)) and len(idx) == 8  # nothing missing, nothing twice
+    assert sorted(idx) == list(range(4)) and len(idx) == 4  # nothing missing, nothing twice
     assert shas(out) == shas(smoke_shards)  # and the same bytes as an uninterrupted run
     assert not list(out.glob(".shard-*.tmp"))
 

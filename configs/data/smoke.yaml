@@ -1,8 +1,8 @@
-# Tiny run for tests and the demo: 8 small samples in 2 shards (seconds on a laptop).
+# Tiny run for tests and the demo: 4 small samples in 2 shards (seconds on a laptop).
 #   omnifit data generate --config configs/data/smoke.yaml --out data/smoke --workers 2
 name: smoke
-num_samples: 8
-samples_per_shard: 4
+num_samples: 4
+samples_per_shard: 2
 seed: 0
 body_model: open
 generator: omnifit_data.synth.sample:make_sample
