@@ -229,8 +229,9 @@ def test_cli_verify_and_stats_and_inspect(fake_shards, tmp_path, capsys):
     assert "OK, 10 samples in 3 shards" in capsys.readouterr().out
     assert main(["data", "stats", str(fake_shards), "--json", str(tmp_path / "st.json")]) == 0
     st = json.loads((tmp_path / "st.json").read_text())["stats"]
-    assert sum(st["pose_family"].values()) == 10 and sum(st["garments"].values()) == 20
-    assert 1.5 <= st["stature"]["min"] <= st["stature"]["max"] <= 1.9
+    assert sum(st["pose families"].values()) == 10 and sum(st["garments"].values()) == 20
+    assert 1.5 <= st["stature [m]"]["min"] <= st["stature [m]"]["max"] <= 1.9
+    assert 0.3 < st["visible share"]["mean"] < 0.7
     png = tmp_path / "x.png"
     assert main(["data", "inspect", str(fake_shards), "--index", "7", "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000

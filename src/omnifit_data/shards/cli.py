@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("stats", help="statistics of a shard folder from the samples' meta")
     p.add_argument("dir", help="shard folder")
     p.add_argument("--json", dest="json_out", default=None, help="also write the statistics as JSON here")
+    p.add_argument("--all", action="store_true", help="every meta key, nested ones too (default: the headline keys)")
     p.set_defaults(func=_stats)
 
 
@@ -212,7 +213,12 @@ def _inspect(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- stats
 
-def meta_stats(metas: list[dict[str, Any]]) -> dict[str, Any]:
+HEADLINE = {"stature": "stature [m]", "garments": "garments", "pose_family": "pose families", "visible_share": "visible share",
+            "preset": "preset", "pose_preset": "pose preset", "scale_distortion": "scale distortion",
+            "view_elevation_deg": "view elevation [deg]"}
+
+
+def meta_stats(metas: list[dict[str, Any]], nested: bool = True) -> dict[str, Any]:
     """Summaries of every meta key: numbers -> mean/std/min/max, strings and string lists -> counts."""
     keys: list[str] = []
     for m in metas:
@@ -231,7 +237,7 @@ def meta_stats(metas: list[dict[str, Any]]) -> dict[str, Any]:
                 out[k] = dict(c.most_common())
         elif all(isinstance(v, list) and all(isinstance(x, str) for x in v) for v in vals):
             out[k] = dict(Counter(x for v in vals for x in v).most_common())
-        elif all(isinstance(v, dict) for v in vals):
+        elif nested and all(isinstance(v, dict) for v in vals):
             sub = meta_stats(vals)
             for sk, sv in sub.items():
                 out[f"{k}.{sk}"] = sv
@@ -241,6 +247,7 @@ def meta_stats(metas: list[dict[str, Any]]) -> dict[str, Any]:
 def _stats(args: argparse.Namespace) -> int:
     import h5py
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     from omnifit_data.shards.manifest import load_manifest
@@ -253,16 +260,18 @@ def _stats(args: argparse.Namespace) -> int:
         with open_shard(root / s["file"], s["bytes"]) as f:
             assert isinstance(f, h5py.File)
             metas += [json.loads(b.decode("utf-8")) for b in f["meta"][()]]
-    st = meta_stats(metas)
+    st = meta_stats(metas, nested=args.all)
+    if not args.all:
+        st = {HEADLINE[k]: st[k] for k in HEADLINE if k in st}
     con = Console()
-    con.print(f"{root}: {len(metas)} samples, {len(man['shards'])} shards, config '{man['config'].get('name')}'")
+    con.print(escape(f"{root}: {len(metas)} samples, {len(man['shards'])} shards, config '{man['config'].get('name')}'"))
     num = Table("meta key", "mean", "std", "min", "max", title="numeric")
     cat = Table("meta key", "counts", title="categories")
     for k, v in st.items():
         if "mean" in v:
-            num.add_row(k, *(f"{v[x]:.4g}" for x in ("mean", "std", "min", "max")))
+            num.add_row(escape(k), *(f"{v[x]:.4g}" for x in ("mean", "std", "min", "max")))
         else:
-            cat.add_row(k, ", ".join(f"{a}: {b}" for a, b in list(v.items())[:12]) + (" ..." if len(v) > 12 else ""))
+            cat.add_row(escape(k), ", ".join(f"{a}: {b}" for a, b in list(v.items())[:12]) + (" ..." if len(v) > 12 else ""))
     con.print(num)
     con.print(cat)
     if args.json_out:
