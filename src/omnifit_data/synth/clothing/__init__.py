@@ -13,9 +13,10 @@ from omnifit_data.synth.clothing.garments import (
     GARMENTS,
     GarmentSpec,
     Outfit,
+    make_outfit,
     sample_outfit,
 )
-from omnifit_data.synth.clothing.report import clothing_report, dressing_stats
+from omnifit_data.synth.clothing.report import clothing_report, dressing_stats, measure_preset
 
 __all__ = [
     "CLOTHING_PRESETS",
@@ -24,6 +25,8 @@ __all__ = [
     "Outfit",
     "DressLayers",
     "sample_outfit",
+    "make_outfit",
+    "measure_preset",
     "dress",
     "dress_layers",
     "clothing_report",

@@ -161,7 +161,7 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     G = len(parts)
     E = np.zeros((G + 1, bm.N))  # row 0: skin
     COV = np.zeros((G + 1, bm.N))
-    COV[0] = 1e-3
+    COV[0] = 1.0  # skin: the innermost layer everywhere
     for gi, g in enumerate(parts, start=1):
         spec = GARMENTS[g]
         if g == "skirt":
@@ -169,8 +169,8 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
         cov, thick = garment_field(bm, g, spec.kind, outfit.params[g], n_rest, rng)
         E[gi] = cov * np.minimum(thick, spec.max_offset)
         COV[gi] = cov
-    own_score = np.where(COV > 0.5, E + 1e-6 * np.arange(G + 1)[:, None], -1.0)
-    owner = own_score.argmax(0)
+    # the outermost layer (last in the outfit) that covers a vertex owns it (colour, face part)
+    owner = np.where(COV > 0.5, np.arange(G + 1)[:, None], -1).max(0)
     offset = E.max(0)
     offset = 0.5 * (offset + bm.refined_adjacency @ offset)
     C = X + offset[:, None] * n_off

@@ -17,7 +17,8 @@ import numpy as np
 
 from omnifit_data.synth.clothing.colors import sample_body_colors, sample_garment_colors
 
-__all__ = ["GarmentSpec", "GARMENTS", "CLOTHING_PRESETS", "Outfit", "sample_outfit", "sample_garment_params", "check_garments"]
+__all__ = ["GarmentSpec", "GARMENTS", "CLOTHING_PRESETS", "Outfit", "sample_outfit", "make_outfit", "sample_garment_params",
+           "check_garments"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,21 +85,22 @@ def _pick(rng: np.random.Generator, items) -> Any:
 
 
 def _recipe(rng: np.random.Generator, preset: str) -> list[str]:
+    """Garment names, inner to outer (shoes under trouser hems, tops over bottoms, coats outermost)."""
+    shoes = ["shoes"] if rng.random() < 0.9 else []
     if preset == "cape_like":
-        g = [_pick(rng, [("tshirt", 0.45), ("long_sleeve", 0.3), ("tank_top", 0.25)]),
-             _pick(rng, [("trousers", 0.4), ("shorts", 0.3), ("leggings", 0.3)])]
+        top = _pick(rng, [("tshirt", 0.45), ("long_sleeve", 0.3), ("tank_top", 0.25)])
+        bottom = _pick(rng, [("trousers", 0.4), ("shorts", 0.3), ("leggings", 0.3)])
+        g = shoes + [bottom, top]
     else:
         style = _pick(rng, [("dress", 0.25), ("skirt", 0.25), ("outer", 0.3), ("coat", 0.2)])
         if style == "dress":
-            g = ["dress"] + (["jacket"] if rng.random() < 0.2 else [])
+            g = shoes + ["dress"] + (["jacket"] if rng.random() < 0.2 else [])
         elif style == "skirt":
-            g = [_pick(rng, [("tshirt", 0.3), ("long_sleeve", 0.25), ("hoodie", 0.25), ("tank_top", 0.2)]), "skirt"]
+            g = shoes + [_pick(rng, [("tshirt", 0.3), ("long_sleeve", 0.25), ("hoodie", 0.25), ("tank_top", 0.2)]), "skirt"]
         elif style == "outer":
-            g = [_pick(rng, [("hoodie", 0.5), ("jacket", 0.5)]), _pick(rng, [("wide_trousers", 0.7), ("trousers", 0.3)])]
+            g = shoes + [_pick(rng, [("wide_trousers", 0.7), ("trousers", 0.3)]), _pick(rng, [("hoodie", 0.5), ("jacket", 0.5)])]
         else:
-            g = ["coat", _pick(rng, [("trousers", 0.5), ("wide_trousers", 0.5)])]
-    if rng.random() < 0.9:
-        g.append("shoes")
+            g = shoes + [_pick(rng, [("trousers", 0.5), ("wide_trousers", 0.5)]), "coat"]
     h = _pick(rng, _HAIR)
     if h is not None:
         g.append(h)
@@ -163,6 +165,18 @@ class Outfit:
         return cls(tuple(d["garments"]), d["colors"], d["params"], d.get("preset", ""))
 
 
+def make_outfit(rng: np.random.Generator, garments, preset: str = "") -> Outfit:
+    """An outfit of the named garments (inner to outer) with random parameters and colours.
+    Unknown garments raise ValueError listing the valid ones."""
+    names = list(garments)
+    check_garments(names)
+    params = {n: sample_garment_params(rng, n) for n in names}
+    colors = sample_body_colors(rng)
+    for n in names:
+        colors[n] = sample_garment_colors(rng, n, colors)
+    return Outfit(tuple(names), colors, params, preset)
+
+
 def sample_outfit(rng: np.random.Generator, preset: str) -> Outfit:
     """A random outfit of a preset: "cape_like" (tight daily clothes) or "4ddress_like"
     (loose: skirts, dresses, coats, hoodies, wide trousers). Unknown presets raise ValueError."""
@@ -170,9 +184,4 @@ def sample_outfit(rng: np.random.Generator, preset: str) -> Outfit:
         raise ValueError(f"unknown clothing preset '{preset}'; valid: {list(CLOTHING_PRESETS)}")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    names = _recipe(rng, preset)
-    params = {n: sample_garment_params(rng, n) for n in names}
-    colors = sample_body_colors(rng)
-    for n in names:
-        colors[n] = sample_garment_colors(rng, n, colors)
-    return Outfit(tuple(names), colors, params, preset)
+    return make_outfit(rng, _recipe(rng, preset), preset)

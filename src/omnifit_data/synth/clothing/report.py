@@ -110,14 +110,21 @@ def dressing_stats(layers) -> dict:
     }
 
 
-def clothing_report(items) -> dict:
+def clothing_report(items, preset: str | None = None, num_samples: int = 8, seeds=None, pose_preset: str = "daily") -> dict:
     """Aggregate :func:`dressing_stats` dicts (or ``DressLayers``) over samples.
+
+    ``clothing_report(body_model, preset, num_samples=8)`` (a body model first) dresses
+    ``num_samples`` random people (seeds 0..n-1 or ``seeds``) with :func:`measure_preset` instead.
 
     Returns:
         {"samples", "outside_share" (pooled over all covered vertices), "outside_share_max"
         (worst sample), "mean_body_to_cloth_m", "garments": {name: {"mean_offset_m",
         "max_offset_m", "samples"}}}; offsets in metres (reports print them in cm).
     """
+    if hasattr(items, "checksum"):
+        if preset is None:
+            raise ValueError("clothing_report(body_model, preset): preset is required")
+        return measure_preset(items, preset, range(int(num_samples)) if seeds is None else seeds, pose_preset)
     stats = [s if isinstance(s, dict) else dressing_stats(s) for s in items]
     if not stats:
         raise ValueError("clothing_report: no samples")
@@ -145,7 +152,7 @@ def clothing_report(items) -> dict:
     }
 
 
-def measure_preset(body_model, preset: str, seeds, pose_preset: str = "daily") -> dict:
+def measure_preset(body_model, preset: str, seeds, pose_preset: str = "daily", per_sample: bool = False) -> dict:
     """Dress ``len(seeds)`` random people of a clothing preset and return :func:`clothing_report`
     (shapes from :func:`~omnifit_data.synth.shapes.sample_betas`, poses from
     :func:`~omnifit_data.synth.poses.sample_pose` with the self-intersection test)."""
@@ -166,5 +173,10 @@ def measure_preset(body_model, preset: str, seeds, pose_preset: str = "daily") -
         outfit = sample_outfit(rng, preset)
         t = lambda a: torch.as_tensor(np.asarray(a)[None], dtype=body_model.dtype)  # noqa: E731
         params = BodyParams.from_full_pose(t(pose.full_pose), t(betas), t(expr), torch.zeros(1, 3, dtype=body_model.dtype))
-        stats.append(dressing_stats(dress_layers(rng, outfit, body_model, params)))
-    return clothing_report(stats)
+        st = dressing_stats(dress_layers(rng, outfit, body_model, params))
+        st.update(seed=int(seed), family=pose.family, outfit=list(outfit.garments))
+        stats.append(st)
+    rep = clothing_report(stats)
+    if per_sample:
+        rep["per_sample"] = stats
+    return rep
