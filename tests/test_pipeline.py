@@ -96,6 +96,11 @@ def test_resume_keeps_good_shards_and_redoes_the_rest(fake_shards, tmp_path):
     assert not list(d.glob(".*.tmp")) and verify_dir(d)[1] == []
     with pytest.raises(ValueError, match="different config"):
         generate(fake_config(seed=8), d, workers=0, progress=False)
+    man = json.loads((d / "manifest.json").read_text())
+    man["generator"]["version"] = "fake-0"
+    (d / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="field 'generator.version' is 'fake-0' but this run has 'fake-1'"):
+        generate(fake_config(), d, workers=0, progress=False)
 
 
 def test_sigkill_mid_shard_then_rerun(smoke_shards, tmp_path):

@@ -386,6 +386,11 @@ def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, e
             if old["config_hash"] != man["config_hash"]:
                 raise ValueError(f"{old_path}: folder holds shards of a different config (hash {old['config_hash'][:12]}..., "
                                  f"new {man['config_hash'][:12]}...); use a new --out folder or delete this one")
+            for field, was, now in (("body_model.checksum", old.get("body_model", {}).get("checksum"), body.checksum),
+                                    ("generator.version", old.get("generator", {}).get("version"), man["generator"]["version"])):
+                if was != now and old["shards"]:
+                    raise ValueError(f"{old_path}: field '{field}' is {was!r} but this run has {now!r}: finishing the folder "
+                                     "would mix samples of two versions; use a new --out folder")
         elif any(out.glob("shard-*.h5")):
             raise ValueError(f"{out}: holds shard files but no manifest.json; use a new --out folder or delete them")
         with atomic_write(out / CONFIG_COPY, "w") as f:
