@@ -89,7 +89,7 @@ class BodyModel(torch.nn.Module):
         faces = self._field(a, "f", ndim=2, last=3).astype(np.int64)
         if faces.min() < 0 or faces.max() >= V:
             raise ModelFileError(f"{source}: field 'f' indexes vertices outside [0, {V})")
-        shapedirs = self._field(a, "shapedirs", ndim=3, first=V).astype(np.float64)
+        shapedirs = self._field(a, "shapedirs", ndim=3, first=V)  # cast only the slots used, below
         if shapedirs.shape[1] != 3:
             raise ModelFileError(f"{source}: field 'shapedirs' must be [V,3,C], got {list(shapedirs.shape)}")
         J_reg = self._field(a, "J_regressor", ndim=2).astype(np.float64)
@@ -121,28 +121,26 @@ class BodyModel(torch.nn.Module):
             raise ValueError(f"{source}: num_betas={nb}, the file has {shape_part.shape[2]} shape slots")
         if not 0 <= ne <= expr_part.shape[2]:
             raise ValueError(f"{source}: num_expression={ne}, the file has {expr_part.shape[2]} expression slots")
-        dirs = np.concatenate([shape_part[:, :, :nb], expr_part[:, :, :ne]], axis=2)
+        dirs = np.concatenate([shape_part[:, :, :nb], expr_part[:, :, :ne]], axis=2).astype(np.float64)
 
         posedirs = a.get("posedirs")
         if posedirs is not None:
-            posedirs = np.asarray(posedirs, dtype=np.float64)
             P = 9 * (NUM_JOINTS - 1)
             if posedirs.ndim == 2 and posedirs.shape == (P, 3 * V):  # already flattened (smplx's in-memory layout)
                 posedirs = posedirs.T.reshape(V, 3, P)
             if posedirs.shape != (V, 3, P):
                 raise ModelFileError(f"{source}: field 'posedirs' must be [{V},3,{P}], got {list(posedirs.shape)}")
-            if not np.any(posedirs):
-                posedirs = None
+            posedirs = posedirs.astype(np.float64) if np.any(posedirs) else None
 
         self.num_betas, self.num_expression, self.num_vertices = nb, ne, V
         self.faces = faces
         self.joint_names = JOINT_NAMES
-        self._file_arrays = {k: v for k, v in a.items()}  # for export and extra fields
+        self._extra = {k: v for k, v in a.items() if k.startswith("omnifit_")}  # keep no copy of the big arrays
         self.checksum = sha256_arrays(
             {
                 "v_template": v_template.astype(np.float32),
                 "f": faces,
-                "shapedirs": shapedirs.astype(np.float32),
+                "shapedirs": np.ascontiguousarray(shapedirs, dtype=np.float32),
                 "J_regressor": J_reg.astype(np.float32),
                 "weights": weights.astype(np.float32),
                 "kintree_table": parents,
@@ -205,7 +203,7 @@ class BodyModel(torch.nn.Module):
     @property
     def extra(self) -> dict[str, np.ndarray]:
         """Fields of the file beyond the SMPL-X layout (e.g. ``omnifit_*`` metadata of the open model)."""
-        return {k: v for k, v in self._file_arrays.items() if k.startswith("omnifit_")}
+        return self._extra
 
     @cached_property
     def regions(self):
