@@ -54,19 +54,21 @@ def _setup():
 
 def _run_samples(jobs: list[tuple[str, int]]) -> dict:
     """Generate the (preset, seed) samples one after the other; wall time and per-stage seconds."""
-    from omnifit_data.synth.sample import SynthConfig, make_sample
+    from omnifit_data.synth import sample as smod
 
     m = _setup()
     for preset in sorted({p for p, _ in jobs}):  # warm-up: renderer, landmark cache, imports
-        make_sample(999_999, SynthConfig(preset=preset), m)
+        smod.make_sample(999_999, smod.SynthConfig(preset=preset), m)
+    smod.CLOCK = time.process_time  # the stage breakdown in CPU seconds of this process
     stages: dict[str, float] = {}
     vis: dict[str, list[float]] = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for preset, seed in jobs:
-        smp = make_sample(seed, SynthConfig(preset=preset), m, timings=stages)
+        smp = smod.make_sample(seed, smod.SynthConfig(preset=preset), m, timings=stages)
         vis.setdefault(preset, []).append(smp.meta["visible_share"])
-    wall = time.perf_counter() - t0
-    return {"presets": sorted(vis), "n": len(jobs), "wall_s": wall, "stages": stages, "visible_share": vis}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"presets": sorted(vis), "n": len(jobs), "wall_s": wall, "cpu_s": cpu, "stages": stages,
+            "visible_share": vis}
 
 
 class _Recorder:
@@ -80,47 +82,36 @@ class _Recorder:
         return self.inter.intersects_any(origins, dirs)
 
 
-def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 5) -> list[dict]:
-    from omnifit_data.synth.clothing import dress, sample_outfit
-
+def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 25) -> list[dict]:
     from omnifit_data.synth import visibility as vis
-    from omnifit_data.synth.poses import sample_expression, sample_pose
-    from omnifit_data.synth.sample import SynthConfig, _params_dict, body_forward, stage_rng
-    from omnifit_data.synth.shapes import sample_betas
+    from omnifit_data.synth.sample import SynthConfig, stage_rng
     from omnifit_data.synth.surface import face_geometry
 
     m = _setup()
     cfg = SynthConfig(preset=preset)
     rows = []
     for seed in seeds:
-        betas = sample_betas(stage_rng(seed, "shape"), m)
-        pose = sample_pose(stage_rng(seed, "pose"), cfg.resolved_pose_preset, body_model=m)
-        expr = sample_expression(stage_rng(seed, "expression"), m.num_expression)
-        params = _params_dict(pose.full_pose, betas, expr, m.num_betas, m.num_expression)
-        _, _, bp = body_forward(m, params)
-        clothed = dress(stage_rng(seed, "dress"), sample_outfit(stage_rng(seed, "outfit"), preset), m, bp)
+        _, clothed = _dressed(m, preset, seed)
         V, F = clothed.vertices.astype(np.float64), clothed.faces
         geom = face_geometry(V, F)
         d, _, _ = vis.random_view_direction(stage_rng(seed, "view"))
-        t = time.perf_counter()
+        t = time.process_time()
         inter = vis.make_intersector(V, F)
-        bvh = time.perf_counter() - t
+        bvh = time.process_time() - t
         rec = _Recorder(inter)
         vis.visible_points(V, F, d, cfg.num_partial, stage_rng(seed, "partial"), intersector=rec, geometry=geom)
-        stage_t = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            pc = vis.visible_points(V, F, d, cfg.num_partial, stage_rng(seed, "partial"), intersector=inter, geometry=geom)
-            stage_t.append(time.perf_counter() - t)
         # the same rays, raw: prepared float32 arrays in the scene's frame, straight into embreex
         wrap = inter._scene
         prepared = [(((o - wrap.origin) * wrap.scale).astype(np.float32), dd.astype(np.float32)) for o, dd in rec.rays]
-        raw_t = []
-        for _ in range(repeats):
-            t = time.perf_counter()
+        stage_t, raw_t = [], []
+        for _ in range(repeats):  # interleaved CPU times (robust to other processes on the machine)
+            t = time.process_time()
+            pc = vis.visible_points(V, F, d, cfg.num_partial, stage_rng(seed, "partial"), intersector=inter, geometry=geom)
+            stage_t.append(time.process_time() - t)
+            t = time.process_time()
             for o, dd in prepared:
                 wrap.scene.run(o, dd)
-            raw_t.append(time.perf_counter() - t)
+            raw_t.append(time.process_time() - t)
         n_rays = sum(len(o) for o, _ in prepared)
         st, rt = min(stage_t), min(raw_t)
         rows.append({"preset": preset, "seed": seed, "faces": int(len(F)), "rays": n_rays, "bvh_s": bvh,
@@ -130,26 +121,35 @@ def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 5) -> list[
     return rows
 
 
-def _clothing_numbers(n: int) -> dict:
-    from omnifit_data.synth import clothing
+def _dressed(m, preset: str, seed: int, layers: bool = False):
+    """The body params and the clothed mesh (or the clothing's DressLayers) of ``make_sample(seed)``,
+    rebuilt stage by stage from the same random streams."""
+    from omnifit_data.synth.clothing import dress, dress_layers, sample_outfit
+    from omnifit_data.synth.poses import sample_expression, sample_pose
+    from omnifit_data.synth.sample import SynthConfig, _params_dict, body_forward, stage_rng
+    from omnifit_data.synth.shapes import sample_betas
+
+    cfg = SynthConfig(preset=preset)
+    betas = sample_betas(stage_rng(seed, "shape"), m)
+    pose = sample_pose(stage_rng(seed, "pose"), cfg.resolved_pose_preset, body_model=m)
+    expr = sample_expression(stage_rng(seed, "expression"), m.num_expression)
+    params = _params_dict(pose.full_pose, betas, expr, m.num_betas, m.num_expression)
+    _, _, bp = body_forward(m, params)
+    outfit = sample_outfit(stage_rng(seed, "outfit"), preset)
+    fn = dress_layers if layers else dress
+    return bp, fn(stage_rng(seed, "dress"), outfit, m, bp)
+
+
+def _clothing_numbers(seeds: list[int]) -> dict:
+    """``clothing_report`` per preset over the benchmark's own samples (same seeds and streams)."""
+    from omnifit_data.synth.clothing import clothing_report, dressing_stats
 
     m = _setup()
     out = {}
     for preset in PRESETS:
-        t = time.perf_counter()
-        rep = clothing.clothing_report(m, preset=preset, num_samples=n) if _accepts(clothing.clothing_report, "num_samples") \
-            else clothing.clothing_report(m, preset)
-        out[preset] = {"report": rep, "seconds": time.perf_counter() - t}
+        stats = [dressing_stats(_dressed(m, preset, s, layers=True)[1]) for s in seeds]
+        out[preset] = clothing_report(stats)
     return out
-
-
-def _accepts(fn, name: str) -> bool:
-    import inspect
-
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def _fmt_stage_table(results: list[dict]) -> tuple[str, dict]:
@@ -161,8 +161,10 @@ def _fmt_stage_table(results: list[dict]) -> tuple[str, dict]:
         vals = [1000 * r["stages"].get(st, 0.0) / r["n"] for r in results]
         per[st] = vals
         lines.append(f"| {st} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
+    tot = [1000 * r["cpu_s"] / r["n"] for r in results]
+    lines.append("| **total per sample (CPU)** | " + " | ".join(f"**{v:.1f}**" for v in tot) + " |")
     tot = [1000 * r["wall_s"] / r["n"] for r in results]
-    lines.append("| **total per sample** | " + " | ".join(f"**{v:.1f}**" for v in tot) + " |")
+    lines.append("| total per sample (wall, shared machine) | " + " | ".join(f"{v:.1f}" for v in tot) + " |")
     return "\n".join(lines), per
 
 
@@ -178,7 +180,8 @@ def main() -> int:
     single = [_run_samples([(p, s) for s in range(n)]) for p in PRESETS]
     for r, p in zip(single, PRESETS):
         r["preset"] = p
-    rate1 = sum(r["n"] for r in single) / sum(r["wall_s"] for r in single)
+    rate1 = sum(r["n"] for r in single) / sum(r["cpu_s"] for r in single)  # per CPU second = per core
+    rate1_wall = sum(r["n"] for r in single) / sum(r["wall_s"] for r in single)
     table, per_stage = _fmt_stage_table(single)
 
     # 2. two worker processes, each both presets interleaved
@@ -197,17 +200,20 @@ def main() -> int:
     for p in PRESETS:
         vrows += _visibility_vs_raw(p, list(range(3 if args.quick else 6)))
     ratio = statistics.median(r["ratio"] for r in vrows)
+    ratio_min = min(r["ratio"] for r in vrows)
     ratio_bvh = statistics.median(r["ratio_with_bvh"] for r in vrows)
 
     # 4. clothing report + visible share
-    cloth = _clothing_numbers(8 if args.quick else 24)
+    cloth = _clothing_numbers(list(range(n)))
     vis_share = {r["preset"]: r["visible_share"][r["preset"]] for r in single}
 
     summary = {
         "samples_per_s_per_core": rate1,
+        "samples_per_s_wall_one_process": rate1_wall,
         "target_per_core": 3.0,
         "samples_per_s_two_processes": rate2,
         "visibility_vs_raw_embree": ratio,
+        "visibility_vs_raw_embree_min": ratio_min,
         "visibility_vs_raw_embree_incl_bvh": ratio_bvh,
         "visible_share_mean": {k: float(np.mean(v)) for k, v in vis_share.items()},
     }
@@ -215,13 +221,17 @@ def main() -> int:
         "## Synthesis (`bench_synth.py`)", "",
         f"Machine: {machine_line(mach)}. Open model, default sample (20,000 full points, 10,000 partial points "
         f"(view mode), 256² render, 600 landmarks), {n} samples per preset.", "",
-        f"- **Per core** (one process, one thread): **{rate1:.2f} samples/s** (target ≥ 3).",
+        f"- **Per core** (one process, one thread, per CPU second): **{rate1:.2f} samples/s** (target ≥ 3); "
+        f"wall clock of that process on the shared machine: {rate1_wall:.2f} samples/s.",
         f"- **Two processes** (2 cores): {rate2:.2f} samples/s in total (pool wall time incl. start-up and warm-up: "
         f"{wall2:.1f} s for {n2} samples; generation in the slower worker {inner2:.1f} s).",
-        f"- **Visibility vs raw Embree**, same rays: median ratio **{ratio:.2f}** (target ≥ 0.5); with the BVH build "
+        f"- **Visibility vs raw Embree**, same rays: median ratio **{ratio:.2f}** (min {ratio_min:.2f}; target ≥ 0.5); "
+        f"with the BVH build "
         f"counted in the stage: {ratio_bvh:.2f}.",
-        "", "Time per sample and stage (one process, one thread):", "", table, "",
-        "Visibility stage vs raw Embree (`EmbreeScene.run` on the recorded rays, prepared float32 arrays):", "",
+        "", "CPU time per sample and stage (one process, one thread; `make_sample(..., timings=...)` with "
+        "`time.process_time`):", "", table, "",
+        "Visibility stage vs raw Embree (`EmbreeScene.run` on the recorded rays, prepared float32 arrays; CPU "
+        "times, min of interleaved repeats):", "",
         "| preset | seed | faces | rays | BVH [ms] | stage [ms] | raw [ms] | stage [Mrays/s] | raw [Mrays/s] | ratio | visible share |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -231,10 +241,25 @@ def main() -> int:
                   f"{r['raw_mrays_s']:.2f} | {r['ratio']:.2f} | {r['visible_share']:.3f} |")
     md += ["", "Visible share of the clothed area from the partial view (mean / min / max over the samples): " + ", ".join(
         f"{k}: {np.mean(v):.3f} / {np.min(v):.3f} / {np.max(v):.3f}" for k, v in vis_share.items()), ""]
-    md += ["Clothing (`clothing.clothing_report`):", "", "```", _pretty(cloth), "```"]
+    md += _cloth_md(cloth, n)
     write_result("bench_synth", {"machine": mach, "summary": summary, "single": single, "two_processes": par,
                                  "visibility": vrows, "clothing": cloth, "per_stage_ms": per_stage}, "\n".join(md))
     return 0
+
+
+def _cloth_md(cloth: dict, n: int) -> list[str]:
+    lines = [f"Clothing (`clothing.clothing_report` over the same {n} samples per preset; body vertices outside "
+             "the clothed surface by the Embree inside test; target ≤ 1 % cape_like, ≤ 2 % 4ddress_like):", "",
+             "| preset | samples | body vertices outside [%] | worst sample [%] | mean body-to-cloth [cm] |",
+             "|---|---:|---:|---:|---:|"]
+    for p, r in cloth.items():
+        lines.append(f"| {p} | {r['samples']} | {100 * r['outside_share']:.3f} | {100 * r['outside_share_max']:.3f} | "
+                     f"{100 * r['mean_body_to_cloth_m']:.2f} |")
+    lines += ["", "| garment | preset | samples | mean offset [cm] | max offset [cm] |", "|---|---|---:|---:|---:|"]
+    for p, r in cloth.items():
+        for g, v in r["garments"].items():
+            lines.append(f"| {g} | {p} | {v['samples']} | {100 * v['mean_offset_m']:.2f} | {100 * v['max_offset_m']:.2f} |")
+    return lines
 
 
 def _pretty(obj, indent: int = 0) -> str:

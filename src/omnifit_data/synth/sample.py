@@ -308,13 +308,17 @@ def _params_dict(full_pose: np.ndarray, betas: np.ndarray, expression: np.ndarra
     return {k: out[k] for k in order}
 
 
+#: the clock of the ``timings`` breakdown (benchmarks set ``time.process_time`` for CPU seconds)
+CLOCK = time.perf_counter
+
+
 class _Timer:
     def __init__(self, sink: dict[str, float] | None) -> None:
         self.sink = sink
-        self.t = time.perf_counter()
+        self.t = CLOCK()
 
     def lap(self, stage: str) -> None:
-        now = time.perf_counter()
+        now = CLOCK()
         if self.sink is not None:
             self.sink[stage] = self.sink.get(stage, 0.0) + (now - self.t)
         self.t = now
@@ -456,7 +460,7 @@ def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, floa
     timer.lap("dress")
 
     sampled = sample_clothed(seed, cfg, clothed, params["global_orient"], timings=timings)
-    timer.t = time.perf_counter()
+    timer.t = CLOCK()
     info = sampled.pop("info")
     import torch
 

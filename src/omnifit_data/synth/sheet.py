@@ -16,7 +16,7 @@ import numpy as np
 
 from omnifit_data.synth import render as rd
 
-__all__ = ["sample_panels", "splat_points", "compose_sheet", "write_sheet", "PANEL_TITLES"]
+__all__ = ["sample_panels", "splat_points", "compose_sheet", "write_sheet", "preset_sheet", "PANEL_TITLES"]
 
 PANEL_TITLES = ("front", "left", "back", "right", "partial", "render", "body")
 
@@ -114,3 +114,19 @@ def write_sheet(path: str | os.PathLike, png: bytes) -> None:
 
     with atomic_write(path, "wb") as f:
         f.write(png)
+
+
+def preset_sheet(body_model, preset: str, seeds, size: int = 112, config: dict | None = None) -> bytes:
+    """PNG bytes of a contact sheet of one preset: one row per seed (``make_sample`` with the
+    preset and ``config`` overrides), labelled with id, garments, pose family and stature."""
+    from omnifit_data.synth.sample import SynthConfig, make_sample
+
+    cfg = SynthConfig.from_dict({**(config or {}), "preset": preset, "return_mesh": True})
+    rows, labels = [], []
+    for seed in seeds:
+        s = make_sample(int(seed), cfg, body_model)
+        v, f, c = s.clothed_mesh
+        rows.append(sample_panels(s, v, f, c, body_model.faces, size=size))
+        labels.append(f"seed {seed}: {', '.join(s.meta['garments'])} | {s.meta['pose_family']} | "
+                      f"{s.meta['stature']:.2f} m")
+    return compose_sheet(rows, labels=labels, title=f"OmniFit synthetic clothed humans, preset {preset}")

@@ -25,19 +25,17 @@ class FaceGeometry:
         triangles: Fx3x3 float64 corner positions of every face.
         normals: Fx3 float64 unit face normals (zero for degenerate faces).
         areas: F float64 face areas, m^2.
+        total_area: their sum, m^2.
     """
 
     triangles: np.ndarray
     normals: np.ndarray
     areas: np.ndarray
+    total_area: float
 
     def points(self, face_index: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """Nx3 float64 positions of barycentric points (face_index [N], bary [N,3])."""
         return np.einsum("ij,ijk->ik", bary, self.triangles[face_index])
-
-    @property
-    def total_area(self) -> float:
-        return float(self.areas.sum())
 
 
 def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
@@ -47,7 +45,8 @@ def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     dbl = np.linalg.norm(cross, axis=1)
     normals = np.divide(cross, dbl[:, None], out=np.zeros_like(cross), where=dbl[:, None] > 0)
-    return FaceGeometry(triangles=tri, normals=normals, areas=0.5 * dbl)
+    areas = 0.5 * dbl
+    return FaceGeometry(triangles=tri, normals=normals, areas=areas, total_area=float(areas.sum()))
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, geometry: FaceGeometry | None = None) -> np.ndarray:

@@ -158,7 +158,7 @@ def visible_points(
     got_f: list[np.ndarray] = []
     got_i: list[np.ndarray] = []
     n_ok = tested = rounds = offset = 0
-    rate = 0.93  # first guess of the share of front-facing area that is unoccluded (~0.9-0.95 for a body)
+    rate = 0.85  # first guess of the unoccluded share of the front-facing area (naked body ~0.95, clothed ~0.87)
     while n_ok < count:
         if rounds >= max_rounds:
             raise RuntimeError(f"visibility: only {n_ok} of {count} visible points after {rounds} rounds")
