@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	@$(BIN)/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 	@# CPU machines: the pinned CPU wheel first (a plain `torch` pulls a multi-GB CUDA build).
 	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q $(TORCH_PIN)
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -e '.[dev,ray]'
 	@touch $(STAMP)
 
 venv: system-libs $(STAMP)
