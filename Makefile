@@ -10,7 +10,6 @@ SYSTEM_LIBS := libosmesa6 libgl1 libopengl0
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	@$(BIN)/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 	@# CPU machines: the pinned CPU wheel first (a plain `torch` pulls a multi-GB CUDA build).
 	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q $(TORCH_PIN)
 	$(BIN)/python -m pip install -q -e '.[dev,ray]'

@@ -60,15 +60,22 @@ def _run_samples(jobs: list[tuple[str, int]]) -> dict:
     for preset in sorted({p for p, _ in jobs}):  # warm-up: renderer, landmark cache, imports
         smod.make_sample(999_999, smod.SynthConfig(preset=preset), m)
     smod.CLOCK = time.process_time  # the stage breakdown in CPU seconds of this process
+    from omnifit_data.synth import render as rd
+
     stages: dict[str, float] = {}
     vis: dict[str, list[float]] = {}
+    kept = []
     t0, c0 = time.perf_counter(), time.process_time()
     for preset, seed in jobs:
         smp = smod.make_sample(seed, smod.SynthConfig(preset=preset), m, timings=stages)
         vis.setdefault(preset, []).append(smp.meta["visible_share"])
+        kept.append((preset, smp.points_full, smp.camera, smp.mask))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    iou: dict[str, list[float]] = {}
+    for preset, pts, cam, mask in kept:  # render check, outside the timing
+        iou.setdefault(preset, []).append(rd.mask_iou(rd.point_silhouette(pts, cam), mask))
     return {"presets": sorted(vis), "n": len(jobs), "wall_s": wall, "cpu_s": cpu, "stages": stages,
-            "visible_share": vis}
+            "visible_share": vis, "mask_iou": iou}
 
 
 class _Recorder:
@@ -195,6 +202,8 @@ def main() -> int:
     n2 = sum(r["n"] for r in par)
     rate2 = n2 / inner2  # both workers run at once; warm-up excluded
 
+    load = os.getloadavg()
+
     # 3. visibility stage vs raw Embree, same rays
     vrows = []
     for p in PRESETS:
@@ -206,6 +215,7 @@ def main() -> int:
     # 4. clothing report + visible share
     cloth = _clothing_numbers(list(range(n)))
     vis_share = {r["preset"]: r["visible_share"][r["preset"]] for r in single}
+    ious = {r["preset"]: r["mask_iou"][r["preset"]] for r in single}
 
     summary = {
         "samples_per_s_per_core": rate1,
@@ -216,6 +226,7 @@ def main() -> int:
         "visibility_vs_raw_embree_min": ratio_min,
         "visibility_vs_raw_embree_incl_bvh": ratio_bvh,
         "visible_share_mean": {k: float(np.mean(v)) for k, v in vis_share.items()},
+        "mask_iou_min": {k: float(np.min(v)) for k, v in ious.items()},
     }
     md = [
         "## Synthesis (`bench_synth.py`)", "",
@@ -224,7 +235,8 @@ def main() -> int:
         f"- **Per core** (one process, one thread, per CPU second): **{rate1:.2f} samples/s** (target ≥ 3); "
         f"wall clock of that process on the shared machine: {rate1_wall:.2f} samples/s.",
         f"- **Two processes** (2 cores): {rate2:.2f} samples/s in total (pool wall time incl. start-up and warm-up: "
-        f"{wall2:.1f} s for {n2} samples; generation in the slower worker {inner2:.1f} s).",
+        f"{wall2:.1f} s for {n2} samples; generation in the slower worker {inner2:.1f} s; load average "
+        f"{load[0]:.1f} / {load[1]:.1f} during the run: the machine is shared, so wall-clock rates are lower bounds).",
         f"- **Visibility vs raw Embree**, same rays: median ratio **{ratio:.2f}** (min {ratio_min:.2f}; target ≥ 0.5); "
         f"with the BVH build "
         f"counted in the stage: {ratio_bvh:.2f}.",
@@ -240,7 +252,9 @@ def main() -> int:
                   f"{1000 * r['stage_s']:.2f} | {1000 * r['raw_s']:.2f} | {r['stage_mrays_s']:.2f} | "
                   f"{r['raw_mrays_s']:.2f} | {r['ratio']:.2f} | {r['visible_share']:.3f} |")
     md += ["", "Visible share of the clothed area from the partial view (mean / min / max over the samples): " + ", ".join(
-        f"{k}: {np.mean(v):.3f} / {np.min(v):.3f} / {np.max(v):.3f}" for k, v in vis_share.items()), ""]
+        f"{k}: {np.mean(v):.3f} / {np.min(v):.3f} / {np.max(v):.3f}" for k, v in vis_share.items()), "",
+        "Front render: IoU of the mask with the silhouette of the projected full cloud (closed 5x5, holes filled; "
+        "mean / min, target ≥ 0.9): " + ", ".join(f"{k}: {np.mean(v):.3f} / {np.min(v):.3f}" for k, v in ious.items()), ""]
     md += _cloth_md(cloth, n)
     write_result("bench_synth", {"machine": mach, "summary": summary, "single": single, "two_processes": par,
                                  "visibility": vrows, "clothing": cloth, "per_stage_ms": per_stage}, "\n".join(md))

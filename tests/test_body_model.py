@@ -11,6 +11,7 @@ import torch
 from omnifit_data.body import BodyModel, BodyParams, load_body_model
 from omnifit_data.body.modelfile import ModelFileError, UnsafeModelFileError, read_model_file
 
+
 def _params(model: BodyModel, B: int, seed: int, scale: float = 0.5) -> BodyParams:
     g = torch.Generator().manual_seed(seed)
     p = model.zero_params(B)

@@ -6,22 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from scipy import ndimage
 
 from omnifit_data.synth import render as rd
 from omnifit_data.synth.surface import sample_surface
 from synth_standin import model, naked, posed_params
-
-
-def point_mask(uv: np.ndarray, shape: tuple[int, int], close: int = 5) -> np.ndarray:
-    """Pixels hit by projected points, closed and hole-filled (the cloud's silhouette)."""
-    H, W = shape
-    m = np.zeros(shape, bool)
-    c = np.floor(uv).astype(int)
-    ok = (c[:, 0] >= 0) & (c[:, 0] < W) & (c[:, 1] >= 0) & (c[:, 1] < H)
-    m[c[ok, 1], c[ok, 0]] = True
-    m = ndimage.binary_closing(m, structure=np.ones((close, close)), border_value=0)
-    return ndimage.binary_fill_holes(m)
 
 
 @pytest.fixture(scope="module")
@@ -36,10 +24,11 @@ def scene():
 def test_mask_matches_projected_full_cloud(scene):
     _, _, body, img, mask, cam = scene
     pts = sample_surface(body.vertices, body.faces, 20000, np.random.default_rng(0)).points
-    uv = rd.project(pts, cam)
-    pm = point_mask(uv, mask.shape)
-    iou = (pm & mask).sum() / (pm | mask).sum()
+    iou = rd.mask_iou(rd.point_silhouette(pts, cam), mask)
     assert iou >= 0.9, iou
+    # and the raw projection: most points land on the mask (the rest on silhouette-edge pixels)
+    c = np.floor(rd.project(pts, cam)).astype(int)
+    assert mask[c[:, 1], c[:, 0]].mean() > 0.9
     assert img.shape == (256, 256, 3) and img.dtype == np.uint8 and mask.dtype == bool
     assert (img[~mask] == 0).all() and img[mask].mean() > 40  # lit foreground, black background
     # the view is framed: the silhouette touches (nearly) the image border on its longest side

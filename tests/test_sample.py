@@ -24,7 +24,6 @@ SMALL = {"num_points": 3000, "num_partial": 1500, "image_size": 96, "num_landmar
 def _has_clothing() -> bool:
     try:
         import omnifit_data.synth.clothing  # noqa: F401
-
         import omnifit_data.synth.shapes  # noqa: F401
     except ImportError:
         return False
@@ -209,6 +208,24 @@ def test_ground_truth_is_exact(full_sample):
     assert np.array_equal(out.joints[0].detach().numpy(), s.joints)
     for k, v in s.params.items():
         assert v.dtype == np.float32 and v.ndim == 1, k
+
+
+@needs_clothing
+def test_explicit_garments():
+    from omnifit_data.synth.sample import make_sample
+
+    cfg = SynthConfig.from_dict({**SMALL, "render": False, "num_landmarks": 0, "garments": ["tshirt", "shorts"]})
+    s = make_sample(2, cfg, model())
+    assert [g for g in s.meta["garments"] if g in ("tshirt", "shorts")] == ["tshirt", "shorts"]
+    assert not s.mask.any() and s.landmarks.shape == (0, 3)
+
+
+@needs_clothing
+def test_render_mask_matches_the_clothed_full_cloud(full_sample):
+    from omnifit_data.synth import render as rd
+
+    s = full_sample
+    assert rd.mask_iou(rd.point_silhouette(s.points_full, s.camera, close=3), s.mask) >= 0.9
 
 
 @needs_clothing

@@ -33,7 +33,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 import numpy as np  # noqa: E402
 
-__all__ = ["front_direction", "front_camera", "camera_basis", "project", "shade", "render_mesh", "render_front"]
+__all__ = ["front_direction", "front_camera", "camera_basis", "project", "point_silhouette", "mask_iou", "shade",
+           "render_mesh", "render_front"]
 
 UP = np.array([0.0, 1.0, 0.0])
 MARGIN = 1.04
@@ -103,6 +104,28 @@ def project(points: np.ndarray, camera: dict, return_depth: bool = False):
     row = (1.0 - local[:, 1] / half) * 0.5 * H
     uv = np.stack([col, row], axis=1)
     return (uv, local[:, 2]) if return_depth else uv
+
+
+def point_silhouette(points: np.ndarray, camera: dict, close: int = 5) -> np.ndarray:
+    """HxW bool silhouette of a point cloud in the camera's image: the pixels its points project to,
+    morphologically closed with a ``close`` x ``close`` square and hole-filled (points are sparser
+    than pixels, so single pixels would leave gaps)."""
+    from scipy import ndimage
+
+    H, W = camera["resolution"]
+    c = np.floor(project(points, camera)).astype(np.int64)
+    ok = (c[:, 0] >= 0) & (c[:, 0] < W) & (c[:, 1] >= 0) & (c[:, 1] < H)
+    m = np.zeros((H, W), bool)
+    m[c[ok, 1], c[ok, 0]] = True
+    if close > 1:
+        m = ndimage.binary_closing(m, structure=np.ones((close, close), bool), border_value=0)
+    return ndimage.binary_fill_holes(m)
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two bool masks (1.0 when both are empty)."""
+    union = int((a | b).sum())
+    return float((a & b).sum() / union) if union else 1.0
 
 
 def _renderer(width: int, height: int):

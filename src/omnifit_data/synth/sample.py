@@ -486,24 +486,12 @@ def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, floa
 
 
 def _outfit(rng: np.random.Generator, cfg: SynthConfig, sample_outfit):
-    """The preset's random outfit, or (``cfg.garments``) the named garments with random parameters
-    and colours drawn the way the clothing module draws them."""
+    """The preset's random outfit, or (``cfg.garments``) the named garments with random parameters."""
     if cfg.garments is None:
         return sample_outfit(rng, cfg.preset)
-    from omnifit_data.synth import clothing
+    from omnifit_data.synth.clothing import make_outfit
 
-    make = getattr(clothing, "make_outfit", None)
-    if make is not None:
-        return make(rng, list(cfg.garments), preset=cfg.preset)
-    from omnifit_data.synth.clothing.colors import sample_body_colors, sample_garment_colors
-    from omnifit_data.synth.clothing.garments import Outfit, sample_garment_params
-
-    names = list(cfg.garments)
-    params = {n: sample_garment_params(rng, n) for n in names}
-    colors = sample_body_colors(rng)
-    for n in names:
-        colors[n] = sample_garment_colors(rng, n, colors)
-    return Outfit(tuple(names), colors, params, "")
+    return make_outfit(rng, list(cfg.garments), preset=cfg.preset)
 
 
 def _jsonable(obj: Any) -> Any:

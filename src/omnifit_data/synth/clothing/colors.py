@@ -40,7 +40,9 @@ def sample_body_colors(rng: np.random.Generator) -> dict:
 def sample_garment_colors(rng: np.random.Generator, garment: str, body_colors: dict) -> dict:
     """A garment's colour description: base, second colour, pattern, period (m) and axis."""
     if garment.startswith("hair"):
-        return {"base": body_colors["hair"], "second": body_colors["hair"], "pattern": "solid", "period": 0.05, "axis": 1}
+        streak = np.asarray(body_colors["hair"], float) * rng.uniform(0.7, 0.9)  # fine vertical strands
+        return {"base": body_colors["hair"], "second": _rgb(streak), "pattern": "stripes", "period": float(rng.uniform(0.008, 0.015)),
+                "axis": 0}
     if garment == "shoes":
         base = _CLOTH[int(rng.choice([0, 1, 2, 16, 10]))] * rng.uniform(0.8, 1.1)
         return {"base": _rgb(base), "second": _rgb(base * 0.6), "pattern": "solid", "period": 0.05, "axis": 1}

@@ -87,8 +87,11 @@ def _coverage(bm: BodyMap, name: str, kind: str, p: dict) -> np.ndarray:
         d = _scalp(bm)
         if name == "hair_long":
             y_end = L["neck"] - p["hair_end"] * (L["neck"] - L["spine2"])
-            d_back = np.minimum(np.minimum(bm.y - y_end, -0.005 - bm.z), 0.13 - bm.ax)
-            d = np.maximum(d, d_back * (bm.y < L["neck"] + 0.08))
+            # a U-shaped fall over the back: an ellipse below the nape, behind the coronal plane
+            yc, w = L["neck"] + 0.05, 0.085 + 0.04 * p["hair_end"]
+            u = np.sqrt((bm.ax / w) ** 2 + (np.maximum(yc - bm.y, 0.0) / max(yc - y_end, 1e-3)) ** 2)
+            d_back = np.minimum(0.06 * (1.0 - u), -0.005 - bm.z)
+            d = np.maximum(d, np.where(bm.y < L["neck"] + 0.08, d_back, -1.0))
         else:
             d = np.where(bm.y > L["neck"], d, -1.0)
     elif kind == "shoes":
