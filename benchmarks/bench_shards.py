@@ -149,18 +149,20 @@ def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: in
     loader.batch_sampler.set_epoch(0)
     for _b in loader:
         pass
-    rates = []
+    rates, cpu_rates = [], []
     for r in range(repeats):
         n = 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for e in range(epochs):
             loader.batch_sampler.set_epoch(1 + r * epochs + e)
             for b in loader:
                 n += len(b["index"])
         rates.append(n / (time.perf_counter() - t0))
+        cpu_rates.append(n / max(time.process_time() - c0, 1e-9))  # this process's CPU only (all of it when workers=0)
     del loader
     return {"fields": list(fields), "num_points": n_points, "workers": workers, "batch": batch, "samples_per_run": n,
-            "rates": rates, "samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates)}
+            "rates": rates, "samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates),
+            "samples_per_cpu_s": max(cpu_rates)}
 
 
 def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
@@ -171,8 +173,43 @@ def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
     t0 = time.perf_counter()
     man = generate(cfg, out, workers=workers, progress=False)
     dt = time.perf_counter() - t0
-    return {"workers": workers, "samples": n, "seconds": dt, "samples_per_s": n / dt,
+    return {"workers": workers, "samples": n, "seconds": dt, "samples_per_s": n / dt, "steady_samples_per_s": steady_rate(man),
+            "cpu_s_per_sample": sum(s["cpu_seconds"] for s in man["shards"]) / n,
             "bytes_per_sample": sum(s["bytes"] for s in man["shards"]) / n, "shas": [s["sha256"] for s in man["shards"]]}
+
+
+def _spin(_: int) -> tuple[float, float]:
+    t, c, x = time.perf_counter(), time.process_time(), 0
+    for i in range(2_000_000):
+        x += i * i
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def cpu_share() -> dict:
+    """How many cores this run actually got: a pure-Python loop in 1 and in 2 processes at once,
+    CPU seconds / wall seconds summed over the processes (2.0 = both cores free)."""
+    import multiprocessing as mp
+
+    out = {}
+    for n in (1, 2):
+        with mp.get_context("fork").Pool(n) as p:
+            r = p.map(_spin, range(n))
+        out[f"cores_with_{n}_procs"] = sum(c / w for w, c in r)
+    return out
+
+
+def steady_rate(man: dict) -> float:
+    """Samples/s summed over workers, from the shards' in-worker wall times, without each worker's
+    first shard (process start, model load, renderer and first-sample warm-up)."""
+    by: dict[str, list[dict]] = {}
+    for s in man["shards"]:
+        by.setdefault(s["worker"], []).append(s)
+    total = 0.0
+    for shards in by.values():
+        rest = sorted(shards, key=lambda e: e["start"])[1:]
+        if rest:
+            total += sum(e["count"] for e in rest) / sum(e["seconds"] for e in rest)
+    return total
 
 
 def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
@@ -215,6 +252,7 @@ def main() -> int:
 
     mach = machine()
     load0 = os.getloadavg()[0]
+    share0 = cpu_share()
     real = _real_generator_works()
     n_unique = 8 if args.quick else 24
     recs, source = _records(n_unique, 20000, real)
@@ -235,16 +273,21 @@ def main() -> int:
             g1 = bench_generation(args.gen_samples, 1, per, tmp)
             g2 = bench_generation(args.gen_samples, 2, per, tmp)
             gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"],
+                   "steady_speedup": g2["steady_samples_per_s"] / g1["steady_samples_per_s"],
                    "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load1 = os.getloadavg()[0]
+    share1 = cpu_share()
     chosen = next(r["filter"] for r in filters if r["chosen"])
     dims = {k: int(np.shape(recs[0][f])[0]) for k, f in (("N", "points_full"), ("Np", "points_partial"), ("V", "vertices"), ("M", "landmarks"))}
     dims["HxW"] = "x".join(str(s) for s in recs[0]["image"].shape[:2])
 
     lines = ["## Shards (HDF5) and generation\n", f"Machine: {machine_line(mach)}. Load average {load0:.1f} -> {load1:.1f} "
-             "(other jobs shared the CPUs during the run). Samples: " + source + f"; sizes {dims}.\n",
+             "(other jobs shared the CPUs during the run). CPU actually available to this run, measured by a pure-Python "
+             f"loop before / after: {share0['cores_with_1_procs']:.2f} / {share1['cores_with_1_procs']:.2f} cores to one process, "
+             f"{share0['cores_with_2_procs']:.2f} / {share1['cores_with_2_procs']:.2f} cores to two (2.00 = both cores free); "
+             "parallel speed-ups below cannot exceed that ratio. Samples: " + source + f"; sizes {dims}.\n",
              "### Compression filter (one sample per chunk, Fletcher-32 on every chunk)\n",
              "| filter | write [ms/sample] | read all fields [ms/sample] | bytes/sample | chosen |", "|---|---|---|---|---|"]
     for r in filters:
@@ -256,6 +299,7 @@ def main() -> int:
               f"| points, landmarks, joints, params | {rd_pts['samples_per_s']:.0f} | >= 1,000 ({'pass' if rd_pts['samples_per_s'] >= 1000 else 'FAIL'}) |",
               f"| + 256x256 image | {rd_img['samples_per_s']:.0f} | >= 500 ({'pass' if rd_img['samples_per_s'] >= 500 else 'FAIL'}) |",
               f"| points, landmarks, joints, params, in-process (num_workers=0: one core) | {rd_one['samples_per_s']:.0f} | |",
+              f"| same, per CPU-second of that process | {rd_one['samples_per_cpu_s']:.0f} | |",
               "", f"Best of {len(rd_pts['rates'])} timed runs (medians {rd_pts['median_samples_per_s']:.0f}, "
               f"{rd_img['median_samples_per_s']:.0f}, {rd_one['median_samples_per_s']:.0f}); "
               f"{rd_pts['samples_per_run']} samples per run from {root_n} stored samples in shards of 64.", ""]
@@ -274,11 +318,15 @@ def main() -> int:
                   "| run | workers | samples | seconds | samples/s |", "|---|---|---|---|---|",
                   f"| smoke.yaml, pool | 1 | {gen['w1']['samples']} | {gen['w1']['seconds']:.1f} | {gen['w1']['samples_per_s']:.2f} |",
                   f"| smoke.yaml, pool | 2 | {gen['w2']['samples']} | {gen['w2']['seconds']:.1f} | {gen['w2']['samples_per_s']:.2f} |",
+                  f"| smoke.yaml, pool, steady state (first shard per worker left out) | 1 | | | {gen['w1']['steady_samples_per_s']:.2f} |",
+                  f"| smoke.yaml, pool, steady state (first shard per worker left out) | 2 | | | {gen['w2']['steady_samples_per_s']:.2f} |",
                   f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} |",
                   f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {per_core:.3f} |",
                   f"\n`--workers 2` / `--workers 1` (smoke, {gen['w1']['samples']} samples in shards of {gen['w1']['samples'] // len(gen['w1']['shas'])}, "
                   f"pool start and per-worker setup included) = **{gen['speedup']:.2f}x** (target >= 1.8x: "
-                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); identical shards: {gen['identical']}. "
+                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); steady state {gen['steady_speedup']:.2f}x; "
+                  f"CPU seconds per sample in the workers: {gen['w1']['cpu_s_per_sample']:.2f} (1 worker), {gen['w2']['cpu_s_per_sample']:.2f} (2 workers), "
+                  f"so two free cores would give {2 * gen['w1']['cpu_s_per_sample'] / gen['w2']['cpu_s_per_sample']:.2f}x; identical shards: {gen['identical']}. "
                   f"Bytes per sample on disk: smoke {gen['w1']['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
                   f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured per-core rate of {per_core:.3f} samples/s: "
                   f"this machine ({cores} cores) about **{here_h:.0f} h** ({here_h / 24:.1f} days); a Ray cluster of N nodes with {C} cores each "
@@ -287,11 +335,11 @@ def main() -> int:
                   f"it assumes cores as fast as this machine's and shared storage for the shards ({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 "
                   f"= {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
         summary.update({"gen_w1_samples_per_s": gen["w1"]["samples_per_s"], "gen_w2_samples_per_s": gen["w2"]["samples_per_s"],
-                        "gen_speedup": gen["speedup"], "per_core_mixed_samples_per_s": per_core, "hours_250k_here": here_h,
+                        "gen_speedup": gen["speedup"], "gen_steady_speedup": gen["steady_speedup"], "per_core_mixed_samples_per_s": per_core, "hours_250k_here": here_h,
                         "hours_250k_one_node_of_cluster": node_h})
     else:
         lines += ["### Generation\n", "Not measured: `make_sample` is not implemented yet.\n"]
-    write_result("bench_shards", {"machine": mach, "filters": filters, "reader": [rd_pts, rd_img, rd_one], "generation": gen,
+    write_result("bench_shards", {"machine": mach, "cpu_share": [share0, share1], "filters": filters, "reader": [rd_pts, rd_img, rd_one], "generation": gen,
                                   "summary": summary}, "\n".join(lines))
     return 0
 

@@ -35,7 +35,9 @@ import importlib
 import importlib.util
 import inspect
 import os
+import socket
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -249,6 +251,7 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
     if not 0 <= shard < len(plan):
         raise ValueError(f"shard {shard} does not exist (config has {len(plan)} shards)")
     _, start, count = plan[shard]
+    t0, c0 = time.perf_counter(), time.process_time()
     gen, synth, body = _context(config)
     root = int(config["seed"])
     weights = [c["weight"] for c in config["mix"]] if config.get("mix") else None
@@ -261,7 +264,11 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
             if on_sample is not None:
                 on_sample()
         info = w.close()
-    return info.to_dict()
+    entry = info.to_dict()
+    # where and how long (not part of the shard's bytes): wall and CPU seconds in the worker, setup included
+    entry.update(worker=f"{socket.gethostname()}:{os.getpid()}", seconds=round(time.perf_counter() - t0, 3),
+                 cpu_seconds=round(time.process_time() - c0, 3))
+    return entry
 
 
 _QUEUE: Any = None
