@@ -22,7 +22,7 @@ mix:
   - {name: dress_diverse, weight: 0.35, synth: {preset: 4ddress_like}}
   - {name: cape_depth, weight: 0.15, synth: {preset: cape_like, pose_preset: diverse, partial_mode: depth}}
   - {name: dress_scaled, weight: 0.15, synth: {preset: 4ddress_like, scale_distortion: [0.3, 3.0]}}
-reader:
+reader:                    # recorded in the manifest; ShardDataset(partial_ratio=None) reads partial_ratio from it
   partial_ratio: 0.5
   num_points: [5000, 20000]
   rotate: yaw
