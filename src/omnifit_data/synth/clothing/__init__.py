@@ -3,11 +3,11 @@ plus draped skirts / dresses / coats, hair and shoes.
 
 Modules: :mod:`.garments` (catalogue, presets, :class:`Outfit`, :func:`sample_outfit`),
 :mod:`.bodymap` (cached per-model topology and coordinates), :mod:`.fields` (offset fields),
-:mod:`.drape` (tubes), :mod:`.colors`, :mod:`.dress` (:func:`dress`), :mod:`.report`
+:mod:`.drape` (tubes), :mod:`.colors`, :mod:`.dressing` (:func:`dress`), :mod:`.report`
 (:func:`clothing_report`).
 """
 
-from omnifit_data.synth.clothing.dress import DressLayers, dress, dress_layers
+from omnifit_data.synth.clothing.dressing import DressLayers, dress, dress_layers
 from omnifit_data.synth.clothing.garments import (
     CLOTHING_PRESETS,
     GARMENTS,

@@ -202,6 +202,7 @@ def _build(body_model) -> BodyMap:
         "shin": knee - ankle,
     }
     hz = vt[head_v, 2] if head_v.any() else vt[:, 2]
+
     return BodyMap(
         V=V, N=N, S=S.tocsr(), faces=new_faces, weights=sp.csr_matrix(Ws), incidence=_incidence(N, new_faces),
         body_incidence=_incidence(V, faces), adjacency=A, refined_adjacency=Ar,

@@ -66,7 +66,7 @@ def winding_inside(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) 
 
 
 def dressing_stats(layers) -> dict:
-    """Statistics of one :class:`~omnifit_data.synth.clothing.dress.DressLayers` (see the module docstring)."""
+    """Statistics of one :class:`~omnifit_data.synth.clothing.dressing.DressLayers` (see the module docstring)."""
     from scipy.spatial import cKDTree
 
     V = len(layers.body_vertices)
@@ -159,7 +159,7 @@ def measure_preset(body_model, preset: str, seeds, pose_preset: str = "daily", p
     import torch
 
     from omnifit_data.body.params import BodyParams
-    from omnifit_data.synth.clothing.dress import dress_layers
+    from omnifit_data.synth.clothing.dressing import dress_layers
     from omnifit_data.synth.clothing.garments import sample_outfit
     from omnifit_data.synth.poses import sample_expression, sample_pose
     from omnifit_data.synth.shapes import sample_betas

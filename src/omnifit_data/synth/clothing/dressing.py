@@ -38,7 +38,7 @@ from omnifit_data.synth.mesh import ClothedMesh
 __all__ = ["CLEARANCE_SHARE", "DressLayers", "dress", "dress_layers"]
 
 CLEARANCE_SHARE = 0.5
-NORMAL_SMOOTHING = 5
+NORMAL_SMOOTHING = 2  # iterations on the body's own (~2 cm) adjacency
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 
 
@@ -100,20 +100,27 @@ def _skin_transforms(W, rel: np.ndarray) -> np.ndarray:
 
 
 def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
-    return (T[:, :, :3] * X[:, None, :]).sum(-1) + T[:, :, 3]
+    return np.einsum("nij,nj->ni", T[:, :, :3], X) + T[:, :, 3]
 
 
-def _clearance_ratio(B: np.ndarray, Cp: np.ndarray, ids: np.ndarray, steps=(1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08)) -> np.ndarray:
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+
+
+def _tree(B: np.ndarray):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(B, balanced_tree=False, compact_nodes=False)
+
+
+def _clearance_ratio(tree, B: np.ndarray, Cp: np.ndarray, ids: np.ndarray, steps=(1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08)) -> np.ndarray:
     """Largest share s (of ``steps``) of each posed offset ``Cp - B`` (at ``ids``) such that the
     point ``B + s (Cp - B)`` has no body point nearer than 0.9 times its distance to its own base:
     it stays in its own half (:data:`CLEARANCE_SHARE`) of the gap to any other body part.
-    Nearest-neighbour search over the refined posed body ``B`` (cKDTree)."""
-    from scipy.spatial import cKDTree
-
+    Nearest-neighbour search over the refined posed body ``B`` (``tree``, a cKDTree of it)."""
     ratio = np.zeros(len(ids))
     if len(ids) == 0:
         return ratio
-    tree = cKDTree(B)
     vec = Cp[ids] - B[ids]
     o = np.linalg.norm(vec, axis=1)
     pending = np.arange(len(ids))
@@ -151,11 +158,12 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     rest, rel, joints = _pose_transforms(body_model, params)
     transl = params.transl.detach().double().cpu().numpy().reshape(3)
     X = bm.S @ rest
-    n_rest = vertex_normals(X, bm.faces, bm.incidence)
-    n_off = n_rest
+    n0 = vertex_normals(rest, np.asarray(body_model.faces), bm.body_incidence)
+    n_rest = _unit(bm.S @ n0)
+    n_off = n0
     for _ in range(NORMAL_SMOOTHING):  # offset directions: normals smoothed over a few cm
-        n_off = bm.refined_adjacency @ n_off
-    n_off /= np.maximum(np.linalg.norm(n_off, axis=1, keepdims=True), 1e-12)
+        n_off = bm.adjacency @ n_off
+    n_off = _unit(bm.S @ n_off)
 
     # 1-2. offset fields
     G = len(parts)
@@ -184,7 +192,7 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     Vb = bm.V
     cand = np.flatnonzero(offset[:Vb] > 1e-3)
     ratio = np.ones(Vb)
-    ratio[cand] = _clearance_ratio(B, Cp, cand)
+    ratio[cand] = _clearance_ratio(_tree(B), B, Cp, cand)
     ratio = np.minimum(ratio, bm.adjacency @ ratio)
     ratio_n = np.minimum(1.0, bm.S @ ratio)
     Cp = B + ratio_n[:, None] * (Cp - B)
