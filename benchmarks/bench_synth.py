@@ -78,15 +78,15 @@ def _run_samples(jobs: list[tuple[str, int]]) -> dict:
             "visible_share": vis, "mask_iou": iou}
 
 
-class _Recorder:
-    """Wraps an intersector; records the rays of ``intersects_any``."""
+class _SceneRecorder:
+    """Stands in for an embreex scene; records the exact float32 arrays of every ``run``."""
 
-    def __init__(self, inter):
-        self.inter, self.rays = inter, []
+    def __init__(self, scene):
+        self.scene, self.rays = scene, []
 
-    def intersects_any(self, origins, dirs):
-        self.rays.append((np.array(origins), np.array(dirs)))
-        return self.inter.intersects_any(origins, dirs)
+    def run(self, origins, dirs, *args, **kwargs):
+        self.rays.append((origins.copy(), dirs.copy()))
+        return self.scene.run(origins, dirs, *args, **kwargs)
 
 
 def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 25) -> list[dict]:
@@ -105,11 +105,14 @@ def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 25) -> list
         t = time.process_time()
         inter = vis.make_intersector(V, F)
         bvh = time.process_time() - t
-        rec = _Recorder(inter)
-        vis.visible_points(V, F, d, cfg.num_partial, stage_rng(seed, "partial"), intersector=rec, geometry=geom)
-        # the same rays, raw: prepared float32 arrays in the scene's frame, straight into embreex
         wrap = inter._scene
-        prepared = [(((o - wrap.origin) * wrap.scale).astype(np.float32), dd.astype(np.float32)) for o, dd in rec.rays]
+        scene = wrap.scene
+        wrap.scene = rec = _SceneRecorder(scene)  # record the very arrays the stage hands to Embree
+        try:
+            vis.visible_points(V, F, d, cfg.num_partial, stage_rng(seed, "partial"), intersector=inter, geometry=geom)
+        finally:
+            wrap.scene = scene
+        prepared = rec.rays
         stage_t, raw_t = [], []
         for _ in range(repeats):  # interleaved CPU times (robust to other processes on the machine)
             t = time.process_time()
@@ -117,7 +120,7 @@ def _visibility_vs_raw(preset: str, seeds: list[int], repeats: int = 25) -> list
             stage_t.append(time.process_time() - t)
             t = time.process_time()
             for o, dd in prepared:
-                wrap.scene.run(o, dd)
+                scene.run(o, dd)
             raw_t.append(time.process_time() - t)
         n_rays = sum(len(o) for o, _ in prepared)
         st, rt = min(stage_t), min(raw_t)
@@ -242,7 +245,7 @@ def main() -> int:
         f"counted in the stage: {ratio_bvh:.2f}.",
         "", "CPU time per sample and stage (one process, one thread; `make_sample(..., timings=...)` with "
         "`time.process_time`):", "", table, "",
-        "Visibility stage vs raw Embree (`EmbreeScene.run` on the recorded rays, prepared float32 arrays; CPU "
+        "Visibility stage vs raw Embree (`EmbreeScene.run` on the very float32 arrays the stage passed to it, recorded; CPU "
         "times, min of interleaved repeats):", "",
         "| preset | seed | faces | rays | BVH [ms] | stage [ms] | raw [ms] | stage [Mrays/s] | raw [Mrays/s] | ratio | visible share |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -253,7 +256,7 @@ def main() -> int:
                   f"{r['raw_mrays_s']:.2f} | {r['ratio']:.2f} | {r['visible_share']:.3f} |")
     md += ["", "Visible share of the clothed area from the partial view (mean / min / max over the samples): " + ", ".join(
         f"{k}: {np.mean(v):.3f} / {np.min(v):.3f} / {np.max(v):.3f}" for k, v in vis_share.items()), "",
-        "Front render: IoU of the mask with the silhouette of the projected full cloud (closed 5x5, holes filled; "
+        "Front render: IoU of the mask with the silhouette of the projected full cloud (closed 3x3, holes filled; "
         "mean / min, target ≥ 0.9): " + ", ".join(f"{k}: {np.mean(v):.3f} / {np.min(v):.3f}" for k, v in ious.items()), ""]
     md += _cloth_md(cloth, n)
     write_result("bench_synth", {"machine": mach, "summary": summary, "single": single, "two_processes": par,

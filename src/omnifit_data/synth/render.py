@@ -106,10 +106,11 @@ def project(points: np.ndarray, camera: dict, return_depth: bool = False):
     return (uv, local[:, 2]) if return_depth else uv
 
 
-def point_silhouette(points: np.ndarray, camera: dict, close: int = 5) -> np.ndarray:
+def point_silhouette(points: np.ndarray, camera: dict, close: int = 3) -> np.ndarray:
     """HxW bool silhouette of a point cloud in the camera's image: the pixels its points project to,
-    morphologically closed with a ``close`` x ``close`` square and hole-filled (points are sparser
-    than pixels, so single pixels would leave gaps)."""
+    morphologically closed with a ``close`` x ``close`` square and hole-filled (20,000 points give
+    about two per covered pixel at 256², so single pixels would leave gaps; a 3x3 closing fills
+    those without bridging the real gaps between arms and torso that a 5x5 one closes)."""
     from scipy import ndimage
 
     H, W = camera["resolution"]

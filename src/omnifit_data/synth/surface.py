@@ -82,7 +82,8 @@ class SurfaceSamples:
     colors: np.ndarray | None
 
 
-def sample_faces(weights: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_faces(weights: np.ndarray, count: int, rng: np.random.Generator,
+                 dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Draw ``count`` faces with probability proportional to ``weights`` (F, e.g. areas) and
     a uniform barycentric point in each.
 
@@ -92,7 +93,8 @@ def sample_faces(weights: np.ndarray, count: int, rng: np.random.Generator) -> t
     are still i.i.d. as a set; callers that need a random order shuffle (``sample_surface`` does).
 
     Returns:
-        face_index: count int64 (ascending); bary: countx3 float64 (rows sum to 1).
+        face_index: count int64 (ascending); bary: countx3 ``dtype`` (rows sum to 1; float32 is ~3x
+        cheaper to draw and enough where the points go to float32 anyway).
     """
     cdf = np.cumsum(weights, dtype=np.float64)
     total = cdf[-1] if len(cdf) else 0.0
@@ -103,12 +105,13 @@ def sample_faces(weights: np.ndarray, count: int, rng: np.random.Generator) -> t
     u *= total / (u[-1] + spacing[-1]) if count else 1.0
     face = np.searchsorted(cdf, u, side="right")
     np.minimum(face, len(cdf) - 1, out=face)
-    r = rng.random((count, 2))
-    s = np.sqrt(r[:, 0])
-    bary = np.empty((count, 3))
+    r = rng.random(2 * count, dtype=dtype)
+    s = np.sqrt(r[:count])
+    st = s * r[count:]
+    bary = np.empty((count, 3), dtype=dtype)
     bary[:, 0] = 1.0 - s
-    bary[:, 1] = s * (1.0 - r[:, 1])
-    bary[:, 2] = s * r[:, 1]
+    bary[:, 1] = s - st
+    bary[:, 2] = st
     return face.astype(np.int64, copy=False), bary
 
 

@@ -119,9 +119,18 @@ def rays_escape(intersector, origins: np.ndarray, direction: np.ndarray, offset:
         dirs = np.broadcast_to(d, origins.shape)
         return ~intersector.intersects_any(origins + offset * d, dirs)
     o = ((origins - (wrap.origin - offset * d)) * wrap.scale).astype(np.float32)
-    dirs = np.empty_like(o)
-    dirs[:] = d.astype(np.float32)
-    return wrap.scene.run(o, dirs) == -1
+    return wrap.scene.run(o, d.astype(np.float32).reshape(1, 3)) == -1  # one direction, broadcast by embreex
+
+
+def _scene_triangles(intersector, wrap, geometry: FaceGeometry) -> np.ndarray:
+    """Fx3x3 float32 triangles in the Embree scene's frame (what Embree itself stores), cached on the intersector."""
+    key = (id(geometry), id(wrap))
+    cached = getattr(intersector, "_omnifit_tri32", None)
+    if cached is None or cached[0] != key:
+        tri = ((geometry.triangles - wrap.origin) * wrap.scale).astype(np.float32)
+        cached = (key, tri)
+        intersector._omnifit_tri32 = cached
+    return cached[1]
 
 
 def visible_points(
@@ -136,6 +145,10 @@ def visible_points(
     max_rounds: int = 8,
 ) -> PartialCloud:
     """``count`` points area-uniform on the surface visible from far along ``view_dir`` (see module doc).
+
+    With trimesh's Embree intersector the candidates are computed directly in the scene's float32
+    frame (the precision Embree works in; world points come back to within ~2e-7 m) and cast through
+    its embreex scene; any other intersector goes through ``intersects_any`` in float64.
 
     Args:
         vertices, faces: the mesh (Vx3 metres, Fx3).
@@ -154,6 +167,11 @@ def visible_points(
     front_area = float(weights.sum())
     if not front_area > 0:
         raise ValueError("no face of the mesh faces the viewer")
+    wrap = _embree_frame(inter)
+    if wrap is not None:
+        tri32 = _scene_triangles(inter, wrap, g)
+        shift = (RAY_OFFSET * wrap.scale * d).astype(np.float32)
+        d32 = d.astype(np.float32).reshape(1, 3)  # embreex broadcasts a single direction to every ray
     got_p: list[np.ndarray] = []
     got_f: list[np.ndarray] = []
     got_i: list[np.ndarray] = []
@@ -164,10 +182,15 @@ def visible_points(
             raise RuntimeError(f"visibility: only {n_ok} of {count} visible points after {rounds} rounds")
         want = count - n_ok
         m = int(math.ceil(want / max(rate, 0.02) * oversample)) + 32
-        fi, bary = sample_faces(weights, m, rng)  # faces sorted: coherent gathers and rays
+        fi, bary = sample_faces(weights, m, rng, np.float32 if wrap is not None else np.float64)  # faces sorted
         fi = front[fi]
-        pts = g.points(fi, bary)
-        ok = rays_escape(inter, pts, d, offset=RAY_OFFSET)
+        if wrap is not None:
+            pts = np.einsum("ij,ijk->ik", bary, tri32[fi])  # scene frame, float32
+            pts += shift
+            ok = wrap.scene.run(pts, d32) == -1
+        else:
+            pts = g.points(fi, bary)
+            ok = rays_escape(inter, pts, d, offset=RAY_OFFSET)
         tested += m
         rounds += 1
         idx = np.flatnonzero(ok)
@@ -182,6 +205,8 @@ def visible_points(
     keep = (got_i[0] if one else np.concatenate(got_i))[rng.choice(n_ok, size=count, replace=False)]
     points = (got_p[0] if one else np.concatenate(got_p))[keep]
     face_index = (got_f[0] if one else np.concatenate(got_f))[keep]
+    if wrap is not None:  # back to the world frame (undo the ray offset too)
+        points = (points - shift).astype(np.float64) / wrap.scale + wrap.origin
     share = front_area * (n_ok / tested) / g.total_area
     stats = {"mode": "view", "rounds": rounds, "tested": tested, "accepted": n_ok,
              "front_facing_share": front_area / g.total_area}
