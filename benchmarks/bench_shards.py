@@ -132,6 +132,12 @@ def _folder(recs: list[dict], n_total: int, per_shard: int, filt: str, out: Path
     return out
 
 
+def _proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of a process, from /proc."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: int, batch: int, epochs: int,
                  repeats: int = 3) -> dict:
     """Samples/s of a DataLoader over ``root``: ``repeats`` timed runs of ``epochs`` epochs each after a warm-up
@@ -149,9 +155,11 @@ def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: in
     loader.batch_sampler.set_epoch(0)
     for _b in loader:
         pass
-    rates, cpu_rates = [], []
+    rates, cpu_rates, worker_cpu, main_cpu = [], [], [], []
     for r in range(repeats):
         n = 0
+        pids = [w.pid for w in getattr(loader._iterator, "_workers", [])] if workers else []
+        w0 = sum(_proc_cpu(p) for p in pids)
         t0, c0 = time.perf_counter(), time.process_time()
         for e in range(epochs):
             loader.batch_sampler.set_epoch(1 + r * epochs + e)
@@ -159,10 +167,15 @@ def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: in
                 n += len(b["index"])
         rates.append(n / (time.perf_counter() - t0))
         cpu_rates.append(n / max(time.process_time() - c0, 1e-9))  # this process's CPU only (all of it when workers=0)
+        if pids:
+            worker_cpu.append((sum(_proc_cpu(p) for p in pids) - w0) / n)  # worker CPU seconds per sample
+            main_cpu.append((time.process_time() - c0) / n)
     del loader
     return {"fields": list(fields), "num_points": n_points, "workers": workers, "batch": batch, "samples_per_run": n,
             "rates": rates, "samples_per_s": max(rates), "median_samples_per_s": statistics.median(rates),
-            "samples_per_cpu_s": max(cpu_rates)}
+            "samples_per_cpu_s": max(cpu_rates),
+            "worker_cpu_s_per_sample": min(worker_cpu) if worker_cpu else None,
+            "main_cpu_s_per_sample": min(main_cpu) if main_cpu else None}
 
 
 def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
@@ -174,6 +187,7 @@ def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
     man = generate(cfg, out, workers=workers, progress=False)
     dt = time.perf_counter() - t0
     return {"workers": workers, "samples": n, "seconds": dt, "samples_per_s": n / dt, "steady_samples_per_s": steady_rate(man),
+            "steady_samples_per_cpu_s": steady_rate(man, "cpu_seconds"),
             "cpu_s_per_sample": sum(s["cpu_seconds"] for s in man["shards"]) / n,
             "bytes_per_sample": sum(s["bytes"] for s in man["shards"]) / n, "shas": [s["sha256"] for s in man["shards"]]}
 
@@ -198,9 +212,9 @@ def cpu_share() -> dict:
     return out
 
 
-def steady_rate(man: dict) -> float:
-    """Samples/s summed over workers, from the shards' in-worker wall times, without each worker's
-    first shard (process start, model load, renderer and first-sample warm-up)."""
+def steady_rate(man: dict, key: str = "seconds") -> float:
+    """Samples/s summed over workers, from the shards' in-worker wall (or CPU) times, without each
+    worker's first shard (process start, model load, renderer and first-sample warm-up)."""
     by: dict[str, list[dict]] = {}
     for s in man["shards"]:
         by.setdefault(s["worker"], []).append(s)
@@ -208,7 +222,7 @@ def steady_rate(man: dict) -> float:
     for shards in by.values():
         rest = sorted(shards, key=lambda e: e["start"])[1:]
         if rest:
-            total += sum(e["count"] for e in rest) / sum(e["seconds"] for e in rest)
+            total += sum(e["count"] for e in rest) / sum(e[key] for e in rest)
     return total
 
 
@@ -222,10 +236,11 @@ def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
     gen(10**6, synth[0] if isinstance(synth, list) else synth, body)  # warm caches (renderer, BVH code paths)
     out = tmp / f"rate-{config_name}"
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     e = generate_shard(cfg, out, 0)
-    dt = time.perf_counter() - t0
-    return {"config": config_name, "samples": n, "seconds": dt, "samples_per_s": n / dt, "bytes_per_sample": e["bytes"] / n}
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return {"config": config_name, "samples": n, "seconds": dt, "samples_per_s": n / dt, "cpu_seconds": dc,
+            "samples_per_cpu_s": n / dc, "bytes_per_sample": e["bytes"] / n}
 
 
 def _real_generator_works() -> bool:
@@ -300,6 +315,13 @@ def main() -> int:
               f"| + 256x256 image | {rd_img['samples_per_s']:.0f} | >= 500 ({'pass' if rd_img['samples_per_s'] >= 500 else 'FAIL'}) |",
               f"| points, landmarks, joints, params, in-process (num_workers=0: one core) | {rd_one['samples_per_s']:.0f} | |",
               f"| same, per CPU-second of that process | {rd_one['samples_per_cpu_s']:.0f} | |",
+              "", f"CPU time with 2 workers: {1e3 * rd_pts['worker_cpu_s_per_sample']:.2f} ms per sample in the workers and "
+              f"{1e3 * rd_pts['main_cpu_s_per_sample']:.2f} ms in the training process (points...params); "
+              f"{1e3 * rd_img['worker_cpu_s_per_sample']:.2f} / {1e3 * rd_img['main_cpu_s_per_sample']:.2f} ms with the image. "
+              f"On two free cores (workers and training process together) that is about "
+              f"{2 / (rd_pts['worker_cpu_s_per_sample'] + rd_pts['main_cpu_s_per_sample']):.0f} and "
+              f"{2 / (rd_img['worker_cpu_s_per_sample'] + rd_img['main_cpu_s_per_sample']):.0f} samples/s "
+              "(CPU-time projection; the table's wall-clock rates are what this run got from the CPU share above).",
               "", f"Best of {len(rd_pts['rates'])} timed runs (medians {rd_pts['median_samples_per_s']:.0f}, "
               f"{rd_img['median_samples_per_s']:.0f}, {rd_one['median_samples_per_s']:.0f}); "
               f"{rd_pts['samples_per_run']} samples per run from {root_n} stored samples in shards of 64.", ""]
@@ -311,31 +333,34 @@ def main() -> int:
         cores = mach["cores"] or 1
         N, C = args.cluster_nodes, args.cores_per_node
         rm = gen["rate_mixed"]
-        per_core = rm["samples_per_s"]
+        per_core = rm["samples_per_cpu_s"]  # per CPU-second: what one core gives when nobody else uses it
         here_h = 250_000 / (per_core * cores) / 3600
         node_h = 250_000 / (per_core * C) / 3600
+        w1, w2 = gen["w1"], gen["w2"]
+        cpu_ratio = w2["steady_samples_per_cpu_s"] / w1["steady_samples_per_cpu_s"]  # Σ per-worker CPU rates
         lines += ["### Generation (`omnifit data generate`, real `make_sample`)\n",
-                  "| run | workers | samples | seconds | samples/s |", "|---|---|---|---|---|",
-                  f"| smoke.yaml, pool | 1 | {gen['w1']['samples']} | {gen['w1']['seconds']:.1f} | {gen['w1']['samples_per_s']:.2f} |",
-                  f"| smoke.yaml, pool | 2 | {gen['w2']['samples']} | {gen['w2']['seconds']:.1f} | {gen['w2']['samples_per_s']:.2f} |",
-                  f"| smoke.yaml, pool, steady state (first shard per worker left out) | 1 | | | {gen['w1']['steady_samples_per_s']:.2f} |",
-                  f"| smoke.yaml, pool, steady state (first shard per worker left out) | 2 | | | {gen['w2']['steady_samples_per_s']:.2f} |",
-                  f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} |",
-                  f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {per_core:.3f} |",
-                  f"\n`--workers 2` / `--workers 1` (smoke, {gen['w1']['samples']} samples in shards of {gen['w1']['samples'] // len(gen['w1']['shas'])}, "
-                  f"pool start and per-worker setup included) = **{gen['speedup']:.2f}x** (target >= 1.8x: "
-                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); steady state {gen['steady_speedup']:.2f}x; "
-                  f"CPU seconds per sample in the workers: {gen['w1']['cpu_s_per_sample']:.2f} (1 worker), {gen['w2']['cpu_s_per_sample']:.2f} (2 workers), "
-                  f"so two free cores would give {2 * gen['w1']['cpu_s_per_sample'] / gen['w2']['cpu_s_per_sample']:.2f}x; identical shards: {gen['identical']}. "
-                  f"Bytes per sample on disk: smoke {gen['w1']['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
-                  f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured per-core rate of {per_core:.3f} samples/s: "
-                  f"this machine ({cores} cores) about **{here_h:.0f} h** ({here_h / 24:.1f} days); a Ray cluster of N nodes with {C} cores each "
-                  f"about **{node_h:.1f} h / N** (N = {N}: {node_h / N:.1f} h; N = 32: {node_h / 32:.2f} h). "
-                  "Per-core rate x cores: generation is CPU-bound and embarrassingly parallel (one task per shard, no coordination); "
-                  f"it assumes cores as fast as this machine's and shared storage for the shards ({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 "
-                  f"= {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
-        summary.update({"gen_w1_samples_per_s": gen["w1"]["samples_per_s"], "gen_w2_samples_per_s": gen["w2"]["samples_per_s"],
-                        "gen_speedup": gen["speedup"], "gen_steady_speedup": gen["steady_speedup"], "per_core_mixed_samples_per_s": per_core, "hours_250k_here": here_h,
+                  "| run | workers | samples | wall [s] | samples/s (wall) | samples per CPU-second |", "|---|---|---|---|---|---|",
+                  f"| smoke.yaml, pool, end to end | 1 | {w1['samples']} | {w1['seconds']:.1f} | {w1['samples_per_s']:.2f} | {1 / w1['cpu_s_per_sample']:.2f} |",
+                  f"| smoke.yaml, pool, end to end | 2 | {w2['samples']} | {w2['seconds']:.1f} | {w2['samples_per_s']:.2f} | {1 / w2['cpu_s_per_sample']:.2f} |",
+                  f"| smoke.yaml, pool, steady state (first shard per worker left out) | 1 | | | {w1['steady_samples_per_s']:.2f} | {w1['steady_samples_per_cpu_s']:.2f} |",
+                  f"| smoke.yaml, pool, steady state (summed over workers) | 2 | | | {w2['steady_samples_per_s']:.2f} | {w2['steady_samples_per_cpu_s']:.2f} |",
+                  f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} | {gen['rate_smoke']['samples_per_cpu_s']:.2f} |",
+                  f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {rm['samples_per_s']:.3f} | {per_core:.3f} |",
+                  f"\nMeasured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}): "
+                  f"end to end **{gen['speedup']:.2f}x**, steady state {gen['steady_speedup']:.2f}x (target >= 1.8x: "
+                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}, with the CPU share above). "
+                  f"From the workers' CPU time (what two free cores would give, as the workers share nothing): {cpu_ratio:.2f}x. "
+                  f"Identical shards for 1 and 2 workers: {gen['identical']}. "
+                  f"Bytes per sample on disk: smoke {w1['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
+                  f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured {per_core:.2f} samples per CPU-second "
+                  f"(per-core rate; wall-clock rate in this contended run {rm['samples_per_s']:.2f}/s): this machine ({cores} cores, free) about "
+                  f"**{here_h:.0f} h**; a Ray cluster of N nodes with {C} cores each about **{node_h:.1f} h / N** (N = {N}: {node_h / N:.2f} h; "
+                  f"N = 32: {node_h / 32:.2f} h). Per-core rate x cores: generation is CPU-bound and embarrassingly parallel "
+                  "(one task per shard, no coordination); it assumes cores as fast as this machine's and shared storage for the shards "
+                  f"({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 = {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
+        summary.update({"gen_w1_samples_per_s": w1["samples_per_s"], "gen_w2_samples_per_s": w2["samples_per_s"],
+                        "gen_speedup": gen["speedup"], "gen_steady_speedup": gen["steady_speedup"], "gen_cpu_speedup": cpu_ratio,
+                        "per_core_mixed_samples_per_cpu_s": per_core, "hours_250k_here": here_h,
                         "hours_250k_one_node_of_cluster": node_h})
     else:
         lines += ["### Generation\n", "Not measured: `make_sample` is not implemented yet.\n"]
