@@ -491,7 +491,11 @@ def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
     if not ray.is_initialized():
         env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
         if address:
-            ray.init(address=address, runtime_env=env, log_to_driver=False)
+            try:
+                ray.init(address=address, runtime_env=env, log_to_driver=False)
+            except ConnectionError as e:
+                raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with `ray start --head` "
+                                 "or leave --address out to run a local Ray instance") from None
         else:
             ray.init(num_cpus=max(1, workers), runtime_env=env, include_dashboard=False, log_to_driver=False)
         started = True
