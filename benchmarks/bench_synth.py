@@ -204,6 +204,8 @@ def main() -> int:
     inner2 = max(r["wall_s"] for r in par)
     n2 = sum(r["n"] for r in par)
     rate2 = n2 / inner2  # both workers run at once; warm-up excluded
+    rate2_cpu = sum(r["n"] / r["cpu_s"] for r in par)  # what the two cores give when nothing else runs
+    per_worker = ", ".join(f"{r['n'] / r['cpu_s']:.2f}" for r in par)
 
     load = os.getloadavg()
 
@@ -225,6 +227,7 @@ def main() -> int:
         "samples_per_s_wall_one_process": rate1_wall,
         "target_per_core": 3.0,
         "samples_per_s_two_processes": rate2,
+        "samples_per_s_two_processes_cpu": rate2_cpu,
         "visibility_vs_raw_embree": ratio,
         "visibility_vs_raw_embree_min": ratio_min,
         "visibility_vs_raw_embree_incl_bvh": ratio_bvh,
@@ -237,7 +240,9 @@ def main() -> int:
         f"(view mode), 256² render, 600 landmarks), {n} samples per preset.", "",
         f"- **Per core** (one process, one thread, per CPU second): **{rate1:.2f} samples/s** (target ≥ 3); "
         f"wall clock of that process on the shared machine: {rate1_wall:.2f} samples/s.",
-        f"- **Two processes** (2 cores): {rate2:.2f} samples/s in total (pool wall time incl. start-up and warm-up: "
+        f"- **Two processes** (2 cores): {rate2_cpu:.2f} samples/s in total by CPU time of the two workers "
+        f"({per_worker} per worker); "
+        f"wall clock {rate2:.2f} samples/s (pool wall time incl. start-up and warm-up: "
         f"{wall2:.1f} s for {n2} samples; generation in the slower worker {inner2:.1f} s; load average "
         f"{load[0]:.1f} / {load[1]:.1f} during the run: the machine is shared, so wall-clock rates are lower bounds).",
         f"- **Visibility vs raw Embree**, same rays: median ratio **{ratio:.2f}** (min {ratio_min:.2f}; target ≥ 0.5); "
