@@ -1,0 +1,258 @@
+"""SMPL-X fitting benchmark (issue 5): accuracy, robustness, speed and memory of the
+landmark fitters, and the scan-fitting baseline.
+
+    .venv/bin/python benchmarks/bench_fitting.py [--bodies 200] [--threads 1] [--scan-bodies 8]
+
+Writes results/bench_fitting.{json,md}. Every figure comes from this one run on this machine.
+Test bodies: betas ~ N(0, I), expression ~ N(0, I), every joint a uniform random axis with an
+angle uniform in [0, 45 deg] (the synthesis pose prior is not used yet), eyes at rest (no
+landmark lies on an eyeball, so eye rotations are unobservable), random yaw, random translation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+from common import machine, machine_line, write_result
+
+from omnifit_data.body import load_body_model
+from omnifit_data.body.landmarks import vertex_normals
+from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v
+from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
+
+CM = 100.0
+
+
+def stats(x: torch.Tensor) -> dict:
+    x = x.double().reshape(-1) * CM
+    return {
+        "median_cm": float(x.median()),
+        "mean_cm": float(x.mean()),
+        "p99_cm": float(torch.quantile(x, 0.99)),
+        "max_cm": float(x.max()),
+    }
+
+
+def errors(res, gt_out) -> dict:
+    return {
+        "v2v": stats(v2v(res.vertices.double(), gt_out.vertices.double())),
+        "mpjpe": stats(mpjpe(res.joints.double(), gt_out.joints.double())),
+    }
+
+
+def fit_batched(model, lm, ids, batch, **kw):
+    """Fit in chunks of ``batch``; returns (vertices, joints, residuals, per-chunk wall and cpu times, iterations)."""
+    out_v, out_j, out_r, walls, cpus, iters = [], [], [], [], [], []
+    for s in range(0, lm.shape[0], batch):
+        t, c = time.perf_counter(), time.process_time()
+        with torch.no_grad():
+            r = fit_to_landmarks(model, lm[s : s + batch], ids, **kw)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+        out_v.append(r.vertices)
+        out_j.append(r.joints)
+        out_r.append(r.residuals)
+        iters.append(r.iterations)
+    class R:  # noqa: N801 - tiny record
+        pass
+    rr = R()
+    rr.vertices, rr.joints, rr.residuals = torch.cat(out_v), torch.cat(out_j), torch.cat(out_r)
+    rr.walls, rr.cpus, rr.iterations = walls, cpus, iters
+    return rr
+
+
+def peak_memory_subprocess(batch: int, threads: int) -> dict:
+    """Peak RSS of a fresh process that fits ``batch`` bodies with ``fast`` (and of one that only loads)."""
+    code = f"""
+import resource, torch, sys
+torch.set_num_threads({threads})
+sys.path.insert(0, 'src')
+from omnifit_data.body import load_body_model
+from omnifit_model.fitting import fit_to_landmarks
+from omnifit_model.fitting.testbodies import random_bodies
+m = load_body_model('open'); ids = m.landmarks(600).indices
+p = random_bodies(m, {batch}, torch.Generator().manual_seed(5), eye_max_angle=0.0)
+with torch.no_grad():
+    lm = m(p).vertices[:, ids]
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if sys.argv[1] == 'fit':
+    with torch.no_grad():
+        fit_to_landmarks(m, lm, ids)
+print(base, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+    res = {}
+    for mode in ("load", "fit"):
+        out = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, check=True)
+        base, peak = (int(v) for v in out.stdout.split())
+        res[mode] = {"before_fit_mb": base / 1024, "peak_mb": peak / 1024}
+    res["fit_peak_gb"] = res["fit"]["peak_mb"] / 1024
+    res["fit_increase_mb"] = res["fit"]["peak_mb"] - res["load"]["peak_mb"]
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bodies", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--scan-bodies", type=int, default=8)
+    ap.add_argument("--paper-b1", type=int, default=3, help="bodies timed one by one with the paper schedule")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    mach = machine()
+    model = load_body_model("open")
+    ids = model.landmarks(600).indices
+    g = torch.Generator().manual_seed(0)
+    n = args.bodies
+    params = random_bodies(model, n, g, max_angle=math.pi / 4, eye_max_angle=0.0)
+    with torch.no_grad():
+        gt = model(params)
+    lm = gt.vertices[:, ids].double()
+    data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": model.source}
+
+    # -- accuracy on exact landmarks: fast and paper, batches of 64 (the first batch is also the speed check)
+    print("fast, exact landmarks ...", flush=True)
+    fast = fit_batched(model, lm, ids, 64, method="fast")
+    print("paper, exact landmarks ...", flush=True)
+    paper = fit_batched(model, lm, ids, 64, method="paper")
+    data["oracle"] = {"fast": errors(fast, gt), "paper": errors(paper, gt),
+                      "fast_residual": stats(fast.residuals), "paper_residual": stats(paper.residuals),
+                      "fast_iterations_max_per_batch": fast.iterations}
+
+    # -- robustness: noise and one-sided visibility
+    print("fast, noisy landmarks ...", flush=True)
+    gn = torch.Generator().manual_seed(1)
+    noisy = lm + 0.01 * torch.randn(lm.shape, generator=gn, dtype=torch.float64)
+    fast_noisy = fit_batched(model, noisy, ids, 64, method="fast")
+    data["noise_sigma_1cm"] = errors(fast_noisy, gt)
+    view = np.array([0.0, 0.0, 1.0])
+    vis = np.stack([vertex_normals(v, model.faces)[ids] @ view > 0.0 for v in gt.vertices.double().numpy()])
+    w = torch.as_tensor(vis, dtype=torch.float64)
+    print("fast, one-sided landmarks ...", flush=True)
+    one = fit_batched(model, lm, ids, 64, method="fast", weights=w)
+    one_err = errors(one, gt)
+    one_err["visible_fraction"] = float(w.mean())
+    one_err["visible_residual"] = stats(one.residuals[w > 0])
+    data["one_side_visible"] = one_err
+
+    # -- speed: batch 1 and batch 64, same bodies for both methods
+    print("speed ...", flush=True)
+    k1 = min(10, n)
+    f1 = fit_batched(model, lm[:k1], ids, 1, method="fast")
+    fit_batched(model, lm[:1], ids, 1, method="paper")  # warm-up
+    p1 = fit_batched(model, lm[: args.paper_b1], ids, 1, method="paper")
+    f64 = fast.walls[0] / min(64, n)
+    p64 = paper.walls[0] / min(64, n)
+    speed = {
+        "batch1": {
+            "fast_wall_s": float(np.median(f1.walls)), "fast_cpu_s": float(np.median(f1.cpus)),
+            "paper_wall_s": float(np.median(p1.walls)), "paper_cpu_s": float(np.median(p1.cpus)),
+            "fast_bodies": k1, "paper_bodies": args.paper_b1,
+            "fast_mean_residual_cm": float(f1.residuals.mean() * CM),
+            "paper_mean_residual_cm": float(p1.residuals.mean() * CM),
+        },
+        "batch64": {
+            "fast_wall_s_per_body": f64, "paper_wall_s_per_body": p64,
+            "fast_cpu_s_per_body": fast.cpus[0] / min(64, n), "paper_cpu_s_per_body": paper.cpus[0] / min(64, n),
+            "fast_mean_residual_cm": float(fast.residuals[:64].mean() * CM),
+            "paper_mean_residual_cm": float(paper.residuals[:64].mean() * CM),
+        },
+    }
+    for k in ("batch1", "batch64"):
+        s = speed[k]
+        key = "" if k == "batch1" else "_per_body"
+        s["speedup_wall"] = s[f"paper_wall_s{key}"] / s[f"fast_wall_s{key}"]
+        s["speedup_cpu"] = s[f"paper_cpu_s{key}"] / s[f"fast_cpu_s{key}"]
+    data["speed"] = speed
+    print("memory ...", flush=True)
+    data["memory_batch64"] = peak_memory_subprocess(64, args.threads)
+    data["memory_batch64"]["ru_maxrss_self_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    # -- scan baseline on offset ("clothed") bodies
+    print("scan baseline ...", flush=True)
+    ns = args.scan_bodies
+    gs = torch.Generator().manual_seed(2)
+    sp = random_bodies(model, ns, gs, max_angle=math.pi / 4, eye_max_angle=0.0)
+    with torch.no_grad():
+        sgt = model(sp)
+    pts = offset_surface_points(model, sp, 20000, gs)
+    t = time.perf_counter()
+    scan = fit_to_points(model, pts)
+    scan_t = (time.perf_counter() - t) / ns
+    with torch.no_grad():
+        base = model(mean_body_at_centroid(model, pts))
+    data["scan"] = {
+        "bodies": ns, "points": 20000, "offset_cm": [1, 3], "wall_s_per_body": scan_t,
+        "fit_to_points": stats(v2v(scan.vertices.double(), sgt.vertices.double())),
+        "mean_body_at_centroid": stats(v2v(base.vertices.double(), sgt.vertices.double())),
+        "fit_to_points_mpjpe": stats(mpjpe(scan.joints.double(), sgt.joints.double())),
+    }
+
+    o, sp_, sc = data["oracle"], data["speed"], data["scan"]
+
+    def row(name, e):
+        return (f"| {name} | {e['v2v']['median_cm']:.4f} | {e['v2v']['mean_cm']:.4f} | {e['v2v']['p99_cm']:.4f} | "
+                f"{e['mpjpe']['median_cm']:.4f} | {e['mpjpe']['mean_cm']:.4f} | {e['mpjpe']['p99_cm']:.4f} |")
+
+    mem = data["memory_batch64"]
+    md = f"""## SMPL-X fitting (issue 5)
+
+Machine: {machine_line(mach)}; torch threads for both methods: {args.threads}.
+Model: open SMPL-X-layout model, 600 landmarks (`model.landmarks(600)`). {n} test bodies: betas ~ N(0, I),
+expression ~ N(0, I), every joint a random axis with angle uniform in [0, 45 deg], eyes at rest (no landmark on an eyeball),
+random yaw and translation. Errors are per body (mean over vertices / joints, no alignment), then median / mean / p99 over bodies.
+
+### Oracle accuracy (exact landmarks)
+
+| method | V2V median [cm] | V2V mean [cm] | V2V p99 [cm] | MPJPE median [cm] | MPJPE mean [cm] | MPJPE p99 [cm] |
+|---|---|---|---|---|---|---|
+{row("fast (LM)", o["fast"])}
+{row("paper (Adam schedule)", o["paper"])}
+{row("fast, sigma = 1 cm noise", data["noise_sigma_1cm"])}
+{row(f"fast, one side visible ({100 * one_err['visible_fraction']:.0f}% of landmarks)", one_err)}
+
+Landmark residual, mean [cm]: fast {o['fast_residual']['mean_cm']:.5f}, paper {o['paper_residual']['mean_cm']:.3f};
+one-sided fit, residual on the visible landmarks: mean {one_err['visible_residual']['mean_cm']:.5f} cm.
+
+### Speed (same bodies, same run; wall time per body, CPU time in brackets)
+
+| batch | fast [s/body] | paper [s/body] | speed-up wall (cpu) | mean residual fast / paper [cm] |
+|---|---|---|---|---|
+| 1 | {sp_['batch1']['fast_wall_s']:.4f} ({sp_['batch1']['fast_cpu_s']:.4f}) | {sp_['batch1']['paper_wall_s']:.3f} ({sp_['batch1']['paper_cpu_s']:.3f}) | {sp_['batch1']['speedup_wall']:.1f}x ({sp_['batch1']['speedup_cpu']:.1f}x) | {sp_['batch1']['fast_mean_residual_cm']:.5f} / {sp_['batch1']['paper_mean_residual_cm']:.3f} |
+| 64 | {sp_['batch64']['fast_wall_s_per_body']:.4f} ({sp_['batch64']['fast_cpu_s_per_body']:.4f}) | {sp_['batch64']['paper_wall_s_per_body']:.3f} ({sp_['batch64']['paper_cpu_s_per_body']:.3f}) | {sp_['batch64']['speedup_wall']:.1f}x ({sp_['batch64']['speedup_cpu']:.1f}x) | {sp_['batch64']['fast_mean_residual_cm']:.5f} / {sp_['batch64']['paper_mean_residual_cm']:.3f} |
+
+Peak memory, `fast` at batch 64 (fresh process, `ru_maxrss`): {mem['fit']['peak_mb']:.0f} MB in all,
+{mem['fit_increase_mb']:.0f} MB above a process that only loads the model and makes the inputs.
+
+### Scan baseline (`fit_to_points`, {sc['bodies']} bodies, 20,000 points on the body pushed out 1-3 cm along its normals)
+
+| method | V2V median [cm] | V2V mean [cm] | V2V max [cm] |
+|---|---|---|---|
+| fit_to_points (Chamfer/ICP, coarse to fine) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
+| mean body at the centroid | {sc['mean_body_at_centroid']['median_cm']:.2f} | {sc['mean_body_at_centroid']['mean_cm']:.2f} | {sc['mean_body_at_centroid']['max_cm']:.2f} |
+
+fit_to_points: {sc['wall_s_per_body']:.1f} s per body.
+"""
+    data["summary"] = {
+        "fast_v2v_median_cm": o["fast"]["v2v"]["median_cm"], "fast_v2v_mean_cm": o["fast"]["v2v"]["mean_cm"],
+        "fast_v2v_p99_cm": o["fast"]["v2v"]["p99_cm"], "fast_mpjpe_median_cm": o["fast"]["mpjpe"]["median_cm"],
+        "fast_mpjpe_mean_cm": o["fast"]["mpjpe"]["mean_cm"], "fast_mpjpe_p99_cm": o["fast"]["mpjpe"]["p99_cm"],
+        "paper_v2v_mean_cm": o["paper"]["v2v"]["mean_cm"],
+        "noise_v2v_mean_cm": data["noise_sigma_1cm"]["v2v"]["mean_cm"],
+        "one_side_v2v_mean_cm": one_err["v2v"]["mean_cm"],
+        "speedup_batch1_wall": sp_["batch1"]["speedup_wall"], "speedup_batch64_wall": sp_["batch64"]["speedup_wall"],
+        "peak_memory_batch64_gb": mem["fit_peak_gb"],
+        "scan_v2v_mean_cm": sc["fit_to_points"]["mean_cm"], "centroid_baseline_v2v_mean_cm": sc["mean_body_at_centroid"]["mean_cm"],
+    }
+    write_result("bench_fitting", data, md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""Public fitting entry points: landmarks -> SMPL-X (``fast`` / ``paper``) and point clouds -> SMPL-X."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from omnifit_data.body.model import BodyModel
+from omnifit_data.body.params import BodyParams
+from omnifit_model.fitting.init import rigid_init, segment_init
+from omnifit_model.fitting.jacobian import SubsetKinematics, unpack_params
+from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
+from omnifit_model.fitting.paper import fit_paper
+from omnifit_model.fitting.priors import Priors
+from omnifit_model.fitting.result import FitResult
+
+__all__ = ["fit_to_landmarks", "check_landmark_inputs"]
+
+METHODS = ("fast", "paper")
+
+
+def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=None):
+    """Validate and convert inputs; returns (targets BxMx3 float64, ids M long, weights BxM float64)."""
+    if not isinstance(model, BodyModel):
+        raise ValueError(f"body_model must be a BodyModel, got {type(model).__name__}")
+    lm = torch.as_tensor(np.asarray(landmarks) if not isinstance(landmarks, torch.Tensor) else landmarks)
+    if lm.ndim == 2:
+        lm = lm.unsqueeze(0)
+    if lm.ndim != 3 or lm.shape[-1] != 3:
+        raise ValueError(f"landmarks must have shape [B, M, 3] (or [M, 3]), got {list(lm.shape)}")
+    if not (lm.is_floating_point() or lm.dtype in (torch.int32, torch.int64)):
+        raise ValueError(f"landmarks must be numeric, got dtype {lm.dtype}")
+    lm = lm.to(torch.float64)
+    if not bool(torch.isfinite(lm).all()):
+        bad = int((~torch.isfinite(lm)).any(-1).sum())
+        raise ValueError(f"landmarks contain NaN or infinite values ({bad} landmark(s)); drop them or give them weight 0 with a finite placeholder")
+    ids = np.asarray(landmark_ids.detach().cpu() if isinstance(landmark_ids, torch.Tensor) else landmark_ids)
+    if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
+        raise ValueError(f"landmark_ids must be a 1-D integer array, got shape {list(ids.shape)} dtype {ids.dtype}")
+    if ids.size != lm.shape[1]:
+        raise ValueError(f"landmarks has {lm.shape[1]} points per body but landmark_ids has {ids.size} ids; they must match")
+    if ids.size == 0:
+        raise ValueError("landmark_ids is empty: need at least 3 landmarks")
+    if ids.min() < 0 or ids.max() >= model.num_vertices:
+        raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got range [{ids.min()}, {ids.max()}]")
+    B, M = lm.shape[:2]
+    if weights is None:
+        w = torch.ones(B, M, dtype=torch.float64)
+    else:
+        w = torch.as_tensor(np.asarray(weights) if not isinstance(weights, torch.Tensor) else weights).to(torch.float64)
+        if w.ndim == 1:
+            w = w.unsqueeze(0).expand(B, M)
+        if tuple(w.shape) != (B, M):
+            raise ValueError(f"weights must have shape [{B}, {M}] (or [{M}]), got {list(w.shape)}")
+        if not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
+            raise ValueError("weights must be finite and non-negative")
+        if bool(((w > 0).sum(1) < 3).any()):
+            raise ValueError("weights: every body needs at least 3 landmarks with positive weight")
+    dev = model.device
+    return lm.to(dev), torch.as_tensor(ids.astype(np.int64), device=dev), w.to(dev)
+
+
+def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
+    """SubsetKinematics for (model, ids), cached on the model (its set-up costs a few ms)."""
+    cache = model.__dict__.setdefault("_omnifit_fit_kin", {})
+    key = ids.cpu().numpy().tobytes()
+    kin = cache.get(key)
+    if kin is None:
+        if len(cache) > 8:
+            cache.clear()
+        kin = cache[key] = SubsetKinematics(model, ids.cpu().numpy())
+    return kin
+
+
+def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None) -> FitResult:
+    params = params.to(model.dtype)
+    with torch.no_grad():
+        out = model(params)
+        res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
+    return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
+
+
+def fit_to_landmarks(
+    body_model: BodyModel,
+    landmarks,
+    landmark_ids,
+    weights=None,
+    method: str = "fast",
+    priors: Priors | None = None,
+    options: LMOptions | None = None,
+    init: str = "segments",
+) -> FitResult:
+    """Fit SMPL-X parameters to landmark positions.
+
+    Args:
+        body_model: any SMPL-X-layout model (open, real SMPL-X, the tiny fixture).
+        landmarks: BxMx3 (or Mx3) target positions, metres, finite.
+        landmark_ids: M vertex ids the landmarks correspond to.
+        weights: optional BxM (or M) non-negative weights; 0 ignores a landmark
+            (partial views), fractional values express confidence.
+        method: ``"fast"`` (Levenberg-Marquardt on the landmark subset, analytic
+            Jacobian, Kabsch start) or ``"paper"`` (the published Adam schedule).
+        priors: weak priors for ``fast`` (default :class:`Priors`); ignored by ``paper``.
+        options: solver settings for ``fast``.
+        init: ``fast`` start: ``"segments"`` (per-segment Kabsch, default) or ``"rigid"``
+            (one Kabsch of the whole rest-pose landmark set).
+    Returns:
+        FitResult with residuals = landmark distances [B,M] in metres.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if init not in ("segments", "rigid"):
+        raise ValueError(f"init must be 'segments' or 'rigid', got {init!r}")
+    targets, ids, w = check_landmark_inputs(body_model, landmarks, landmark_ids, weights)
+    t0 = time.perf_counter()
+    if method == "paper":
+        with torch.enable_grad():
+            params, steps = fit_paper(body_model, targets, ids, w)
+        return _finish(body_model, params, targets, ids, steps, t0, "paper", torch.ones(targets.shape[0], dtype=torch.bool))
+    kin = _kinematics(body_model, ids)
+    with torch.no_grad():
+        x0 = segment_init(kin, targets, w) if init == "segments" else rigid_init(kin, targets, w)
+        sol = levenberg_marquardt(kin, targets, w, x0, priors or Priors(), options or LMOptions())
+    params = unpack_params(sol.x, kin.num_betas)
+    return _finish(body_model, params, targets, ids, sol.iterations, t0, "fast", sol.converged)

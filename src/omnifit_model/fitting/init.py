@@ -1,0 +1,102 @@
+"""Closed-form starting points for the landmark fitter.
+
+* :func:`rigid_init`: one weighted Kabsch of the rest-pose, mean-shape landmarks onto
+  the targets (root orientation and translation only).
+* :func:`segment_init`: a weighted Kabsch *per body segment* (the landmarks a joint
+  dominates), turned into local axis-angles along the kinematic tree. Segments with
+  too few visible landmarks inherit their parent's world rotation (local identity).
+  This puts most joints within a few degrees of the answer, so Levenberg-Marquardt
+  starts in its quadratic-convergence region.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from omnifit_model.fitting.jacobian import NUM_JOINTS, SubsetKinematics
+from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
+
+__all__ = ["rigid_init", "segment_init"]
+
+
+def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """BxP packed parameters: rest pose and mean shape, rigidly aligned to ``targets`` [B,M,3]."""
+    B = targets.shape[0]
+    R, t = kabsch(kin.rest_vertices().to(targets.dtype), targets, weights)
+    x = targets.new_zeros(B, kin.num_params)
+    J0 = kin.rest_joint(x[:, 3 + 3 * NUM_JOINTS :].to(kin.dtype)).to(targets.dtype)  # Bx3 root joint
+    # v = R (v0 - J0) + J0 + transl  ==  R v0 + t
+    x[:, :3] = t - J0 + (R @ J0.unsqueeze(-1)).squeeze(-1)
+    x[:, 3:6] = matrix_to_axis_angle(R)
+    return x
+
+
+def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per landmark, the joint it belongs to (-1: none) and its skin weight to that joint."""
+    w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55, landmark order
+    dom = w.argmax(1)
+    wd = w[np.arange(len(w)), dom]
+    return np.where(wd >= min_weight, dom, -1), np.where(wd >= min_weight, wd, 0.0)
+
+
+def _rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
+    """...x3x3 cross-covariances (target x source) -> best proper rotations (Kabsch)."""
+    U, _, Vh = torch.linalg.svd(cov)
+    d = torch.sign(torch.linalg.det(U @ Vh))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
+    return U @ D @ Vh
+
+
+def segment_init(
+    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3
+) -> torch.Tensor:
+    """BxP packed parameters from per-segment rigid alignments (see module doc)."""
+    B, M = targets.shape[:2]
+    dt, dev = targets.dtype, targets.device
+    cache = getattr(kin, "_init_cache", None)
+    if cache is None or cache[0] != min_weight:
+        seg, sw = _segments(kin, min_weight)
+        keep = np.flatnonzero(seg >= 0)
+        kin._init_cache = (min_weight, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
+                           torch.as_tensor(sw[keep], dtype=dt, device=dev))
+    _, keep, seg, sw = kin._init_cache
+    J = NUM_JOINTS
+    src = kin.rest_vertices().to(dt)[keep]  # Kx3
+    tgt = targets[:, keep]  # BxKx3
+    wts = weights[:, keep] * sw  # BxK
+
+    def per_joint(a: torch.Tensor) -> torch.Tensor:  # BxKx... -> BxJx... sums over each segment
+        return a.new_zeros(B, J, *a.shape[2:]).index_add_(1, seg, a)
+
+    wsum = per_joint(wts)  # BxJ
+    count = per_joint((wts > 0).to(dt))
+    mu_s = per_joint(wts.unsqueeze(-1) * src) / wsum.clamp_min(1e-12).unsqueeze(-1)
+    mu_t = per_joint(wts.unsqueeze(-1) * tgt) / wsum.clamp_min(1e-12).unsqueeze(-1)
+    ts = per_joint(wts[..., None, None] * tgt.unsqueeze(-1) * src.unsqueeze(-2))  # sum w y x^T
+    cov = ts - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_s.unsqueeze(-2)
+    tt = per_joint(wts[..., None, None] * tgt.unsqueeze(-1) * tgt.unsqueeze(-2))
+    spread = tt - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_t.unsqueeze(-2)  # target scatter
+    # not collinear: the second eigenvalue of the scatter is not negligible
+    tr = torch.diagonal(spread, dim1=-2, dim2=-1).sum(-1)
+    pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
+    usable = (count >= min_count) & (pair > 1e-3 * tr * tr)
+    R = _rotation_from_cov(cov)
+    root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
+    R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
+    # world -> local along the tree; unusable segments keep their parent's rotation
+    world = R.clone()
+    par = kin.parents.tolist()
+    for lv in kin.levels[1:]:
+        p = kin.parents[lv]
+        world[:, lv] = torch.where(usable[:, lv, None, None], R[:, lv], world[:, p])
+    local = world.clone()
+    local[:, 1:] = world[:, [par[j] for j in range(1, J)]].transpose(-1, -2) @ world[:, 1:]
+    x = targets.new_zeros(B, kin.num_params)
+    x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
+    # translation: match the weighted centroids
+    v = kin.evaluate(x, with_jacobian=False).vertices.to(dt)
+    wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
+    x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)
+    return x

@@ -1,0 +1,481 @@
+"""Analytic Jacobian of linear blend skinning on a vertex subset.
+
+:class:`SubsetKinematics` gathers a body model's buffers for M vertices (the
+landmarks) once, in float64, and evaluates the posed subset together with its
+exact Jacobian with respect to the packed parameter vector
+
+    x = [transl (3) | full pose (55 x 3 axis-angle) | coeffs (K = betas + expression)]
+
+The forward is the same computation as ``BodyModel.forward_subset`` (it calls the
+same pure functions of :mod:`omnifit_data.body.lbs`; a test checks equality).
+
+Derivation (``x_id = R_d (t_i - J_d) + P_d`` is vertex i moved by joint d's
+rigid transform, ``w_id`` its skinning weight, ``R_d`` / ``P_d`` world rotation
+and posed position of joint d, ``sub(k)`` the subtree rooted at joint k):
+
+* pose: a change of joint k's axis-angle ``d theta_k`` rotates every joint of
+  ``sub(k)`` about ``P_k`` with world angular velocity ``w = R_par(k) J_l(theta_k) d theta_k``
+  (``J_l`` the left Jacobian of SO(3)), so
+  ``dv_i/dtheta_k = -[u_ik]x R_par(k) J_l(theta_k)`` with
+  ``u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k`` and ``W_ik = sum_{d in sub(k)} w_id``;
+* pose correctives (when the model has them): ``dv_i = T_i dt_i`` with the blended
+  rotation ``T_i = sum_d w_id R_d`` and ``dt_i = posedirs_i dF``, ``dR_j = [J_l dtheta_j]x R_j``;
+* shape: ``dv_i/dc = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k``
+  (the rest joints move with the coefficients; the sum telescopes along each chain);
+* translation: identity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from omnifit_data.body import lbs
+from omnifit_data.body.model import BodyModel
+from omnifit_data.body.params import BodyParams
+
+__all__ = ["SubsetKinematics", "SubsetState", "left_jacobian_so3", "skew", "pack_params", "unpack_params"]
+
+NUM_JOINTS = 55
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape, 3)
+
+
+def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
+    """Left Jacobian of the SO(3) exponential at axis-angle ...x3 ``r``: ...x3x3.
+
+    ``exp([r + d]x) ~ exp([J_l(r) d]x) exp([r]x)`` for small ``d``.
+    """
+    a2 = (r * r).sum(-1, keepdim=True).unsqueeze(-1)
+    a = torch.sqrt(a2.clamp_min(1e-24))
+    small = a2 < 1e-8
+    c1 = torch.where(small, 0.5 - a2 / 24.0, (1.0 - torch.cos(a)) / a2.clamp_min(1e-24))
+    c2 = torch.where(small, 1.0 / 6.0 - a2 / 120.0, (a - torch.sin(a)) / (a2 * a).clamp_min(1e-36))
+    K = skew(r)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    return eye + c1 * K + c2 * (K @ K)
+
+
+def pack_params(p: BodyParams, num_coeffs: int) -> torch.Tensor:
+    """BodyParams -> Bx(3 + 165 + K) packed vector (see module doc)."""
+    B = p.batch_size
+    coeffs = torch.cat([p.betas, p.expression], dim=1)
+    if coeffs.shape[1] != num_coeffs:
+        raise ValueError(f"params have {coeffs.shape[1]} shape+expression coefficients, expected {num_coeffs}")
+    return torch.cat([p.transl, p.full_pose().reshape(B, -1), coeffs], dim=1)
+
+
+def unpack_params(x: torch.Tensor, num_betas: int) -> BodyParams:
+    """Inverse of :func:`pack_params`."""
+    B = x.shape[0]
+    transl, pose, coeffs = x[:, :3], x[:, 3 : 3 + 3 * NUM_JOINTS], x[:, 3 + 3 * NUM_JOINTS :]
+    return BodyParams.from_full_pose(
+        pose.reshape(B, NUM_JOINTS, 3), coeffs[:, :num_betas], coeffs[:, num_betas:], transl
+    )
+
+
+@dataclasses.dataclass
+class SubsetState:
+    """Posed subset and the pieces the Jacobian needs.
+
+    Attributes:
+        vertices: BxMx3 posed subset vertices, metres (translation included).
+        joints: Bx55x3 posed joints, metres (translation included).
+        jacobian: BxMx3xP d vertices / d packed params, or None when not asked for.
+    """
+
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    jacobian: torch.Tensor | None
+
+
+@dataclasses.dataclass
+class PoseState:
+    """Forward intermediates of :class:`SubsetKinematics` (slot order, batch first)."""
+
+    theta: torch.Tensor  # Bx55x3 axis-angles
+    rot: torch.Tensor  # Bx55x3x3 local rotations
+    P: torch.Tensor  # Bx55x3 posed joints (no translation)
+    R: torch.Tensor  # Bx55x3x3 world rotations
+    rel: torch.Tensor  # Bx55x3x4 rest-to-posed transforms
+    t: torch.Tensor  # BxLx3 shaped rest vertices (with pose correctives)
+    xij: torch.Tensor  # BxLxnDx3 vertex moved by each influencing joint
+    Rg: torch.Tensor  # BxLxnDx3x3 world rotation of each influencing joint
+    verts: torch.Tensor  # BxLx3 posed vertices (with translation)
+    joints: torch.Tensor  # Bx55x3 posed joints (with translation)
+
+    def astuple(self):
+        return (self.theta, self.rot, self.P, self.R, self.rel, self.t, self.xij, self.Rg, self.verts, self.joints)
+
+    def select(self, idx: torch.Tensor) -> PoseState:
+        return PoseState(*(a[idx] for a in self.astuple()))
+
+
+class SubsetKinematics:
+    """Posed vertices of a fixed subset and their analytic Jacobian.
+
+    Internally the M landmarks are stored in *slots*: grouped by the limb of their
+    dominant joint (walk up the tree while the parent has one child), cut into
+    chunks of at most ``chunk`` landmarks and padded to one chunk size (padding
+    slots repeat a real landmark and always get weight 0). Each chunk's columns are
+    the joints that influence any of its landmarks (``W_ik > 0``), so one batched
+    GEMM per iteration forms every non-zero block of the Gram matrices.
+
+    Args:
+        model: any SMPL-X-layout :class:`BodyModel` (with or without pose correctives).
+        vertex_ids: M vertex indices.
+        dtype: dtype of the forward and the residuals (float64: exact to ~1e-12 m).
+        ne_dtype: dtype in which the normal equations are accumulated (float32 is
+            about twice as fast; the residual is still float64, so the fixed point of
+            the iteration, and hence the accuracy, does not change).
+        chunk: landmarks per chunk.
+    """
+
+    def __init__(
+        self,
+        model: BodyModel,
+        vertex_ids,
+        dtype: torch.dtype = torch.float64,
+        ne_dtype: torch.dtype = torch.float32,
+        chunk: int = 32,
+    ) -> None:
+        ids_np = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+        if ids_np.size and (ids_np.min() < 0 or ids_np.max() >= model.num_vertices):
+            raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got [{ids_np.min()}, {ids_np.max()}]")
+        if ids_np.size == 0:
+            raise ValueError("landmark_ids is empty")
+        dev = model.device
+        kw = {"dtype": dtype, "device": dev}
+        self.dtype, self.ne_dtype, self.device = dtype, ne_dtype, dev
+        self.num_betas, self.num_expression = model.num_betas, model.num_expression
+        self.num_coeffs = model.num_betas + model.num_expression
+        self.num_params = 3 + 3 * NUM_JOINTS + self.num_coeffs
+        self.num_landmarks = M = ids_np.size
+        self.parents = model.parents
+        self.levels = lbs.kinematic_levels(model.parents)
+        par = model.parents.tolist()
+        anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
+        for d in range(1, NUM_JOINTS):
+            anc[d] += anc[par[d]]
+        S = (anc.T > 0).astype(np.float64)  # S[k, d] = 1 when d lies in the subtree of k
+        self.par_idx = torch.as_tensor([0] + par[1:], device=dev)
+        self.J_template = model.J_template.to(**kw)  # 55x3
+        self.J_dirs = model.J_dirs.to(**kw)  # 55x3xK
+
+        # -- slot layout --------------------------------------------------------------------
+        w = model.weights[torch.as_tensor(ids_np, device=dev)].detach().cpu().double().numpy()  # Mx55
+        Wn = w @ S.T  # W[i, k] = sum_{d in sub(k)} w_id
+        nchild = np.bincount(np.asarray(par[1:]), minlength=NUM_JOINTS)
+
+        def limb(d: int) -> int:
+            while d != 0 and nchild[par[d]] == 1:
+                d = par[d]
+            return d
+
+        key = np.array([limb(int(d)) for d in w.argmax(1)])
+        parts = []  # (rows, column set) pieces of at most `chunk` rows
+        for k in np.unique(key):
+            rows = np.flatnonzero(key == k)
+            c = set(np.flatnonzero((Wn[rows] > 0).any(0)).tolist())
+            for part in np.array_split(rows, -(-len(rows) // chunk)):
+                parts.append((part, c))
+        # first-fit packing: pieces share a chunk while rows fit and the column union stays small
+        cap = max(len(c) for _, c in parts)
+        chunks_rows, chunks_cols = [], []
+        for part, c in sorted(parts, key=lambda pc: -len(pc[0])):
+            for gi in range(len(chunks_rows)):
+                u = chunks_cols[gi] | c
+                if sum(len(r) for r in chunks_rows[gi]) + len(part) <= chunk and len(u) <= cap:
+                    chunks_rows[gi].append(part)
+                    chunks_cols[gi] = u
+                    break
+            else:
+                chunks_rows.append([part])
+                chunks_cols.append(set(c))
+        chunks = [np.concatenate(r) for r in chunks_rows]
+        cols = [np.array(sorted(c), np.int64) for c in chunks_cols]
+        G = len(chunks)
+        rmax = max(len(r) for r in chunks)
+        cmax = max(len(c) for c in cols)
+        L = G * rmax
+        slot_lm = np.zeros(L, np.int64)
+        slot_valid = np.zeros(L, bool)
+        gcols = np.full((G, cmax), NUM_JOINTS, np.int64)  # NUM_JOINTS = padding column
+        for gi, (r, c) in enumerate(zip(chunks, cols)):
+            slot_lm[gi * rmax : gi * rmax + len(r)] = r
+            slot_lm[gi * rmax + len(r) : (gi + 1) * rmax] = r[0]
+            slot_valid[gi * rmax : gi * rmax + len(r)] = True
+            gcols[gi, : len(c)] = c
+        landmark_slot = np.empty(M, np.int64)
+        landmark_slot[slot_lm[slot_valid]] = np.flatnonzero(slot_valid)
+        kidx = np.repeat(gcols, rmax, axis=0)  # L x cmax
+        ws = w[slot_lm]
+        nz = [np.flatnonzero(row > 0) for row in ws]
+        nD = max(len(z) for z in nz)
+        infl = np.zeros((L, nD), np.int64)
+        winf = np.zeros((L, nD))
+        for i, z in enumerate(nz):
+            infl[i, : len(z)] = z
+            winf[i, : len(z)] = ws[i, z]
+        S_ext = np.vstack([S, np.zeros((1, NUM_JOINTS))])
+        W_ext = np.hstack([Wn[slot_lm], np.zeros((L, 1))])
+        n = NUM_JOINTS + 1
+        self.slot_shape = (G, rmax, cmax)
+        self.num_slots = L
+        self.slot_landmark = torch.as_tensor(slot_lm, device=dev)
+        self.slot_valid = torch.as_tensor(slot_valid, device=dev)
+        self.landmark_slot = torch.as_tensor(landmark_slot, device=dev)
+        self.c_infl = torch.as_tensor(infl, device=dev)
+        self.c_w = torch.as_tensor(winf, **kw)
+        self.c_kidx = torch.as_tensor(np.minimum(kidx, NUM_JOINTS - 1), device=dev)
+        self.c_coef = torch.as_tensor(S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :], **kw)  # L x cmax x nD
+        self.c_Wc = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1), **kw)  # L x cmax
+        self.c_cols = torch.as_tensor(gcols.reshape(-1), device=dev)
+        # unique (k, l) joint pairs of all chunks, and where each element of a chunk's
+        # (cmax x 3) x (cmax x 3) Gram block accumulates
+        pairs = gcols[:, :, None] * n + gcols[:, None, :]  # G x cmax x cmax
+        valid_pair = (gcols[:, :, None] < NUM_JOINTS) & (gcols[:, None, :] < NUM_JOINTS)
+        uniq = np.unique(pairs[valid_pair])
+        pos = np.searchsorted(uniq, pairs)
+        pos[~valid_pair] = len(uniq)  # dummy block
+        ab = np.arange(3)
+        flat = pos[:, :, None, :, None] * 9 + ab[None, None, :, None, None] * 3 + ab[None, None, None, None, :]  # G,c,a,c',b
+        self.num_pairs = len(uniq)
+        self.c_pair_flat = torch.as_tensor(flat.reshape(-1), device=dev)
+        self.c_pair_k = torch.as_tensor(uniq // n, device=dev)
+        self.c_pair_l = torch.as_tensor(uniq % n, device=dev)
+        hpos = ((3 * (uniq // n))[:, None, None] + ab[None, :, None]) * (3 * NUM_JOINTS) + 3 * (uniq % n)[:, None, None] + ab[None, None, :]
+        self.c_pair_hpos = torch.as_tensor(hpos.reshape(-1), device=dev)  # into the 165x165 pose block
+        self.c_gcols = torch.as_tensor(np.minimum(gcols, NUM_JOINTS - 1), device=dev)  # G x cmax
+        self.c_Wc_g = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1).reshape(G, rmax, cmax), **kw)
+
+        sids = torch.as_tensor(ids_np[slot_lm], device=dev)
+        self.v_template = model.v_template[sids].to(**kw)  # Lx3
+        self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
+        self.weights = torch.as_tensor(ws, **kw)  # Lx55
+        self.W = torch.as_tensor(Wn[slot_lm], **kw)  # Lx55
+        self.subtree = torch.as_tensor(S, **kw)
+        if model.posedirs is not None:
+            pd = model.posedirs[sids].to(**kw)  # Lx3x(9*54)
+            self.posedirs = pd.reshape(L, 3, NUM_JOINTS - 1, 9)
+            self.posedirs_flat = pd.reshape(-1, pd.shape[-1]).T.contiguous()  # (9*54)x(3L)
+        else:
+            self.posedirs = self.posedirs_flat = None
+
+    # -- slots <-> landmarks -------------------------------------------------------------------
+    def to_slots(self, a: torch.Tensor, pad_zero: bool = False) -> torch.Tensor:
+        """BxMx... landmark-ordered -> BxLx... slot-ordered (padding slots zero when ``pad_zero``)."""
+        out = a[:, self.slot_landmark]
+        if pad_zero:
+            out = out * self.slot_valid.view(1, -1, *([1] * (a.ndim - 2))).to(a.dtype)
+        return out
+
+    def from_slots(self, a: torch.Tensor) -> torch.Tensor:
+        """BxLx... slot-ordered -> BxMx... landmark-ordered."""
+        return a[:, self.landmark_slot]
+
+    def rest_vertices(self) -> torch.Tensor:
+        """Mx3 template landmarks (zero shape, zero pose), landmark order."""
+        return self.v_template[self.landmark_slot]
+
+    def rest_joint(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """Bx3 rest position of the root joint for BxK coefficients."""
+        return self.J_template[0] + coeffs @ self.J_dirs[0].T
+
+    # -- forward -------------------------------------------------------------------------------
+    def _pose(self, x: torch.Tensor):
+        B = x.shape[0]
+        x = x.to(self.dtype)
+        transl = x[:, :3]
+        theta = x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3)
+        coeffs = x[:, 3 + 3 * NUM_JOINTS :]
+        rot = lbs.batch_rodrigues(theta)  # Bx55x3x3
+        J_rest = self.J_template + torch.einsum("bk,jck->bjc", coeffs, self.J_dirs)
+        P, R, rel = lbs.batch_rigid_transform(rot, J_rest, self.parents, self.levels)
+        t = self.v_template + torch.einsum("bk,mck->bmc", coeffs, self.dirs)
+        if self.posedirs_flat is not None:
+            t = t + (lbs.pose_features(rot) @ self.posedirs_flat).view(t.shape)
+        # skin with the few non-zero weights of each vertex: x_ij = R_d t_i + tau_d, d = infl[i, j]
+        Rg = R[:, self.c_infl]  # BxLxnDx3x3
+        xij = (Rg @ t[:, :, None, :, None]).squeeze(-1) + rel[..., 3][:, self.c_infl]  # BxLxnDx3
+        verts = (xij * self.c_w[..., None]).sum(2) + transl.unsqueeze(1)
+        joints = P + transl.unsqueeze(1)
+        return PoseState(theta, rot, P, R, rel, t, xij, Rg, verts, joints)
+
+    def slot_vertices(self, x: torch.Tensor) -> torch.Tensor:
+        """BxLx3 posed vertices in slot order."""
+        return self._pose(x).verts
+
+    def _shape_jacobian(self, R, R_par, W):
+        T = torch.einsum("md,bdrc->bmrc", self.weights.to(R.dtype), R)  # BxLx3x3 blended rotation
+        D = (R_par - R) @ self.J_dirs.to(R.dtype).unsqueeze(0)  # Bx55x3xK
+        Js = torch.einsum("bmrc,mck->bmrk", T, self.dirs.to(R.dtype)) + torch.einsum("mj,bjrk->bmrk", W, D)
+        return T, Js
+
+    def _rpar(self, R):
+        R_par = R[:, self.par_idx]
+        R_par[:, 0] = torch.eye(3, dtype=R.dtype, device=R.device)
+        return R_par
+
+    def evaluate(self, x: torch.Tensor, with_jacobian: bool = True) -> SubsetState:
+        """Pose the subset for packed parameters ``x`` [B,P]; optionally the dense Jacobian
+        BxMx3xP (landmark order). The dense Jacobian is for tests and small problems;
+        the solver uses :meth:`normal_equations`."""
+        x = x.to(self.dtype)
+        theta, rot, P, R, rel, t, xij, _, verts, joints = self._pose(x).astuple()
+        if not with_jacobian:
+            return SubsetState(self.from_slots(verts), joints, None)
+        jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
+        return SubsetState(self.from_slots(verts), joints, self.from_slots(jac))
+
+    def _dense_jacobian(self, x, theta, rot, P, R, rel, t):
+        B, L = t.shape[:2]
+        x_id = torch.einsum("bdrc,bmc->bmrd", R, t) + rel[..., 3].transpose(1, 2).unsqueeze(1)  # BxLx3x55
+        A = (x_id * self.weights.unsqueeze(1)) @ self.subtree.T  # sum of w_id x_id over sub(k)
+        u = A - self.W.unsqueeze(1) * P.transpose(1, 2).unsqueeze(1)  # BxLx3x55
+        R_par = self._rpar(R)
+        Jl = left_jacobian_so3(theta)
+        Mk = R_par @ Jl  # Bx55x3x3  (omega = Mk dtheta)
+        # -[u]x Mk: cross product of every column of Mk with u
+        Jpose = torch.linalg.cross(
+            Mk.transpose(-1, -2).unsqueeze(1), u.permute(0, 1, 3, 2).unsqueeze(3).expand(-1, -1, -1, 3, -1), dim=-1
+        ).permute(0, 1, 4, 2, 3)  # BxLx3(r)x55x3(q)
+        T, Js = self._shape_jacobian(R, R_par, self.W)
+        if self.posedirs is not None:
+            Jpose = Jpose.clone()
+            Jpose[:, :, :, 1:] += self._corrective_jacobian(theta, rot, T, Jl)
+        Jtr = torch.eye(3, dtype=x.dtype, device=x.device).expand(B, L, 3, 3)
+        return torch.cat([Jtr, Jpose.reshape(B, L, 3, -1), Js], dim=-1)
+
+    def _corrective_jacobian(self, theta, rot, T, Jl):
+        """BxLx3x54x3: d(pose-corrective offsets, skinned) / d(non-root joint axis-angles)."""
+        B = theta.shape[0]
+        dR = skew(Jl[:, 1:].transpose(-1, -2)) @ rot[:, 1:].unsqueeze(2)  # Bx54x3(q)x3x3 = [Jl e_q]x R_j
+        dF = dR.reshape(B, NUM_JOINTS - 1, 3, 9)
+        dt = torch.einsum("mcjp,bjqp->bmcjq", self.posedirs, dF)  # BxLx3x54x3
+        return torch.einsum("bmrc,bmcjq->bmrjq", T, dt)
+
+    # -- Gauss-Newton ----------------------------------------------------------------------------
+    def pose_state(self, x: torch.Tensor) -> PoseState:
+        """Forward intermediates for packed parameters BxP (reused by :meth:`normal_equations_slots`)."""
+        return self._pose(x)
+
+    def cost(self, state: PoseState, targets_s: torch.Tensor, sw_s: torch.Tensor) -> torch.Tensor:
+        """B weighted sums of squares of a :class:`PoseState` against slot-ordered targets BxLx3
+        and square-root weights BxL."""
+        r = (state.verts - targets_s) * sw_s.unsqueeze(-1)
+        return (r * r).sum((1, 2))
+
+    def gradient_slots(self, x: torch.Tensor, targets_s: torch.Tensor, sw_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cost B and ``g = J^T W r`` BxP (float64) by reverse mode through the subset forward.
+
+        About three forward passes: much cheaper than :meth:`normal_equations_slots`, for
+        iterations that reuse an earlier ``H`` (chord steps)."""
+        with torch.enable_grad():
+            xg = x.detach().to(self.dtype).requires_grad_(True)
+            r = (self._pose(xg).verts - targets_s) * sw_s.unsqueeze(-1)
+            c = (r * r).sum((1, 2))
+            (grad,) = torch.autograd.grad(c.sum(), xg)
+        return c.detach().to(torch.float64), 0.5 * grad.to(torch.float64)
+
+    def normal_equations(self, x: torch.Tensor, targets: torch.Tensor, sw: torch.Tensor):
+        """Normal equations for landmark-ordered targets BxMx3 and square-root weights BxM."""
+        x = x.to(self.dtype)
+        return self.normal_equations_slots(
+            x, self.to_slots(targets).to(self.dtype), self.to_slots(sw, pad_zero=True).to(self.dtype)
+        )
+
+    def normal_equations_slots(self, x: torch.Tensor, targets_s: torch.Tensor, sw_s: torch.Tensor, state: PoseState | None = None):
+        """Gauss-Newton normal equations of ``sum_i sw_i^2 |v_i(x) - y_i|^2`` (slot order).
+
+        Returns:
+            cost B (weighted sum of squares), H BxPxP (``J^T W J``), g BxP (``J^T W r``),
+            in float64 whatever the working dtypes.
+
+        Without pose correctives this never forms the Jacobian: the pose block is
+        ``-[u_ik]x Mk``, so ``sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml`` with the
+        Gram matrix ``Q = U^T U`` of the lever arms (one row per landmark, not three),
+        and every product only runs over each chunk's influencing joints.
+        With pose correctives it falls back to the dense Jacobian.
+        """
+        B, L = targets_s.shape[:2]
+        sw = sw_s
+        x = x.to(self.dtype)
+        st = state if state is not None else self._pose(x)
+        theta, rot, P, R, rel, t, xij, Rg, verts, joints = st.astuple()
+        if self.posedirs is not None:
+            jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
+            r = ((verts - targets_s) * sw.unsqueeze(-1)).reshape(B, 3 * L)
+            Jw = (jac * sw[..., None, None]).reshape(B, 3 * L, -1)
+            Jt = Jw.transpose(1, 2)
+            f64 = torch.float64
+            return (r * r).sum(1).to(f64), (Jt @ Jw).to(f64), (Jt @ r.unsqueeze(-1)).squeeze(-1).to(f64)
+        r64 = (verts - targets_s) * sw.unsqueeze(-1)  # BxLx3, float64
+        cost = (r64 * r64).sum((1, 2))
+        nd = self.ne_dtype
+        r, sw, xij, P, R, theta = r64.to(nd), sw.to(nd), xij.to(nd), P.to(nd), R.to(nd), theta.to(nd)
+        J = NUM_JOINTS
+        G, rmax, cmax = self.slot_shape
+        R_par = self._rpar(R)
+        Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3
+        # shape Jacobian: T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k, the sum over each chunk's joints
+        T = (Rg.to(nd) * self.c_w.to(nd)[..., None, None]).sum(2)  # BxLx3x3 blended rotation
+        K = self.dirs.shape[-1]
+        D = ((R_par - R) @ self.J_dirs.to(nd).unsqueeze(0))[:, self.c_gcols]  # BxGxcmaxx3xK
+        Js = torch.einsum("bmrc,mck->bmrk", T, self.dirs.to(nd)) + (
+            self.c_Wc_g.to(nd) @ D.reshape(B, G, cmax, 3 * K)
+        ).reshape(B, L, 3, K)
+        # lever arms in the compact layout: u[b,i,c] belongs to joint gcols[chunk(i), c]
+        u = torch.einsum("mcj,bmjr->bmcr", self.c_coef.to(nd), xij).view(B, G, rmax, cmax, 3)
+        u = u - self.c_Wc_g.to(nd)[..., None] * P[:, self.c_gcols].unsqueeze(2)
+        U = (u * sw.view(B, G, rmax, 1, 1)).reshape(B * G, rmax, cmax * 3)
+        Jsw = Js * sw[:, :, None, None]  # BxLx3xK
+        rhs = torch.cat([Jsw.reshape(B, L, 3 * K), r, sw.unsqueeze(-1)], dim=2).reshape(B * G, rmax, -1)
+        Ut = U.transpose(1, 2)
+        n = J + 1
+        npair = self.num_pairs
+        Qu = x.new_zeros(B, (npair + 1) * 9, dtype=nd).index_add_(1, self.c_pair_flat, (Ut @ U).view(B, -1))
+        Qu = Qu.view(B, npair + 1, 3, 3)[:, :npair]  # sum_i u_ik u_il^T for every coupled (k, l)
+        Ng = (Ut @ rhs).view(B, G * cmax, 3, -1)
+        Nall = x.new_zeros(B, n, 3, rhs.shape[2], dtype=nd).index_add_(1, self.c_cols, Ng)[:, :J]
+        N = Nall[..., : 3 * K].reshape(B, J, 3, 3, K)  # sum_i u_ik Js_i
+        Gr = Nall[..., 3 * K : 3 * K + 3]  # BxJx3x3: sum_i u_ik r_i^T
+        su = Nall[..., 3 * K + 3]  # BxJx3: sum_i sw_i u_ik
+        # pose-pose: Mk^T (tr(Q_kl) I - Q_kl^T) Ml on the coupled pairs only
+        tr = torch.diagonal(Qu, dim1=-2, dim2=-1).sum(-1)
+        eye = torch.eye(3, dtype=nd, device=x.device)
+        Hw = tr[..., None, None] * eye - Qu.transpose(-1, -2)
+        Mt = Mk.transpose(-1, -2)
+        Hpp = Mt[:, self.c_pair_k] @ Hw @ Mk[:, self.c_pair_l]  # Bxnpairx3x3
+        Y = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], dim=2)
+        Hps = Mt @ Y  # BxJx3xK: sum_i J_ik^T Js_i
+        cr = torch.stack([Gr[..., 1, 2] - Gr[..., 2, 1], Gr[..., 2, 0] - Gr[..., 0, 2], Gr[..., 0, 1] - Gr[..., 1, 0]], dim=-1)
+        gp = (Mt @ cr.unsqueeze(-1)).squeeze(-1)  # BxJx3: sum_i J_ik^T r_i
+        Htp = -(skew(su) @ Mk)  # BxJx3x3: sum_i sw_i (-[u_ik]x) Mk
+        Hts = (Jsw * sw[:, :, None, None]).sum(1)  # Bx3xK
+        Jsf = Jsw.reshape(B, L * 3, K)
+        Hss = Jsf.transpose(1, 2) @ Jsf
+        gt = (r * sw.unsqueeze(-1)).sum(1)
+        gs = (Jsf.transpose(1, 2) @ r.reshape(B, 3 * L, 1)).squeeze(-1)
+        Pn = 3 + 3 * J + K
+        x = x.to(torch.float64)
+        H = x.new_empty(B, Pn, Pn)
+        H[:, :3, :3] = (sw * sw).sum(1)[:, None, None] * eye.to(x.dtype)
+        H[:, :3, 3 : 3 + 3 * J] = Htp.permute(0, 2, 1, 3).reshape(B, 3, 3 * J)
+        H[:, :3, 3 + 3 * J :] = Hts
+        Hp = x.new_zeros(B, (3 * J) * (3 * J))
+        Hp.index_copy_(1, self.c_pair_hpos, Hpp.reshape(B, -1).to(x.dtype))
+        H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J] = Hp.view(B, 3 * J, 3 * J)
+        H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = Hps.reshape(B, 3 * J, K)
+        H[:, 3 + 3 * J :, 3 + 3 * J :] = Hss
+        H[:, 3:, :3] = H[:, :3, 3:].transpose(1, 2)
+        H[:, 3 + 3 * J :, 3 : 3 + 3 * J] = H[:, 3 : 3 + 3 * J, 3 + 3 * J :].transpose(1, 2)
+        g = torch.cat([gt, gp.reshape(B, -1), gs], dim=1).to(x.dtype)
+        return cost.to(x.dtype), H, g

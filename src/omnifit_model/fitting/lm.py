@@ -1,0 +1,170 @@
+"""Batched Levenberg-Marquardt on the landmark subset, with the analytic LBS Jacobian.
+
+Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian`):
+
+    C(x) = sum_i w_i |v_i(x) - y_i|^2 / sum_i w_i  +  priors(x)
+
+Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r`` in
+float64 and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched Cholesky
+factorisation. A step is kept for a body when it lowers that body's cost (then
+``mu`` shrinks), otherwise ``mu`` grows and the old linearisation is reused.
+Bodies stop once their relative cost decrease falls below ``tol``; the loop ends
+when every body has stopped or after ``max_iters``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from omnifit_model.fitting.jacobian import SubsetKinematics
+from omnifit_model.fitting.priors import Priors, add_priors
+
+__all__ = ["LMOptions", "LMOutput", "levenberg_marquardt"]
+
+
+@dataclasses.dataclass(frozen=True)
+class LMOptions:
+    """Solver settings.
+
+    Attributes:
+        max_iters: iteration cap.
+        tol: stop a body when its relative cost decrease in an accepted step is below this.
+        abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
+            this (1e-10: 10 micrometres rms).
+        step_tol: stop a body when no parameter moved more than this in an accepted step.
+        mu0: initial damping.
+        eps: absolute floor of the damped diagonal (keeps unobserved parameters fixed).
+        floor: relative floor of the damped diagonal (times its mean), so that weakly
+            observed parameters (expression, eyes, finger twists) cannot take huge steps.
+        max_step: optional cap (radians) on any non-root joint's axis-angle change per step.
+        full_iters: the first iterations always rebuild the normal equations; later
+            accepted steps that cut the cost by at least ``1 / chord_ratio`` keep the
+            factorised ``H`` and only refresh the gradient (a chord step, ~5x cheaper).
+        chord_ratio: see ``full_iters``; 0 disables chord steps.
+    """
+
+    max_iters: int = 30
+    tol: float = 1e-6
+    abs_tol: float = 1e-10
+    step_tol: float = 1e-7
+    mu0: float = 1e-3
+    eps: float = 1e-9
+    floor: float = 1e-4
+    max_step: float | None = None
+    full_iters: int = 3
+    chord_ratio: float = 0.25
+
+
+@dataclasses.dataclass
+class LMOutput:
+    """x: BxP solution; cost: B final costs; iterations: iterations run; converged: B bools."""
+
+    x: torch.Tensor
+    cost: torch.Tensor
+    iterations: int
+    converged: torch.Tensor
+
+
+def levenberg_marquardt(
+    kin: SubsetKinematics,
+    targets: torch.Tensor,
+    weights: torch.Tensor,
+    x0: torch.Tensor,
+    priors: Priors | None = None,
+    options: LMOptions | None = None,
+) -> LMOutput:
+    """Fit packed parameters to landmark targets.
+
+    Only bodies still running are evaluated: converged bodies leave the working set,
+    and a rejected step costs one forward pass (the normal equations are rebuilt
+    only where a step was accepted).
+
+    Args:
+        kin: subset kinematics of the landmark vertices.
+        targets: BxMx3 landmark positions, metres.
+        weights: BxM non-negative per-landmark weights (zero: ignore that landmark).
+        x0: BxP initial packed parameters.
+        priors: weak priors.
+        options: solver settings.
+    """
+    priors = priors if priors is not None else Priors()
+    options = options if options is not None else LMOptions()
+    x = x0.clone()
+    B, P = x.shape
+    w = weights.clamp_min(0)
+    norm = w.sum(1).clamp_min(1e-12)
+    tg = kin.to_slots(targets).to(kin.dtype)
+    sw = kin.to_slots((w / norm[:, None]).sqrt(), pad_zero=True).to(kin.dtype)  # cost = weighted mean
+
+    def linearise(idx, xs, state=None):
+        c, H, g = kin.normal_equations_slots(xs, tg[idx], sw[idx], state)
+        c = c + add_priors(xs, priors, H, g)
+        return c, H, g
+
+    all_idx = torch.arange(B, device=x.device)
+    cost, H, g = linearise(all_idx, x)
+    mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
+    done = cost < options.abs_tol
+    eye = torch.eye(P, dtype=x.dtype, device=x.device)
+    Lf = torch.zeros_like(H)  # Cholesky factors of the damped H
+    fresh = torch.zeros(B, dtype=torch.bool, device=x.device)  # Lf matches H and mu
+    it = 0
+    for it in range(1, options.max_iters + 1):
+        act = torch.nonzero(~done).squeeze(1)
+        if act.numel() == 0:
+            it -= 1
+            break
+        ga, ca, mua = g[act], cost[act], mu[act]
+        need = act[~fresh[act]]
+        if need.numel():
+            Hn = H[need]
+            diag = torch.diagonal(Hn, dim1=-2, dim2=-1)
+            dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps
+            A = Hn + (mu[need][:, None] * dd).unsqueeze(-1) * eye
+            Ln, info = torch.linalg.cholesky_ex(A)
+            bad = info != 0
+            if bool(bad.any()):  # not positive definite: damp harder until it is
+                for _ in range(20):
+                    A = torch.where(bad[:, None, None], A + (dd * 10.0).unsqueeze(-1) * eye, A)
+                    Ln, info = torch.linalg.cholesky_ex(A)
+                    bad = info != 0
+                    if not bool(bad.any()):
+                        break
+            Lf[need] = Ln
+            fresh[need] = True
+        step = torch.cholesky_solve(-ga.unsqueeze(-1), Lf[act]).squeeze(-1)
+        if options.max_step is not None:
+            big = step[:, 6:168].abs().amax(1) / options.max_step
+            step = step / big.clamp_min(1.0)[:, None]
+        x_new = x[act] + step
+        st_new = kin.pose_state(x_new)
+        c_new = kin.cost(st_new, tg[act], sw[act]).to(x.dtype) + add_priors(x_new, priors)
+        ok = torch.isfinite(c_new) & (c_new < ca)
+        rel = (ca - c_new) / ca.clamp_min(1e-300)
+        small = step.abs().amax(1) < options.step_tol
+        fin = ok & ((rel < options.tol) | (c_new < options.abs_tol) | small)
+        chord = ok & ~fin & (c_new < options.chord_ratio * ca) & (it >= options.full_iters)
+        full = ok & ~fin & ~chord
+        if bool(chord.any()):
+            ci = act[chord]
+            x[ci] = x_new[chord]
+            c2, g2 = kin.gradient_slots(x[ci], tg[ci], sw[ci])
+            g2 = g2.clone()
+            cost[ci] = c2 + add_priors(x[ci], priors, None, g2)
+            g[ci] = g2
+        if bool(full.any()):
+            fi = act[full]
+            x[fi] = x_new[full]
+            c2, H2, g2 = linearise(fi, x[fi], st_new if bool(full.all()) else st_new.select(full))
+            cost[fi], H[fi], g[fi] = c2, H2, g2
+            fresh[fi] = False
+        if bool(fin.any()):
+            di = act[fin]
+            x[di] = x_new[fin]
+            cost[di] = c_new[fin]
+        mu[act] = torch.where(full, (mua / 3.0).clamp_min(1e-12), torch.where(ok, mua, mua * 4.0))
+        fresh[act[~ok]] = False
+        done[act] = fin | (mu[act] > 1e12)
+    return LMOutput(x=x, cost=cost, iterations=it, converged=done)

@@ -1,0 +1,89 @@
+"""Weak priors for the second-order fitters, as least-squares residual blocks.
+
+Each prior adds ``sum r^2`` to the cost and ``J^T J`` / ``J^T r`` to the normal
+equations of the packed parameter vector (layout of
+:mod:`omnifit_model.fitting.jacobian`: ``[transl 3 | pose 55x3 | betas S | expression E]``).
+
+* ``betas``: ``lambda * |betas|^2`` and ``lambda * |expression|^2`` (both unit-variance PCA);
+* ``pose``: ``lambda * |theta_j|^2`` over every joint but the root orientation;
+* ``joint_limit``: ``lambda * max(0, |theta_j| - limit)^2``, a hinge on each joint's
+  rotation angle (radians), again excluding the root.
+
+The data term these are weighed against is the *weighted mean* squared landmark
+distance in m^2, so the weights do not depend on the landmark count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+__all__ = ["Priors", "add_priors"]
+
+NUM_JOINTS = 55
+POSE0 = 3  # first pose entry of the packed vector
+COEF0 = 3 + 3 * NUM_JOINTS
+
+
+@dataclasses.dataclass(frozen=True)
+class Priors:
+    """Prior weights (dimensionless multipliers of m^2-scale costs).
+
+    Attributes:
+        betas: weight of the shape/expression L2 term (0 disables it).
+        pose: weight of the pose L2 term on non-root joints.
+        joint_limit: weight of the joint-angle hinge.
+        max_angle: angle (radians) beyond which the hinge acts.
+    """
+
+    betas: float = 1e-8
+    pose: float = 1e-10
+    joint_limit: float = 0.0
+    max_angle: float = 2.5
+
+    def __post_init__(self) -> None:
+        for f in ("betas", "pose", "joint_limit", "max_angle"):
+            v = getattr(self, f)
+            if not (v >= 0 and v < float("inf")):
+                raise ValueError(f"Priors.{f} must be a finite non-negative number, got {v}")
+
+
+def add_priors(x: torch.Tensor, priors: Priors, H: torch.Tensor | None = None, g: torch.Tensor | None = None) -> torch.Tensor:
+    """Prior cost [B] at packed parameters ``x`` [B,P]; adds to ``H`` [B,P,P] and / or ``g`` [B,P] in place when given."""
+    B, P = x.shape
+    cost = x.new_zeros(B)
+    if priors.betas > 0:
+        c = x[:, COEF0:]
+        cost = cost + priors.betas * (c * c).sum(1)
+        if H is not None:
+            idx = torch.arange(COEF0, P, device=x.device)
+            H[:, idx, idx] += priors.betas
+        if g is not None:
+            g[:, COEF0:] += priors.betas * c
+    if priors.pose > 0:
+        th = x[:, POSE0 + 3 : COEF0]
+        cost = cost + priors.pose * (th * th).sum(1)
+        if H is not None:
+            idx = torch.arange(POSE0 + 3, COEF0, device=x.device)
+            H[:, idx, idx] += priors.pose
+        if g is not None:
+            g[:, POSE0 + 3 : COEF0] += priors.pose * th
+    if priors.joint_limit > 0:
+        th = x[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
+        ang = th.norm(dim=-1)
+        excess = (ang - priors.max_angle).clamp_min(0.0)
+        lam = priors.joint_limit
+        cost = cost + lam * (excess * excess).sum(1)
+        n = th / ang.clamp_min(1e-12).unsqueeze(-1)  # d|theta|/dtheta
+        active = (excess > 0).to(x.dtype).unsqueeze(-1)
+        if H is not None:
+            blocks = lam * active.unsqueeze(-1) * n.unsqueeze(-1) * n.unsqueeze(-2)  # Bx54x3x3
+            base = POSE0 + 3 + 3 * torch.arange(NUM_JOINTS - 1, device=x.device)
+            a = torch.arange(3, device=x.device)
+            rows = (base[:, None, None] + a[None, :, None]).expand(-1, 3, 3)
+            cols = (base[:, None, None] + a[None, None, :]).expand(-1, 3, 3)
+            H[:, rows, cols] += blocks
+        if g is not None:
+            g[:, POSE0 + 3 : COEF0] += (lam * (active * excess.unsqueeze(-1) * n)).reshape(B, -1)
+    return cost

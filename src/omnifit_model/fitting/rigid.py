@@ -1,0 +1,61 @@
+"""Closed-form rigid alignment (weighted Kabsch) and rotation <-> axis-angle helpers."""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["kabsch", "matrix_to_axis_angle"]
+
+
+def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Best rotation and translation with ``target ~ source @ R^T + t`` (least squares).
+
+    Args:
+        source: BxNx3 points (or Nx3, shared by the batch).
+        target: BxNx3 points.
+        weights: BxN non-negative weights (default: all ones); each row needs at least
+            three non-collinear points of positive weight for a unique rotation.
+    Returns:
+        R: Bx3x3 proper rotations (det +1); t: Bx3.
+    """
+    if source.ndim == 2:
+        source = source.unsqueeze(0).expand_as(target)
+    if weights is None:
+        weights = target.new_ones(target.shape[:2])
+    w = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
+    mu_s = (w.unsqueeze(-1) * source).sum(1)
+    mu_t = (w.unsqueeze(-1) * target).sum(1)
+    cov = torch.einsum("bn,bni,bnj->bij", w, target - mu_t.unsqueeze(1), source - mu_s.unsqueeze(1))
+    U, _, Vh = torch.linalg.svd(cov)
+    d = torch.sign(torch.linalg.det(U @ Vh))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
+    R = U @ D @ Vh
+    t = mu_t - (R @ mu_s.unsqueeze(-1)).squeeze(-1)
+    return R, t
+
+
+def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
+    """...x3x3 rotation matrices to ...x3 axis-angle vectors (angle in [0, pi]).
+
+    Stable near 0 (first-order) and near pi (axis from the symmetric part).
+    """
+    cos = ((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) * 0.5).clamp(-1.0, 1.0)
+    angle = torch.acos(cos)
+    vee = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], dim=-1)
+    sin = torch.sin(angle)
+    small = angle < 1e-6
+    scale = torch.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * sin.clamp_min(1e-12)))
+    out = vee * scale.unsqueeze(-1)
+    # near pi: axis from the largest diagonal entry of (R + I) / 2
+    near_pi = angle > 3.1
+    if bool(near_pi.any()):
+        S = (R + torch.eye(3, dtype=R.dtype, device=R.device)) * 0.5
+        diag = torch.diagonal(S, dim1=-2, dim2=-1)
+        k = diag.argmax(-1)
+        col = torch.gather(S, -1, k[..., None, None].expand(*k.shape, 3, 1)).squeeze(-1)
+        axis = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        sign = torch.sign((axis * vee).sum(-1, keepdim=True))
+        sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+        out = torch.where(near_pi.unsqueeze(-1), axis * sign * angle.unsqueeze(-1), out)
+    return out
