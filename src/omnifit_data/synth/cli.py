@@ -67,7 +67,8 @@ def _cmd_sample(args: argparse.Namespace) -> int:
     if args.preset is not None:
         d["preset"] = args.preset
     d["return_mesh"] = True
-    cfg = SynthConfig.from_dict(d, source=args.config or "command line")
+    source = " with ".join(x for x in (args.config, "--set overrides" if args.set else "") if x) or "command line"
+    cfg = SynthConfig.from_dict(d, source=source)
     model = load_body_model(args.model)
     sample = make_sample(args.seed, cfg, model)
     files = write_sample(args.out, sample, model.faces, cfg.to_dict())
