@@ -211,6 +211,21 @@ def test_ground_truth_is_exact(full_sample):
 
 
 @needs_clothing
+def test_partial_points_of_a_clothed_sample_are_visible(full_sample):
+    """A ray from every partial point towards the viewer hits nothing nearer than 1 mm (real clothing)."""
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    s = full_sample
+    v, f, _ = s.clothed_mesh
+    inter = RayMeshIntersector(trimesh.Trimesh(v.astype(np.float64), f, process=False))
+    d = s.view_dir.astype(np.float64)
+    pts = s.points_partial.astype(np.float64)
+    assert not inter.intersects_any(pts + 1e-3 * d, np.tile(d, (len(pts), 1))).any()
+    assert 0.1 < s.meta["visible_share"] < 0.7
+
+
+@needs_clothing
 def test_explicit_garments():
     from omnifit_data.synth.sample import make_sample
 
