@@ -54,7 +54,7 @@ class LMOptions:
     floor: float = 1e-4
     max_step: float | None = None
     full_iters: int = 3
-    chord_ratio: float = 0.25
+    chord_ratio: float = 0.0
 
 
 @dataclasses.dataclass

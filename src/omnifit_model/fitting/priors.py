@@ -28,7 +28,10 @@ COEF0 = 3 + 3 * NUM_JOINTS
 
 @dataclasses.dataclass(frozen=True)
 class Priors:
-    """Prior weights (dimensionless multipliers of m^2-scale costs).
+    """Prior weights (dimensionless multipliers of m^2-scale costs). All off by default:
+    on exact landmarks any prior biases the answer; LM damping alone keeps unobserved
+    parameters (e.g. the eyes) at their start. ``Priors(betas=1e-6, pose=1e-7)`` suits
+    noisy or partial inputs.
 
     Attributes:
         betas: weight of the shape/expression L2 term (0 disables it).
@@ -37,8 +40,8 @@ class Priors:
         max_angle: angle (radians) beyond which the hinge acts.
     """
 
-    betas: float = 1e-8
-    pose: float = 1e-10
+    betas: float = 0.0
+    pose: float = 0.0
     joint_limit: float = 0.0
     max_angle: float = 2.5
 

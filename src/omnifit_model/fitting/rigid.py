@@ -47,10 +47,11 @@ def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     small = angle < 1e-6
     scale = torch.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * sin.clamp_min(1e-12)))
     out = vee * scale.unsqueeze(-1)
-    # near pi: axis from the largest diagonal entry of (R + I) / 2
-    near_pi = angle > 3.1
+    # near pi: axis from the symmetric part, (R + R^T) / 2 - cos I = (1 - cos) a a^T
+    near_pi = angle > 3.0
     if bool(near_pi.any()):
-        S = (R + torch.eye(3, dtype=R.dtype, device=R.device)) * 0.5
+        eye = torch.eye(3, dtype=R.dtype, device=R.device)
+        S = (0.5 * (R + R.transpose(-1, -2)) - cos[..., None, None] * eye) / (1.0 - cos).clamp_min(1e-12)[..., None, None]
         diag = torch.diagonal(S, dim1=-2, dim2=-1)
         k = diag.argmax(-1)
         col = torch.gather(S, -1, k[..., None, None].expand(*k.shape, 3, 1)).squeeze(-1)

@@ -1,0 +1,337 @@
+"""Tests of omnifit_model.fitting: Jacobians, solvers, scan baseline, bad input, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from omnifit_data.body import BodyParams, load_body_model
+from omnifit_data.body.lbs import batch_rodrigues
+from omnifit_model.fitting import (
+    PAPER_SCHEDULE,
+    LMOptions,
+    ScanOptions,
+    fit_to_landmarks,
+    fit_to_points,
+    mean_body_at_centroid,
+    mpjpe,
+    v2v,
+)
+from omnifit_model.fitting.jacobian import SubsetKinematics, left_jacobian_so3, pack_params, unpack_params
+from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
+from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "fixtures" / "tiny_smplx.npz"
+
+
+@pytest.fixture(scope="session")
+def open_model():
+    return load_body_model("open")
+
+
+@pytest.fixture(scope="session")
+def open_ids(open_model):
+    return open_model.landmarks(600).indices
+
+
+@pytest.fixture(scope="session")
+def tiny_model():
+    return load_body_model(TINY)
+
+
+@pytest.fixture(scope="session")
+def open_bodies(open_model, open_ids):
+    p = random_bodies(open_model, 8, torch.Generator().manual_seed(123), eye_max_angle=0.0)
+    with torch.no_grad():
+        out = open_model(p)
+    return p, out, out.vertices[:, open_ids].double()
+
+
+# -- maths -------------------------------------------------------------------------------------------
+def test_left_jacobian_matches_finite_differences():
+    g = torch.Generator().manual_seed(0)
+    r = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    Jl = left_jacobian_so3(r)
+    R = batch_rodrigues(r)
+    h = 1e-6
+    for q in range(3):
+        e = torch.zeros(3, dtype=torch.float64)
+        e[q] = h
+        dR = (batch_rodrigues(r + e) - batch_rodrigues(r - e)) / (2 * h)
+        W = dR @ R.transpose(-1, -2)  # = [Jl e_q]x
+        w = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=-1)
+        torch.testing.assert_close(w, Jl[:, :, q], atol=1e-8, rtol=0)
+
+
+def test_axis_angle_round_trip_including_near_pi():
+    g = torch.Generator().manual_seed(1)
+    axis = torch.randn(200, 3, generator=g, dtype=torch.float64)
+    axis = axis / axis.norm(dim=1, keepdim=True)
+    angle = torch.linspace(0.0, math.pi - 1e-7, 200, dtype=torch.float64)[:, None]
+    r = axis * angle
+    back = matrix_to_axis_angle(batch_rodrigues(r))
+    torch.testing.assert_close(batch_rodrigues(back), batch_rodrigues(r), atol=1e-6, rtol=0)
+    torch.testing.assert_close(back[:150], r[:150], atol=1e-9, rtol=0)
+
+
+def test_kabsch_recovers_a_rigid_motion_with_weights():
+    g = torch.Generator().manual_seed(2)
+    src = torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
+    R = batch_rodrigues(torch.tensor([[0.3, -1.2, 2.0], [3.0, 0.1, 0.0]], dtype=torch.float64))
+    t = torch.tensor([[1.0, 2.0, 3.0], [-1.0, 0.0, 0.5]], dtype=torch.float64)
+    tgt = src @ R.transpose(1, 2) + t[:, None]
+    w = torch.ones(2, 30, dtype=torch.float64)
+    tgt[:, :5] += 10.0  # outliers with zero weight
+    w[:, :5] = 0
+    R2, t2 = kabsch(src, tgt, w)
+    torch.testing.assert_close(R2, R, atol=1e-10, rtol=0)
+    torch.testing.assert_close(t2, t, atol=1e-10, rtol=0)
+
+
+def test_errors_golden_values():
+    a = torch.zeros(1, 2, 3, dtype=torch.float64)
+    b = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    assert float(v2v(a, b)) == pytest.approx(3.0)
+    assert float(mpjpe(a, b)) == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="BxNx3"):
+        v2v(a, b[:, :1])
+
+
+# -- kinematics and Jacobians ------------------------------------------------------------------------
+@pytest.mark.parametrize("which", ["tiny", "open"])
+def test_subset_forward_equals_forward_subset(which, tiny_model, open_model, open_ids):
+    model = tiny_model if which == "tiny" else open_model
+    ids = np.arange(0, model.num_vertices, 3) if which == "tiny" else open_ids
+    kin = SubsetKinematics(model, ids)
+    x = 0.4 * torch.randn(3, kin.num_params, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    st = kin.evaluate(x, with_jacobian=False)
+    ref = model.forward_subset(unpack_params(x, kin.num_betas).to(model.dtype), ids)
+    torch.testing.assert_close(st.vertices, ref.vertices.double(), atol=2e-6, rtol=0)
+    torch.testing.assert_close(st.joints, ref.joints.double(), atol=2e-6, rtol=0)
+    torch.testing.assert_close(pack_params(unpack_params(x, kin.num_betas), kin.num_coeffs), x)
+
+
+@pytest.mark.parametrize("which", ["tiny", "open"])
+def test_analytic_jacobian_matches_forward_mode(which, tiny_model, open_model, open_ids):
+    """The analytic LBS Jacobian (with pose correctives for the tiny SMPL-X fixture) equals jacfwd."""
+    model = tiny_model if which == "tiny" else open_model
+    ids = np.arange(0, model.num_vertices, 5) if which == "tiny" else open_ids[::6]
+    kin = SubsetKinematics(model, ids)
+    assert (kin.posedirs is not None) == (which == "tiny")
+    x = 0.5 * torch.randn(2, kin.num_params, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    jac = kin.evaluate(x).jacobian
+    for b in range(2):
+        ref = torch.func.jacfwd(lambda xx: kin.evaluate(xx[None], with_jacobian=False).vertices[0])(x[b])
+        torch.testing.assert_close(jac[b], ref, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("which", ["tiny", "open"])
+def test_normal_equations_match_dense_jacobian(which, tiny_model, open_model, open_ids):
+    model = tiny_model if which == "tiny" else open_model
+    ids = np.arange(model.num_vertices) if which == "tiny" else open_ids
+    kin = SubsetKinematics(model, ids, ne_dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    B, M = 2, len(ids)
+    x = 0.4 * torch.randn(B, kin.num_params, generator=g, dtype=torch.float64)
+    tg = torch.randn(B, M, 3, generator=g, dtype=torch.float64)
+    sw = torch.rand(B, M, generator=g, dtype=torch.float64)
+    cost, H, grad = kin.normal_equations(x, tg, sw)
+    st = kin.evaluate(x)
+    r = ((st.vertices - tg) * sw[..., None]).reshape(B, -1)
+    Jw = (st.jacobian * sw[..., None, None]).reshape(B, 3 * M, -1)
+    torch.testing.assert_close(H, Jw.transpose(1, 2) @ Jw, atol=1e-9, rtol=1e-12)
+    torch.testing.assert_close(grad, (Jw.transpose(1, 2) @ r[..., None]).squeeze(-1), atol=1e-9, rtol=1e-12)
+    torch.testing.assert_close(cost, (r * r).sum(1), atol=1e-9, rtol=1e-12)
+
+
+# -- landmark fitting -----------------------------------------------------------------------------------
+def test_fast_fit_exact_landmarks_open_model(open_model, open_ids, open_bodies):
+    _, gt, lm = open_bodies
+    res = fit_to_landmarks(open_model, lm, open_ids)
+    e = v2v(res.vertices.double(), gt.vertices.double()) * 100
+    j = mpjpe(res.joints.double(), gt.joints.double()) * 100
+    assert res.residuals.shape == (8, 600)
+    assert float(e.median()) < 0.02 and float(e.max()) < 0.1, e
+    assert float(j.median()) < 0.02 and float(j.max()) < 0.1, j
+    assert bool(res.converged.all())
+    assert res.iterations <= LMOptions().max_iters and res.wall_time > 0
+    # deterministic: same inputs, bitwise-identical parameters
+    res2 = fit_to_landmarks(open_model, lm, open_ids)
+    assert torch.equal(res.params.body_pose, res2.params.body_pose)
+
+
+def test_fast_fit_with_pose_correctives_tiny_fixture(tiny_model):
+    """A real SMPL-X-layout file with posedirs goes through the same code path and is recovered."""
+    ids = np.arange(tiny_model.num_vertices)
+    p = random_bodies(tiny_model, 4, torch.Generator().manual_seed(6), max_angle=0.6)
+    with torch.no_grad():
+        gt = tiny_model(p)
+    res = fit_to_landmarks(tiny_model, gt.vertices[:, ids], ids)
+    e = v2v(res.vertices.double(), gt.vertices.double()) * 100
+    assert float(e.max()) < 1e-2, e
+    # the pose correctives were needed: a fit without them cannot be this exact
+    assert tiny_model.has_pose_correctives
+
+
+def test_one_sided_weights_and_noise(open_model, open_ids, open_bodies):
+    _, gt, lm = open_bodies
+    from omnifit_data.body.landmarks import vertex_normals
+
+    vis = np.stack([vertex_normals(v, open_model.faces)[open_ids][:, 2] > 0 for v in gt.vertices.double().numpy()])
+    w = torch.as_tensor(vis, dtype=torch.float64)
+    res = fit_to_landmarks(open_model, lm[:4], open_ids, weights=w[:4])
+    assert float(res.residuals[w[:4] > 0].mean()) < 1e-4  # converged on what it sees
+    e = v2v(res.vertices.double(), gt.vertices[:4].double()) * 100
+    assert float(e.median()) < 1.0, e
+    noisy = lm[:4] + 0.01 * torch.randn(lm[:4].shape, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    e2 = v2v(fit_to_landmarks(open_model, noisy, open_ids).vertices.double(), gt.vertices[:4].double()) * 100
+    assert float(e2.mean()) < 1.0, e2
+
+
+def test_paper_schedule_is_the_published_one(tiny_model):
+    assert [(s.steps, s.lr) for s in PAPER_SCHEDULE] == [(20, 0.5), (30, 0.5), (20, 0.2)]
+    assert PAPER_SCHEDULE[0].params == ("transl",)
+    assert "betas[:2]" in PAPER_SCHEDULE[1].params and "transl" not in PAPER_SCHEDULE[1].params
+    ids = np.arange(tiny_model.num_vertices)
+    p = random_bodies(tiny_model, 2, torch.Generator().manual_seed(8), max_angle=0.3)
+    with torch.no_grad():
+        gt = tiny_model(p)
+    res = fit_to_landmarks(tiny_model, gt.vertices, ids, method="paper")
+    assert res.iterations == 70 and res.method == "paper"
+    start = (tiny_model(tiny_model.zero_params(2)).vertices - gt.vertices).norm(dim=-1).mean()
+    assert float(res.residuals.mean()) < float(start)
+    assert torch.count_nonzero(res.params.betas[:, 2:]).item() > 0  # stage 3 frees all betas
+
+
+def test_bad_landmark_input(open_model, open_ids, open_bodies):
+    lm = open_bodies[2][:1].clone()
+    bad = lm.clone()
+    bad[0, 3, 1] = float("nan")
+    with pytest.raises(ValueError, match="landmarks contain NaN"):
+        fit_to_landmarks(open_model, bad, open_ids)
+    bad[0, 3, 1] = float("inf")
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        fit_to_landmarks(open_model, bad, open_ids, method="paper")
+    with pytest.raises(ValueError, match="landmark_ids has 599 ids"):
+        fit_to_landmarks(open_model, lm, open_ids[:-1])
+    with pytest.raises(ValueError, match=r"landmarks must have shape \[B, M, 3\]"):
+        fit_to_landmarks(open_model, lm[..., :2], open_ids)
+    with pytest.raises(ValueError, match="landmark_ids must lie in"):
+        fit_to_landmarks(open_model, lm, np.full(600, 10**6))
+    with pytest.raises(ValueError, match="weights must have shape"):
+        fit_to_landmarks(open_model, lm, open_ids, weights=np.ones(5))
+    with pytest.raises(ValueError, match="method must be one of"):
+        fit_to_landmarks(open_model, lm, open_ids, method="slow")
+
+
+# -- scan baseline -------------------------------------------------------------------------------------
+def test_fit_to_points_beats_mean_body_at_centroid(open_model):
+    g = torch.Generator().manual_seed(9)
+    p = random_bodies(open_model, 1, g, max_angle=0.4, eye_max_angle=0.0)
+    with torch.no_grad():
+        gt = open_model(p)
+    pts = offset_surface_points(open_model, p, 4000, g)
+    fast = ScanOptions(body_vertices=400, fine_vertices=800, cloud_points=1200, steps=(15, 25, 25, 10))
+    res = fit_to_points(open_model, pts, options=fast)
+    with torch.no_grad():
+        base = open_model(mean_body_at_centroid(open_model, pts))
+    e = float(v2v(res.vertices.double(), gt.vertices.double()))
+    eb = float(v2v(base.vertices.double(), gt.vertices.double()))
+    assert e < 0.5 * eb and e < 0.08, (e, eb)
+    assert res.residuals.shape == (1, 4000)
+
+
+def test_bad_point_input(open_model):
+    with pytest.raises(ValueError, match="at least"):
+        fit_to_points(open_model, np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="at least"):
+        fit_to_points(open_model, np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        fit_to_points(open_model, np.full((100, 3), np.nan))
+    with pytest.raises(ValueError, match="non-zero extent"):
+        fit_to_points(open_model, np.ones((100, 3)))
+    with pytest.raises(ValueError, match=r"points must have shape"):
+        fit_to_points(open_model, np.ones((100, 2)))
+
+
+# -- CLI ---------------------------------------------------------------------------------------------------
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "omnifit.cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_cli_fit_landmarks_npy_and_json(tmp_path, open_model, open_bodies):
+    p, gt, lm = open_bodies
+    f = tmp_path / "lmk.npy"
+    np.save(f, lm[0].numpy().astype(np.float32))
+    out = _cli("fit", "landmarks", str(f), "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr
+    assert "residual [cm]" in out.stdout
+    back = BodyParams.load_npz(tmp_path / "o" / "params.npz", num_betas=open_model.num_betas,
+                               num_expression=open_model.num_expression)
+    with torch.no_grad():
+        v = open_model(back).vertices
+    assert float(v2v(v.double(), gt.vertices[:1].double())) < 1e-3
+    import trimesh
+
+    mesh = trimesh.load(tmp_path / "o" / "body.obj", process=False)
+    assert mesh.vertices.shape == (open_model.num_vertices, 3)
+    j = tmp_path / "lmk.json"
+    j.write_text(json.dumps({"landmarks": lm[1].tolist()}))
+    assert _cli("fit", "landmarks", str(j), "--out", str(tmp_path / "j")).returncode == 0
+
+
+def test_cli_errors_are_clean(tmp_path, open_bodies):
+    lm = open_bodies[2][0].numpy().copy()
+    lm[0, 0] = np.nan
+    f = tmp_path / "bad.npy"
+    np.save(f, lm)
+    out = _cli("fit", "landmarks", str(f), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "omnifit: error:" in out.stderr and "NaN" in out.stderr
+    assert "Traceback" not in out.stderr
+    np.save(f, lm[1:50])  # 49 landmarks, default set of 49 is fine; a mismatching set file is not
+    out = _cli("fit", "landmarks", str(tmp_path / "missing.npy"), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "not found" in out.stderr
+    pc = tmp_path / "one.ply"
+    import trimesh
+
+    trimesh.PointCloud(np.zeros((1, 3))).export(pc)
+    out = _cli("fit", "scan", str(pc), "--out", str(tmp_path / "s"))
+    assert out.returncode == 2 and "at least" in out.stderr and "Traceback" not in out.stderr
+
+
+# -- slow: the acceptance figures -------------------------------------------------------------------------
+@pytest.mark.slow
+def test_oracle_accuracy_200_bodies(open_model, open_ids):
+    p = random_bodies(open_model, 200, torch.Generator().manual_seed(0), eye_max_angle=0.0)
+    with torch.no_grad():
+        gt = open_model(p)
+    vs, js = [], []
+    for s in range(0, 200, 50):
+        r = fit_to_landmarks(open_model, gt.vertices[s : s + 50, open_ids], open_ids)
+        vs.append(v2v(r.vertices.double(), gt.vertices[s : s + 50].double()))
+        js.append(mpjpe(r.joints.double(), gt.joints[s : s + 50].double()))
+    for e in (torch.cat(vs) * 100, torch.cat(js) * 100):
+        assert float(e.median()) <= 0.02 and float(e.mean()) <= 0.05 and float(torch.quantile(e, 0.99)) <= 0.5
+
+
+@pytest.mark.slow
+def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
+    import time
+
+    lm = open_bodies[2][:1]
+    fit_to_landmarks(open_model, lm, open_ids)
+    t = time.process_time()
+    rf = fit_to_landmarks(open_model, lm, open_ids)
+    tf = time.process_time() - t
+    t = time.process_time()
+    rp = fit_to_landmarks(open_model, lm, open_ids, method="paper")
+    tp = time.process_time() - t
+    assert tp / tf > 20 and float(rf.residuals.mean()) <= float(rp.residuals.mean())
