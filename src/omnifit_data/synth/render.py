@@ -186,8 +186,8 @@ def render_mesh(
     """Render a mesh with an orthographic ``camera`` (see module doc).
 
     Lighting (ambient + directional, :func:`shade`) is evaluated per vertex and interpolated
-    (Gouraud); the rasteriser runs pyrender's flat shader, which under OSMesa is ~4x faster
-    than its per-pixel PBR shader at the same image.
+    (Gouraud); the rasteriser runs pyrender's flat shader, which under OSMesa was 3-4x faster
+    than its per-pixel PBR shader on the same 256² image (measured here).
 
     Args:
         vertices: Vx3 metres; faces: Fx3; vertex_colors: Vx3 uint8 albedo (light grey when None);

@@ -17,8 +17,13 @@ Two modes:
   depth (z along the optical axis). The grid is refined until at least ``count``
   pixels hit; ``count`` of them are kept at random.
 
-Rays always go through :class:`trimesh.ray.ray_pyembree.RayMeshIntersector`
-(Embree via embreex); the pure-Python ray path is never used (it would be ~100× slower).
+Rays go through :class:`trimesh.ray.ray_pyembree.RayMeshIntersector` (Embree via embreex; the
+pure-Python ray path is never used). The view mode hands its float32
+candidate arrays straight to that intersector's embreex scene, in the scene's own shifted and
+scaled frame (what trimesh does inside ``intersects_any``, minus its float64 round trip), because
+at ~12,000 rays per sample the per-ray numpy overhead decides the stage's speed: the stage runs at
+about half of raw Embree throughput on the same rays (``benchmarks/bench_synth.py``). Building the
+scene (embreex's per-face upload loop and the BVH) costs ~2 µs per face and is timed separately.
 """
 
 from __future__ import annotations
