@@ -220,6 +220,23 @@ def generator_version(generator: Callable[..., Any]) -> str:
         return "unknown"
 
 
+def generator_source_hash(generator: Callable[..., Any]) -> str | None:
+    """sha256 over the ``.py`` files of the generator's package (its module's folder, recursively):
+    recorded in the manifest so that a folder finished by changed code can be told apart."""
+    mod = inspect.getmodule(generator)
+    f = getattr(mod, "__file__", None)
+    if not f:
+        return None
+    import hashlib
+
+    h = hashlib.sha256()
+    root = Path(f).parent
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
 _CTX: dict[str, tuple[Callable[..., Any], Any, Any]] = {}
 
 
@@ -387,6 +404,7 @@ def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, e
         body = load_body_model(config["body_model"])
         gen = resolve_generator(config["generator"])
         man = _new_manifest(config, body.checksum, generator_version(gen))
+        man["generator"]["source_sha256"] = generator_source_hash(gen)
         old_path = out / MANIFEST
         if old_path.is_file():
             old = load_manifest(out)
@@ -400,6 +418,10 @@ def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, e
                                      "would mix samples of two versions; use a new --out folder")
         elif any(out.glob("shard-*.h5")):
             raise ValueError(f"{out}: holds shard files but no manifest.json; use a new --out folder or delete them")
+            was = old.get("generator", {}).get("source_sha256")
+            if old["shards"] and was and was != man["generator"]["source_sha256"]:
+                print(f"omnifit: warning: {old_path}: the generator's source files changed since this folder was started "
+                      "(field 'generator.source_sha256'); kept shards were made by the old code", file=sys.stderr)
         with atomic_write(out / CONFIG_COPY, "w") as f:
             yaml.safe_dump(config, f, sort_keys=False)
         keep = _keep_existing(out, config, load_manifest(out) if old_path.is_file() else {})
