@@ -135,6 +135,38 @@ def _clearance_ratio(tree, B: np.ndarray, Cp: np.ndarray, ids: np.ndarray, steps
     return ratio
 
 
+#: positional smoothing of the clothed rest surface (iterations) per garment: shoes hide the toes,
+#: loose cloth bridges small hollows of the body instead of following every detail
+BRIDGE_ITERATIONS = {"shoes": 20, "hoodie": 3, "jacket": 3, "coat": 3, "wide_trousers": 3}
+MIN_THICKNESS_M = 0.003
+#: garments exempt from the clearance limit (none: exempting shoes fuses the toes better but lets the
+#: toes' offset sheets cross, see the clothing report's parity share)
+NO_CLEARANCE: tuple[str, ...] = ()
+
+
+def _bridge(bm: BodyMap, X: np.ndarray, n: np.ndarray, offset: np.ndarray, owner: np.ndarray, parts) -> np.ndarray:
+    """Offsets of bridging garments raised to a smoothed body: cloth spans the body's hollows
+    (between the toes, the small of the back) instead of following them. Where the body smoothed
+    over the garment's vertices (``BRIDGE_ITERATIONS``) lies outside the body by ``h`` along the
+    normal, the offset becomes at least ``h +`` :data:`MIN_THICKNESS_M` (capped by the garment's
+    maximum); offsets are never lowered, so the body stays under the cloth."""
+    out = offset
+    for gi, g in enumerate(parts, start=1):
+        k = BRIDGE_ITERATIONS.get(g, 0)
+        ids = np.flatnonzero(owner == gi)
+        if k == 0 or ids.size == 0:
+            continue
+        A = bm.refined_adjacency[ids]
+        Xs = X.copy()
+        for _ in range(k):
+            Xs[ids] = A @ Xs
+        h = np.einsum("ij,ij->i", Xs[ids] - X[ids], n[ids])
+        if out is offset:
+            out = offset.copy()
+        out[ids] = np.maximum(out[ids], np.minimum(h + MIN_THICKNESS_M, GARMENTS[g].max_offset))
+    return out
+
+
 def _icosphere(subdivisions: int = 2) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
@@ -181,6 +213,7 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     owner = np.where(COV > 0.5, np.arange(G + 1)[:, None], -1).max(0)
     offset = E.max(0)
     offset = 0.5 * (offset + bm.refined_adjacency @ offset)
+    offset = _bridge(bm, X, n_off, offset, owner, parts)
     C = X + offset[:, None] * n_off
 
     # 3. pose with the body's skinning
@@ -190,7 +223,8 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
 
     # 4. clearance: an offset stops where it would cross into another body part's half of the gap
     Vb = bm.V
-    cand = np.flatnonzero(offset[:Vb] > 1e-3)
+    free = np.isin(owner[:Vb], [gi for gi, g in enumerate(parts, start=1) if g in NO_CLEARANCE])
+    cand = np.flatnonzero((offset[:Vb] > 1e-3) & ~free)
     ratio = np.ones(Vb)
     ratio[cand] = _clearance_ratio(_tree(B), B, Cp, cand)
     ratio = np.minimum(ratio, bm.adjacency @ ratio)

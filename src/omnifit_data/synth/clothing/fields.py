@@ -146,12 +146,12 @@ def garment_field(bm: BodyMap, name: str, kind: str, p: dict, normals: np.ndarra
             extra += 0.02 * np.exp(-((y - L["neck"] - 0.01) / 0.04) ** 2) * (z < bm.z_neck)  # bridge the nape
     else:  # shoes
         base = t0 + p["sole"] * _soft(-ny - 0.55, 0.2) + 0.004 * np.clip(nrm[:, 2], 0.0, 1.0)
-    thick = base * (1.0 + p.get("wrinkle", 0.2) * smooth_noise(rng, coords, (0.04, 0.25) if t0 < 0.015 else (0.06, 0.35)))
+    noise = smooth_noise(rng, coords, (0.04, 0.25) if t0 < 0.015 else (0.06, 0.35))
+    thick = base * (1.0 + p.get("wrinkle", 0.2) * noise)
     amp = p.get("folds", 0.0)
-    for u, centre, width, lam in folds_at:
+    for u, centre, width, lam in folds_at:  # ring folds, their depth modulated by the same noise
         w = np.exp(-((u - centre) / width) ** 2)
-        thick += amp * w * 0.5 * (1 + _rings(u, lam * rng.uniform(0.8, 1.2), rng.uniform(0, 2 * np.pi))) \
-            * (1 + 0.5 * smooth_noise(rng, coords, (0.08, 0.2), 4))
+        thick += amp * w * 0.5 * (1 + _rings(u, lam * rng.uniform(0.8, 1.2), rng.uniform(0, 2 * np.pi))) * (1 + 0.5 * noise)
     thick += 0.25 * t0 * np.exp(-((d - 1.5 * HEM_WIDTH_M) / HEM_WIDTH_M) ** 2) * (d > 0)  # small lip inside each hem
     thick += extra
     out = np.zeros(bm.N)
