@@ -199,3 +199,30 @@ def test_report_accepts_a_body_model(open_model):
     with pytest.raises(ValueError):
         clothing_report([])
     assert CLOTHING_PRESETS == ("cape_like", "4ddress_like")
+
+
+def test_model_agnostic_on_tiny_fixture(tiny_npz):
+    """Any SMPL-X-layout file works (the tiny fixture: 55 cubes, with pose correctives)."""
+    from omnifit_data.body import load_body_model
+    from omnifit_data.synth.poses import sample_pose
+
+    m = load_body_model(tiny_npz)
+    rng = np.random.default_rng(0)
+    pose = sample_pose(rng, "diverse", m)
+    t = lambda a: torch.as_tensor(np.asarray(a)[None], dtype=m.dtype)  # noqa: E731
+    params = BodyParams.from_full_pose(t(pose.full_pose), t(np.zeros(m.num_betas)), t(np.zeros(m.num_expression)), t([0, 0, 0]))
+    L = dress_layers(rng, make_outfit(rng, ["shoes", "trousers", "hoodie", "skirt", "hair_bun"]), m, params)
+    with torch.no_grad():
+        body = m(params).vertices[0].numpy()
+    assert np.allclose(L.body_vertices, body, atol=1e-4)  # pose correctives included
+    assert L.mesh.faces.max() < len(L.mesh.vertices) and len(L.mesh.faces) > len(m.faces)
+
+
+def test_bun_sits_on_the_head(open_model):
+    L = _dress(open_model, ["hair_bun"], "stand_look_side", seed=1)
+    mesh = L.mesh
+    k = mesh.parts.index("hair_bun") + 1
+    bun = np.unique(mesh.faces[mesh.face_part == k])
+    head_top = L.body_vertices[:, 1].max()
+    assert bun.size > 100
+    assert np.all(mesh.vertices[bun, 1] > head_top - 0.2)
