@@ -103,7 +103,7 @@ def test_mirror_is_an_involution():
 def test_expression_small_and_deterministic():
     e1 = sample_expression(np.random.default_rng(5), 10)
     e2 = sample_expression(np.random.default_rng(5), 10)
-    assert e1.shape == (10,) and np.array_equal(e1, e2) and np.abs(e1).max() <= 1.0
+    assert e1.shape == (10,) and np.array_equal(e1, e2) and np.abs(e1).max() <= 2.0
 
 
 def test_sign_conventions_on_open_model(open_model):

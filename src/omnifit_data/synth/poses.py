@@ -527,11 +527,12 @@ def sample_pose(rng: np.random.Generator, preset: str = "daily", body_model=None
 
 
 def sample_expression(rng: np.random.Generator, num_expression: int) -> np.ndarray:
-    """Small expression variation: ``num_expression`` float64 coefficients, N(0, 0.4^2), clipped to +-1,
-    with about a third of the samples neutral-ish (scaled by 0.3)."""
+    """Small expression variation: ``num_expression`` float64 coefficients, N(0, 0.6^2), clipped to +-2,
+    with about a third of the samples neutral-ish (scaled by 0.3). (On the open model a unit
+    coefficient moves face vertices by at most 1-6 mm.)"""
     if num_expression < 0:
         raise ValueError(f"num_expression must be >= 0, got {num_expression}")
-    e = np.clip(rng.normal(0.0, 0.4, size=int(num_expression)), -1.0, 1.0)
+    e = np.clip(rng.normal(0.0, 0.6, size=int(num_expression)), -2.0, 2.0)
     if rng.random() < 0.33:
         e *= 0.3
     return e
