@@ -4,7 +4,9 @@ A tube hangs from the waist along an axis between the pelvis's own down axis and
 Its cross-sections are star-shaped rings (``sectors`` angles); ring 0 hugs the waist of the
 clothed surface (tucked a few millimetres inside it, so there is no gap), every lower ring
 encloses all lower-body points of its slab plus an ease, never narrows (A-line, with a flare),
-is smoothed around the ring and carries vertical folds that deepen towards the hem. Because
+is smoothed around the ring and carries vertical folds that deepen towards the hem. The fabric
+has a length: each angular sector of the profile is cut at that arc length, so a skirt that runs
+over sitting thighs ends higher in front than behind. Because
 the rings are fitted to the posed legs, the tube contains the legs in any pose (walking,
 sitting: it drapes over the thighs) instead of following one leg. See :func:`drape_tube`.
 """
@@ -150,6 +152,18 @@ def drape_tube(points: np.ndarray, ring_ids: np.ndarray, lower_ids: np.ndarray, 
     folded = rad * folds
     folded[1:] = np.maximum(folded[1:], ext[1:] + 0.006)
     axial = a_top[None, :] + dz * np.arange(K + 1)[:, None]
+    # the fabric has a length: where the profile runs outward (over sitting thighs, a flare) it
+    # uses more of it, so every sector is cut at arc length ``length`` and resampled evenly
+    arc = np.vstack([np.zeros((1, S)), np.cumsum(np.sqrt(dz ** 2 + np.diff(folded, axis=0) ** 2), axis=0)])
+    t = np.linspace(0.0, 1.0, K + 1)
+    res_r, res_a = np.empty_like(folded), np.empty_like(axial)
+    for j in range(S):
+        tj = t * min(arc[-1, j], length)
+        res_r[:, j] = np.interp(tj, arc[:, j], folded[:, j])
+        res_a[:, j] = np.interp(tj, arc[:, j], axial[:, j])
+    a_end = res_a[-1]
+    profile_r = folded
+    folded, axial = res_r, res_a
     ca, sa = np.cos(ang), np.sin(ang)
     verts = origin + axial[..., None] * down + folded[..., None] * (ca[None, :, None] * e1 + sa[None, :, None] * e2)
     verts = verts.reshape(-1, 3)
@@ -165,5 +179,5 @@ def drape_tube(points: np.ndarray, ring_ids: np.ndarray, lower_ids: np.ndarray, 
     # which query points are well inside (for dropping hidden body faces)
     kq = (a - a_top[sec]) / dz
     kr = np.clip(np.rint(kq).astype(np.int64), 0, K)
-    inside = (kq > 1.5) & (kq < K - 0.5) & (r < folded[kr, sec] - 0.004)
+    inside = (kq > 1.5) & (a < a_end[sec] - 0.5 * dz) & (r < profile_r[kr, sec] - 0.004)
     return Tube(verts, faces, folded, axial, origin, down, e1, e2, uv, inside)
