@@ -22,6 +22,7 @@ fitted around the posed legs.
 from __future__ import annotations
 
 import dataclasses
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -167,11 +168,36 @@ def _bridge(bm: BodyMap, X: np.ndarray, n: np.ndarray, offset: np.ndarray, owner
     return out
 
 
+@lru_cache(maxsize=4)
 def _icosphere(subdivisions: int = 2) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
     return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+
+
+def _drape(bm: BodyMap, tp: dict, Cp: np.ndarray, rel: np.ndarray, joints: np.ndarray, transl: np.ndarray, rng) -> Tube:
+    """The skirt / dress / coat tube around the posed clothed surface ``Cp`` (world frame)."""
+    L = bm.levels
+    ring = np.flatnonzero((np.abs(bm.y - L["waist"]) < 0.015) & (bm.ax < bm.x_shoulder) & ~bm.hands)
+    lower = np.flatnonzero((bm.y < L["waist"]) & ~bm.hands)
+    Rp = rel[J["pelvis"], :, :3]
+    down = 0.5 * (Rp @ np.array([0.0, -1.0, 0.0])) + 0.5 * np.array([0.0, -1.0, 0.0])  # hips and gravity
+    fwd = Rp @ np.array([0.0, 0.0, 1.0])
+    leg = np.linalg.norm(joints[J["left_hip"]] - joints[J["left_knee"]]) + np.linalg.norm(joints[J["left_knee"]] - joints[J["left_ankle"]])
+    hip_drop = (L["waist"] - L["hip"]) / max(L["hip"] - L["ankle"], 1e-6)
+    length = (hip_drop + tp["length"]) * leg  # waist to hem, in the posed body's leg lengths
+    return drape_tube(Cp, ring, lower, joints[J["pelvis"]] + transl, down, fwd, length, tp, rng)
+
+
+def _bun(bm: BodyMap, body_model, rest: np.ndarray, rel: np.ndarray, transl: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """A bun: a small ellipsoid at the back of the head, skinned rigidly to the head joint."""
+    sv, sf = _icosphere(2)
+    L = bm.levels
+    centre = np.array([0.0, L["head"] + 0.75 * (L["top"] - L["head"]), bm.head_back_z + 0.01])
+    sv = sv * np.array([radius, 0.85 * radius, 0.8 * radius]) + centre + _rest_head_shift(body_model, rest, bm)
+    Th = rel[J["head"]]
+    return sv @ Th[:, :3].T + Th[:, 3] + transl, sf
 
 
 def _check(outfit: Outfit, params) -> None:
@@ -241,21 +267,9 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     tube_covered = np.zeros(Vb, dtype=bool)
     tube_g = [g for g in parts if GARMENTS[g].kind == "tube"]
     if tube_g:
-        g = tube_g[0]
-        tp = outfit.params[g]
-        L = bm.levels
-        ring = np.flatnonzero((np.abs(bm.y - L["waist"]) < 0.015) & (bm.ax < bm.x_shoulder) & ~bm.hands)
-        lower = np.flatnonzero((bm.y < L["waist"]) & ~bm.hands)
-        Rp = rel[J["pelvis"], :, :3]
-        down = 0.5 * (Rp @ np.array([0.0, -1.0, 0.0])) + 0.5 * np.array([0.0, -1.0, 0.0])
-        fwd = Rp @ np.array([0.0, 0.0, 1.0])
-        leg = np.linalg.norm(joints[J["left_hip"]] - joints[J["left_knee"]]) + np.linalg.norm(joints[J["left_knee"]] - joints[J["left_ankle"]])
-        hip_drop = (L["waist"] - L["hip"]) / max(L["hip"] - L["ankle"], 1e-6)
-        length = (hip_drop + tp["length"]) * leg
-        tube = drape_tube(Cp, ring, lower, joints[J["pelvis"]] + transl, down, fwd, length, tp, rng)
-        inside = tube.inside
-        keep &= ~inside[faces].all(1)
-        tube_covered = inside[:Vb].copy()
+        tube = _drape(bm, outfit.params[tube_g[0]], Cp, rel, joints, transl, rng)
+        keep &= ~tube.inside[faces].all(1)
+        tube_covered = tube.inside[:Vb].copy()
     kept = faces[keep]
     used = np.zeros(bm.N, dtype=bool)
     used[kept.reshape(-1)] = True
@@ -282,13 +296,7 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
         C_parts.append(pattern_colors(outfit.colors[tube_g[0]], tube.uv))
         nv += len(tube.vertices)
     if "hair_bun" in parts:
-        sv, sf = _icosphere(2)
-        rb = outfit.params["hair_bun"]["bun_radius"]
-        L = bm.levels
-        centre = np.array([0.0, L["head"] + 0.75 * (L["top"] - L["head"]), bm.head_back_z + 0.01])
-        sv = sv * np.array([rb, 0.85 * rb, 0.8 * rb]) + centre + _rest_head_shift(body_model, rest, bm)
-        Th = rel[J["head"]]
-        sv = sv @ Th[:, :3].T + Th[:, 3] + transl
+        sv, sf = _bun(bm, body_model, rest, rel, transl, outfit.params["hair_bun"]["bun_radius"])
         V_parts.append(sv)
         F_parts.append(sf + nv)
         P_parts.append(np.full(len(sf), parts.index("hair_bun") + 1, dtype=np.int16))
