@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 import torch
-from common import machine, machine_line, write_result
 
+from common import machine, machine_line, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.landmarks import vertex_normals
 from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v
@@ -47,13 +47,14 @@ def errors(res, gt_out) -> dict:
     }
 
 
-def fit_batched(model, lm, ids, batch, **kw):
+def fit_batched(model, lm, ids, batch, weights=None, **kw):
     """Fit in chunks of ``batch``; returns (vertices, joints, residuals, per-chunk wall and cpu times, iterations)."""
     out_v, out_j, out_r, walls, cpus, iters = [], [], [], [], [], []
     for s in range(0, lm.shape[0], batch):
         t, c = time.perf_counter(), time.process_time()
         with torch.no_grad():
-            r = fit_to_landmarks(model, lm[s : s + batch], ids, **kw)
+            w = None if weights is None else weights[s : s + batch]
+            r = fit_to_landmarks(model, lm[s : s + batch], ids, weights=w, **kw)
         walls.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
         out_v.append(r.vertices)
@@ -183,13 +184,15 @@ def main() -> int:
         sgt = model(sp)
     pts = offset_surface_points(model, sp, 20000, gs)
     t = time.perf_counter()
-    scan = fit_to_points(model, pts)
+    scan = fit_to_points(model, pts, up=(0.0, 1.0, 0.0))
     scan_t = (time.perf_counter() - t) / ns
+    scan_auto = fit_to_points(model, pts)
     with torch.no_grad():
         base = model(mean_body_at_centroid(model, pts))
     data["scan"] = {
         "bodies": ns, "points": 20000, "offset_cm": [1, 3], "wall_s_per_body": scan_t,
         "fit_to_points": stats(v2v(scan.vertices.double(), sgt.vertices.double())),
+        "fit_to_points_auto_up": stats(v2v(scan_auto.vertices.double(), sgt.vertices.double())),
         "mean_body_at_centroid": stats(v2v(base.vertices.double(), sgt.vertices.double())),
         "fit_to_points_mpjpe": stats(mpjpe(scan.joints.double(), sgt.joints.double())),
     }
@@ -234,10 +237,13 @@ Peak memory, `fast` at batch 64 (fresh process, `ru_maxrss`): {mem['fit']['peak_
 
 | method | V2V median [cm] | V2V mean [cm] | V2V max [cm] |
 |---|---|---|---|
-| fit_to_points (Chamfer/ICP, coarse to fine) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
+| fit_to_points, up axis given (+Y) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
+| fit_to_points, up axis guessed from the principal axes | {sc['fit_to_points_auto_up']['median_cm']:.2f} | {sc['fit_to_points_auto_up']['mean_cm']:.2f} | {sc['fit_to_points_auto_up']['max_cm']:.2f} |
 | mean body at the centroid | {sc['mean_body_at_centroid']['median_cm']:.2f} | {sc['mean_body_at_centroid']['mean_cm']:.2f} | {sc['mean_body_at_centroid']['max_cm']:.2f} |
 
-fit_to_points: {sc['wall_s_per_body']:.1f} s per body.
+fit_to_points: {sc['wall_s_per_body']:.1f} s per body. The up-given row is the baseline figure (synthetic data and SMPL-X are Y-up;
+`omnifit fit scan --up 0,1,0`); guessing up from the cloud alone sometimes keeps an upside-down candidate.
+The mean body is placed at the centroid without rotation, so it is also wrong in facing (random yaw).
 """
     data["summary"] = {
         "fast_v2v_median_cm": o["fast"]["v2v"]["median_cm"], "fast_v2v_mean_cm": o["fast"]["v2v"]["mean_cm"],
@@ -248,7 +254,8 @@ fit_to_points: {sc['wall_s_per_body']:.1f} s per body.
         "one_side_v2v_mean_cm": one_err["v2v"]["mean_cm"],
         "speedup_batch1_wall": sp_["batch1"]["speedup_wall"], "speedup_batch64_wall": sp_["batch64"]["speedup_wall"],
         "peak_memory_batch64_gb": mem["fit_peak_gb"],
-        "scan_v2v_mean_cm": sc["fit_to_points"]["mean_cm"], "centroid_baseline_v2v_mean_cm": sc["mean_body_at_centroid"]["mean_cm"],
+        "scan_v2v_mean_cm": sc["fit_to_points"]["mean_cm"], "scan_auto_up_v2v_mean_cm": sc["fit_to_points_auto_up"]["mean_cm"],
+        "centroid_baseline_v2v_mean_cm": sc["mean_body_at_centroid"]["mean_cm"],
     }
     write_result("bench_fitting", data, md)
     return 0

@@ -50,7 +50,7 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
         w = torch.ones(B, M, dtype=torch.float64)
     else:
         w = torch.as_tensor(np.asarray(weights) if not isinstance(weights, torch.Tensor) else weights).to(torch.float64)
-        if w.ndim == 1:
+        if w.ndim == 1 and w.shape[0] == M:
             w = w.unsqueeze(0).expand(B, M)
         if tuple(w.shape) != (B, M):
             raise ValueError(f"weights must have shape [{B}, {M}] (or [{M}]), got {list(w.shape)}")
@@ -104,8 +104,9 @@ def fit_to_landmarks(
             Jacobian, Kabsch start) or ``"paper"`` (the published Adam schedule).
         priors: weak priors for ``fast`` (default :class:`Priors`); ignored by ``paper``.
         options: solver settings for ``fast``.
-        init: ``fast`` start: ``"segments"`` (per-segment Kabsch, default) or ``"rigid"``
-            (one Kabsch of the whole rest-pose landmark set).
+        init: ``fast`` start: ``"segments"`` (default: per body, the better of a per-segment
+            Kabsch start and a rigid one) or ``"rigid"`` (one Kabsch of the whole rest-pose
+            landmark set).
     Returns:
         FitResult with residuals = landmark distances [B,M] in metres.
     """
@@ -121,7 +122,15 @@ def fit_to_landmarks(
         return _finish(body_model, params, targets, ids, steps, t0, "paper", torch.ones(targets.shape[0], dtype=torch.bool))
     kin = _kinematics(body_model, ids)
     with torch.no_grad():
-        x0 = segment_init(kin, targets, w) if init == "segments" else rigid_init(kin, targets, w)
-        sol = levenberg_marquardt(kin, targets, w, x0, priors or Priors(), options or LMOptions())
+        x0 = rigid_init(kin, targets, w)
+        if init == "segments":  # keep, per body, whichever start fits the landmarks better
+            xs = segment_init(kin, targets, w)
+            tg = kin.to_slots(targets).to(kin.dtype)
+            sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
+            better = kin.cost(kin.pose_state(xs), tg, sw) < kin.cost(kin.pose_state(x0), tg, sw)
+            x0 = torch.where(better[:, None], xs, x0)
+        priors = priors or Priors()
+        options = options or LMOptions()
+        sol = levenberg_marquardt(kin, targets, w, x0, priors, options)
     params = unpack_params(sol.x, kin.num_betas)
     return _finish(body_model, params, targets, ids, sol.iterations, t0, "fast", sol.converged)
