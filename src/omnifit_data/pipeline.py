@@ -513,6 +513,13 @@ def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
     if not ray.is_initialized():
         env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
         if address:
+            host, _, port = address.removeprefix("ray://").rpartition(":")
+            if address != "auto" and host and port.isdigit():  # fail fast instead of Ray's long reconnect loop
+                try:
+                    socket.create_connection((host, int(port)), timeout=5).close()
+                except OSError as e:
+                    raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with "
+                                     "`ray start --head` or leave --address out to run a local Ray instance") from None
             try:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
             except ConnectionError as e:
