@@ -124,6 +124,17 @@ def test_subset_forward_equals_forward_subset(which, tiny_model, open_model, ope
     torch.testing.assert_close(pack_params(unpack_params(x, kin.num_betas), kin.num_coeffs), x)
 
 
+def test_pointer_jumping_fk_equals_lbs(open_model, open_ids):
+    from omnifit_data.body.lbs import batch_rigid_transform
+
+    kin = SubsetKinematics(open_model, open_ids[:10])
+    g = torch.Generator().manual_seed(11)
+    rot = batch_rodrigues(torch.randn(3, 55, 3, generator=g, dtype=torch.float64))
+    J = torch.randn(3, 55, 3, generator=g, dtype=torch.float64)
+    for a, b in zip(kin._forward_kinematics(rot, J), batch_rigid_transform(rot, J, open_model.parents)):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
 @pytest.mark.parametrize("which", ["tiny", "open"])
 def test_analytic_jacobian_matches_forward_mode(which, tiny_model, open_model, open_ids):
     """The analytic LBS Jacobian (with pose correctives for the tiny SMPL-X fixture) equals jacfwd."""

@@ -160,6 +160,15 @@ class SubsetKinematics:
         self.num_landmarks = M = ids_np.size
         self.parents = model.parents
         self.levels = lbs.kinematic_levels(model.parents)
+        # pointer-jumping schedule for forward kinematics: node NUM_JOINTS is an identity
+        # "parent of the root"; after step s every joint holds its transform relative to its
+        # 2^s-th ancestor, so log2(depth) batched compositions give every world transform
+        anc = np.array([NUM_JOINTS] + model.parents.tolist()[1:] + [NUM_JOINTS])
+        self.fk_steps = []
+        while not np.all(anc[:NUM_JOINTS] == NUM_JOINTS):
+            self.fk_steps.append(torch.as_tensor(anc.copy(), device=model.device))
+            anc = anc[anc]
+        self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
         for d in range(1, NUM_JOINTS):
@@ -298,7 +307,7 @@ class SubsetKinematics:
         coeffs = x[:, 3 + 3 * NUM_JOINTS :]
         rot = lbs.batch_rodrigues(theta)  # Bx55x3x3
         J_rest = self.J_template + torch.einsum("bk,jck->bjc", coeffs, self.J_dirs)
-        P, R, rel = lbs.batch_rigid_transform(rot, J_rest, self.parents, self.levels)
+        P, R, rel = self._forward_kinematics(rot, J_rest)
         t = self.v_template + torch.einsum("bk,mck->bmc", coeffs, self.dirs)
         if self.posedirs_flat is not None:
             t = t + (lbs.pose_features(rot) @ self.posedirs_flat).view(t.shape)
@@ -308,6 +317,22 @@ class SubsetKinematics:
         verts = (xij * self.c_w[..., None]).sum(2) + transl.unsqueeze(1)
         joints = P + transl.unsqueeze(1)
         return PoseState(theta, rot, P, R, rel, t, xij, Rg, verts, joints)
+
+    def _forward_kinematics(self, rot: torch.Tensor, J_rest: torch.Tensor):
+        """Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks it),
+        by pointer jumping: ~4 batched steps instead of one step per tree level."""
+        B = rot.shape[0]
+        b = J_rest - J_rest[:, self.fk_parent] * (torch.arange(NUM_JOINTS, device=rot.device) > 0)[None, :, None]
+        eye = torch.eye(3, dtype=rot.dtype, device=rot.device).expand(B, 1, 3, 3)
+        A = torch.cat([rot, eye], 1)  # Bx56x3x3
+        t = torch.cat([b, b.new_zeros(B, 1, 3)], 1)  # Bx56x3
+        for anc in self.fk_steps:
+            Aa = A[:, anc]
+            t = (Aa @ t.unsqueeze(-1)).squeeze(-1) + t[:, anc]
+            A = Aa @ A
+        R, P = A[:, :NUM_JOINTS], t[:, :NUM_JOINTS]
+        trans = P - (R @ J_rest.unsqueeze(-1)).squeeze(-1)
+        return P, R, torch.cat([R, trans.unsqueeze(-1)], dim=-1)
 
     def slot_vertices(self, x: torch.Tensor) -> torch.Tensor:
         """BxLx3 posed vertices in slot order."""
