@@ -75,7 +75,8 @@ DEFAULTS: dict[str, Any] = {
 }
 CONFIG_COPY = "config.yaml"
 _SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                      "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "BLOSC_NTHREADS": "1"}
+                      "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "BLOSC_NTHREADS": "1",
+                      "LP_NUM_THREADS": "0"}  # LP_: Mesa llvmpipe (OSMesa) renders in the calling thread
 
 
 # ----------------------------------------------------------------------------- config
