@@ -212,6 +212,17 @@ def cpu_share() -> dict:
     return out
 
 
+def wait_for_quiet(min_cores: float = 1.8, max_wait_s: float = 90.0) -> float:
+    """Wait (up to ``max_wait_s``) until two processes get ``min_cores`` cores; return the last share.
+    Other jobs share this machine; timing while they spike measures them, not us."""
+    t0 = time.perf_counter()
+    while True:
+        got = cpu_share()["cores_with_2_procs"]
+        if got >= min_cores or time.perf_counter() - t0 > max_wait_s:
+            return got
+        time.sleep(3.0)
+
+
 def steady_rate(man: dict, key: str = "seconds") -> float:
     """Samples/s summed over workers, from the shards' in-worker wall (or CPU) times, without each
     worker's first shard (process start, model load, renderer and first-sample warm-up)."""
@@ -277,6 +288,7 @@ def main() -> int:
         root_n = 256 if args.quick else 1024
         root = _folder(recs, root_n, 64, DEFAULT_FILTER, tmp / "reader")
         epochs = 1 if args.quick else 2
+        reader_share = wait_for_quiet()
         pts_fields = ("points", "landmarks", "joints", "params")
         rd_pts = bench_reader(root, pts_fields, 20000, 2, 32, epochs)
         rd_img = bench_reader(root, (*pts_fields, "image"), 20000, 2, 32, epochs)
@@ -285,9 +297,16 @@ def main() -> int:
         if real:
             bench_generation(2, 1, 1, tmp / "warm")  # starts the forkserver once, so neither timed run pays it
             per = max(1, args.gen_samples // 6)
-            g1 = bench_generation(args.gen_samples, 1, per, tmp)
-            g2 = bench_generation(args.gen_samples, 2, per, tmp)
-            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": g1["shas"] == g2["shas"],
+            runs: dict[int, list[dict]] = {1: [], 2: []}
+            for rep in range(2):  # interleaved, best of two each (other jobs come and go)
+                for w in (1, 2):
+                    share = wait_for_quiet()
+                    r = bench_generation(args.gen_samples, w, per, tmp / f"r{rep}")
+                    r["cpu_share_before"] = share
+                    runs[w].append(r)
+            g1 = min(runs[1], key=lambda r: r["seconds"])
+            g2 = min(runs[2], key=lambda r: r["seconds"])
+            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": all(r["shas"] == g1["shas"] for w in runs for r in runs[w]),
                    "steady_speedup": g2["steady_samples_per_s"] / g1["steady_samples_per_s"],
                    "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp)}
     finally:
@@ -322,7 +341,7 @@ def main() -> int:
               f"{2 / (rd_pts['worker_cpu_s_per_sample'] + rd_pts['main_cpu_s_per_sample']):.0f} and "
               f"{2 / (rd_img['worker_cpu_s_per_sample'] + rd_img['main_cpu_s_per_sample']):.0f} samples/s "
               "(CPU-time projection; the table's wall-clock rates are what this run got from the CPU share above).",
-              "", f"Best of {len(rd_pts['rates'])} timed runs (medians {rd_pts['median_samples_per_s']:.0f}, "
+              "", f"Two processes got {reader_share:.2f} cores just before the reader runs. Best of {len(rd_pts['rates'])} timed runs (medians {rd_pts['median_samples_per_s']:.0f}, "
               f"{rd_img['median_samples_per_s']:.0f}, {rd_one['median_samples_per_s']:.0f}); "
               f"{rd_pts['samples_per_run']} samples per run from {root_n} stored samples in shards of 64.", ""]
     summary = {"filter_chosen": chosen, "bytes_per_sample": next(r["bytes_per_sample"] for r in filters if r["filter"] == DEFAULT_FILTER),
@@ -346,11 +365,13 @@ def main() -> int:
                   f"| smoke.yaml, pool, steady state (summed over workers) | 2 | | | {w2['steady_samples_per_s']:.2f} | {w2['steady_samples_per_cpu_s']:.2f} |",
                   f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} | {gen['rate_smoke']['samples_per_cpu_s']:.2f} |",
                   f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {rm['samples_per_s']:.3f} | {per_core:.3f} |",
-                  f"\nMeasured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}): "
+                  f"\nBest of two interleaved runs each; two processes got {w1['cpu_share_before']:.2f} / {w2['cpu_share_before']:.2f} cores "
+                  "just before the best 1- / 2-worker runs. "
+                  f"Measured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}): "
                   f"end to end **{gen['speedup']:.2f}x**, steady state {gen['steady_speedup']:.2f}x (target >= 1.8x: "
                   f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}, with the CPU share above). "
                   f"From the workers' CPU time (what two free cores would give, as the workers share nothing): {cpu_ratio:.2f}x. "
-                  f"Identical shards for 1 and 2 workers: {gen['identical']}. "
+                  f"Identical shards in all four runs (1 and 2 workers): {gen['identical']}. "
                   f"Bytes per sample on disk: smoke {w1['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
                   f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured {per_core:.2f} samples per CPU-second "
                   f"(per-core rate; wall-clock rate in this contended run {rm['samples_per_s']:.2f}/s): this machine ({cores} cores, free) about "
