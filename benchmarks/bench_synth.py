@@ -9,7 +9,8 @@
    front-facing faces, the rays, selection) is timed, and the very same rays (recorded) are cast
    again straight through embreex's ``EmbreeScene.run`` on the same scene (no trimesh wrapper,
    prepared float32 arrays). Ratio = raw time / stage time (= stage throughput / raw throughput).
-   The BVH build is a separate stage (``visibility_bvh``) and reported beside it.
+   Per-mesh preparation is a separate stage (``visibility_bvh``: trimesh/embreex upload, BVH commit,
+   the float32 triangles in the scene's frame), reported beside it.
 4. **Clothing** (``clothing.clothing_report``): per preset the share of body vertices outside the
    clothed surface, mean / max offset per garment, body-to-cloth distance of loose vs tight presets;
    and the visible share of the clothed area of the partial views.
@@ -246,8 +247,7 @@ def main() -> int:
         f"{wall2:.1f} s for {n2} samples; generation in the slower worker {inner2:.1f} s; load average "
         f"{load[0]:.1f} / {load[1]:.1f} during the run: the machine is shared, so wall-clock rates are lower bounds).",
         f"- **Visibility vs raw Embree**, same rays: median ratio **{ratio:.2f}** (min {ratio_min:.2f}; target ≥ 0.5); "
-        f"with the BVH build "
-        f"counted in the stage: {ratio_bvh:.2f}.",
+        f"with the per-mesh preparation (upload + BVH, ~2 µs per face in embreex) counted in the stage: {ratio_bvh:.2f}.",
         "", "CPU time per sample and stage (one process, one thread; `make_sample(..., timings=...)` with "
         "`time.process_time`):", "", table, "",
         "Visibility stage vs raw Embree (`EmbreeScene.run` on the very float32 arrays the stage passed to it, recorded; CPU "

@@ -76,13 +76,20 @@ class PartialCloud:
 
 
 def make_intersector(vertices: np.ndarray, faces: np.ndarray):
-    """An Embree ray intersector for the mesh, with its BVH built now (not at the first query)."""
+    """An Embree ray intersector for the mesh (trimesh's ``RayMeshIntersector``), with everything
+    per mesh done now: the BVH is committed, and the float32 triangles in the scene's frame (what
+    Embree stores; :func:`visible_points` draws its candidates on them) are attached."""
     import trimesh
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    mesh = trimesh.Trimesh(v, f, process=False)
     inter = RayMeshIntersector(mesh)
     inter.intersects_first(mesh.vertices[:1] + 10.0 * mesh.scale, np.array([[1.0, 0.0, 0.0]]))  # commits the BVH
+    wrap = _embree_frame(inter)
+    if wrap is not None:
+        inter.omnifit_triangles32 = ((v - wrap.origin) * wrap.scale).astype(np.float32)[f]
     return inter
 
 
@@ -128,14 +135,12 @@ def rays_escape(intersector, origins: np.ndarray, direction: np.ndarray, offset:
 
 
 def _scene_triangles(intersector, wrap, geometry: FaceGeometry) -> np.ndarray:
-    """Fx3x3 float32 triangles in the Embree scene's frame (what Embree itself stores), cached on the intersector."""
-    key = (id(geometry), id(wrap))
-    cached = getattr(intersector, "_omnifit_tri32", None)
-    if cached is None or cached[0] != key:
+    """Fx3x3 float32 triangles in the Embree scene's frame (from :func:`make_intersector`, else made now)."""
+    tri = getattr(intersector, "omnifit_triangles32", None)
+    if tri is None or len(tri) != len(geometry.triangles):
         tri = ((geometry.triangles - wrap.origin) * wrap.scale).astype(np.float32)
-        cached = (key, tri)
-        intersector._omnifit_tri32 = cached
-    return cached[1]
+        intersector.omnifit_triangles32 = tri
+    return tri
 
 
 def visible_points(
