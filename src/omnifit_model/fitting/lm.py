@@ -49,7 +49,7 @@ class LMOptions:
     tol: float = 1e-6
     abs_tol: float = 1e-10
     step_tol: float = 1e-7
-    mu0: float = 1e-3
+    mu0: float = 1e-6
     eps: float = 1e-9
     floor: float = 1e-4
     max_step: float | None = None
@@ -99,7 +99,8 @@ def levenberg_marquardt(
     sw = kin.to_slots((w / norm[:, None]).sqrt(), pad_zero=True).to(kin.dtype)  # cost = weighted mean
 
     def linearise(idx, xs, state=None):
-        c, H, g = kin.normal_equations_slots(xs, tg[idx], sw[idx], state)
+        everyone = idx.numel() == B
+        c, H, g = kin.normal_equations_slots(xs, _take(tg, idx, everyone), _take(sw, idx, everyone), state)
         c = c + add_priors(xs, priors, H, g)
         return c, H, g
 
@@ -107,8 +108,7 @@ def levenberg_marquardt(
     cost, H, g = linearise(all_idx, x)
     mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
     done = cost < options.abs_tol
-    eye = torch.eye(P, dtype=x.dtype, device=x.device)
-    Lf = torch.zeros_like(H)  # Cholesky factors of the damped H
+    Lf = None  # Cholesky factors of the damped H (kept only for chord steps)
     fresh = torch.zeros(B, dtype=torch.bool, device=x.device)  # Lf matches H and mu
     it = 0
     for it in range(1, options.max_iters + 1):
@@ -116,31 +116,25 @@ def levenberg_marquardt(
         if act.numel() == 0:
             it -= 1
             break
-        ga, ca, mua = g[act], cost[act], mu[act]
-        need = act[~fresh[act]]
-        if need.numel():
-            Hn = H[need]
-            diag = torch.diagonal(Hn, dim1=-2, dim2=-1)
-            dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps
-            A = Hn + (mu[need][:, None] * dd).unsqueeze(-1) * eye
-            Ln, info = torch.linalg.cholesky_ex(A)
-            bad = info != 0
-            if bool(bad.any()):  # not positive definite: damp harder until it is
-                for _ in range(20):
-                    A = torch.where(bad[:, None, None], A + (dd * 10.0).unsqueeze(-1) * eye, A)
-                    Ln, info = torch.linalg.cholesky_ex(A)
-                    bad = info != 0
-                    if not bool(bad.any()):
-                        break
-            Lf[need] = Ln
-            fresh[need] = True
-        step = torch.cholesky_solve(-ga.unsqueeze(-1), Lf[act]).squeeze(-1)
+        everyone = act.numel() == B
+        ga, ca, mua = _take(g, act, everyone), _take(cost, act, everyone), _take(mu, act, everyone)
+        if options.chord_ratio > 0:
+            need = act[~fresh[act]]
+            if need.numel():
+                if Lf is None:
+                    Lf = torch.zeros_like(H)
+                Lf[need] = _damped_cholesky(H[need], mu[need], options)
+                fresh[need] = True
+            La = Lf[act]
+        else:
+            La = _damped_cholesky(_take(H, act, everyone), mua, options)
+        step = torch.cholesky_solve(-ga.unsqueeze(-1), La).squeeze(-1)
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
             step = step / big.clamp_min(1.0)[:, None]
-        x_new = x[act] + step
+        x_new = _take(x, act, everyone) + step
         st_new = kin.pose_state(x_new)
-        c_new = kin.cost(st_new, tg[act], sw[act]).to(x.dtype) + add_priors(x_new, priors)
+        c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype) + add_priors(x_new, priors)
         ok = torch.isfinite(c_new) & (c_new < ca)
         rel = (ca - c_new) / ca.clamp_min(1e-300)
         small = step.abs().amax(1) < options.step_tol
@@ -154,10 +148,15 @@ def levenberg_marquardt(
             g2 = g2.clone()
             cost[ci] = c2 + add_priors(x[ci], priors, None, g2)
             g[ci] = g2
-        if bool(full.any()):
+        nfull = int(full.sum())
+        if nfull == B:  # every body took a full step: no scatter of the big H
+            x = x_new
+            cost, H, g = linearise(all_idx, x, st_new)
+            fresh.zero_()
+        elif nfull:
             fi = act[full]
             x[fi] = x_new[full]
-            c2, H2, g2 = linearise(fi, x[fi], st_new if bool(full.all()) else st_new.select(full))
+            c2, H2, g2 = linearise(fi, x[fi], st_new if nfull == act.numel() else st_new.select(full))
             cost[fi], H[fi], g[fi] = c2, H2, g2
             fresh[fi] = False
         if bool(fin.any()):
@@ -168,3 +167,28 @@ def levenberg_marquardt(
         fresh[act[~ok]] = False
         done[act] = fin | (mu[act] > 1e12)
     return LMOutput(x=x, cost=cost, iterations=it, converged=done)
+
+
+def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:
+    """``a[idx]`` along the batch dimension, without a copy when ``idx`` is every body in order."""
+    return a if everyone else a[idx]
+
+
+def _damped_cholesky(H: torch.Tensor, mu: torch.Tensor, options: LMOptions) -> torch.Tensor:
+    """Lower Cholesky factors of ``H + mu * (max(diag H, floor * mean diag H) + eps)`` [B,P,P].
+
+    ``H`` BxPxP symmetric positive semi-definite, ``mu`` B damping. Where a matrix is not
+    numerically positive definite its damped diagonal is raised tenfold (up to 20 times)."""
+    diag = torch.diagonal(H, dim1=-2, dim2=-1)
+    dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
+    A = H.clone()
+    Ad = torch.diagonal(A, dim1=-2, dim2=-1)
+    Ad.add_(mu[:, None] * dd)
+    L, info = torch.linalg.cholesky_ex(A)
+    for _ in range(20):  # not positive definite: damp harder until it is
+        bad = info != 0
+        if not bool(bad.any()):
+            break
+        Ad.add_(bad[:, None].to(A.dtype) * dd * 10.0)
+        L, info = torch.linalg.cholesky_ex(A)
+    return L
