@@ -74,6 +74,19 @@ def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
     return kin
 
 
+def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, xb: torch.Tensor):
+    """Per body, whichever of two starts ``xa`` / ``xb`` [B,P] fits the landmarks better.
+
+    Both are posed in one batched call; returns (x0 [B,P], its pose state for the solver)."""
+    B = xa.shape[0]
+    st = kin.pose_state(torch.cat([xa, xb]))
+    tg = kin.to_slots(targets).to(kin.dtype).repeat(2, 1, 1)
+    sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype).repeat(2, 1)
+    c = kin.cost(st, tg, sw)
+    pick = torch.arange(B, device=xa.device) + B * (c[B:] <= c[:B]).long()  # ties keep xb (rigid)
+    return torch.cat([xa, xb])[pick], st.select(pick)
+
+
 def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None) -> FitResult:
     params = params.to(model.dtype)
     with torch.no_grad():
@@ -123,14 +136,11 @@ def fit_to_landmarks(
     kin = _kinematics(body_model, ids)
     with torch.no_grad():
         x0 = rigid_init(kin, targets, w)
-        if init == "segments":  # keep, per body, whichever start fits the landmarks better
-            xs = segment_init(kin, targets, w)
-            tg = kin.to_slots(targets).to(kin.dtype)
-            sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
-            better = kin.cost(kin.pose_state(xs), tg, sw) < kin.cost(kin.pose_state(x0), tg, sw)
-            x0 = torch.where(better[:, None], xs, x0)
+        state0 = None
+        if init == "segments":
+            x0, state0 = _better_start(kin, targets, w, segment_init(kin, targets, w), x0)
         priors = priors or Priors()
         options = options or LMOptions()
-        sol = levenberg_marquardt(kin, targets, w, x0, priors, options)
+        sol = levenberg_marquardt(kin, targets, w, x0, priors, options, state0)
     params = unpack_params(sol.x, kin.num_betas)
     return _finish(body_model, params, targets, ids, sol.iterations, t0, "fast", sol.converged)

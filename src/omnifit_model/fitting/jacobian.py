@@ -41,6 +41,12 @@ __all__ = ["SubsetKinematics", "SubsetState", "left_jacobian_so3", "skew", "pack
 NUM_JOINTS = 55
 
 
+def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``a[:, idx]`` for a Bx N x ... tensor and an integer index tensor of any shape
+    (``index_select`` on the flattened index: several times faster than advanced indexing on CPU)."""
+    return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
+
+
 def skew(v: torch.Tensor) -> torch.Tensor:
     """...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
     x, y, z = v.unbind(-1)
@@ -107,12 +113,11 @@ class PoseState:
     rel: torch.Tensor  # Bx55x3x4 rest-to-posed transforms
     t: torch.Tensor  # BxLx3 shaped rest vertices (with pose correctives)
     xij: torch.Tensor  # BxLxnDx3 vertex moved by each influencing joint
-    Rg: torch.Tensor  # BxLxnDx3x3 world rotation of each influencing joint
     verts: torch.Tensor  # BxLx3 posed vertices (with translation)
     joints: torch.Tensor  # Bx55x3 posed joints (with translation)
 
     def astuple(self):
-        return (self.theta, self.rot, self.P, self.R, self.rel, self.t, self.xij, self.Rg, self.verts, self.joints)
+        return (self.theta, self.rot, self.P, self.R, self.rel, self.t, self.xij, self.verts, self.joints)
 
     def select(self, idx: torch.Tensor) -> PoseState:
         return PoseState(*(a[idx] for a in self.astuple()))
@@ -281,14 +286,14 @@ class SubsetKinematics:
     # -- slots <-> landmarks -------------------------------------------------------------------
     def to_slots(self, a: torch.Tensor, pad_zero: bool = False) -> torch.Tensor:
         """BxMx... landmark-ordered -> BxLx... slot-ordered (padding slots zero when ``pad_zero``)."""
-        out = a[:, self.slot_landmark]
+        out = take1(a, self.slot_landmark)
         if pad_zero:
             out = out * self.slot_valid.view(1, -1, *([1] * (a.ndim - 2))).to(a.dtype)
         return out
 
     def from_slots(self, a: torch.Tensor) -> torch.Tensor:
         """BxLx... slot-ordered -> BxMx... landmark-ordered."""
-        return a[:, self.landmark_slot]
+        return take1(a, self.landmark_slot)
 
     def rest_vertices(self) -> torch.Tensor:
         """Mx3 template landmarks (zero shape, zero pose), landmark order."""
@@ -312,23 +317,23 @@ class SubsetKinematics:
         if self.posedirs_flat is not None:
             t = t + (lbs.pose_features(rot) @ self.posedirs_flat).view(t.shape)
         # skin with the few non-zero weights of each vertex: x_ij = R_d t_i + tau_d, d = infl[i, j]
-        Rg = R[:, self.c_infl]  # BxLxnDx3x3
-        xij = (Rg @ t[:, :, None, :, None]).squeeze(-1) + rel[..., 3][:, self.c_infl]  # BxLxnDx3
+        t_h = torch.cat([t, t.new_ones(B, t.shape[1], 1)], dim=-1)  # BxLx4 homogeneous
+        xij = (take1(rel, self.c_infl) @ t_h[:, :, None, :, None]).squeeze(-1)  # BxLxnDx3
         verts = (xij * self.c_w[..., None]).sum(2) + transl.unsqueeze(1)
         joints = P + transl.unsqueeze(1)
-        return PoseState(theta, rot, P, R, rel, t, xij, Rg, verts, joints)
+        return PoseState(theta, rot, P, R, rel, t, xij, verts, joints)
 
     def _forward_kinematics(self, rot: torch.Tensor, J_rest: torch.Tensor):
         """Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks it),
         by pointer jumping: ~4 batched steps instead of one step per tree level."""
         B = rot.shape[0]
-        b = J_rest - J_rest[:, self.fk_parent] * (torch.arange(NUM_JOINTS, device=rot.device) > 0)[None, :, None]
+        b = J_rest - take1(J_rest, self.fk_parent) * (torch.arange(NUM_JOINTS, device=rot.device) > 0)[None, :, None]
         eye = torch.eye(3, dtype=rot.dtype, device=rot.device).expand(B, 1, 3, 3)
         A = torch.cat([rot, eye], 1)  # Bx56x3x3
         t = torch.cat([b, b.new_zeros(B, 1, 3)], 1)  # Bx56x3
         for anc in self.fk_steps:
-            Aa = A[:, anc]
-            t = (Aa @ t.unsqueeze(-1)).squeeze(-1) + t[:, anc]
+            Aa = take1(A, anc)
+            t = (Aa @ t.unsqueeze(-1)).squeeze(-1) + take1(t, anc)
             A = Aa @ A
         R, P = A[:, :NUM_JOINTS], t[:, :NUM_JOINTS]
         trans = P - (R @ J_rest.unsqueeze(-1)).squeeze(-1)
@@ -345,7 +350,7 @@ class SubsetKinematics:
         return T, Js
 
     def _rpar(self, R):
-        R_par = R[:, self.par_idx]
+        R_par = take1(R, self.par_idx)
         R_par[:, 0] = torch.eye(3, dtype=R.dtype, device=R.device)
         return R_par
 
@@ -354,7 +359,7 @@ class SubsetKinematics:
         BxMx3xP (landmark order). The dense Jacobian is for tests and small problems;
         the solver uses :meth:`normal_equations`."""
         x = x.to(self.dtype)
-        theta, rot, P, R, rel, t, xij, _, verts, joints = self._pose(x).astuple()
+        theta, rot, P, R, rel, t, xij, verts, joints = self._pose(x).astuple()
         if not with_jacobian:
             return SubsetState(self.from_slots(verts), joints, None)
         jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
@@ -434,7 +439,7 @@ class SubsetKinematics:
         sw = sw_s
         x = x.to(self.dtype)
         st = state if state is not None else self._pose(x)
-        theta, rot, P, R, rel, t, xij, Rg, verts, joints = st.astuple()
+        theta, rot, P, R, rel, t, xij, verts, joints = st.astuple()
         if self.posedirs is not None:
             jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
             r = ((verts - targets_s) * sw.unsqueeze(-1)).reshape(B, 3 * L)
@@ -451,15 +456,15 @@ class SubsetKinematics:
         R_par = self._rpar(R)
         Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3
         # shape Jacobian: T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k, the sum over each chunk's joints
-        T = (Rg.to(nd) * self.c_w.to(nd)[..., None, None]).sum(2)  # BxLx3x3 blended rotation
+        T = (self.weights.to(nd) @ R.reshape(B, J, 9)).view(B, L, 3, 3)  # blended rotation sum_d w_id R_d
         K = self.dirs.shape[-1]
-        D = ((R_par - R) @ self.J_dirs.to(nd).unsqueeze(0))[:, self.c_gcols]  # BxGxcmaxx3xK
+        D = take1((R_par - R) @ self.J_dirs.to(nd).unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
         Js = torch.einsum("bmrc,mck->bmrk", T, self.dirs.to(nd)) + (
             self.c_Wc_g.to(nd) @ D.reshape(B, G, cmax, 3 * K)
         ).reshape(B, L, 3, K)
         # lever arms in the compact layout: u[b,i,c] belongs to joint gcols[chunk(i), c]
         u = torch.einsum("mcj,bmjr->bmcr", self.c_coef.to(nd), xij).view(B, G, rmax, cmax, 3)
-        u = u - self.c_Wc_g.to(nd)[..., None] * P[:, self.c_gcols].unsqueeze(2)
+        u = u - self.c_Wc_g.to(nd)[..., None] * take1(P, self.c_gcols).unsqueeze(2)
         U = (u * sw.view(B, G, rmax, 1, 1)).reshape(B * G, rmax, cmax * 3)
         Jsw = Js * sw[:, :, None, None]  # BxLx3xK
         rhs = torch.cat([Jsw.reshape(B, L, 3 * K), r, sw.unsqueeze(-1)], dim=2).reshape(B * G, rmax, -1)
@@ -478,7 +483,7 @@ class SubsetKinematics:
         eye = torch.eye(3, dtype=nd, device=x.device)
         Hw = tr[..., None, None] * eye - Qu.transpose(-1, -2)
         Mt = Mk.transpose(-1, -2)
-        Hpp = Mt[:, self.c_pair_k] @ Hw @ Mk[:, self.c_pair_l]  # Bxnpairx3x3
+        Hpp = take1(Mt, self.c_pair_k) @ Hw @ take1(Mk, self.c_pair_l)  # Bxnpairx3x3
         Y = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], dim=2)
         Hps = Mt @ Y  # BxJx3xK: sum_i J_ik^T Js_i
         cr = torch.stack([Gr[..., 1, 2] - Gr[..., 2, 1], Gr[..., 2, 0] - Gr[..., 0, 2], Gr[..., 0, 1] - Gr[..., 1, 0]], dim=-1)

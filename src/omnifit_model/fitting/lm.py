@@ -43,18 +43,22 @@ class LMOptions:
             accepted steps that cut the cost by at least ``1 / chord_ratio`` keep the
             factorised ``H`` and only refresh the gradient (a chord step, ~5x cheaper).
         chord_ratio: see ``full_iters``; 0 disables chord steps.
+        solve_dtype: dtype of the damped factorisation and solve. float32 (about twice as
+            fast) only makes each step slightly inexact: the cost, the gradient and the
+            acceptance test stay float64, so the converged fit is the same.
     """
 
     max_iters: int = 30
     tol: float = 1e-6
     abs_tol: float = 1e-10
     step_tol: float = 1e-7
-    mu0: float = 1e-6
+    mu0: float = 1e-3
     eps: float = 1e-9
     floor: float = 1e-4
     max_step: float | None = None
     full_iters: int = 3
     chord_ratio: float = 0.0
+    solve_dtype: torch.dtype = torch.float32
 
 
 @dataclasses.dataclass
@@ -74,6 +78,7 @@ def levenberg_marquardt(
     x0: torch.Tensor,
     priors: Priors | None = None,
     options: LMOptions | None = None,
+    state0=None,
 ) -> LMOutput:
     """Fit packed parameters to landmark targets.
 
@@ -88,6 +93,7 @@ def levenberg_marquardt(
         x0: BxP initial packed parameters.
         priors: weak priors.
         options: solver settings.
+        state0: optional ``kin.pose_state(x0)`` when the caller already has it.
     """
     priors = priors if priors is not None else Priors()
     options = options if options is not None else LMOptions()
@@ -105,7 +111,7 @@ def levenberg_marquardt(
         return c, H, g
 
     all_idx = torch.arange(B, device=x.device)
-    cost, H, g = linearise(all_idx, x)
+    cost, H, g = linearise(all_idx, x, state0)
     mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
     done = cost < options.abs_tol
     Lf = None  # Cholesky factors of the damped H (kept only for chord steps)
@@ -122,13 +128,13 @@ def levenberg_marquardt(
             need = act[~fresh[act]]
             if need.numel():
                 if Lf is None:
-                    Lf = torch.zeros_like(H)
-                Lf[need] = _damped_cholesky(H[need], mu[need], options)
+                    Lf = torch.zeros_like(H, dtype=options.solve_dtype)
+                Lf[need] = _damped_cholesky(H[need], mu[need], options, options.solve_dtype)
                 fresh[need] = True
             La = Lf[act]
         else:
-            La = _damped_cholesky(_take(H, act, everyone), mua, options)
-        step = torch.cholesky_solve(-ga.unsqueeze(-1), La).squeeze(-1)
+            La = _damped_cholesky(_take(H, act, everyone), mua, options, options.solve_dtype)
+        step = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La).squeeze(-1).to(x.dtype)
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
             step = step / big.clamp_min(1.0)[:, None]
@@ -174,21 +180,23 @@ def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:
     return a if everyone else a[idx]
 
 
-def _damped_cholesky(H: torch.Tensor, mu: torch.Tensor, options: LMOptions) -> torch.Tensor:
+def _damped_cholesky(H: torch.Tensor, mu: torch.Tensor, options: LMOptions, dtype=None) -> torch.Tensor:
     """Lower Cholesky factors of ``H + mu * (max(diag H, floor * mean diag H) + eps)`` [B,P,P].
 
     ``H`` BxPxP symmetric positive semi-definite, ``mu`` B damping. Where a matrix is not
-    numerically positive definite its damped diagonal is raised tenfold (up to 20 times)."""
+    numerically positive definite its damped diagonal is raised tenfold (up to 20 times).
+    ``dtype``: factorisation dtype (default: that of ``H``)."""
+    dtype = dtype or H.dtype
     diag = torch.diagonal(H, dim1=-2, dim2=-1)
     dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
-    A = H.clone()
+    A = H.to(dtype=dtype, copy=True)
     Ad = torch.diagonal(A, dim1=-2, dim2=-1)
-    Ad.add_(mu[:, None] * dd)
+    Ad.add_((mu[:, None] * dd).to(dtype))
     L, info = torch.linalg.cholesky_ex(A)
     for _ in range(20):  # not positive definite: damp harder until it is
         bad = info != 0
         if not bool(bad.any()):
             break
-        Ad.add_(bad[:, None].to(A.dtype) * dd * 10.0)
+        Ad.add_((bad[:, None] * dd * 10.0).to(dtype))
         L, info = torch.linalg.cholesky_ex(A)
     return L
