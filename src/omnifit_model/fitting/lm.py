@@ -4,9 +4,10 @@ Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian
 
     C(x) = sum_i w_i |v_i(x) - y_i|^2 / sum_i w_i  +  priors(x)
 
-Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r`` in
-float64 and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched Cholesky
-factorisation. A step is kept for a body when it lowers that body's cost (then
+Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r``
+(returned in float64) and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched
+Cholesky factorisation (``LMOptions.solve_dtype``, float32 by default: an inexact step
+only, the cost and the acceptance test stay float64). A step is kept for a body when it lowers that body's cost (then
 ``mu`` shrinks), otherwise ``mu`` grows and the old linearisation is reused.
 Bodies stop once their relative cost decrease falls below ``tol``; the loop ends
 when every body has stopped or after ``max_iters``.
