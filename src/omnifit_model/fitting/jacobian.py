@@ -393,6 +393,14 @@ class SubsetKinematics:
         return torch.einsum("bmrc,bmcjq->bmrjq", T, dt)
 
     # -- Gauss-Newton ----------------------------------------------------------------------------
+    def _ne_buffers(self) -> dict[str, torch.Tensor]:
+        """The constant buffers :meth:`normal_equations_slots` needs, in ``ne_dtype`` (cast once)."""
+        cb = self.__dict__.get("_ne_cache")
+        if cb is None:
+            names = ("weights", "J_dirs", "dirs", "c_Wc_g", "c_coef")
+            cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
+        return cb
+
     def pose_state(self, x: torch.Tensor) -> PoseState:
         """Forward intermediates for packed parameters BxP (reused by :meth:`normal_equations_slots`)."""
         return self._pose(x)
@@ -456,15 +464,16 @@ class SubsetKinematics:
         R_par = self._rpar(R)
         Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3
         # shape Jacobian: T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k, the sum over each chunk's joints
-        T = (self.weights.to(nd) @ R.reshape(B, J, 9)).view(B, L, 3, 3)  # blended rotation sum_d w_id R_d
+        cb = self._ne_buffers()
+        T = (cb["weights"] @ R.reshape(B, J, 9)).view(B, L, 3, 3)  # blended rotation sum_d w_id R_d
         K = self.dirs.shape[-1]
-        D = take1((R_par - R) @ self.J_dirs.to(nd).unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
-        Js = torch.einsum("bmrc,mck->bmrk", T, self.dirs.to(nd)) + (
-            self.c_Wc_g.to(nd) @ D.reshape(B, G, cmax, 3 * K)
+        D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
+        Js = torch.einsum("bmrc,mck->bmrk", T, cb["dirs"]) + (
+            cb["c_Wc_g"] @ D.reshape(B, G, cmax, 3 * K)
         ).reshape(B, L, 3, K)
         # lever arms in the compact layout: u[b,i,c] belongs to joint gcols[chunk(i), c]
-        u = torch.einsum("mcj,bmjr->bmcr", self.c_coef.to(nd), xij).view(B, G, rmax, cmax, 3)
-        u = u - self.c_Wc_g.to(nd)[..., None] * take1(P, self.c_gcols).unsqueeze(2)
+        u = torch.einsum("mcj,bmjr->bmcr", cb["c_coef"], xij).view(B, G, rmax, cmax, 3)
+        u = u - cb["c_Wc_g"][..., None] * take1(P, self.c_gcols).unsqueeze(2)
         U = (u * sw.view(B, G, rmax, 1, 1)).reshape(B * G, rmax, cmax * 3)
         Jsw = Js * sw[:, :, None, None]  # BxLx3xK
         rhs = torch.cat([Jsw.reshape(B, L, 3 * K), r, sw.unsqueeze(-1)], dim=2).reshape(B * G, rmax, -1)
