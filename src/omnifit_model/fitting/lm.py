@@ -39,6 +39,9 @@ class LMOptions:
         eps: absolute floor of the damped diagonal (keeps unobserved parameters fixed).
         floor: relative floor of the damped diagonal (times its mean), so that weakly
             observed parameters (expression, eyes, finger twists) cannot take huge steps.
+            With ``mu0 = 1e-6`` and ``floor = 0.1`` well-observed parameters take nearly
+            Gauss-Newton steps from the first iteration (5 instead of 6-7 iterations on
+            exact landmarks) while weakly observed ones stay damped (one-sided inputs).
         max_step: optional cap (radians) on any non-root joint's axis-angle change per step.
         full_iters: the first iterations always rebuild the normal equations; later
             accepted steps that cut the cost by at least ``1 / chord_ratio`` keep the
@@ -53,9 +56,9 @@ class LMOptions:
     tol: float = 1e-6
     abs_tol: float = 1e-10
     step_tol: float = 1e-7
-    mu0: float = 1e-3
+    mu0: float = 1e-6
     eps: float = 1e-9
-    floor: float = 1e-4
+    floor: float = 0.1
     max_step: float | None = None
     full_iters: int = 3
     chord_ratio: float = 0.0
