@@ -31,6 +31,7 @@ def main() -> None:
     import smplx
 
     torch.set_grad_enabled(False)
+    torch.set_num_threads(1)  # one thread for both libraries: stable ratios on a shared 2-core machine
     model = load_body_model("open")
     rows, data = [], {}
     for B in (1, 32):
@@ -55,7 +56,7 @@ def main() -> None:
     md = "\n".join([
         "## Body model forward (`benchmarks/bench_body.py`)",
         "",
-        f"Machine: {machine_line(m)}. Open model (13,718 vertices), float32, CPU, no autograd; median of ≥ 20 runs.",
+        f"Machine: {machine_line(m)}. Open model (13,718 vertices), float32, CPU, one torch thread for both, no autograd; median of ≥ 20 runs.",
         "",
         "| what | OmniFit | reference | ratio (reference / OmniFit) |",
         "|---|---|---|---|",
