@@ -9,8 +9,8 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
-from omnifit_model.fitting.init import rigid_init, segment_init
-from omnifit_model.fitting.jacobian import SubsetKinematics, unpack_params
+from omnifit_model.fitting.init import rigid_init, segment_init_with_state
+from omnifit_model.fitting.jacobian import PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
 from omnifit_model.fitting.priors import Priors
@@ -74,17 +74,14 @@ def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
     return kin
 
 
-def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, xb: torch.Tensor):
-    """Per body, whichever of two starts ``xa`` / ``xb`` [B,P] fits the landmarks better.
-
-    Both are posed in one batched call; returns (x0 [B,P], its pose state for the solver)."""
-    B = xa.shape[0]
-    st = kin.pose_state(torch.cat([xa, xb]))
-    tg = kin.to_slots(targets).to(kin.dtype).repeat(2, 1, 1)
-    sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype).repeat(2, 1)
-    c = kin.cost(st, tg, sw)
-    pick = torch.arange(B, device=xa.device) + B * (c[B:] <= c[:B]).long()  # ties keep xb (rigid)
-    return torch.cat([xa, xb])[pick], st.select(pick)
+def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, xb: torch.Tensor):
+    """Per body, whichever of two starts fits the landmarks better: ``xa`` [B,P] (already
+    posed, ``sta``) or ``xb`` [B,P] (ties keep ``xb``). Returns (x0 [B,P], its pose state)."""
+    stb = kin.pose_state(xb)
+    tg = kin.to_slots(targets).to(kin.dtype)
+    sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
+    better = kin.cost(sta, tg, sw) < kin.cost(stb, tg, sw)
+    return torch.where(better[:, None], xa, xb), sta.where(better, stb)
 
 
 def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None) -> FitResult:
@@ -138,7 +135,7 @@ def fit_to_landmarks(
         x0 = rigid_init(kin, targets, w)
         state0 = None
         if init == "segments":
-            x0, state0 = _better_start(kin, targets, w, segment_init(kin, targets, w), x0)
+            x0, state0 = _better_start(kin, targets, w, *segment_init_with_state(kin, targets, w), x0)
         priors = priors or Priors()
         options = options or LMOptions()
         sol = levenberg_marquardt(kin, targets, w, x0, priors, options, state0)

@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from omnifit_model.fitting.jacobian import NUM_JOINTS, SubsetKinematics
+from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
 from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
 
-__all__ = ["rigid_init", "segment_init"]
+__all__ = ["rigid_init", "segment_init", "segment_init_with_state"]
 
 
 def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -53,6 +53,13 @@ def segment_init(
     kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3
 ) -> torch.Tensor:
     """BxP packed parameters from per-segment rigid alignments (see module doc)."""
+    return segment_init_with_state(kin, targets, weights, min_weight, min_count)[0]
+
+
+def segment_init_with_state(
+    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3
+) -> tuple[torch.Tensor, PoseState]:
+    """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver)."""
     B, M = targets.shape[:2]
     dt, dev = targets.dtype, targets.device
     cache = getattr(kin, "_init_cache", None)
@@ -96,7 +103,8 @@ def segment_init(
     x = targets.new_zeros(B, kin.num_params)
     x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
     # translation: match the weighted centroids
-    v = kin.evaluate(x, with_jacobian=False).vertices.to(dt)
+    st = kin.pose_state(x)
+    v = kin.from_slots(st.verts).to(dt)
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)
-    return x
+    return x, st.translated(x[:, :3])

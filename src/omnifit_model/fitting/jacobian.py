@@ -122,6 +122,16 @@ class PoseState:
     def select(self, idx: torch.Tensor) -> PoseState:
         return PoseState(*(a[idx] for a in self.astuple()))
 
+    def where(self, mask: torch.Tensor, other: PoseState) -> PoseState:
+        """Per body (``mask`` [B] bool): this state where True, ``other`` where False."""
+        return PoseState(*(torch.where(mask.view(-1, *[1] * (a.ndim - 1)), a, b) for a, b in zip(self.astuple(), other.astuple())))
+
+    def translated(self, d: torch.Tensor) -> PoseState:
+        """The same pose moved by a translation ``d`` [B,3] (only ``verts`` and ``joints`` include it)."""
+        f = list(self.astuple())
+        f[-2], f[-1] = f[-2] + d.unsqueeze(1).to(f[-2].dtype), f[-1] + d.unsqueeze(1).to(f[-1].dtype)
+        return PoseState(*f)
+
 
 class SubsetKinematics:
     """Posed vertices of a fixed subset and their analytic Jacobian.
