@@ -340,7 +340,7 @@ def test_oracle_accuracy_200_bodies(open_model, open_ids):
 @pytest.mark.slow
 def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
     """Regression guard only (CPU time, one body): the issue asks for 50x; benchmarks/bench_fitting.py
-    measures the real ratio (about 10-12x on the 2-core dev machine, see BENCHMARKS.md)."""
+    measures the real ratio (about 17-20x at batch 1 and batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
     import time
 
     lm = open_bodies[2][:1]
