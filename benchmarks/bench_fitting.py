@@ -117,7 +117,11 @@ def main() -> int:
     lm = gt.vertices[:, ids].double()
     data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": model.source}
 
-    # -- accuracy on exact landmarks: fast and paper, batches of 64 (the first batch is also the speed check)
+    # -- accuracy on exact landmarks: fast and paper, batches of 64 (the first batch is also the speed check);
+    # one untimed warm-up body per method first, so that one-time set-up (the solver's per-model caches,
+    # about 0.05 s, paid once per model and landmark set) is not charged to the batch-64 timing
+    fit_batched(model, lm[:1], ids, 1, method="fast")
+    fit_batched(model, lm[:1], ids, 1, method="paper")
     print("fast, exact landmarks ...", flush=True)
     fast = fit_batched(model, lm, ids, 64, method="fast")
     print("paper, exact landmarks ...", flush=True)
