@@ -115,7 +115,7 @@ def main() -> int:
     with torch.no_grad():
         gt = model(params)
     lm = gt.vertices[:, ids].double()
-    data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": model.source}
+    data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": "open", "model_checksum": model.checksum}
 
     # -- accuracy on exact landmarks: fast and paper, batches of 64 (the first batch is also the speed check);
     # one untimed warm-up body per method first, so that one-time set-up (the solver's per-model caches,
