@@ -23,7 +23,7 @@ import torch
 
 from common import machine, machine_line, write_result
 from omnifit_data.body import load_body_model
-from omnifit_data.body.landmarks import vertex_normals
+from omnifit_data.body.geometry import vertex_normals
 from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 

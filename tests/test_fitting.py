@@ -199,7 +199,7 @@ def test_fast_fit_with_pose_correctives_tiny_fixture(tiny_model):
 
 def test_one_sided_weights_and_noise(open_model, open_ids, open_bodies):
     _, gt, lm = open_bodies
-    from omnifit_data.body.landmarks import vertex_normals
+    from omnifit_data.body.geometry import vertex_normals
 
     vis = np.stack([vertex_normals(v, open_model.faces)[open_ids][:, 2] > 0 for v in gt.vertices.double().numpy()])
     w = torch.as_tensor(vis, dtype=torch.float64)

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from omnifit_data.body.fileio import write_json
+from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.body.regions import REGION_NAMES
 
 if TYPE_CHECKING:
@@ -72,16 +73,6 @@ def farthest_point_sampling(points: np.ndarray, count: int, seed: int = 0) -> np
         chosen[k] = nxt
         dist = np.minimum(dist, np.linalg.norm(pts - pts[nxt], axis=1))
     return chosen
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals, Vx3."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    vn = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
 def outer_surface_mask(vertices: np.ndarray, faces: np.ndarray, num_dirs: int = 96, offset: float = 2e-4) -> np.ndarray:

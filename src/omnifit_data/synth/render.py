@@ -197,7 +197,7 @@ def render_mesh(
     """
     import pyrender
 
-    from omnifit_data.synth.surface import vertex_normals as _vn
+    from omnifit_data.body.geometry import vertex_normals as _vn
 
     H, W = camera["resolution"]
     v = np.asarray(vertices, dtype=np.float32)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.synth.mesh import ClothedMesh
 
 __all__ = ["GENERATOR_VERSION", "PRESETS", "STAGE_KEYS", "Sample", "SynthConfig", "load_synth_config",
@@ -357,7 +358,7 @@ def sample_clothed(
     V = np.asarray(clothed.vertices, dtype=np.float64)
     F = np.asarray(clothed.faces, dtype=np.int64)
     geom = sf.face_geometry(V, F)
-    vn = sf.vertex_normals(V, F, geom)
+    vn = vertex_normals(V, F, geom.normals * geom.areas[:, None])
     full = sf.sample_surface(V, F, config.num_points, stage_rng(seed, "full"), vertex_colors=clothed.vertex_colors,
                              normals=config.normals, geometry=geom, vertex_normal_array=vn)
     timer.lap("full")

@@ -14,7 +14,9 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["FaceGeometry", "SurfaceSamples", "face_geometry", "vertex_normals", "sample_faces", "sample_surface"]
+from omnifit_data.body.geometry import vertex_normals
+
+__all__ = ["FaceGeometry", "SurfaceSamples", "face_geometry", "sample_faces", "sample_surface"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,20 +49,6 @@ def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
     normals = np.divide(cross, dbl[:, None], out=np.zeros_like(cross), where=dbl[:, None] > 0)
     areas = 0.5 * dbl
     return FaceGeometry(triangles=tri, normals=normals, areas=areas, total_area=float(areas.sum()))
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray, geometry: FaceGeometry | None = None) -> np.ndarray:
-    """Vx3 float64 unit vertex normals, the area-weighted mean of the adjacent face normals."""
-    g = geometry if geometry is not None else face_geometry(vertices, faces)
-    weighted = g.normals * g.areas[:, None]
-    vn = np.zeros((len(vertices), 3))
-    # scatter-add with bincount per coordinate (np.add.at is ~10x slower)
-    idx = faces.reshape(-1)
-    rep = np.repeat(weighted, 3, axis=0)
-    for c in range(3):
-        vn[:, c] = np.bincount(idx, weights=rep[:, c], minlength=len(vertices))
-    n = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, n, out=np.zeros_like(vn), where=n > 0)
 
 
 @dataclasses.dataclass
@@ -139,7 +127,7 @@ def sample_surface(
         vertex_colors: Vx3 (or Vx4) uint8 colours to interpolate; None for no colours.
         normals: "smooth" (interpolated area-weighted vertex normals) or "face" (exact face normals).
         geometry: precomputed :func:`face_geometry` (computed when None).
-        vertex_normal_array: precomputed :func:`vertex_normals` for ``normals="smooth"``.
+        vertex_normal_array: precomputed :func:`omnifit_data.body.geometry.vertex_normals` for ``normals="smooth"``.
         face_weights: F sampling weights replacing the areas (e.g. areas masked to visible faces);
             points stay uniform per unit area on the faces with weight = area.
     """
@@ -152,7 +140,7 @@ def sample_surface(
     if normals == "face":
         nrm = g.normals[face_index]
     else:
-        vn = vertex_normal_array if vertex_normal_array is not None else vertex_normals(vertices, faces, g)
+        vn = vertex_normal_array if vertex_normal_array is not None else vertex_normals(vertices, faces, g.normals * g.areas[:, None])
         nrm = interpolate(vn, faces, face_index, bary)
         length = np.linalg.norm(nrm, axis=1, keepdims=True)
         bad = length[:, 0] < 1e-8  # opposite normals cancelling: fall back to the face normal

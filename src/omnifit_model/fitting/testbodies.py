@@ -71,7 +71,7 @@ def offset_surface_points(
     The offset field is a sum of three random low-frequency sinusoids of the rest-pose
     position, rescaled to the range, so it varies smoothly over ~20-50 cm.
     """
-    from omnifit_data.body.landmarks import vertex_normals
+    from omnifit_data.body.geometry import vertex_normals
 
     g = generator
     lo, hi = offset

@@ -419,7 +419,8 @@ def facial_landmarks(v: np.ndarray, faces: np.ndarray, head_mask: np.ndarray, ou
     A deterministic placeholder for SMPL-X's 51 iBUG facial landmarks: same count and
     format, not the iBUG semantics.
     """
-    from omnifit_data.body.landmarks import farthest_point_sampling, vertex_normals
+    from omnifit_data.body.geometry import vertex_normals
+    from omnifit_data.body.landmarks import farthest_point_sampling
 
     normals = vertex_normals(v, faces)
     head_top = v[head_mask, 1].max()

@@ -8,7 +8,7 @@
 * body coordinates on the refined template (T-pose rest, Y up, +Z forward): heights, the
   distance along the arm, region flags (head, hands, feet, interior) and named height levels
   taken from the joints (so the same rules work for the open model and a real SMPL-X file);
-* a vertex-face incidence matrix for fast normals and a row-normalised adjacency for smoothing.
+* a row-normalised adjacency for smoothing.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import scipy.sparse as sp
 
 from omnifit_data.body.skeleton import JOINT_NAMES
 
-__all__ = ["REFINE_EDGE_M", "BodyMap", "body_map", "vertex_normals", "refine_topology"]
+__all__ = ["REFINE_EDGE_M", "BodyMap", "body_map", "refine_topology"]
 
 REFINE_EDGE_M = 0.014
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -38,8 +38,6 @@ class BodyMap:
         S: NxV sparse float64 map body -> refined vertices (rows: one-hot or two halves).
         faces: Fx3 int64 refined triangles (outward).
         weights: Nx55 sparse (CSR) float64 skinning weights of the refined vertices.
-        incidence: NxF sparse vertex-face incidence of the refined faces (for normals).
-        body_incidence: VxF0 sparse vertex-face incidence of the body's own faces.
         adjacency: VxV sparse row-normalised adjacency of the body vertices.
         refined_adjacency: NxN sparse row-normalised adjacency (with self) of the refined vertices.
         x, y, z: N template coordinates (metres); ax = |x|.
@@ -56,8 +54,6 @@ class BodyMap:
     S: sp.csr_matrix
     faces: np.ndarray
     weights: sp.csr_matrix
-    incidence: sp.csr_matrix
-    body_incidence: sp.csr_matrix
     adjacency: sp.csr_matrix
     refined_adjacency: sp.csr_matrix
     x: np.ndarray
@@ -75,22 +71,6 @@ class BodyMap:
     head_front_z: float
     head_back_z: float
     joints: np.ndarray
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix | None = None) -> np.ndarray:
-    """Area-weighted unit vertex normals (Nx3) of ``vertices`` (Nx3) with ``faces`` (Fx3)."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    if incidence is None:
-        incidence = _incidence(len(vertices), faces)
-    vn = incidence @ fn
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-
-
-def _incidence(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    rows = faces.reshape(-1)
-    cols = np.repeat(np.arange(len(faces)), 3)
-    return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, len(faces)))
 
 
 def _adjacency(n: int, faces: np.ndarray, self_loops: bool) -> sp.csr_matrix:
@@ -204,8 +184,8 @@ def _build(body_model) -> BodyMap:
     hz = vt[head_v, 2] if head_v.any() else vt[:, 2]
 
     return BodyMap(
-        V=V, N=N, S=S.tocsr(), faces=new_faces, weights=sp.csr_matrix(Ws), incidence=_incidence(N, new_faces),
-        body_incidence=_incidence(V, faces), adjacency=A, refined_adjacency=Ar,
+        V=V, N=N, S=S.tocsr(), faces=new_faces, weights=sp.csr_matrix(Ws),
+        adjacency=A, refined_adjacency=Ar,
         x=X[:, 0], y=X[:, 1], z=X[:, 2], ax=np.abs(X[:, 0]), head=head, hands=hands, feet=feet, interior=interior,
         levels=levels, x_shoulder=float(abs(Jt[J["left_shoulder"], 0])), x_wrist=float(abs(Jt[J["left_wrist"], 0])),
         z_neck=float(Jt[J["neck"], 2]), head_front_z=float(hz.max()), head_back_z=float(hz.min()), joints=Jt,

@@ -28,8 +28,9 @@ import numpy as np
 import torch
 
 from omnifit_data.body import lbs
+from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.body.skeleton import JOINT_NAMES
-from omnifit_data.synth.clothing.bodymap import BodyMap, body_map, vertex_normals
+from omnifit_data.synth.clothing.bodymap import BodyMap, body_map
 from omnifit_data.synth.clothing.colors import pattern_colors
 from omnifit_data.synth.clothing.drape import Tube, drape_tube
 from omnifit_data.synth.clothing.fields import garment_field
@@ -216,7 +217,7 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
     rest, rel, joints = _pose_transforms(body_model, params)
     transl = params.transl.detach().double().cpu().numpy().reshape(3)
     X = bm.S @ rest
-    n0 = vertex_normals(rest, np.asarray(body_model.faces), bm.body_incidence)
+    n0 = vertex_normals(rest, np.asarray(body_model.faces))
     n_rest = _unit(bm.S @ n0)
     n_off = n0
     for _ in range(NORMAL_SMOOTHING):  # offset directions: normals smoothed over a few cm
