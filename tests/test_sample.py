@@ -282,3 +282,33 @@ def test_cli_bad_preset_is_a_clear_error(tmp_path, capsys):
     rc = main(["data", "sample", "--preset", "nope", "--seed", "1", "--out", str(tmp_path / "x")])
     assert rc == 2
     assert "unknown preset 'nope'; valid: ['cape_like', '4ddress_like']" in capsys.readouterr().err
+
+
+@needs_clothing
+def test_dressed_body_is_the_first_half_of_make_sample(full_sample):
+    """dressed_body (what the pool's fork server warms with) gives the sample's exact body and clothing."""
+    from omnifit_data.synth.sample import dressed_body
+
+    db = dressed_body(4, SynthConfig.from_dict({**SMALL, "return_mesh": True}), model())
+    s = full_sample
+    assert np.array_equal(db.vertices, s.vertices) and np.array_equal(db.landmarks, s.landmarks)
+    assert all(np.array_equal(db.params[k], s.params[k]) for k in s.params)
+    assert np.allclose(db.clothed.vertices, s.clothed_mesh[0], atol=1e-6)
+    with pytest.raises(ValueError, match="seed"):
+        dressed_body(-1, None, model())
+
+
+def test_pool_preload_warms_without_leaving_threads():
+    """The fork server's warm-up succeeds and leaves a single-threaded process (safe to fork)."""
+    import os
+
+    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+
+    code = ("import glob\n"
+            "from omnifit_data import pool_preload\n"
+            "print(pool_preload.STATUS, len(glob.glob('/proc/self/task/*')))")
+    env = {**os.environ, **_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"}  # the fork server's environment
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    status, threads = r.stdout.split()
+    assert status == "ok" and (threads == "1" or not Path("/proc/self/task").exists())

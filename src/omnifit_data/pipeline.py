@@ -476,13 +476,15 @@ def _run_pool(config, out, todo, workers, finished, advance) -> None:
     import multiprocessing as mp
     import queue as queue_mod
 
-    saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
+    saved = {k: os.environ.get(k) for k in (*_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD")}
     os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers' server before it imports numpy/torch
-    # forkserver: one clean server process (no threads, heavy modules preloaded) forks the workers,
-    # so a pool starts in milliseconds after the first; spawn where forkserver does not exist.
+    # forkserver: one clean server process (no threads; imports, body model and clothing caches warmed
+    # once by omnifit_data.pool_preload) forks the workers, so each starts in well under a second
+    # instead of ~2.5 s; spawn where forkserver does not exist.
+    os.environ["OMNIFIT_POOL_PRELOAD"] = "1"
     try:
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["omnifit_data.pipeline", "torch", "omnifit_data.body"])
+        ctx.set_forkserver_preload(["omnifit_data.pipeline", "omnifit_data.pool_preload"])
     except ValueError:
         ctx = mp.get_context("spawn")
     q = ctx.Queue()

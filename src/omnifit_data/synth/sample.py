@@ -28,7 +28,7 @@ from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.synth.mesh import ClothedMesh
 
 __all__ = ["GENERATOR_VERSION", "PRESETS", "STAGE_KEYS", "Sample", "SynthConfig", "load_synth_config",
-           "make_sample", "sample_clothed", "stage_rng", "body_forward", "landmark_indices"]
+           "DressedBody", "dressed_body", "make_sample", "sample_clothed", "stage_rng", "body_forward", "landmark_indices"]
 
 GENERATOR_VERSION = "omnifit-synth/1"
 PRESETS: tuple[str, ...] = ("cape_like", "4ddress_like")
@@ -431,11 +431,27 @@ def _coerce(config: Any) -> SynthConfig:
     raise TypeError(f"config must be a SynthConfig or a mapping, got {type(config).__name__}")
 
 
-def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, float] | None = None) -> Sample:
-    """The sample of ``seed`` (a non-negative integer) for ``config`` (SynthConfig, mapping or None).
+@dataclasses.dataclass
+class DressedBody:
+    """The first half of a sample: the posed, shaped and dressed body (before any point,
+    visibility or render stage). Arrays as in :class:`Sample`; ``body_params`` the model-dtype
+    :class:`~omnifit_data.body.BodyParams`, ``pose`` the pose prior's draw, ``clothed`` the
+    :class:`~omnifit_data.synth.mesh.ClothedMesh`."""
 
-    ``timings``, when given, receives the seconds per stage (it does not change the sample).
-    """
+    params: dict[str, np.ndarray]
+    vertices: np.ndarray
+    joints: np.ndarray
+    landmarks: np.ndarray
+    body_params: Any
+    pose: Any
+    clothed: Any
+
+
+def dressed_body(seed: int, config: Any, body_model: Any, timings: dict[str, float] | None = None) -> DressedBody:
+    """Shape, pose, expression, body forward and clothing of ``seed`` (stages ``pose_shape``,
+    ``body``, ``dress`` of ``timings``): everything of :func:`make_sample` before the surface
+    sampling, visibility and render. No ray casting and no OpenGL, so it is safe to run in a
+    process that forks workers afterwards (:mod:`omnifit_data.pool_preload` does)."""
     from omnifit_data.synth.clothing import dress, sample_outfit
     from omnifit_data.synth.poses import sample_expression, sample_pose
     from omnifit_data.synth.shapes import sample_betas
@@ -452,16 +468,24 @@ def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, floa
     params = _params_dict(pose.full_pose, betas, expression, body_model.num_betas, body_model.num_expression)
     timer.lap("pose_shape")
     vertices, joints, body_params = body_forward(body_model, params)
-    lm_ids = landmark_indices(body_model, cfg.num_landmarks)
-    landmarks = vertices[lm_ids]
+    landmarks = vertices[landmark_indices(body_model, cfg.num_landmarks)]
     timer.lap("body")
 
     outfit = _outfit(stage_rng(seed, "outfit"), cfg, sample_outfit)
     clothed = dress(stage_rng(seed, "dress"), outfit, body_model, body_params)
     timer.lap("dress")
+    return DressedBody(params, vertices, joints, landmarks, body_params, pose, clothed)
 
+
+def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, float] | None = None) -> Sample:
+    """The sample of ``seed`` (a non-negative integer) for ``config`` (SynthConfig, mapping or None).
+
+    ``timings``, when given, receives the seconds per stage (it does not change the sample).
+    """
+    cfg = _coerce(config)
+    db = dressed_body(seed, cfg, body_model, timings)
+    seed, params, body_params, pose, clothed = int(seed), db.params, db.body_params, db.pose, db.clothed
     sampled = sample_clothed(seed, cfg, clothed, params["global_orient"], timings=timings)
-    timer.t = CLOCK()
     info = sampled.pop("info")
     import torch
 
@@ -483,7 +507,7 @@ def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, floa
         "generator_version": GENERATOR_VERSION,
         **{k: _jsonable(v) for k, v in info.items()},
     }
-    return Sample(landmarks=landmarks, joints=joints, vertices=vertices, params=params, meta=meta, **sampled)
+    return Sample(landmarks=db.landmarks, joints=db.joints, vertices=db.vertices, params=params, meta=meta, **sampled)
 
 
 def _outfit(rng: np.random.Generator, cfg: SynthConfig, sample_outfit):
