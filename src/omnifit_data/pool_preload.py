@@ -20,6 +20,7 @@ it runs single-threaded, so the fork server holds no threads when it forks.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
@@ -38,11 +39,12 @@ def warm() -> str:
         torch.set_num_threads(1)
         import h5py  # noqa: F401
         import hdf5plugin  # noqa: F401
-        import pyrender  # noqa: F401  (the module only; no GL context before a fork)
 
         from omnifit_data.body import load_body_model
         from omnifit_data.synth import render  # noqa: F401  (sets PYOPENGL_PLATFORM before pyrender)
         from omnifit_data.synth.sample import PRESETS, dressed_body
+
+        importlib.import_module("pyrender")  # after render: the module only, no GL context before a fork
 
         body = load_body_model("open")
         for preset in PRESETS:
