@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -9,7 +10,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
-from omnifit_model.fitting.init import rigid_init, segment_init_with_state
+from omnifit_model.fitting.init import rigid_init_with_vertices, segment_init_with_state
 from omnifit_model.fitting.jacobian import PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
@@ -74,14 +75,17 @@ def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
     return kin
 
 
-def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, xb: torch.Tensor):
+def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, xb: torch.Tensor, vb: torch.Tensor):
     """Per body, whichever of two starts fits the landmarks better: ``xa`` [B,P] (already
-    posed, ``sta``) or ``xb`` [B,P] (ties keep ``xb``). Returns (x0 [B,P], its pose state)."""
-    stb = kin.pose_state(xb)
+    posed, ``sta``) or ``xb`` [B,P] with landmarks ``vb`` [B,M,3] (ties keep ``xb``).
+    Returns (x0 [B,P], its pose state); ``xb`` is only posed where it wins."""
     tg = kin.to_slots(targets).to(kin.dtype)
     sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
-    better = kin.cost(sta, tg, sw) < kin.cost(stb, tg, sw)
-    return torch.where(better[:, None], xa, xb), sta.where(better, stb)
+    cost_b = ((vb - targets).square().sum(-1) * w).sum(1).to(kin.dtype)
+    better = kin.cost(sta, tg, sw) < cost_b
+    if bool(better.all()):
+        return xa, sta
+    return torch.where(better[:, None], xa, xb), sta.where(better, kin.pose_state(xb))
 
 
 def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None) -> FitResult:
@@ -131,13 +135,27 @@ def fit_to_landmarks(
             params, steps = fit_paper(body_model, targets, ids, w)
         return _finish(body_model, params, targets, ids, steps, t0, "paper", torch.ones(targets.shape[0], dtype=torch.bool))
     kin = _kinematics(body_model, ids)
-    with torch.no_grad():
-        x0 = rigid_init(kin, targets, w)
-        state0 = None
-        if init == "segments":
-            x0, state0 = _better_start(kin, targets, w, *segment_init_with_state(kin, targets, w), x0)
-        priors = priors or Priors()
-        options = options or LMOptions()
-        sol = levenberg_marquardt(kin, targets, w, x0, priors, options, state0)
-    params = unpack_params(sol.x, kin.num_betas)
-    return _finish(body_model, params, targets, ids, sol.iterations, t0, "fast", sol.converged)
+    priors = priors or Priors()
+    options = options or LMOptions()
+    parts = []
+    for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache
+        tg, wc = targets[s : s + options.chunk], w[s : s + options.chunk]
+        with torch.no_grad():
+            x0, v0 = rigid_init_with_vertices(kin, tg, wc)
+            state0 = None
+            if init == "segments":
+                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc), x0, v0)
+            sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
+        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged))
+    return _concat(parts, t0)
+
+
+def _concat(parts: list[FitResult], t0: float) -> FitResult:
+    """One FitResult of the chunks' results (iterations: the most any chunk ran)."""
+    if len(parts) == 1:
+        parts[0].wall_time = time.perf_counter() - t0
+        return parts[0]
+    cat = torch.cat
+    params = BodyParams(**{f.name: cat([getattr(p.params, f.name) for p in parts]) for f in dataclasses.fields(BodyParams)})
+    return FitResult(params, cat([p.vertices for p in parts]), cat([p.joints for p in parts]), cat([p.residuals for p in parts]),
+                     max(p.iterations for p in parts), time.perf_counter() - t0, parts[0].method, cat([p.converged for p in parts]))

@@ -17,19 +17,26 @@ import torch
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
 from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
 
-__all__ = ["rigid_init", "segment_init", "segment_init_with_state"]
+__all__ = ["rigid_init", "rigid_init_with_vertices", "segment_init", "segment_init_with_state"]
 
 
 def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """BxP packed parameters: rest pose and mean shape, rigidly aligned to ``targets`` [B,M,3]."""
+    return rigid_init_with_vertices(kin, targets, weights)[0]
+
+
+def rigid_init_with_vertices(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`rigid_init` and its posed landmarks BxMx3 (landmark order), in closed form: at rest
+    pose only the root rotates, so the landmarks are ``R v0 + t`` (no skinning pass needed)."""
     B = targets.shape[0]
-    R, t = kabsch(kin.rest_vertices().to(targets.dtype), targets, weights)
+    v0 = kin.rest_vertices().to(targets.dtype)
+    R, t = kabsch(v0, targets, weights)
     x = targets.new_zeros(B, kin.num_params)
     J0 = kin.rest_joint(x[:, 3 + 3 * NUM_JOINTS :].to(kin.dtype)).to(targets.dtype)  # Bx3 root joint
     # v = R (v0 - J0) + J0 + transl  ==  R v0 + t
     x[:, :3] = t - J0 + (R @ J0.unsqueeze(-1)).squeeze(-1)
     x[:, 3:6] = matrix_to_axis_angle(R)
-    return x
+    return x, v0 @ R.transpose(1, 2) + t.unsqueeze(1)
 
 
 def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.ndarray]:

@@ -112,12 +112,12 @@ class PoseState:
     R: torch.Tensor  # Bx55x3x3 world rotations
     rel: torch.Tensor  # Bx55x3x4 rest-to-posed transforms
     t: torch.Tensor  # BxLx3 shaped rest vertices (with pose correctives)
-    xij: torch.Tensor  # BxLxnDx3 vertex moved by each influencing joint
+    A: torch.Tensor  # BxLx3x4 blended transforms sum_d w_id rel_d (A[..., :3]: blended rotation T_i)
     verts: torch.Tensor  # BxLx3 posed vertices (with translation)
     joints: torch.Tensor  # Bx55x3 posed joints (with translation)
 
     def astuple(self):
-        return (self.theta, self.rot, self.P, self.R, self.rel, self.t, self.xij, self.verts, self.joints)
+        return (self.theta, self.rot, self.P, self.R, self.rel, self.t, self.A, self.verts, self.joints)
 
     def select(self, idx: torch.Tensor) -> PoseState:
         return PoseState(*(a[idx] for a in self.astuple()))
@@ -278,11 +278,17 @@ class SubsetKinematics:
         hpos = ((3 * (uniq // n))[:, None, None] + ab[None, :, None]) * (3 * NUM_JOINTS) + 3 * (uniq % n)[:, None, None] + ab[None, None, :]
         self.c_pair_hpos = torch.as_tensor(hpos.reshape(-1), device=dev)  # into the 165x165 pose block
         self.c_gcols = torch.as_tensor(np.minimum(gcols, NUM_JOINTS - 1), device=dev)  # G x cmax
+        # where element (g, c, a, c', b) of chunk g's lever-arm Gram lands in the dense
+        # (3 x 56) x (3 x 56) matrix (joint 55 = padding, dropped afterwards)
+        row = (gcols[:, :, None] * 3 + ab[None, None, :]).reshape(G, cmax * 3)
+        self.c_dense_flat = torch.as_tensor((row[:, :, None] * (3 * n) + row[:, None, :]).reshape(-1), device=dev)
         self.c_Wc_g = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1).reshape(G, rmax, cmax), **kw)
 
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
         self.v_template = model.v_template[sids].to(**kw)  # Lx3
         self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
+        self.dirs_flat = self.dirs.reshape(L * 3, -1).T.contiguous()  # Kx3L
+        self.J_dirs_flat = self.J_dirs.reshape(NUM_JOINTS * 3, -1).T.contiguous()  # Kx165
         self.weights = torch.as_tensor(ws, **kw)  # Lx55
         self.W = torch.as_tensor(Wn[slot_lm], **kw)  # Lx55
         self.subtree = torch.as_tensor(S, **kw)
@@ -321,17 +327,16 @@ class SubsetKinematics:
         theta = x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3)
         coeffs = x[:, 3 + 3 * NUM_JOINTS :]
         rot = lbs.batch_rodrigues(theta)  # Bx55x3x3
-        J_rest = self.J_template + torch.einsum("bk,jck->bjc", coeffs, self.J_dirs)
+        J_rest = self.J_template + (coeffs @ self.J_dirs_flat).view(B, NUM_JOINTS, 3)
         P, R, rel = self._forward_kinematics(rot, J_rest)
-        t = self.v_template + torch.einsum("bk,mck->bmc", coeffs, self.dirs)
+        t = self.v_template + (coeffs @ self.dirs_flat).view(B, -1, 3)
         if self.posedirs_flat is not None:
             t = t + (lbs.pose_features(rot) @ self.posedirs_flat).view(t.shape)
-        # skin with the few non-zero weights of each vertex: x_ij = R_d t_i + tau_d, d = infl[i, j]
-        t_h = torch.cat([t, t.new_ones(B, t.shape[1], 1)], dim=-1)  # BxLx4 homogeneous
-        xij = (take1(rel, self.c_infl) @ t_h[:, :, None, :, None]).squeeze(-1)  # BxLxnDx3
-        verts = (xij * self.c_w[..., None]).sum(2) + transl.unsqueeze(1)
+        # linear blend skinning: one GEMM blends the joints' transforms per vertex, then A_i [t_i; 1]
+        A = (self.weights @ rel.reshape(B, NUM_JOINTS, 12)).view(B, -1, 3, 4)
+        verts = (A[..., :3] * t.unsqueeze(2)).sum(-1) + A[..., 3] + transl.unsqueeze(1)
         joints = P + transl.unsqueeze(1)
-        return PoseState(theta, rot, P, R, rel, t, xij, verts, joints)
+        return PoseState(theta, rot, P, R, rel, t, A, verts, joints)
 
     def _forward_kinematics(self, rot: torch.Tensor, J_rest: torch.Tensor):
         """Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks it),
@@ -369,7 +374,7 @@ class SubsetKinematics:
         BxMx3xP (landmark order). The dense Jacobian is for tests and small problems;
         the solver uses :meth:`normal_equations`."""
         x = x.to(self.dtype)
-        theta, rot, P, R, rel, t, xij, verts, joints = self._pose(x).astuple()
+        theta, rot, P, R, rel, t, A, verts, joints = self._pose(x).astuple()
         if not with_jacobian:
             return SubsetState(self.from_slots(verts), joints, None)
         jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
@@ -457,7 +462,7 @@ class SubsetKinematics:
         sw = sw_s
         x = x.to(self.dtype)
         st = state if state is not None else self._pose(x)
-        theta, rot, P, R, rel, t, xij, verts, joints = st.astuple()
+        theta, rot, P, R, rel, t, A, verts, joints = st.astuple()
         if self.posedirs is not None:
             jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
             r = ((verts - targets_s) * sw.unsqueeze(-1)).reshape(B, 3 * L)
@@ -468,63 +473,59 @@ class SubsetKinematics:
         r64 = (verts - targets_s) * sw.unsqueeze(-1)  # BxLx3, float64
         cost = (r64 * r64).sum((1, 2))
         nd = self.ne_dtype
-        r, sw, xij, P, R, theta = r64.to(nd), sw.to(nd), xij.to(nd), P.to(nd), R.to(nd), theta.to(nd)
+        r, sw, P, R, theta, rel, t, A = (a.to(nd) for a in (r64, sw, P, R, theta, rel, t, A))
         J = NUM_JOINTS
-        G, rmax, cmax = self.slot_shape
-        R_par = self._rpar(R)
-        Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3
-        # shape Jacobian: T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k, the sum over each chunk's joints
-        cb = self._ne_buffers()
-        T = (cb["weights"] @ R.reshape(B, J, 9)).view(B, L, 3, 3)  # blended rotation sum_d w_id R_d
-        K = self.dirs.shape[-1]
-        D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
-        Js = torch.einsum("bmrc,mck->bmrk", T, cb["dirs"]) + (
-            cb["c_Wc_g"] @ D.reshape(B, G, cmax, 3 * K)
-        ).reshape(B, L, 3, K)
-        # lever arms in the compact layout: u[b,i,c] belongs to joint gcols[chunk(i), c]
-        u = torch.einsum("mcj,bmjr->bmcr", cb["c_coef"], xij).view(B, G, rmax, cmax, 3)
-        u = u - cb["c_Wc_g"][..., None] * take1(P, self.c_gcols).unsqueeze(2)
-        U = (u * sw.view(B, G, rmax, 1, 1)).reshape(B * G, rmax, cmax * 3)
-        Jsw = Js * sw[:, :, None, None]  # BxLx3xK
-        rhs = torch.cat([Jsw.reshape(B, L, 3 * K), r, sw.unsqueeze(-1)], dim=2).reshape(B * G, rmax, -1)
-        Ut = U.transpose(1, 2)
         n = J + 1
-        npair = self.num_pairs
-        Qu = x.new_zeros(B, (npair + 1) * 9, dtype=nd).index_add_(1, self.c_pair_flat, (Ut @ U).view(B, -1))
-        Qu = Qu.view(B, npair + 1, 3, 3)[:, :npair]  # sum_i u_ik u_il^T for every coupled (k, l)
-        Ng = (Ut @ rhs).view(B, G * cmax, 3, -1)
-        Nall = x.new_zeros(B, n, 3, rhs.shape[2], dtype=nd).index_add_(1, self.c_cols, Ng)[:, :J]
-        N = Nall[..., : 3 * K].reshape(B, J, 3, 3, K)  # sum_i u_ik Js_i
-        Gr = Nall[..., 3 * K : 3 * K + 3]  # BxJx3x3: sum_i u_ik r_i^T
-        su = Nall[..., 3 * K + 3]  # BxJx3: sum_i sw_i u_ik
-        # pose-pose: Mk^T (tr(Q_kl) I - Q_kl^T) Ml on the coupled pairs only
-        tr = torch.diagonal(Qu, dim1=-2, dim2=-1).sum(-1)
-        eye = torch.eye(3, dtype=nd, device=x.device)
-        Hw = tr[..., None, None] * eye - Qu.transpose(-1, -2)
+        G, rmax, cmax = self.slot_shape
+        K = self.dirs.shape[-1]
+        cb = self._ne_buffers()
+        R_par = self._rpar(R)
+        Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3: d(world angle of joint k) / d theta_k
         Mt = Mk.transpose(-1, -2)
-        Hpp = take1(Mt, self.c_pair_k) @ Hw @ take1(Mk, self.c_pair_l)  # Bxnpairx3x3
-        Y = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], dim=2)
-        Hps = Mt @ Y  # BxJx3xK: sum_i J_ik^T Js_i
-        cr = torch.stack([Gr[..., 1, 2] - Gr[..., 2, 1], Gr[..., 2, 0] - Gr[..., 0, 2], Gr[..., 0, 1] - Gr[..., 1, 0]], dim=-1)
-        gp = (Mt @ cr.unsqueeze(-1)).squeeze(-1)  # BxJx3: sum_i J_ik^T r_i
-        Htp = -(skew(su) @ Mk)  # BxJx3x3: sum_i sw_i (-[u_ik]x) Mk
-        Hts = (Jsw * sw[:, :, None, None]).sum(1)  # Bx3xK
-        Jsf = Jsw.reshape(B, L * 3, K)
-        Hss = Jsf.transpose(1, 2) @ Jsf
-        gt = (r * sw.unsqueeze(-1)).sum(1)
-        gs = (Jsf.transpose(1, 2) @ r.reshape(B, 3 * L, 1)).squeeze(-1)
+        swc = cb["c_Wc_g"] * sw.view(B, G, rmax, 1)  # BxGxrmaxxcmax: sw_i W_ik on each chunk's joints
+        # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
+        # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)
+        D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
+        rhs = torch.empty(B, L, 3, K + 2, dtype=nd, device=x.device)
+        torch.add(torch.einsum("bmrc,mck->bmrk", A[..., :3] * sw[:, :, None, None], cb["dirs"]),
+                  (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K), out=rhs[..., :K])
+        rhs[..., K] = r
+        rhs[..., K + 1] = sw.unsqueeze(-1)
+        # lever arms u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k (x_id: vertex i moved by joint d), times sw_i,
+        # in the compact layout: u[b, i, c] belongs to joint gcols[chunk(i), c]
+        rg = take1(rel, self.c_infl)  # BxLxnDx3x4
+        xij = (rg[..., :3] * t[:, :, None, None, :]).sum(-1) + rg[..., 3]  # BxLxnDx3
+        u = torch.einsum("mcj,bmjr->bmcr", cb["c_coef"], xij * sw[:, :, None, None]).view(B, G, rmax, cmax, 3)
+        U = (u - swc.unsqueeze(-1) * take1(P, self.c_gcols).unsqueeze(2)).reshape(B * G, rmax, cmax * 3)
+        Ut = U.transpose(1, 2)
+        # pose-pose: sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml with Q = sum_i u_ik u_il^T;
+        # the chunks' Grams are summed into one dense 165x165 matrix, then both sides go through Mk
+        Q = x.new_zeros(B, (3 * n) * (3 * n), dtype=nd).index_add_(1, self.c_dense_flat, (Ut @ U).view(B, -1))
+        Q = Q.view(B, n, 3, n, 3)[:, :J, :, :J]
+        Hw = -Q.transpose(2, 4)
+        Hw.diagonal(dim1=2, dim2=4).add_(torch.diagonal(Q, dim1=2, dim2=4).sum(-1, keepdim=True))
+        Y1 = (Mt @ Hw.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J).transpose(1, 2)  # (Bd^T Hw)^T = Hw Bd
+        Hpp = (Mt @ Y1.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J)  # Bd^T Hw Bd
+        # pose-shape, pose gradient and pose-translation from N_k = sum_i u_ik rhs_i^T
+        Ng = (Ut @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G * cmax, 3, 3, K + 2)
+        N = x.new_zeros(B, n, 3, 3, K + 2, dtype=nd).index_add_(1, self.c_cols, Ng)[:, :J]  # BxJx3(u)x3(a)x(K+2)
+        cross = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], 2)
+        Hps = Mt @ cross[..., :K]  # BxJx3xK: sum_i J_ik^T Js_i
+        gp = (Mt @ cross[..., K : K + 1]).squeeze(-1)  # BxJx3: sum_i J_ik^T r_i
+        Htp = -(skew(N[:, :, :, 0, K + 1]) @ Mk)  # BxJx3x3: sum_i sw_i (-[u_ik]x) Mk
+        # shape-shape and shape gradient from one Gram of the rhs rows; translation rows by a sum
+        rf = rhs.view(B, L * 3, K + 2)
+        Hs = rf.transpose(1, 2) @ rf[..., : K + 1]  # (K+2)x(K+1): [Hss | gs] and the sw row
+        St = (sw.unsqueeze(1) @ rhs.view(B, L, 3 * (K + 2))).view(B, 3, K + 2)  # sum_i sw_i rhs_i
         Pn = 3 + 3 * J + K
-        x = x.to(torch.float64)
-        H = x.new_empty(B, Pn, Pn)
-        H[:, :3, :3] = (sw * sw).sum(1)[:, None, None] * eye.to(x.dtype)
+        H = x.new_empty(B, Pn, Pn, dtype=nd)
+        H[:, :3, :3] = torch.diag_embed(St[:, :, K + 1])
         H[:, :3, 3 : 3 + 3 * J] = Htp.permute(0, 2, 1, 3).reshape(B, 3, 3 * J)
-        H[:, :3, 3 + 3 * J :] = Hts
-        Hp = x.new_zeros(B, (3 * J) * (3 * J))
-        Hp.index_copy_(1, self.c_pair_hpos, Hpp.reshape(B, -1).to(x.dtype))
-        H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J] = Hp.view(B, 3 * J, 3 * J)
+        H[:, :3, 3 + 3 * J :] = St[:, :, :K]
+        H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J] = Hpp
         H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = Hps.reshape(B, 3 * J, K)
-        H[:, 3 + 3 * J :, 3 + 3 * J :] = Hss
+        H[:, 3 + 3 * J :, 3 + 3 * J :] = Hs[:, :K, :K]
         H[:, 3:, :3] = H[:, :3, 3:].transpose(1, 2)
         H[:, 3 + 3 * J :, 3 : 3 + 3 * J] = H[:, 3 : 3 + 3 * J, 3 + 3 * J :].transpose(1, 2)
-        g = torch.cat([gt, gp.reshape(B, -1), gs], dim=1).to(x.dtype)
-        return cost.to(x.dtype), H, g
+        g = torch.cat([St[:, :, K], gp.reshape(B, -1), Hs[:, :K, K]], dim=1)
+        return cost.to(torch.float64), H, g

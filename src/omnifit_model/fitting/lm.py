@@ -33,7 +33,8 @@ class LMOptions:
         max_iters: iteration cap.
         tol: stop a body when its relative cost decrease in an accepted step is below this.
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
-            this (1e-10: 10 micrometres rms).
+            this (1e-9: 32 micrometres rms; on exact landmarks the last step then typically
+            lands at a few micrometres).
         step_tol: stop a body when no parameter moved more than this in an accepted step.
         mu0: initial damping.
         eps: absolute floor of the damped diagonal (keeps unobserved parameters fixed).
@@ -47,6 +48,9 @@ class LMOptions:
             accepted steps that cut the cost by at least ``1 / chord_ratio`` keep the
             factorised ``H`` and only refresh the gradient (a chord step, ~5x cheaper).
         chord_ratio: see ``full_iters``; 0 disables chord steps.
+        chunk: bodies solved together by :func:`~omnifit_model.fitting.api.fit_to_landmarks`
+            (larger batches are cut into chunks of this many): the solver's intermediates of
+            8 bodies stay in the CPU caches, which is ~1.5x faster per body than batch 64.
         solve_dtype: dtype of the damped factorisation and solve. float32 (about twice as
             fast) only makes each step slightly inexact: the cost, the gradient and the
             acceptance test stay float64, so the converged fit is the same.
@@ -54,7 +58,7 @@ class LMOptions:
 
     max_iters: int = 30
     tol: float = 1e-6
-    abs_tol: float = 1e-10
+    abs_tol: float = 1e-9
     step_tol: float = 1e-7
     mu0: float = 1e-6
     eps: float = 1e-9
@@ -62,6 +66,7 @@ class LMOptions:
     max_step: float | None = None
     full_iters: int = 3
     chord_ratio: float = 0.0
+    chunk: int = 8
     solve_dtype: torch.dtype = torch.float32
 
 
