@@ -47,6 +47,17 @@ def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
 
 
+def _per_slot_matmul(eq: str, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``torch.einsum(eq, a, b)`` for the per-slot products of :meth:`SubsetKinematics.normal_equations_slots`
+    (a batch of tiny matrices, one per slot). With one body the batched GEMM gets only three
+    columns, a case CPU BLAS handles ~2x slower than six; the body is then doubled and one copy kept."""
+    bt = a if eq.startswith("b") else b
+    if bt.shape[0] != 1:
+        return torch.einsum(eq, a, b)
+    two = (a.expand(2, *a.shape[1:]), b) if bt is a else (a, b.expand(2, *b.shape[1:]))
+    return torch.einsum(eq, *two)[:1]
+
+
 def skew(v: torch.Tensor) -> torch.Tensor:
     """...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
     x, y, z = v.unbind(-1)
@@ -487,7 +498,7 @@ class SubsetKinematics:
         # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)
         D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
         rhs = torch.empty(B, L, 3, K + 2, dtype=nd, device=x.device)
-        torch.add(torch.einsum("bmrc,mck->bmrk", A[..., :3] * sw[:, :, None, None], cb["dirs"]),
+        torch.add(_per_slot_matmul("bmrc,mck->bmrk", A[..., :3] * sw[:, :, None, None], cb["dirs"]),
                   (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K), out=rhs[..., :K])
         rhs[..., K] = r
         rhs[..., K + 1] = sw.unsqueeze(-1)
@@ -495,7 +506,7 @@ class SubsetKinematics:
         # in the compact layout: u[b, i, c] belongs to joint gcols[chunk(i), c]
         rg = take1(rel, self.c_infl)  # BxLxnDx3x4
         xij = (rg[..., :3] * t[:, :, None, None, :]).sum(-1) + rg[..., 3]  # BxLxnDx3
-        u = torch.einsum("mcj,bmjr->bmcr", cb["c_coef"], xij * sw[:, :, None, None]).view(B, G, rmax, cmax, 3)
+        u = _per_slot_matmul("mcj,bmjr->bmcr", cb["c_coef"], xij * sw[:, :, None, None]).view(B, G, rmax, cmax, 3)
         U = (u - swc.unsqueeze(-1) * take1(P, self.c_gcols).unsqueeze(2)).reshape(B * G, rmax, cmax * 3)
         Ut = U.transpose(1, 2)
         # pose-pose: sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml with Q = sum_i u_ik u_il^T;
