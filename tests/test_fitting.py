@@ -247,6 +247,20 @@ def test_bad_landmark_input(open_model, open_ids, open_bodies):
     with pytest.raises(ValueError, match="method must be one of"):
         fit_to_landmarks(open_model, lm, open_ids, method="slow")
 
+    with pytest.raises(ValueError, match="LMOptions.chunk"):
+        LMOptions(chunk=0)
+
+
+def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
+    """Solving in chunks (the default, for cache locality) gives the same fits as one batch."""
+    lm = open_bodies[2][:5]
+    a = fit_to_landmarks(open_model, lm, open_ids, options=LMOptions(chunk=2))
+    b = fit_to_landmarks(open_model, lm, open_ids, options=LMOptions(chunk=64))
+    assert a.vertices.shape == b.vertices.shape == (5, open_model.num_vertices, 3)
+    assert a.converged.shape == (5,) and a.residuals.shape == (5, len(open_ids))
+    torch.testing.assert_close(a.vertices, b.vertices, atol=1e-5, rtol=0)  # float32 GEMM rounding differs by batch
+    torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-5, rtol=0)
+
 
 # -- scan baseline -------------------------------------------------------------------------------------
 def test_fit_to_points_beats_mean_body_at_centroid(open_model):
@@ -340,7 +354,7 @@ def test_oracle_accuracy_200_bodies(open_model, open_ids):
 @pytest.mark.slow
 def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
     """Regression guard only (CPU time, one body): the issue asks for 50x; benchmarks/bench_fitting.py
-    measures the real ratio (about 17-20x at batch 1 and batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
+    measures the real ratio (about 27x at batch 1 and 31x at batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
     import time
 
     lm = open_bodies[2][:1]

@@ -69,6 +69,16 @@ class LMOptions:
     chunk: int = 8
     solve_dtype: torch.dtype = torch.float32
 
+    def __post_init__(self) -> None:
+        for f in ("max_iters", "chunk", "full_iters"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if f == "full_iters" else 1):
+                raise ValueError(f"LMOptions.{f} must be a positive integer, got {v!r}")
+        for f in ("tol", "abs_tol", "step_tol", "mu0", "eps", "floor", "chord_ratio"):
+            v = getattr(self, f)
+            if not (isinstance(v, int | float) and 0 <= v < float("inf")):
+                raise ValueError(f"LMOptions.{f} must be a finite non-negative number, got {v!r}")
+
 
 @dataclasses.dataclass
 class LMOutput:
