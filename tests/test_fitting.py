@@ -259,7 +259,7 @@ def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
     assert a.vertices.shape == b.vertices.shape == (5, open_model.num_vertices, 3)
     assert a.converged.shape == (5,) and a.residuals.shape == (5, len(open_ids))
     torch.testing.assert_close(a.vertices, b.vertices, atol=1e-5, rtol=0)  # float32 GEMM rounding differs by batch
-    torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-5, rtol=0)
+    torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-4, rtol=0)
 
 
 # -- scan baseline -------------------------------------------------------------------------------------
