@@ -254,6 +254,52 @@ def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
             "samples_per_cpu_s": n / dc, "bytes_per_sample": e["bytes"] / n}
 
 
+_CEILING_CHILD = """
+import json, os, sys, time
+sys.path.insert(0, {src!r})
+from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+os.environ.update(_SINGLE_THREAD_ENV)
+from omnifit_data.pipeline import _context, load_config
+gen, synth, body = _context(load_config({cfg!r}))
+for i in range(2):
+    gen(10**6 + i, synth, body)
+print("ready", flush=True)
+sys.stdin.readline()  # start together
+t, c = time.perf_counter(), time.process_time()
+for i in range({n}):
+    gen({offset} + i, synth, body)
+print(json.dumps({{"wall": time.perf_counter() - t, "cpu": time.process_time() - c}}), flush=True)
+"""
+
+
+def generator_ceiling(n: int = 24) -> dict:
+    """What two cores give this very workload, with no pool, queue or HDF5 in the way: ``make_sample``
+    (smoke.yaml) timed in one process alone, then in two independent processes started together
+    (different seeds). ``ratio`` = the two processes' summed rate / the lone process's rate: the most
+    any two-worker generation can reach on this machine."""
+    import json
+    import subprocess
+
+    def run(k: int) -> list[dict]:
+        code = _CEILING_CHILD.format(src=str(ROOT / "src"), cfg=str(ROOT / "configs" / "data" / "smoke.yaml"), n=n, offset="{offset}")
+        procs = [subprocess.Popen([sys.executable, "-c", code.replace("{offset}", str(1000 * j))], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True, cwd=ROOT) for j in range(k)]
+        for p in procs:
+            assert p.stdout.readline().strip() == "ready"
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        out = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+        return out
+
+    one = run(1)[0]
+    two = run(2)
+    rate1 = n / one["wall"]
+    rate2 = sum(n / r["wall"] for r in two)
+    return {"samples_per_process": n, "one": one, "two": two, "rate_one": rate1, "rate_two": rate2, "ratio": rate2 / rate1,
+            "cpu_per_sample_one_ms": 1e3 * one["cpu"] / n, "cpu_per_sample_two_ms": 1e3 * sum(r["cpu"] for r in two) / (2 * n)}
+
+
 def _real_generator_works() -> bool:
     try:
         from omnifit_data.pipeline import _context, load_config
@@ -269,7 +315,7 @@ def _real_generator_works() -> bool:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run of the benchmark)")
-    ap.add_argument("--gen-samples", type=int, default=24, help="samples per generation run")
+    ap.add_argument("--gen-samples", type=int, default=96, help="samples per generation run")
     ap.add_argument("--mixed-samples", type=int, default=6, help="samples of configs/data/mixed.yaml for the per-core rate")
     ap.add_argument("--cluster-nodes", type=int, default=8, help="N for the Ray-cluster extrapolation")
     ap.add_argument("--cores-per-node", type=int, default=32)
@@ -304,11 +350,14 @@ def main() -> int:
                     r = bench_generation(args.gen_samples, w, per, tmp / f"r{rep}")
                     r["cpu_share_before"] = share
                     runs[w].append(r)
+            wait_for_quiet()
+            ceiling = generator_ceiling()
             g1 = min(runs[1], key=lambda r: r["seconds"])
             g2 = min(runs[2], key=lambda r: r["seconds"])
             gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": all(r["shas"] == g1["shas"] for w in runs for r in runs[w]),
                    "steady_speedup": g2["steady_samples_per_s"] / g1["steady_samples_per_s"],
-                   "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp)}
+                   "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp),
+                   "ceiling": ceiling}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load1 = os.getloadavg()[0]
@@ -379,6 +428,12 @@ def main() -> int:
                   f"end to end **{gen['speedup']:.2f}x**, steady state {gen['steady_speedup']:.2f}x (target >= 1.8x: "
                   f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}, with the CPU share above). "
                   f"From the workers' CPU time (what two free cores would give, as the workers share nothing): {cpu_ratio:.2f}x. "
+                  f"**What this machine's two cores give this workload at all** (`make_sample` in two independent processes started "
+                  f"together, no pool, no HDF5, {gen['ceiling']['samples_per_process']} samples each, against one process alone): "
+                  f"**{gen['ceiling']['ratio']:.2f}x**; each process's CPU time per sample rises from "
+                  f"{gen['ceiling']['cpu_per_sample_one_ms']:.0f} to {gen['ceiling']['cpu_per_sample_two_ms']:.0f} ms when both cores are busy "
+                  "(the two vCPUs share the host's caches and memory bandwidth; a pure-Python loop, above, does not slow down). "
+                  f"The pool reaches {gen['speedup'] / gen['ceiling']['ratio']:.0%} of that ceiling end to end. "
                   f"Identical shards in all four runs (1 and 2 workers): {gen['identical']}. "
                   f"Bytes per sample on disk: smoke {w1['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
                   f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured {per_core:.2f} samples per CPU-second "
@@ -389,6 +444,7 @@ def main() -> int:
                   f"({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 = {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
         summary.update({"gen_w1_samples_per_s": w1["samples_per_s"], "gen_w2_samples_per_s": w2["samples_per_s"],
                         "gen_speedup": gen["speedup"], "gen_steady_speedup": gen["steady_speedup"], "gen_cpu_speedup": cpu_ratio,
+                        "gen_ceiling_two_processes": gen["ceiling"]["ratio"],
                         "per_core_mixed_samples_per_cpu_s": per_core, "hours_250k_here": here_h,
                         "hours_250k_one_node_of_cluster": node_h})
     else:
