@@ -122,8 +122,8 @@ class PoseState:
     P: torch.Tensor  # Bx55x3 posed joints (no translation)
     R: torch.Tensor  # Bx55x3x3 world rotations
     rel: torch.Tensor  # Bx55x3x4 rest-to-posed transforms
-    t: torch.Tensor  # BxLx3 shaped rest vertices (with pose correctives)
-    A: torch.Tensor  # BxLx3x4 blended transforms sum_d w_id rel_d (A[..., :3]: blended rotation T_i)
+    t: torch.Tensor  # BxLx3 shaped rest vertices (with pose correctives; a view of a Bx3xL tensor)
+    A: torch.Tensor  # Bx3x4xL blended transforms sum_d w_id rel_d, coordinate-major (A[:, :, :3]: rotation T_i)
     verts: torch.Tensor  # BxLx3 posed vertices (with translation)
     joints: torch.Tensor  # Bx55x3 posed joints (with translation)
 
@@ -289,26 +289,36 @@ class SubsetKinematics:
         hpos = ((3 * (uniq // n))[:, None, None] + ab[None, :, None]) * (3 * NUM_JOINTS) + 3 * (uniq % n)[:, None, None] + ab[None, None, :]
         self.c_pair_hpos = torch.as_tensor(hpos.reshape(-1), device=dev)  # into the 165x165 pose block
         self.c_gcols = torch.as_tensor(np.minimum(gcols, NUM_JOINTS - 1), device=dev)  # G x cmax
-        # where element (g, c, a, c', b) of chunk g's lever-arm Gram lands in the dense
-        # (3 x 56) x (3 x 56) matrix (joint 55 = padding, dropped afterwards)
-        row = (gcols[:, :, None] * 3 + ab[None, None, :]).reshape(G, cmax * 3)
+        # the lever arms of a chunk form a rmax x (3 cmax) matrix, columns (axis a, column c); element
+        # ((a, c), (b, c')) of its Gram lands in the dense (56 x 3) x (56 x 3) matrix at row gcol(c) 3 + a,
+        # column gcol(c') 3 + b (joint 55 = padding, dropped afterwards)
+        row = (gcols[:, None, :] * 3 + ab[None, :, None]).reshape(G, 3 * cmax)
         self.c_dense_flat = torch.as_tensor((row[:, :, None] * (3 * n) + row[:, None, :]).reshape(-1), device=dev)
+        # and row (a, c) of a chunk's N = U^T rhs accumulates into joint gcol(c), axis a of an (3 x 56) layout
+        self.c_N_flat = torch.as_tensor((ab[None, :, None] * n + gcols[:, None, :]).reshape(-1), device=dev)
+        # sw_i x_id of every (slot i, influence d) pair, axis a, sits at ((3 d + a) L + i) of the
+        # (3 x 55) x L matrix rel [t; 1]
+        pair_slot, pair_joint = np.repeat(np.arange(L), nD), infl.reshape(-1)
+        self.c_pair_gather = torch.as_tensor(((3 * pair_joint[None, :] + ab[:, None]) * L + pair_slot[None, :]).reshape(-1), device=dev)
+        self.c_coef_T = torch.as_tensor(np.ascontiguousarray((S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :]).transpose(0, 2, 1)),
+                                        **kw)  # L x nD x cmax
         self.c_Wc_g = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1).reshape(G, rmax, cmax), **kw)
-
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
         self.v_template = model.v_template[sids].to(**kw)  # Lx3
         self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
-        self.dirs_flat = self.dirs.reshape(L * 3, -1).T.contiguous()  # Kx3L
+        self.v_template_T = self.v_template.T.contiguous()  # 3xL
+        self.dirs_flat_T = self.dirs.permute(2, 1, 0).reshape(-1, 3 * L).contiguous()  # Kx3L, coordinate-major
         self.J_dirs_flat = self.J_dirs.reshape(NUM_JOINTS * 3, -1).T.contiguous()  # Kx165
         self.weights = torch.as_tensor(ws, **kw)  # Lx55
+        self.weights_T = self.weights.T.contiguous()  # 55xL
         self.W = torch.as_tensor(Wn[slot_lm], **kw)  # Lx55
         self.subtree = torch.as_tensor(S, **kw)
         if model.posedirs is not None:
             pd = model.posedirs[sids].to(**kw)  # Lx3x(9*54)
             self.posedirs = pd.reshape(L, 3, NUM_JOINTS - 1, 9)
-            self.posedirs_flat = pd.reshape(-1, pd.shape[-1]).T.contiguous()  # (9*54)x(3L)
+            self.posedirs_flat_T = pd.permute(2, 1, 0).reshape(pd.shape[-1], 3 * L).contiguous()  # (9*54)x3L, coordinate-major
         else:
-            self.posedirs = self.posedirs_flat = None
+            self.posedirs = self.posedirs_flat_T = None
 
     # -- slots <-> landmarks -------------------------------------------------------------------
     def to_slots(self, a: torch.Tensor, pad_zero: bool = False) -> torch.Tensor:
@@ -340,12 +350,15 @@ class SubsetKinematics:
         rot = lbs.batch_rodrigues(theta)  # Bx55x3x3
         J_rest = self.J_template + (coeffs @ self.J_dirs_flat).view(B, NUM_JOINTS, 3)
         P, R, rel = self._forward_kinematics(rot, J_rest)
-        t = self.v_template + (coeffs @ self.dirs_flat).view(B, -1, 3)
-        if self.posedirs_flat is not None:
-            t = t + (lbs.pose_features(rot) @ self.posedirs_flat).view(t.shape)
+        # coordinate-major (Bx3xL, BxCxL): every elementwise op below runs along the L slots,
+        # not along a last axis of size 3 (which CPU kernels cannot vectorise)
+        tT = self.v_template_T + (coeffs @ self.dirs_flat_T).view(B, 3, -1)
+        if self.posedirs_flat_T is not None:
+            tT = tT + (lbs.pose_features(rot) @ self.posedirs_flat_T).view(tT.shape)
         # linear blend skinning: one GEMM blends the joints' transforms per vertex, then A_i [t_i; 1]
-        A = (self.weights @ rel.reshape(B, NUM_JOINTS, 12)).view(B, -1, 3, 4)
-        verts = (A[..., :3] * t.unsqueeze(2)).sum(-1) + A[..., 3] + transl.unsqueeze(1)
+        A = (rel.reshape(B, NUM_JOINTS, 12).transpose(1, 2) @ self.weights_T).view(B, 3, 4, -1)
+        verts = ((A[:, :, :3] * tT.unsqueeze(1)).sum(2) + A[:, :, 3]).transpose(1, 2) + transl.unsqueeze(1)
+        t = tT.transpose(1, 2)
         joints = P + transl.unsqueeze(1)
         return PoseState(theta, rot, P, R, rel, t, A, verts, joints)
 
@@ -423,7 +436,7 @@ class SubsetKinematics:
         """The constant buffers :meth:`normal_equations_slots` needs, in ``ne_dtype`` (cast once)."""
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
-            names = ("weights", "J_dirs", "dirs", "c_Wc_g", "c_coef")
+            names = ("J_dirs", "dirs", "c_Wc_g", "c_coef_T")
             cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
         return cb
 
@@ -497,17 +510,20 @@ class SubsetKinematics:
         # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
         # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)
         D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
-        rhs = torch.empty(B, L, 3, K + 2, dtype=nd, device=x.device)
-        torch.add(_per_slot_matmul("bmrc,mck->bmrk", A[..., :3] * sw[:, :, None, None], cb["dirs"]),
-                  (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K), out=rhs[..., :K])
-        rhs[..., K] = r
-        rhs[..., K + 1] = sw.unsqueeze(-1)
-        # lever arms u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k (x_id: vertex i moved by joint d), times sw_i,
-        # in the compact layout: u[b, i, c] belongs to joint gcols[chunk(i), c]
-        rg = take1(rel, self.c_infl)  # BxLxnDx3x4
-        xij = (rg[..., :3] * t[:, :, None, None, :]).sum(-1) + rg[..., 3]  # BxLxnDx3
-        u = _per_slot_matmul("mcj,bmjr->bmcr", cb["c_coef"], xij * sw[:, :, None, None]).view(B, G, rmax, cmax, 3)
-        U = (u - swc.unsqueeze(-1) * take1(P, self.c_gcols).unsqueeze(2)).reshape(B * G, rmax, cmax * 3)
+        Tw = (A.permute(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]).contiguous()  # BxLx3x3: sw_i T_i
+        Js = (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K)
+        Js.add_(_per_slot_matmul("bmrc,mck->bmrk", Tw, cb["dirs"]))
+        rhs = torch.cat([Js, r.unsqueeze(-1), sw[:, :, None, None].expand(B, L, 3, 1)], -1)  # BxLx3x(K+2)
+        # lever arms u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k (x_id: vertex i moved by joint d), times sw_i.
+        # Coordinate-major throughout (CPU kernels vectorise along the long slot axis, not along xyz):
+        # sw_i x_id for every (slot, influence) pair, then one per-slot GEMM against the chunk's columns
+        # (every joint's transform applied to every slot is one small GEMM; the pairs are then picked out)
+        th = torch.cat([t.transpose(1, 2) * sw.unsqueeze(1), sw.unsqueeze(1)], 1)  # Bx4xL: sw_i [t_i; 1]
+        xs = (rel.reshape(B, 3 * J, 4) @ th).view(B, -1).index_select(1, self.c_pair_gather).view(B, 3, -1)  # Bx3x(L nD)
+        nD = self.c_infl.shape[1]
+        u = _per_slot_matmul("bmaj,mjc->bmac", xs.view(B, 3, L, nD).permute(0, 2, 1, 3), cb["c_coef_T"])  # BxLx3xcmax
+        U = torch.addcmul(u.reshape(B, G, rmax, 3, cmax), swc.unsqueeze(3),
+                          take1(P, self.c_gcols).transpose(2, 3).unsqueeze(2), value=-1).reshape(B * G, rmax, 3 * cmax)
         Ut = U.transpose(1, 2)
         # pose-pose: sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml with Q = sum_i u_ik u_il^T;
         # the chunks' Grams are summed into one dense 165x165 matrix, then both sides go through Mk
@@ -518,8 +534,9 @@ class SubsetKinematics:
         Y1 = (Mt @ Hw.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J).transpose(1, 2)  # (Bd^T Hw)^T = Hw Bd
         Hpp = (Mt @ Y1.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J)  # Bd^T Hw Bd
         # pose-shape, pose gradient and pose-translation from N_k = sum_i u_ik rhs_i^T
-        Ng = (Ut @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G * cmax, 3, 3, K + 2)
-        N = x.new_zeros(B, n, 3, 3, K + 2, dtype=nd).index_add_(1, self.c_cols, Ng)[:, :J]  # BxJx3(u)x3(a)x(K+2)
+        Ng = (Ut @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G * 3 * cmax, 3, K + 2)
+        N = x.new_zeros(B, 3 * n, 3, K + 2, dtype=nd).index_add_(1, self.c_N_flat, Ng)
+        N = N.view(B, 3, n, 3, K + 2).transpose(1, 2)[:, :J]  # BxJx3(u)x3(a)x(K+2)
         cross = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], 2)
         Hps = Mt @ cross[..., :K]  # BxJx3xK: sum_i J_ik^T Js_i
         gp = (Mt @ cross[..., K : K + 1]).squeeze(-1)  # BxJx3: sum_i J_ik^T r_i
