@@ -18,7 +18,9 @@ Shard *k* holds samples ``k*samples_per_shard ...``; each shard is made by one t
 seeds alone, so ``--workers 1``, ``--workers 16`` and Ray give byte-identical shards. Every
 worker process loads the body model, resolves the generator and builds its synthesis config
 once (:func:`_context`), and runs single-threaded (torch and BLAS) so that floating-point
-results cannot depend on thread counts.
+results cannot depend on thread counts. Local pool workers are forked from a fork server
+that :mod:`omnifit_data.pool_preload` has warmed once (imports, body model, clothing caches),
+so a pool's start-up is paid once, not once per worker.
 
 Resumable: finished shards are recorded in ``manifest.json`` as they complete; a rerun with
 the same config keeps every shard whose file still matches its recorded sha256 (or, for a
