@@ -267,27 +267,8 @@ class SubsetKinematics:
         self.slot_landmark = torch.as_tensor(slot_lm, device=dev)
         self.slot_valid = torch.as_tensor(slot_valid, device=dev)
         self.landmark_slot = torch.as_tensor(landmark_slot, device=dev)
-        self.c_infl = torch.as_tensor(infl, device=dev)
-        self.c_w = torch.as_tensor(winf, **kw)
-        self.c_kidx = torch.as_tensor(np.minimum(kidx, NUM_JOINTS - 1), device=dev)
-        self.c_coef = torch.as_tensor(S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :], **kw)  # L x cmax x nD
-        self.c_Wc = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1), **kw)  # L x cmax
-        self.c_cols = torch.as_tensor(gcols.reshape(-1), device=dev)
-        # unique (k, l) joint pairs of all chunks, and where each element of a chunk's
-        # (cmax x 3) x (cmax x 3) Gram block accumulates
-        pairs = gcols[:, :, None] * n + gcols[:, None, :]  # G x cmax x cmax
-        valid_pair = (gcols[:, :, None] < NUM_JOINTS) & (gcols[:, None, :] < NUM_JOINTS)
-        uniq = np.unique(pairs[valid_pair])
-        pos = np.searchsorted(uniq, pairs)
-        pos[~valid_pair] = len(uniq)  # dummy block
+        self.num_influences = nD
         ab = np.arange(3)
-        flat = pos[:, :, None, :, None] * 9 + ab[None, None, :, None, None] * 3 + ab[None, None, None, None, :]  # G,c,a,c',b
-        self.num_pairs = len(uniq)
-        self.c_pair_flat = torch.as_tensor(flat.reshape(-1), device=dev)
-        self.c_pair_k = torch.as_tensor(uniq // n, device=dev)
-        self.c_pair_l = torch.as_tensor(uniq % n, device=dev)
-        hpos = ((3 * (uniq // n))[:, None, None] + ab[None, :, None]) * (3 * NUM_JOINTS) + 3 * (uniq % n)[:, None, None] + ab[None, None, :]
-        self.c_pair_hpos = torch.as_tensor(hpos.reshape(-1), device=dev)  # into the 165x165 pose block
         self.c_gcols = torch.as_tensor(np.minimum(gcols, NUM_JOINTS - 1), device=dev)  # G x cmax
         # the lever arms of a chunk form a rmax x (3 cmax) matrix, columns (axis a, column c); element
         # ((a, c), (b, c')) of its Gram lands in the dense (56 x 3) x (56 x 3) matrix at row gcol(c) 3 + a,
@@ -300,8 +281,9 @@ class SubsetKinematics:
         # (3 x 55) x L matrix rel [t; 1]
         pair_slot, pair_joint = np.repeat(np.arange(L), nD), infl.reshape(-1)
         self.c_pair_gather = torch.as_tensor(((3 * pair_joint[None, :] + ab[:, None]) * L + pair_slot[None, :]).reshape(-1), device=dev)
-        self.c_coef_T = torch.as_tensor(np.ascontiguousarray((S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :]).transpose(0, 2, 1)),
-                                        **kw)  # L x nD x cmax
+        # c[i, j, c] = S[gcol(c), d_ij] w_ij: lever arm of column c = sum_j c[i, j, c] x_ij - W_ic P_gcol(c)
+        coef = S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :]  # L x cmax x nD
+        self.c_coef_T = torch.as_tensor(np.ascontiguousarray(coef.transpose(0, 2, 1)), **kw)  # L x nD x cmax
         self.c_Wc_g = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1).reshape(G, rmax, cmax), **kw)
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
         self.v_template = model.v_template[sids].to(**kw)  # Lx3
@@ -473,8 +455,8 @@ class SubsetKinematics:
         """Gauss-Newton normal equations of ``sum_i sw_i^2 |v_i(x) - y_i|^2`` (slot order).
 
         Returns:
-            cost B (weighted sum of squares), H BxPxP (``J^T W J``), g BxP (``J^T W r``),
-            in float64 whatever the working dtypes.
+            cost B (weighted sum of squares, float64), H BxPxP (``J^T W J``) and g BxP
+            (``J^T W r``) in ``ne_dtype`` (float64 on the dense pose-corrective path).
 
         Without pose correctives this never forms the Jacobian: the pose block is
         ``-[u_ik]x Mk``, so ``sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml`` with the
@@ -520,7 +502,7 @@ class SubsetKinematics:
         # (every joint's transform applied to every slot is one small GEMM; the pairs are then picked out)
         th = torch.cat([t.transpose(1, 2) * sw.unsqueeze(1), sw.unsqueeze(1)], 1)  # Bx4xL: sw_i [t_i; 1]
         xs = (rel.reshape(B, 3 * J, 4) @ th).view(B, -1).index_select(1, self.c_pair_gather).view(B, 3, -1)  # Bx3x(L nD)
-        nD = self.c_infl.shape[1]
+        nD = self.num_influences
         u = _per_slot_matmul("bmaj,mjc->bmac", xs.view(B, 3, L, nD).permute(0, 2, 1, 3), cb["c_coef_T"])  # BxLx3xcmax
         U = torch.addcmul(u.reshape(B, G, rmax, 3, cmax), swc.unsqueeze(3),
                           take1(P, self.c_gcols).transpose(2, 3).unsqueeze(2), value=-1).reshape(B * G, rmax, 3 * cmax)

@@ -5,7 +5,7 @@ Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian
     C(x) = sum_i w_i |v_i(x) - y_i|^2 / sum_i w_i  +  priors(x)
 
 Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r``
-(returned in float64) and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched
+(accumulated in ``SubsetKinematics.ne_dtype``, float32 by default; the cost stays float64) and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched
 Cholesky factorisation (``LMOptions.solve_dtype``, float32 by default: an inexact step
 only, the cost and the acceptance test stay float64). A step is kept for a body when it lowers that body's cost (then
 ``mu`` shrinks), otherwise ``mu`` grows and the old linearisation is reused.
