@@ -344,20 +344,24 @@ def main() -> int:
             bench_generation(2, 1, 1, tmp / "warm")  # starts the forkserver once, so neither timed run pays it
             per = max(1, args.gen_samples // 6)
             runs: dict[int, list[dict]] = {1: [], 2: []}
-            for rep in range(2):  # interleaved, best of two each (other jobs come and go)
+            ceilings = []
+            for rep in range(3):  # interleaved, best of three each (other tenants come and go), each with its ceiling
                 for w in (1, 2):
                     share = wait_for_quiet()
                     r = bench_generation(args.gen_samples, w, per, tmp / f"r{rep}")
                     r["cpu_share_before"] = share
                     runs[w].append(r)
-            wait_for_quiet()
-            ceiling = generator_ceiling()
+                wait_for_quiet()
+                ceilings.append(generator_ceiling())
+            ceiling = max(ceilings, key=lambda c: c["ratio"])
             g1 = min(runs[1], key=lambda r: r["seconds"])
             g2 = min(runs[2], key=lambda r: r["seconds"])
             gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": all(r["shas"] == g1["shas"] for w in runs for r in runs[w]),
                    "steady_speedup": g2["steady_samples_per_s"] / g1["steady_samples_per_s"],
                    "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp),
-                   "ceiling": ceiling}
+                   "ceiling": ceiling,
+                   "reps": [{"w1_s": a["seconds"], "w2_s": b["seconds"], "ratio": a["seconds"] / b["seconds"], "ceiling": c["ratio"]}
+                            for a, b, c in zip(runs[1], runs[2], ceilings)]}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load1 = os.getloadavg()[0]
@@ -422,15 +426,19 @@ def main() -> int:
                   f"| smoke.yaml, pool, steady state (summed over workers) | 2 | | | {w2['steady_samples_per_s']:.2f} | {w2['steady_samples_per_cpu_s']:.2f} |",
                   f"| smoke.yaml, one process, steady state | 1 | {gen['rate_smoke']['samples']} | {gen['rate_smoke']['seconds']:.1f} | {gen['rate_smoke']['samples_per_s']:.2f} | {gen['rate_smoke']['samples_per_cpu_s']:.2f} |",
                   f"| mixed.yaml (training mix: 20k points, 256² render), one process, steady state | 1 | {rm['samples']} | {rm['seconds']:.1f} | {rm['samples_per_s']:.3f} | {per_core:.3f} |",
-                  f"\nBest of two interleaved runs each; two processes got {w1['cpu_share_before']:.2f} / {w2['cpu_share_before']:.2f} cores "
+                  "\n| repetition | 1 worker [s] | 2 workers [s] | ratio | two-core ceiling of make_sample (measured right after) | ratio / ceiling |",
+                  "|---|---|---|---|---|---|",
+                  *[f"| {i + 1} | {r['w1_s']:.1f} | {r['w2_s']:.1f} | {r['ratio']:.2f}x | {r['ceiling']:.2f}x | {r['ratio'] / r['ceiling']:.0%} |"
+                    for i, r in enumerate(gen["reps"])],
+                  f"\nBest of three interleaved runs each; two processes got {w1['cpu_share_before']:.2f} / {w2['cpu_share_before']:.2f} cores "
                   "just before the best 1- / 2-worker runs. "
                   f"Measured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}): "
                   f"end to end **{gen['speedup']:.2f}x**, steady state {gen['steady_speedup']:.2f}x (target >= 1.8x: "
                   f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}, with the CPU share above). "
                   f"From the workers' CPU time (what two free cores would give, as the workers share nothing): {cpu_ratio:.2f}x. "
                   f"**What this machine's two cores give this workload at all** (`make_sample` in two independent processes started "
-                  f"together, no pool, no HDF5, {gen['ceiling']['samples_per_process']} samples each, against one process alone): "
-                  f"**{gen['ceiling']['ratio']:.2f}x**; CPU time per sample {gen['ceiling']['cpu_per_sample_one_ms']:.0f} ms alone, "
+                  f"together, no pool, no HDF5, {gen['ceiling']['samples_per_process']} samples each, against one process alone; best of the "
+                  f"three measurements): **{gen['ceiling']['ratio']:.2f}x**; CPU time per sample {gen['ceiling']['cpu_per_sample_one_ms']:.0f} ms alone, "
                   f"{gen['ceiling']['cpu_per_sample_two_ms']:.0f} ms with both cores busy (the two vCPUs share the host's caches and "
                   "memory bandwidth with each other and with other tenants, so this ceiling moves with the host's load: earlier "
                   "runs on this VM measured it between 1.47x and 1.82x, while a pure-Python loop, above, always scales). "
