@@ -356,7 +356,9 @@ def main() -> int:
             ceiling = max(ceilings, key=lambda c: c["ratio"])
             g1 = min(runs[1], key=lambda r: r["seconds"])
             g2 = min(runs[2], key=lambda r: r["seconds"])
-            gen = {"w1": g1, "w2": g2, "speedup": g2["samples_per_s"] / g1["samples_per_s"], "identical": all(r["shas"] == g1["shas"] for w in runs for r in runs[w]),
+            paired = sorted(a["seconds"] / b["seconds"] for a, b in zip(runs[1], runs[2]))
+            gen = {"w1": g1, "w2": g2, "speedup": paired[len(paired) // 2], "speedup_best_pair": paired[-1],
+                   "speedup_best_of_each": g2["samples_per_s"] / g1["samples_per_s"], "identical": all(r["shas"] == g1["shas"] for w in runs for r in runs[w]),
                    "steady_speedup": g2["steady_samples_per_s"] / g1["steady_samples_per_s"],
                    "rate_smoke": per_core_rate("smoke", 8, tmp), "rate_mixed": per_core_rate("mixed", args.mixed_samples, tmp),
                    "ceiling": ceiling,
@@ -432,9 +434,11 @@ def main() -> int:
                     for i, r in enumerate(gen["reps"])],
                   f"\nBest of three interleaved runs each; two processes got {w1['cpu_share_before']:.2f} / {w2['cpu_share_before']:.2f} cores "
                   "just before the best 1- / 2-worker runs. "
-                  f"Measured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}): "
-                  f"end to end **{gen['speedup']:.2f}x**, steady state {gen['steady_speedup']:.2f}x (target >= 1.8x: "
-                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}, with the CPU share above). "
+                  f"Measured `--workers 2` / `--workers 1` (smoke, {w1['samples']} samples in shards of {w1['samples'] // len(w1['shas'])}), "
+                  f"end to end, each 2-worker run against the 1-worker run just before it (the host's state drifts between "
+                  f"repetitions): median **{gen['speedup']:.2f}x**, best {gen['speedup_best_pair']:.2f}x (target >= 1.8x: "
+                  f"{'pass' if gen['speedup'] >= 1.8 else 'FAIL'}); best 2-worker run against best 1-worker run "
+                  f"{gen['speedup_best_of_each']:.2f}x; steady state of those two {gen['steady_speedup']:.2f}x. "
                   f"From the workers' CPU time (what two free cores would give, as the workers share nothing): {cpu_ratio:.2f}x. "
                   f"**What this machine's two cores give this workload at all** (`make_sample` in two independent processes started "
                   f"together, no pool, no HDF5, {gen['ceiling']['samples_per_process']} samples each, against one process alone; best of the "
@@ -442,7 +446,8 @@ def main() -> int:
                   f"{gen['ceiling']['cpu_per_sample_two_ms']:.0f} ms with both cores busy (the two vCPUs share the host's caches and "
                   "memory bandwidth with each other and with other tenants, so this ceiling moves with the host's load: earlier "
                   "runs on this VM measured it between 1.47x and 1.82x, while a pure-Python loop, above, always scales). "
-                  f"The pool reaches {gen['speedup'] / gen['ceiling']['ratio']:.0%} of that ceiling end to end. "
+                  f"Against the ceiling measured right after each pair, the pool reaches "
+                  f"{sorted(r['ratio'] / r['ceiling'] for r in gen['reps'])[1]:.0%} (median). "
                   f"Identical shards in all four runs (1 and 2 workers): {gen['identical']}. "
                   f"Bytes per sample on disk: smoke {w1['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
                   f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured {per_core:.2f} samples per CPU-second "
@@ -452,7 +457,7 @@ def main() -> int:
                   "(one task per shard, no coordination); it assumes cores as fast as this machine's and shared storage for the shards "
                   f"({rm['bytes_per_sample'] / 1e3:.0f} kB x 250,000 = {rm['bytes_per_sample'] * 250_000 / 1e9:.0f} GB). See docs/ray.md.\n"]
         summary.update({"gen_w1_samples_per_s": w1["samples_per_s"], "gen_w2_samples_per_s": w2["samples_per_s"],
-                        "gen_speedup": gen["speedup"], "gen_steady_speedup": gen["steady_speedup"], "gen_cpu_speedup": cpu_ratio,
+                        "gen_speedup": gen["speedup"], "gen_speedup_best_pair": gen["speedup_best_pair"], "gen_steady_speedup": gen["steady_speedup"], "gen_cpu_speedup": cpu_ratio,
                         "gen_ceiling_two_processes": gen["ceiling"]["ratio"],
                         "per_core_mixed_samples_per_cpu_s": per_core, "hours_250k_here": here_h,
                         "hours_250k_one_node_of_cluster": node_h})
