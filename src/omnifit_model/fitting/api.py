@@ -141,10 +141,10 @@ def fit_to_landmarks(
     for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache
         tg, wc = targets[s : s + options.chunk], w[s : s + options.chunk]
         with torch.no_grad():
-            x0, v0 = rigid_init_with_vertices(kin, tg, wc)
+            x0, v0, root_R = rigid_init_with_vertices(kin, tg, wc)
             state0 = None
             if init == "segments":
-                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc), x0, v0)
+                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R), x0, v0)
             sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
         parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged))
     return _concat(parts, t0)

@@ -25,9 +25,11 @@ def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tens
     return rigid_init_with_vertices(kin, targets, weights)[0]
 
 
-def rigid_init_with_vertices(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`rigid_init` and its posed landmarks BxMx3 (landmark order), in closed form: at rest
-    pose only the root rotates, so the landmarks are ``R v0 + t`` (no skinning pass needed)."""
+def rigid_init_with_vertices(
+    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`rigid_init`, its posed landmarks BxMx3 (landmark order) and its root rotation Bx3x3,
+    in closed form: at rest pose only the root rotates, so the landmarks are ``R v0 + t``."""
     B = targets.shape[0]
     v0 = kin.rest_vertices().to(targets.dtype)
     R, t = kabsch(v0, targets, weights)
@@ -36,7 +38,7 @@ def rigid_init_with_vertices(kin: SubsetKinematics, targets: torch.Tensor, weigh
     # v = R (v0 - J0) + J0 + transl  ==  R v0 + t
     x[:, :3] = t - J0 + (R @ J0.unsqueeze(-1)).squeeze(-1)
     x[:, 3:6] = matrix_to_axis_angle(R)
-    return x, v0 @ R.transpose(1, 2) + t.unsqueeze(1)
+    return x, v0 @ R.transpose(1, 2) + t.unsqueeze(1), R
 
 
 def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.ndarray]:
@@ -64,9 +66,11 @@ def segment_init(
 
 
 def segment_init_with_state(
-    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3
+    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3,
+    root_R: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, PoseState]:
-    """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver)."""
+    """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver).
+    ``root_R``: the whole-body Kabsch rotation Bx3x3 when the caller has it (:func:`rigid_init_with_vertices`)."""
     B, M = targets.shape[:2]
     dt, dev = targets.dtype, targets.device
     cache = getattr(kin, "_init_cache", None)
@@ -97,16 +101,20 @@ def segment_init_with_state(
     pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
     usable = (count >= min_count) & (pair > 1e-3 * tr * tr)
     R = _rotation_from_cov(cov)
-    root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
+    if root_R is None:
+        root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
     R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
-    # world -> local along the tree; unusable segments keep their parent's rotation
-    world = R.clone()
-    par = kin.parents.tolist()
-    for lv in kin.levels[1:]:
-        p = kin.parents[lv]
-        world[:, lv] = torch.where(usable[:, lv, None, None], R[:, lv], world[:, p])
+    # world -> local along the tree; an unusable segment takes the rotation of its nearest usable
+    # ancestor (the root always counts as usable): pointer jumping, log2(depth) gathers
+    par = kin.parents.clone()
+    par[0] = 0
+    src_j = torch.where(usable, torch.arange(J, device=dev), par.to(dev).expand(B, J))  # BxJ
+    src_j[:, 0] = 0
+    for _ in range(max(1, int(np.ceil(np.log2(len(kin.levels)))) + 1)):
+        src_j = torch.where(usable.gather(1, src_j) | (src_j == 0), src_j, src_j.gather(1, src_j))
+    world = R.gather(1, src_j[:, :, None, None].expand(B, J, 3, 3))
     local = world.clone()
-    local[:, 1:] = world[:, [par[j] for j in range(1, J)]].transpose(-1, -2) @ world[:, 1:]
+    local[:, 1:] = world[:, par[1:]].transpose(-1, -2) @ world[:, 1:]
     x = targets.new_zeros(B, kin.num_params)
     x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
     # translation: match the weighted centroids
