@@ -445,10 +445,10 @@ def main() -> int:
                   f"three measurements): **{gen['ceiling']['ratio']:.2f}x**; CPU time per sample {gen['ceiling']['cpu_per_sample_one_ms']:.0f} ms alone, "
                   f"{gen['ceiling']['cpu_per_sample_two_ms']:.0f} ms with both cores busy (the two vCPUs share the host's caches and "
                   "memory bandwidth with each other and with other tenants, so this ceiling moves with the host's load: earlier "
-                  "runs on this VM measured it between 1.47x and 1.82x, while a pure-Python loop, above, always scales). "
+                  "runs on this VM measured it between 1.47x and 1.86x, while a pure-Python loop, above, always scales). "
                   f"Against the ceiling measured right after each pair, the pool reaches "
                   f"{sorted(r['ratio'] / r['ceiling'] for r in gen['reps'])[1]:.0%} (median). "
-                  f"Identical shards in all four runs (1 and 2 workers): {gen['identical']}. "
+                  f"Identical shards in all six runs (1 and 2 workers): {gen['identical']}. "
                   f"Bytes per sample on disk: smoke {w1['bytes_per_sample'] / 1e3:.0f} kB, mixed {rm['bytes_per_sample'] / 1e3:.0f} kB.\n",
                   f"**250,000 samples of the training mix** (`configs/data/mixed.yaml`) at the measured {per_core:.2f} samples per CPU-second "
                   f"(per-core rate; wall-clock rate in this run {rm['samples_per_s']:.2f}/s): this machine ({cores} cores, free) about "
