@@ -354,7 +354,7 @@ def test_oracle_accuracy_200_bodies(open_model, open_ids):
 @pytest.mark.slow
 def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
     """Regression guard only (CPU time, one body): the issue asks for 50x; benchmarks/bench_fitting.py
-    measures the real ratio (about 27x at batch 1 and 31x at batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
+    measures the real ratio (26-33x at batch 1 and 32-35x at batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
     import time
 
     lm = open_bodies[2][:1]
