@@ -251,6 +251,23 @@ def test_bad_landmark_input(open_model, open_ids, open_bodies):
         LMOptions(chunk=0)
 
 
+def test_priors_pull_towards_zero_and_keep_the_fit(open_model, open_ids, open_bodies):
+    """Weak priors shrink shape and pose a little and keep the fit close; a tight joint-angle
+    hinge caps the fitted angles near its limit."""
+    from omnifit_model.fitting.priors import Priors
+
+    _, gt, lm = open_bodies
+    lm, verts = lm[:3], gt.vertices[:3].double()
+    free = fit_to_landmarks(open_model, lm, open_ids)
+    weak = fit_to_landmarks(open_model, lm, open_ids, priors=Priors(betas=1e-5, pose=1e-6))
+    assert float(weak.params.betas.norm()) < float(free.params.betas.norm())
+    assert float(weak.params.body_pose.norm()) < float(free.params.body_pose.norm())
+    assert float(v2v(weak.vertices.double(), verts).mean()) < 0.01  # metres
+    capped = fit_to_landmarks(open_model, lm, open_ids, priors=Priors(joint_limit=10.0, max_angle=0.3))
+    ang = lambda r: r.params.body_pose.reshape(3, -1, 3).norm(dim=-1)  # noqa: E731
+    assert float(ang(capped).max()) < 0.6 < float(ang(free).max())  # the hinge trades against the data: no hard cap
+
+
 def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
     """Solving in chunks (the default, for cache locality) gives the same fits as one batch."""
     lm = open_bodies[2][:5]
