@@ -52,8 +52,8 @@ class LMOptions:
             (larger batches are cut into chunks of this many): the solver's intermediates of
             8 bodies stay in the CPU caches, which is ~1.5x faster per body than batch 64.
         solve_dtype: dtype of the damped factorisation and solve. float32 (about twice as
-            fast) only makes each step slightly inexact: the cost, the gradient and the
-            acceptance test stay float64, so the converged fit is the same.
+            fast) only makes each step slightly inexact: the cost and the acceptance test
+            stay float64, so a step is only kept when it truly lowers the cost.
     """
 
     max_iters: int = 30
@@ -73,7 +73,8 @@ class LMOptions:
         for f in ("max_iters", "chunk", "full_iters"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, int) or v < (0 if f == "full_iters" else 1):
-                raise ValueError(f"LMOptions.{f} must be a positive integer, got {v!r}")
+                kind = "a non-negative" if f == "full_iters" else "a positive"
+                raise ValueError(f"LMOptions.{f} must be {kind} integer, got {v!r}")
         for f in ("tol", "abs_tol", "step_tol", "mu0", "eps", "floor", "chord_ratio"):
             v = getattr(self, f)
             if not (isinstance(v, int | float) and 0 <= v < float("inf")):
