@@ -274,12 +274,28 @@ class BodyModel(torch.nn.Module):
         coeffs = self._coeffs(params)
         rot = lbs.batch_rodrigues(params.full_pose())
         joints, _, rel = lbs.batch_rigid_transform(rot, self.rest_joints(coeffs), self.parents, self._levels)
+        return self._skin(sub, coeffs, rot, joints, rel, params.transl)
+
+    def _skin(self, sub: _Subset, coeffs, rot, joints, rel, transl) -> BodyOutput:
         v = sub.v_template + lbs.blend_shapes(coeffs, sub.dirs)
         if sub.posedirs is not None:
             v = v + (lbs.pose_features(rot) @ sub.posedirs).view(v.shape)
         verts = lbs.skin_vertices(v, sub.weights, rel)
-        t = params.transl.unsqueeze(1)
+        t = transl.unsqueeze(1)
         return BodyOutput(vertices=verts + t, joints=joints + t)
+
+    def forward_with_transforms(
+        self, params: BodyParams, rot_mats: torch.Tensor, joints: torch.Tensor, rel_transforms: torch.Tensor
+    ) -> BodyOutput:
+        """:meth:`forward` for a caller that already has the forward kinematics of ``params``
+        (e.g. a solver's last iterate): local rotations Bx55x3x3, posed joints Bx55x3 without
+        translation and rest-to-posed transforms Bx55x3x4, as :func:`lbs.batch_rigid_transform`
+        gives them. Only the shape blend and the skinning are evaluated."""
+        if params.betas.dtype != self.dtype:
+            params = params.to(self.dtype)
+        cast = {"dtype": self.dtype, "device": self.device}
+        return self._skin(self._subset(None), self._coeffs(params), rot_mats.to(**cast), joints.to(**cast),
+                          rel_transforms.to(**cast), params.transl)
 
     def forward(self, params: BodyParams) -> BodyOutput:
         """Pose the full body: vertices BxVx3 and joints Bx55x3, metres."""

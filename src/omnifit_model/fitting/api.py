@@ -88,10 +88,12 @@ def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: Pose
     return torch.where(better[:, None], xa, xb), sta.where(better, kin.pose_state(xb))
 
 
-def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None) -> FitResult:
+def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, kin=None, x=None) -> FitResult:
+    """The FitResult of ``params``; with ``kin`` and packed ``x`` the forward kinematics come from
+    the solver's own (float64, pointer-jumping) kinematics and only the skinning runs on the full body."""
     params = params.to(model.dtype)
     with torch.no_grad():
-        out = model(params)
+        out = model(params) if kin is None else model.forward_with_transforms(params, *kin.transforms(x))
         res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
 
@@ -146,7 +148,7 @@ def fit_to_landmarks(
             if init == "segments":
                 x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R), x0, v0)
             sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
-        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged))
+        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, kin, sol.x))
     return _concat(parts, t0)
 
 

@@ -11,11 +11,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
-from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
+from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
 
 __all__ = ["rigid_init", "rigid_init_with_vertices", "segment_init", "segment_init_with_state"]
 
@@ -49,15 +51,6 @@ def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.
     return np.where(wd >= min_weight, dom, -1), np.where(wd >= min_weight, wd, 0.0)
 
 
-def _rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
-    """...x3x3 cross-covariances (target x source) -> best proper rotations (Kabsch)."""
-    U, _, Vh = torch.linalg.svd(cov)
-    d = torch.sign(torch.linalg.det(U @ Vh))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
-    return U @ D @ Vh
-
-
 def segment_init(
     kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3
 ) -> torch.Tensor:
@@ -67,7 +60,7 @@ def segment_init(
 
 def segment_init_with_state(
     kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3,
-    root_R: torch.Tensor | None = None,
+    root_R: torch.Tensor | None = None, refine: bool = True,
 ) -> tuple[torch.Tensor, PoseState]:
     """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver).
     ``root_R``: the whole-body Kabsch rotation Bx3x3 when the caller has it (:func:`rigid_init_with_vertices`)."""
@@ -100,7 +93,7 @@ def segment_init_with_state(
     tr = torch.diagonal(spread, dim1=-2, dim2=-1).sum(-1)
     pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
     usable = (count >= min_count) & (pair > 1e-3 * tr * tr)
-    R = _rotation_from_cov(cov)
+    R = rotation_from_cov(cov)
     if root_R is None:
         root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
     R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
@@ -113,6 +106,8 @@ def segment_init_with_state(
     for _ in range(max(1, int(np.ceil(np.log2(len(kin.levels)))) + 1)):
         src_j = torch.where(usable.gather(1, src_j) | (src_j == 0), src_j, src_j.gather(1, src_j))
     world = R.gather(1, src_j[:, :, None, None].expand(B, J, 3, 3))
+    if refine:
+        world = _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight)
     local = world.clone()
     local[:, 1:] = world[:, par[1:]].transpose(-1, -2) @ world[:, 1:]
     x = targets.new_zeros(B, kin.num_params)
@@ -123,3 +118,95 @@ def segment_init_with_state(
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)
     return x, st.translated(x[:, :3])
+
+
+
+@dataclasses.dataclass
+class _Wave:
+    """Weak joints refined together (their parents are strong or in an earlier wave).
+
+    Constant parts, n joints, A own landmarks + C strong children per joint (padded):
+    ``joints`` / ``parent`` [n]; ``lm`` [n*A] landmark ids; ``lm_w`` [n,A] skin weights (0: padding);
+    ``child`` [n*C] joint ids; ``child_ok`` [n,C] (0: padding); ``bone`` [n,3,1] rest offset
+    parent -> joint; ``X`` [n,A+C,3] rest points relative to the joint; ``X2`` [n,A+C] their squared norms."""
+
+    joints: torch.Tensor
+    parent: torch.Tensor
+    lm: torch.Tensor
+    lm_w: torch.Tensor
+    child: torch.Tensor
+    child_ok: torch.Tensor
+    bone: torch.Tensor
+    X: torch.Tensor
+    X2: torch.Tensor
+
+
+def _weak_waves(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float, dtype) -> list[_Wave]:
+    """Waves of weakly observed joints (fewer than ``min_strong`` landmarks of skin weight
+    ``min_weight`` or more), parents before children; joints with neither own landmarks
+    nor strong children are left out (they inherit their parent's rotation anyway)."""
+    w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55, landmark order
+    dom = w.argmax(1)
+    wd = w[np.arange(len(w)), dom]
+    counts = np.bincount(dom[wd >= min_weight], minlength=NUM_JOINTS)
+    par = kin.parents.tolist()
+    weak = {k for k in range(1, NUM_JOINTS) if counts[k] < min_strong}
+    own = {k: np.flatnonzero((dom == k) & (wd >= own_weight)) for k in weak}
+    kids = {k: [c for c in range(1, NUM_JOINTS) if par[c] == k and c not in weak] for k in weak}
+    todo = sorted(k for k in weak if len(own[k]) or kids[k])
+    Jr = kin.J_template.detach().cpu().double().numpy()
+    rest = kin.rest_vertices().detach().cpu().double().numpy()
+    waves, done = [], set()
+    while todo:
+        ks = [k for k in todo if par[k] not in weak or par[k] in done or par[k] not in todo]
+        todo = [k for k in todo if k not in ks]
+        done.update(ks)
+        n, A, C = len(ks), max(1, max(len(own[k]) for k in ks)), max(1, max(len(kids[k]) for k in ks))
+        lm, lm_w = np.zeros((n, A), np.int64), np.zeros((n, A))
+        ch, ch_ok = np.zeros((n, C), np.int64), np.zeros((n, C))
+        X = np.zeros((n, A + C, 3))
+        for i, k in enumerate(ks):
+            o, c = own[k], kids[k]
+            lm[i, : len(o)], lm_w[i, : len(o)] = o, wd[o]
+            ch[i, : len(c)], ch_ok[i, : len(c)] = c, 1.0
+            X[i, : len(o)] = rest[o] - Jr[k]
+            X[i, A : A + len(c)] = Jr[c] - Jr[k]
+        bone = (Jr[ks] - Jr[[par[k] for k in ks]])[:, :, None]
+        t = lambda a, **kw: torch.as_tensor(a, device=kin.device, **kw)  # noqa: E731
+        f = {"dtype": dtype}
+        waves.append(_Wave(t(ks), t([par[k] for k in ks]), t(lm.reshape(-1)), t(lm_w, **f), t(ch.reshape(-1)), t(ch_ok, **f),
+                           t(bone, **f), t(X, **f), t((X * X).sum(-1), **f)))
+    return waves
+
+
+def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight, min_strong=6, own_weight=0.3,
+                 child_weight=4.0, reg=0.05):
+    """World rotations of weakly observed joints (few own landmarks: collars, neck, feet, fingers),
+    parents first: a Kabsch about the joint's estimated position of its own landmarks and of its
+    well-observed children's estimated joint positions, pulled towards its parent's rotation
+    (which fixes what the data leave free, e.g. a finger's twist)."""
+    key = (min_weight, min_strong, own_weight, targets.dtype)
+    plan = kin.__dict__.get("_weak_plan")
+    if plan is None or plan[0] != key:
+        plan = kin._weak_plan = (key, _weak_waves(kin, min_weight, min_strong, own_weight, targets.dtype))
+    B = targets.shape[0]
+    Jr = kin.J_template.to(targets.dtype)
+    # joint positions of the usable segments: where their Kabsch puts the rest joint
+    Ph = mu_t - (R @ (mu_s - Jr).unsqueeze(-1)).squeeze(-1)  # BxJx3
+    W = world.clone()
+    cw = child_weight * weights.sum(1) / (weights > 0).sum(1).clamp_min(1)  # B: a child joint counts as a few landmarks
+    okf = usable.to(targets.dtype)
+    for wv in plan[1]:
+        n = wv.joints.shape[0]
+        Rp = W.index_select(1, wv.parent)  # Bxnx3x3
+        Pk = Ph.index_select(1, wv.parent) + (Rp @ wv.bone).squeeze(-1)  # Bxnx3 joint positions
+        Y = torch.cat([targets.index_select(1, wv.lm).view(B, n, -1, 3), Ph.index_select(1, wv.child).view(B, n, -1, 3)], 2)
+        Y = Y - Pk.unsqueeze(2)
+        wt = torch.cat([weights.index_select(1, wv.lm).view(B, n, -1) * wv.lm_w,
+                        okf.index_select(1, wv.child).view(B, n, -1) * wv.child_ok * cw[:, None, None]], 2)  # Bxnx(A+C)
+        Cv = (Y * wt.unsqueeze(-1)).transpose(-1, -2) @ wv.X  # Bxnx3x3: sum w y x^T
+        lam = reg * (wt * wv.X2).sum(-1) + 1e-12
+        Rk = rotation_from_cov(torch.addcmul(Cv, lam[..., None, None], Rp))
+        W.index_copy_(1, wv.joints, Rk)
+        Ph.index_copy_(1, wv.joints, Pk)
+    return W

@@ -36,7 +36,9 @@ from omnifit_data.body import lbs
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
 
-__all__ = ["SubsetKinematics", "SubsetState", "left_jacobian_so3", "skew", "pack_params", "unpack_params"]
+__all__ = [
+    "SubsetKinematics", "SubsetState", "left_jacobian_so3", "inverse_left_jacobian_so3", "skew", "pack_params", "unpack_params",
+]
 
 NUM_JOINTS = 55
 
@@ -78,6 +80,18 @@ def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
     K = skew(r)
     eye = torch.eye(3, dtype=r.dtype, device=r.device)
     return eye + c1 * K + c2 * (K @ K)
+
+
+def inverse_left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`left_jacobian_so3` at axis-angle ...x3 ``r`` (angle below 2 pi): ...x3x3,
+    ``I - [r]x / 2 + (1 - (a / 2) cot(a / 2)) / a^2 [r]x^2`` with ``a = |r|``."""
+    a2 = (r * r).sum(-1, keepdim=True).unsqueeze(-1)
+    a = torch.sqrt(a2.clamp_min(1e-24))
+    half = 0.5 * a
+    c = torch.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half * torch.cos(half) / torch.sin(half).clamp_min(1e-30)) / a2.clamp_min(1e-24))
+    K = skew(r)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    return eye - 0.5 * K + c * (K @ K)
 
 
 def pack_params(p: BodyParams, num_coeffs: int) -> torch.Tensor:
@@ -360,6 +374,16 @@ class SubsetKinematics:
         trans = P - (R @ J_rest.unsqueeze(-1)).squeeze(-1)
         return P, R, torch.cat([R, trans.unsqueeze(-1)], dim=-1)
 
+    def transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Forward kinematics of packed parameters BxP: local rotations Bx55x3x3, posed joints
+        Bx55x3 (no translation) and rest-to-posed transforms Bx55x3x4 (see
+        :meth:`BodyModel.forward_with_transforms`)."""
+        B = x.shape[0]
+        x = x.to(self.dtype)
+        rot = lbs.batch_rodrigues(x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3))
+        P, _, rel = self._forward_kinematics(rot, self.J_template + (x[:, 3 + 3 * NUM_JOINTS :] @ self.J_dirs_flat).view(B, NUM_JOINTS, 3))
+        return rot, P, rel
+
     def slot_vertices(self, x: torch.Tensor) -> torch.Tensor:
         """BxLx3 posed vertices in slot order."""
         return self._pose(x).verts
@@ -432,36 +456,51 @@ class SubsetKinematics:
         r = (state.verts - targets_s) * sw_s.unsqueeze(-1)
         return (r * r).sum((1, 2))
 
-    def gradient_slots(self, x: torch.Tensor, targets_s: torch.Tensor, sw_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Cost B and ``g = J^T W r`` BxP (float64) by reverse mode through the subset forward.
-
-        About three forward passes: much cheaper than :meth:`normal_equations_slots`, for
-        iterations that reuse an earlier ``H`` (chord steps)."""
-        with torch.enable_grad():
-            xg = x.detach().to(self.dtype).requires_grad_(True)
-            r = (self._pose(xg).verts - targets_s) * sw_s.unsqueeze(-1)
-            c = (r * r).sum((1, 2))
-            (grad,) = torch.autograd.grad(c.sum(), xg)
-        return c.detach().to(torch.float64), 0.5 * grad.to(torch.float64)
-
     def normal_equations(self, x: torch.Tensor, targets: torch.Tensor, sw: torch.Tensor):
-        """Normal equations for landmark-ordered targets BxMx3 and square-root weights BxM."""
+        """Normal equations w.r.t. the packed parameters (cost B, H BxPxP, g BxP) for
+        landmark-ordered targets BxMx3 and square-root weights BxM (a reference for tests:
+        the solver works in the world frame of :meth:`normal_equations_slots`)."""
         x = x.to(self.dtype)
-        return self.normal_equations_slots(
-            x, self.to_slots(targets).to(self.dtype), self.to_slots(sw, pad_zero=True).to(self.dtype)
+        st = self._pose(x)
+        c, H, g, _ = self.normal_equations_slots(
+            x, self.to_slots(targets).to(self.dtype), self.to_slots(sw, pad_zero=True).to(self.dtype), st
         )
+        # delta_k = M_k dtheta_k with M_k = R_par(k) J_l(theta_k): H_theta = M^T H_delta M, g_theta = M^T g_delta
+        B, J = x.shape[0], NUM_JOINTS
+        Mk = (self._rpar(st.R) @ left_jacobian_so3(st.theta)).to(H.dtype)
+        sl = slice(3, 3 + 3 * J)
+        H, g = H.clone(), g.clone()
+        H[:, :, sl] = (H[:, :, sl].reshape(B, -1, J, 1, 3) @ Mk.unsqueeze(1)).reshape(B, -1, 3 * J)
+        H[:, sl, :] = torch.einsum("bjqp,bjqc->bjpc", Mk, H[:, sl, :].reshape(B, J, 3, -1)).reshape(B, 3 * J, -1)
+        g[:, sl] = (Mk.transpose(-1, -2) @ g[:, sl].reshape(B, J, 3, 1)).reshape(B, -1)
+        return c, H, g
+
+    def step_map(self, state: PoseState) -> torch.Tensor:
+        """Bx55x3x3 ``M_k^-1 = J_l(theta_k)^-1 R_par(k)^T``: the axis-angle change ``dtheta_k = M_k^-1 delta_k``
+        that rotates joint k's subtree by the small world-frame angle ``delta_k`` (to first order)."""
+        return inverse_left_jacobian_so3(state.theta) @ self._rpar(state.R).transpose(-1, -2)
+
+    @staticmethod
+    def params_step(step: torch.Tensor, Minv: torch.Tensor) -> torch.Tensor:
+        """A step BxP with world-frame pose increments -> the same step in packed parameters."""
+        B, J = step.shape[0], NUM_JOINTS
+        pose = (Minv.to(step.dtype) @ step[:, 3 : 3 + 3 * J].reshape(B, J, 3, 1)).reshape(B, 3 * J)
+        return torch.cat([step[:, :3], pose, step[:, 3 + 3 * J :]], 1)
 
     def normal_equations_slots(self, x: torch.Tensor, targets_s: torch.Tensor, sw_s: torch.Tensor, state: PoseState | None = None):
-        """Gauss-Newton normal equations of ``sum_i sw_i^2 |v_i(x) - y_i|^2`` (slot order).
+        """Gauss-Newton normal equations of ``sum_i sw_i^2 |v_i(x) - y_i|^2`` (slot order), with the
+        pose in the *world frame*: the unknowns are ``[transl | delta_0 .. delta_54 | coeffs]``, ``delta_k``
+        a small rotation of joint k's subtree about the joint, in world axes (``dv_i/d delta_k = -[u_ik]x``).
 
         Returns:
-            cost B (weighted sum of squares, float64), H BxPxP (``J^T W J``) and g BxP
-            (``J^T W r``) in ``ne_dtype`` (float64 on the dense pose-corrective path).
+            cost B (weighted sum of squares, float64), H BxPxP (``J^T W J``) and g BxP (``J^T W r``)
+            in ``ne_dtype`` (float64 on the dense pose-corrective path), and the step map Bx55x3x3 of
+            :meth:`step_map` (``dtheta_k = Minv_k delta_k``, see :meth:`params_step`).
 
-        Without pose correctives this never forms the Jacobian: the pose block is
-        ``-[u_ik]x Mk``, so ``sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml`` with the
-        Gram matrix ``Q = U^T U`` of the lever arms (one row per landmark, not three),
-        and every product only runs over each chunk's influencing joints.
+        Without pose correctives this never forms the Jacobian: ``sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T``
+        with the Gram matrix ``Q = U^T U`` of the lever arms (one row per landmark, not three), and every
+        product only runs over each chunk's influencing joints. The world frame spares the left Jacobian
+        and the block-diagonal products a parametrisation by axis-angles needs.
         With pose correctives it falls back to the dense Jacobian.
         """
         B, L = targets_s.shape[:2]
@@ -469,13 +508,16 @@ class SubsetKinematics:
         x = x.to(self.dtype)
         st = state if state is not None else self._pose(x)
         theta, rot, P, R, rel, t, A, verts, joints = st.astuple()
+        Minv = self.step_map(st)
         if self.posedirs is not None:
             jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
+            J = NUM_JOINTS
+            jac[..., 3 : 3 + 3 * J] = (jac[..., 3 : 3 + 3 * J].reshape(B, L, 3, J, 1, 3) @ Minv.unsqueeze(1).unsqueeze(1)).reshape(B, L, 3, 3 * J)
             r = ((verts - targets_s) * sw.unsqueeze(-1)).reshape(B, 3 * L)
             Jw = (jac * sw[..., None, None]).reshape(B, 3 * L, -1)
             Jt = Jw.transpose(1, 2)
             f64 = torch.float64
-            return (r * r).sum(1).to(f64), (Jt @ Jw).to(f64), (Jt @ r.unsqueeze(-1)).squeeze(-1).to(f64)
+            return (r * r).sum(1).to(f64), (Jt @ Jw).to(f64), (Jt @ r.unsqueeze(-1)).squeeze(-1).to(f64), Minv
         r64 = (verts - targets_s) * sw.unsqueeze(-1)  # BxLx3, float64
         cost = (r64 * r64).sum((1, 2))
         nd = self.ne_dtype
@@ -486,8 +528,6 @@ class SubsetKinematics:
         K = self.dirs.shape[-1]
         cb = self._ne_buffers()
         R_par = self._rpar(R)
-        Mk = R_par @ left_jacobian_so3(theta)  # Bx55x3x3: d(world angle of joint k) / d theta_k
-        Mt = Mk.transpose(-1, -2)
         swc = cb["c_Wc_g"] * sw.view(B, G, rmax, 1)  # BxGxrmaxxcmax: sw_i W_ik on each chunk's joints
         # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
         # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)
@@ -507,35 +547,31 @@ class SubsetKinematics:
         U = torch.addcmul(u.reshape(B, G, rmax, 3, cmax), swc.unsqueeze(3),
                           take1(P, self.c_gcols).transpose(2, 3).unsqueeze(2), value=-1).reshape(B * G, rmax, 3 * cmax)
         Ut = U.transpose(1, 2)
-        # pose-pose: sum_i J_ik^T J_il = Mk^T (tr(Q_kl) I - Q_kl^T) Ml with Q = sum_i u_ik u_il^T;
-        # the chunks' Grams are summed into one dense 165x165 matrix, then both sides go through Mk
+        Pn = 3 + 3 * J + K
+        H = x.new_empty(B, Pn, Pn, dtype=nd)
+        # pose-pose: sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T with Q = sum_i u_ik u_il^T;
+        # the chunks' Grams are summed into one dense (56 x 3)^2 matrix (joint 55: padding)
         Q = x.new_zeros(B, (3 * n) * (3 * n), dtype=nd).index_add_(1, self.c_dense_flat, (Ut @ U).view(B, -1))
         Q = Q.view(B, n, 3, n, 3)[:, :J, :, :J]
-        Hw = -Q.transpose(2, 4)
-        Hw.diagonal(dim1=2, dim2=4).add_(torch.diagonal(Q, dim1=2, dim2=4).sum(-1, keepdim=True))
-        Y1 = (Mt @ Hw.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J).transpose(1, 2)  # (Bd^T Hw)^T = Hw Bd
-        Hpp = (Mt @ Y1.reshape(B, J, 3, 3 * J)).view(B, 3 * J, 3 * J)  # Bd^T Hw Bd
+        Hpp = H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J].view(B, J, 3, J, 3)
+        Hpp.copy_(Q.transpose(2, 4)).neg_()
+        Hpp.diagonal(dim1=2, dim2=4).add_(torch.diagonal(Q, dim1=2, dim2=4).sum(-1, keepdim=True))
         # pose-shape, pose gradient and pose-translation from N_k = sum_i u_ik rhs_i^T
         Ng = (Ut @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G * 3 * cmax, 3, K + 2)
         N = x.new_zeros(B, 3 * n, 3, K + 2, dtype=nd).index_add_(1, self.c_N_flat, Ng)
         N = N.view(B, 3, n, 3, K + 2).transpose(1, 2)[:, :J]  # BxJx3(u)x3(a)x(K+2)
+        # sum_i [u_ik]x rhs_i = sum_i u_ik x rhs_i: pose-shape, pose gradient and (last column) pose-translation
         cross = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], 2)
-        Hps = Mt @ cross[..., :K]  # BxJx3xK: sum_i J_ik^T Js_i
-        gp = (Mt @ cross[..., K : K + 1]).squeeze(-1)  # BxJx3: sum_i J_ik^T r_i
-        Htp = -(skew(N[:, :, :, 0, K + 1]) @ Mk)  # BxJx3x3: sum_i sw_i (-[u_ik]x) Mk
         # shape-shape and shape gradient from one Gram of the rhs rows; translation rows by a sum
         rf = rhs.view(B, L * 3, K + 2)
         Hs = rf.transpose(1, 2) @ rf[..., : K + 1]  # (K+2)x(K+1): [Hss | gs] and the sw row
         St = (sw.unsqueeze(1) @ rhs.view(B, L, 3 * (K + 2))).view(B, 3, K + 2)  # sum_i sw_i rhs_i
-        Pn = 3 + 3 * J + K
-        H = x.new_empty(B, Pn, Pn, dtype=nd)
         H[:, :3, :3] = torch.diag_embed(St[:, :, K + 1])
-        H[:, :3, 3 : 3 + 3 * J] = Htp.permute(0, 2, 1, 3).reshape(B, 3, 3 * J)
+        H[:, :3, 3 : 3 + 3 * J] = -skew(N[:, :, :, 0, K + 1]).permute(0, 2, 1, 3).reshape(B, 3, 3 * J)  # sum_i sw_i (-[u_ik]x)
         H[:, :3, 3 + 3 * J :] = St[:, :, :K]
-        H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J] = Hpp
-        H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = Hps.reshape(B, 3 * J, K)
+        H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = cross[..., :K].reshape(B, 3 * J, K)
         H[:, 3 + 3 * J :, 3 + 3 * J :] = Hs[:, :K, :K]
         H[:, 3:, :3] = H[:, :3, 3:].transpose(1, 2)
         H[:, 3 + 3 * J :, 3 : 3 + 3 * J] = H[:, 3 : 3 + 3 * J, 3 + 3 * J :].transpose(1, 2)
-        g = torch.cat([St[:, :, K], gp.reshape(B, -1), Hs[:, :K, K]], dim=1)
-        return cost.to(torch.float64), H, g
+        g = torch.cat([St[:, :, K], cross[..., K].reshape(B, -1), Hs[:, :K, K]], dim=1)
+        return cost.to(torch.float64), H, g, Minv

@@ -5,10 +5,13 @@ Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian
     C(x) = sum_i w_i |v_i(x) - y_i|^2 / sum_i w_i  +  priors(x)
 
 Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r``
-(accumulated in ``SubsetKinematics.ne_dtype``, float32 by default; the cost stays float64) and solves ``(H + mu * (diag H + eps)) dx = -g`` with a batched
-Cholesky factorisation (``LMOptions.solve_dtype``, float32 by default: an inexact step
-only, the cost and the acceptance test stay float64). A step is kept for a body when it lowers that body's cost (then
-``mu`` shrinks), otherwise ``mu`` grows and the old linearisation is reused.
+(accumulated in ``SubsetKinematics.ne_dtype``, float32 by default; the cost stays float64)
+with the pose in world-frame increments (no left Jacobian of the axis-angles), solves
+``(H + mu * (diag H + eps)) dx = -g`` with a batched Cholesky factorisation
+(``LMOptions.solve_dtype``, float32 by default: an inexact step only, the cost and the
+acceptance test stay float64) and maps the pose increments back to axis-angle changes.
+A step is kept for a body when it lowers that body's cost (then ``mu`` shrinks),
+otherwise ``mu`` grows and the old linearisation is reused.
 Bodies stop once their relative cost decrease falls below ``tol``; the loop ends
 when every body has stopped or after ``max_iters``.
 """
@@ -44,10 +47,6 @@ class LMOptions:
             Gauss-Newton steps from the first iteration (5 instead of 6-7 iterations on
             exact landmarks) while weakly observed ones stay damped (one-sided inputs).
         max_step: optional cap (radians) on any non-root joint's axis-angle change per step.
-        full_iters: the first iterations always rebuild the normal equations; later
-            accepted steps that cut the cost by at least ``1 / chord_ratio`` keep the
-            factorised ``H`` and only refresh the gradient (a chord step, ~5x cheaper).
-        chord_ratio: see ``full_iters``; 0 disables chord steps.
         chunk: bodies solved together by :func:`~omnifit_model.fitting.api.fit_to_landmarks`
             (larger batches are cut into chunks of this many): the solver's intermediates of
             8 bodies stay in the CPU caches, which is ~1.5x faster per body than batch 64.
@@ -64,18 +63,15 @@ class LMOptions:
     eps: float = 1e-9
     floor: float = 0.1
     max_step: float | None = None
-    full_iters: int = 3
-    chord_ratio: float = 0.0
     chunk: int = 8
     solve_dtype: torch.dtype = torch.float32
 
     def __post_init__(self) -> None:
-        for f in ("max_iters", "chunk", "full_iters"):
+        for f in ("max_iters", "chunk"):
             v = getattr(self, f)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if f == "full_iters" else 1):
-                kind = "a non-negative" if f == "full_iters" else "a positive"
-                raise ValueError(f"LMOptions.{f} must be {kind} integer, got {v!r}")
-        for f in ("tol", "abs_tol", "step_tol", "mu0", "eps", "floor", "chord_ratio"):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"LMOptions.{f} must be a positive integer, got {v!r}")
+        for f in ("tol", "abs_tol", "step_tol", "mu0", "eps", "floor"):
             v = getattr(self, f)
             if not (isinstance(v, int | float) and 0 <= v < float("inf")):
                 raise ValueError(f"LMOptions.{f} must be a finite non-negative number, got {v!r}")
@@ -126,16 +122,14 @@ def levenberg_marquardt(
 
     def linearise(idx, xs, state=None):
         everyone = idx.numel() == B
-        c, H, g = kin.normal_equations_slots(xs, _take(tg, idx, everyone), _take(sw, idx, everyone), state)
-        c = c + add_priors(xs, priors, H, g)
-        return c, H, g
+        c, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), _take(sw, idx, everyone), state)
+        c = c + add_priors(xs, priors, H, g, Minv)
+        return c, H, g, Minv
 
     all_idx = torch.arange(B, device=x.device)
-    cost, H, g = linearise(all_idx, x, state0)
+    cost, H, g, Minv = linearise(all_idx, x, state0)
     mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
     done = cost < options.abs_tol
-    Lf = None  # Cholesky factors of the damped H (kept only for chord steps)
-    fresh = torch.zeros(B, dtype=torch.bool, device=x.device)  # Lf matches H and mu
     it = 0
     for it in range(1, options.max_iters + 1):
         act = torch.nonzero(~done).squeeze(1)
@@ -144,17 +138,9 @@ def levenberg_marquardt(
             break
         everyone = act.numel() == B
         ga, ca, mua = _take(g, act, everyone), _take(cost, act, everyone), _take(mu, act, everyone)
-        if options.chord_ratio > 0:
-            need = act[~fresh[act]]
-            if need.numel():
-                if Lf is None:
-                    Lf = torch.zeros_like(H, dtype=options.solve_dtype)
-                Lf[need] = _damped_cholesky(H[need], mu[need], options, options.solve_dtype)
-                fresh[need] = True
-            La = Lf[act]
-        else:
-            La = _damped_cholesky(_take(H, act, everyone), mua, options, options.solve_dtype)
+        La = _damped_cholesky(_take(H, act, everyone), mua, options, options.solve_dtype)
         step = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La).squeeze(-1).to(x.dtype)
+        step = kin.params_step(step, _take(Minv, act, everyone))  # world-frame pose increments -> axis-angles
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
             step = step / big.clamp_min(1.0)[:, None]
@@ -165,32 +151,21 @@ def levenberg_marquardt(
         rel = (ca - c_new) / ca.clamp_min(1e-300)
         small = step.abs().amax(1) < options.step_tol
         fin = ok & ((rel < options.tol) | (c_new < options.abs_tol) | small)
-        chord = ok & ~fin & (c_new < options.chord_ratio * ca) & (it >= options.full_iters)
-        full = ok & ~fin & ~chord
-        if bool(chord.any()):
-            ci = act[chord]
-            x[ci] = x_new[chord]
-            c2, g2 = kin.gradient_slots(x[ci], tg[ci], sw[ci])
-            g2 = g2.clone()
-            cost[ci] = c2 + add_priors(x[ci], priors, None, g2)
-            g[ci] = g2
+        full = ok & ~fin
         nfull = int(full.sum())
         if nfull == B:  # every body took a full step: no scatter of the big H
             x = x_new
-            cost, H, g = linearise(all_idx, x, st_new)
-            fresh.zero_()
+            cost, H, g, Minv = linearise(all_idx, x, st_new)
         elif nfull:
             fi = act[full]
             x[fi] = x_new[full]
-            c2, H2, g2 = linearise(fi, x[fi], st_new if nfull == act.numel() else st_new.select(full))
-            cost[fi], H[fi], g[fi] = c2, H2, g2
-            fresh[fi] = False
+            c2, H2, g2, M2 = linearise(fi, x[fi], st_new if nfull == act.numel() else st_new.select(full))
+            cost[fi], H[fi], g[fi], Minv[fi] = c2, H2, g2, M2
         if bool(fin.any()):
             di = act[fin]
             x[di] = x_new[fin]
             cost[di] = c_new[fin]
         mu[act] = torch.where(full, (mua / 3.0).clamp_min(1e-12), torch.where(ok, mua, mua * 4.0))
-        fresh[act[~ok]] = False
         done[act] = fin | (mu[act] > 1e12)
     return LMOutput(x=x, cost=cost, iterations=it, converged=done)
 

@@ -52,41 +52,48 @@ class Priors:
                 raise ValueError(f"Priors.{f} must be a finite non-negative number, got {v}")
 
 
-def add_priors(x: torch.Tensor, priors: Priors, H: torch.Tensor | None = None, g: torch.Tensor | None = None) -> torch.Tensor:
-    """Prior cost [B] at packed parameters ``x`` [B,P]; adds to ``H`` [B,P,P] and / or ``g`` [B,P] in place when given."""
+def add_priors(
+    x: torch.Tensor, priors: Priors, H: torch.Tensor | None = None, g: torch.Tensor | None = None, Minv: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Prior cost [B] at packed parameters ``x`` [B,P]; adds to ``H`` [B,P,P] and / or ``g`` [B,P] in place when given.
+
+    ``Minv`` [B,55,3,3]: when ``H`` and ``g`` use world-frame pose increments (``dtheta_k = Minv_k delta_k``,
+    :meth:`SubsetKinematics.normal_equations_slots`), the pose terms are mapped into that frame
+    (``Minv^T H Minv``, ``Minv^T g`` per joint)."""
     B, P = x.shape
     cost = x.new_zeros(B)
     if priors.betas > 0:
         c = x[:, COEF0:]
         cost = cost + priors.betas * (c * c).sum(1)
         if H is not None:
-            idx = torch.arange(COEF0, P, device=x.device)
-            H[:, idx, idx] += priors.betas
+            H.diagonal(dim1=1, dim2=2)[:, COEF0:] += priors.betas
         if g is not None:
             g[:, COEF0:] += priors.betas * c
+    if priors.pose <= 0 and priors.joint_limit <= 0:
+        return cost
+    th = x[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
+    hb = x.new_zeros(B, NUM_JOINTS - 1, 3, 3)  # d2 / dtheta_j^2 of the pose terms (block diagonal)
+    gb = x.new_zeros(B, NUM_JOINTS - 1, 3)
     if priors.pose > 0:
-        th = x[:, POSE0 + 3 : COEF0]
-        cost = cost + priors.pose * (th * th).sum(1)
-        if H is not None:
-            idx = torch.arange(POSE0 + 3, COEF0, device=x.device)
-            H[:, idx, idx] += priors.pose
-        if g is not None:
-            g[:, POSE0 + 3 : COEF0] += priors.pose * th
+        cost = cost + priors.pose * (th * th).sum((1, 2))
+        hb.diagonal(dim1=-2, dim2=-1).add_(priors.pose)
+        gb = gb + priors.pose * th
     if priors.joint_limit > 0:
-        th = x[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
         ang = th.norm(dim=-1)
         excess = (ang - priors.max_angle).clamp_min(0.0)
         lam = priors.joint_limit
         cost = cost + lam * (excess * excess).sum(1)
         n = th / ang.clamp_min(1e-12).unsqueeze(-1)  # d|theta|/dtheta
         active = (excess > 0).to(x.dtype).unsqueeze(-1)
-        if H is not None:
-            blocks = lam * active.unsqueeze(-1) * n.unsqueeze(-1) * n.unsqueeze(-2)  # Bx54x3x3
-            base = POSE0 + 3 + 3 * torch.arange(NUM_JOINTS - 1, device=x.device)
-            a = torch.arange(3, device=x.device)
-            rows = (base[:, None, None] + a[None, :, None]).expand(-1, 3, 3)
-            cols = (base[:, None, None] + a[None, None, :]).expand(-1, 3, 3)
-            H[:, rows, cols] += blocks
-        if g is not None:
-            g[:, POSE0 + 3 : COEF0] += (lam * (active * excess.unsqueeze(-1) * n)).reshape(B, -1)
+        hb = hb + lam * active.unsqueeze(-1) * n.unsqueeze(-1) * n.unsqueeze(-2)
+        gb = gb + lam * active * excess.unsqueeze(-1) * n
+    if Minv is not None:
+        M1 = Minv[:, 1:].to(x.dtype)
+        hb = M1.transpose(-1, -2) @ hb @ M1
+        gb = (M1.transpose(-1, -2) @ gb.unsqueeze(-1)).squeeze(-1)
+    if H is not None:
+        Hv = H[:, POSE0 + 3 : COEF0, POSE0 + 3 : COEF0].view(B, NUM_JOINTS - 1, 3, NUM_JOINTS - 1, 3)
+        Hv.diagonal(dim1=1, dim2=3).add_(hb.permute(0, 2, 3, 1).to(H.dtype))
+    if g is not None:
+        g[:, POSE0 + 3 : COEF0] += gb.reshape(B, -1).to(g.dtype)
     return cost

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["kabsch", "matrix_to_axis_angle"]
+__all__ = ["kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -26,13 +26,18 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     mu_s = (w.unsqueeze(-1) * source).sum(1)
     mu_t = (w.unsqueeze(-1) * target).sum(1)
     cov = torch.einsum("bn,bni,bnj->bij", w, target - mu_t.unsqueeze(1), source - mu_s.unsqueeze(1))
-    U, _, Vh = torch.linalg.svd(cov)
-    d = torch.sign(torch.linalg.det(U @ Vh))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
-    R = U @ D @ Vh
+    R = rotation_from_cov(cov)
     t = mu_t - (R @ mu_s.unsqueeze(-1)).squeeze(-1)
     return R, t
+
+
+def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
+    """...x3x3 cross-covariances ``sum w y x^T`` (target x source) -> the proper rotations R
+    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T``)."""
+    U, _, Vh = torch.linalg.svd(cov)
+    d = torch.linalg.det(U) * torch.linalg.det(Vh)  # +-1
+    U[..., 2].mul_(torch.where(d < 0, -1.0, 1.0).to(U.dtype).unsqueeze(-1))
+    return U @ Vh
 
 
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
