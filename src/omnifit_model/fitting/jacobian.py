@@ -60,11 +60,18 @@ def _per_slot_matmul(eq: str, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.einsum(eq, *two)[:1]
 
 
+_SKEW = np.zeros((3, 9))
+_SKEW[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]  # row-major [[0,-z,y],[z,0,-x],[-y,x,0]]
+_SKEW_CACHE: dict = {}
+
+
 def skew(v: torch.Tensor) -> torch.Tensor:
-    """...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape, 3)
+    """...x3 vectors to ...x3x3 cross-product matrices ``[v]x`` (one small GEMM)."""
+    key = (v.dtype, v.device)
+    E = _SKEW_CACHE.get(key)
+    if E is None:
+        E = _SKEW_CACHE[key] = torch.as_tensor(_SKEW, dtype=v.dtype, device=v.device)
+    return (v @ E).view(*v.shape, 3)
 
 
 def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
@@ -84,14 +91,14 @@ def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
 
 def inverse_left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`left_jacobian_so3` at axis-angle ...x3 ``r`` (angle below 2 pi): ...x3x3,
-    ``I - [r]x / 2 + (1 - (a / 2) cot(a / 2)) / a^2 [r]x^2`` with ``a = |r|``."""
-    a2 = (r * r).sum(-1, keepdim=True).unsqueeze(-1)
-    a = torch.sqrt(a2.clamp_min(1e-24))
-    half = 0.5 * a
-    c = torch.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half * torch.cos(half) / torch.sin(half).clamp_min(1e-30)) / a2.clamp_min(1e-24))
-    K = skew(r)
-    eye = torch.eye(3, dtype=r.dtype, device=r.device)
-    return eye - 0.5 * K + c * (K @ K)
+    ``I - [r]x / 2 + c [r]x^2`` with ``c = (1 - (a / 2) cot(a / 2)) / a^2``, ``a = |r|``, written as
+    ``(1 - c a^2) I - [r]x / 2 + c r r^T`` (``[r]x^2 = r r^T - a^2 I``)."""
+    a2 = (r * r).sum(-1, keepdim=True)
+    half = 0.5 * a2.sqrt()
+    c = torch.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half / torch.tan(half)) / a2.clamp_min(1e-12))
+    out = torch.addcmul(-0.5 * skew(r), (c * r).unsqueeze(-1), r.unsqueeze(-2))
+    out.diagonal(dim1=-2, dim2=-1).add_(1.0 - c * a2)
+    return out
 
 
 def pack_params(p: BodyParams, num_coeffs: int) -> torch.Tensor:
@@ -475,10 +482,11 @@ class SubsetKinematics:
         g[:, sl] = (Mk.transpose(-1, -2) @ g[:, sl].reshape(B, J, 3, 1)).reshape(B, -1)
         return c, H, g
 
-    def step_map(self, state: PoseState) -> torch.Tensor:
-        """Bx55x3x3 ``M_k^-1 = J_l(theta_k)^-1 R_par(k)^T``: the axis-angle change ``dtheta_k = M_k^-1 delta_k``
-        that rotates joint k's subtree by the small world-frame angle ``delta_k`` (to first order)."""
-        return inverse_left_jacobian_so3(state.theta) @ self._rpar(state.R).transpose(-1, -2)
+    def step_map(self, theta: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """Bx55x3x3 ``M_k^-1 = J_l(theta_k)^-1 R_par(k)^T`` for axis-angles Bx55x3 and world rotations
+        Bx55x3x3: the axis-angle change ``dtheta_k = M_k^-1 delta_k`` that rotates joint k's subtree
+        by the small world-frame angle ``delta_k`` (to first order)."""
+        return inverse_left_jacobian_so3(theta) @ self._rpar(R).transpose(-1, -2)
 
     @staticmethod
     def params_step(step: torch.Tensor, Minv: torch.Tensor) -> torch.Tensor:
@@ -508,8 +516,8 @@ class SubsetKinematics:
         x = x.to(self.dtype)
         st = state if state is not None else self._pose(x)
         theta, rot, P, R, rel, t, A, verts, joints = st.astuple()
-        Minv = self.step_map(st)
         if self.posedirs is not None:
+            Minv = self.step_map(theta, R)
             jac = self._dense_jacobian(x, theta, rot, P, R, rel, t)
             J = NUM_JOINTS
             jac[..., 3 : 3 + 3 * J] = (jac[..., 3 : 3 + 3 * J].reshape(B, L, 3, J, 1, 3) @ Minv.unsqueeze(1).unsqueeze(1)).reshape(B, L, 3, 3 * J)
@@ -528,6 +536,7 @@ class SubsetKinematics:
         K = self.dirs.shape[-1]
         cb = self._ne_buffers()
         R_par = self._rpar(R)
+        Minv = inverse_left_jacobian_so3(theta) @ R_par.transpose(-1, -2)  # step_map(theta, R)
         swc = cb["c_Wc_g"] * sw.view(B, G, rmax, 1)  # BxGxrmaxxcmax: sw_i W_ik on each chunk's joints
         # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
         # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)

@@ -36,8 +36,8 @@ class LMOptions:
         max_iters: iteration cap.
         tol: stop a body when its relative cost decrease in an accepted step is below this.
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
-            this (1e-9: 32 micrometres rms; on exact landmarks the last step then typically
-            lands at a few micrometres).
+            this (4e-9: 63 micrometres rms; on exact landmarks the last step then typically
+            lands at 10-30 micrometres).
         step_tol: stop a body when no parameter moved more than this in an accepted step.
         mu0: initial damping.
         eps: absolute floor of the damped diagonal (keeps unobserved parameters fixed).
@@ -49,7 +49,8 @@ class LMOptions:
         max_step: optional cap (radians) on any non-root joint's axis-angle change per step.
         chunk: bodies solved together by :func:`~omnifit_model.fitting.api.fit_to_landmarks`
             (larger batches are cut into chunks of this many): the solver's intermediates of
-            8 bodies stay in the CPU caches, which is ~1.5x faster per body than batch 64.
+            16 bodies stay in the CPU caches (about 1.1x faster per body than one chunk of 64
+            and than chunks of 8, whose per-iteration overhead weighs more).
         solve_dtype: dtype of the damped factorisation and solve. float32 (about twice as
             fast) only makes each step slightly inexact: the cost and the acceptance test
             stay float64, so a step is only kept when it truly lowers the cost.
@@ -57,13 +58,13 @@ class LMOptions:
 
     max_iters: int = 30
     tol: float = 1e-6
-    abs_tol: float = 1e-9
+    abs_tol: float = 4e-9
     step_tol: float = 1e-7
     mu0: float = 1e-6
     eps: float = 1e-9
     floor: float = 0.1
     max_step: float | None = None
-    chunk: int = 8
+    chunk: int = 16
     solve_dtype: torch.dtype = torch.float32
 
     def __post_init__(self) -> None:
