@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -10,7 +11,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
-from omnifit_model.fitting.init import rigid_init_with_vertices, segment_init_with_state
+from omnifit_model.fitting.init import rigid_alignment, rigid_params, segment_init_with_state
 from omnifit_model.fitting.jacobian import PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
@@ -75,25 +76,26 @@ def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
     return kin
 
 
-def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, xb: torch.Tensor, vb: torch.Tensor):
+def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, make_xb, vb: torch.Tensor):
     """Per body, whichever of two starts fits the landmarks better: ``xa`` [B,P] (already
-    posed, ``sta``) or ``xb`` [B,P] with landmarks ``vb`` [B,M,3] (ties keep ``xb``).
-    Returns (x0 [B,P], its pose state); ``xb`` is only posed where it wins."""
+    posed, ``sta``) or ``make_xb()`` [B,P] with landmarks ``vb`` [B,M,3] (ties keep ``xb``).
+    Returns (x0 [B,P], its pose state); ``xb`` is only made and posed when it wins somewhere."""
     tg = kin.to_slots(targets).to(kin.dtype)
     sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
     cost_b = ((vb - targets).square().sum(-1) * w).sum(1).to(kin.dtype)
     better = kin.cost(sta, tg, sw) < cost_b
     if bool(better.all()):
         return xa, sta
+    xb = make_xb()
     return torch.where(better[:, None], xa, xb), sta.where(better, kin.pose_state(xb))
 
 
-def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, kin=None, x=None) -> FitResult:
-    """The FitResult of ``params``; with ``kin`` and packed ``x`` the forward kinematics come from
-    the solver's own (float64, pointer-jumping) kinematics and only the skinning runs on the full body."""
+def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, transforms=None) -> FitResult:
+    """The FitResult of ``params``; with ``transforms`` (the solver's float64 forward kinematics of
+    ``params``, see ``SubsetKinematics.transforms``) only the skinning runs on the full body."""
     params = params.to(model.dtype)
     with torch.no_grad():
-        out = model(params) if kin is None else model.forward_with_transforms(params, *kin.transforms(x))
+        out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)
         res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
 
@@ -143,12 +145,14 @@ def fit_to_landmarks(
     for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache
         tg, wc = targets[s : s + options.chunk], w[s : s + options.chunk]
         with torch.no_grad():
-            x0, v0, root_R = rigid_init_with_vertices(kin, tg, wc)
-            state0 = None
+            root_R, t_rigid, v0 = rigid_alignment(kin, tg, wc)
             if init == "segments":
-                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R), x0, v0)
+                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R),
+                                           functools.partial(rigid_params, kin, root_R, t_rigid), v0)
+            else:
+                x0, state0 = rigid_params(kin, root_R, t_rigid), None
             sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
-        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, kin, sol.x))
+        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, sol.transforms))
     return _concat(parts, t0)
 
 

@@ -19,7 +19,7 @@ import torch
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
 from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
 
-__all__ = ["rigid_init", "rigid_init_with_vertices", "segment_init", "segment_init_with_state"]
+__all__ = ["rigid_init", "rigid_init_with_vertices", "rigid_alignment", "rigid_params", "segment_init", "segment_init_with_state"]
 
 
 def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -30,17 +30,30 @@ def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tens
 def rigid_init_with_vertices(
     kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`rigid_init`, its posed landmarks BxMx3 (landmark order) and its root rotation Bx3x3,
-    in closed form: at rest pose only the root rotates, so the landmarks are ``R v0 + t``."""
-    B = targets.shape[0]
+    """:func:`rigid_init`, its posed landmarks BxMx3 (landmark order) and its root rotation Bx3x3."""
+    R, t, v = rigid_alignment(kin, targets, weights)
+    return rigid_params(kin, R, t), v, R
+
+
+def rigid_alignment(
+    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The whole-body Kabsch of the rest-pose, mean-shape landmarks onto ``targets``: rotation Bx3x3,
+    translation Bx3 (``v = R v0 + t``) and the aligned landmarks BxMx3 (landmark order), in closed
+    form: at rest pose only the root rotates."""
     v0 = kin.rest_vertices().to(targets.dtype)
     R, t = kabsch(v0, targets, weights)
-    x = targets.new_zeros(B, kin.num_params)
-    J0 = kin.rest_joint(x[:, 3 + 3 * NUM_JOINTS :].to(kin.dtype)).to(targets.dtype)  # Bx3 root joint
+    return R, t, v0 @ R.transpose(1, 2) + t.unsqueeze(1)
+
+
+def rigid_params(kin: SubsetKinematics, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """BxP packed parameters of the rigid start ``v = R v0 + t`` (root orientation and translation)."""
+    x = t.new_zeros(t.shape[0], kin.num_params)
+    J0 = kin.rest_joint(x[:, 3 + 3 * NUM_JOINTS :].to(kin.dtype)).to(t.dtype)  # Bx3 root joint
     # v = R (v0 - J0) + J0 + transl  ==  R v0 + t
     x[:, :3] = t - J0 + (R @ J0.unsqueeze(-1)).squeeze(-1)
     x[:, 3:6] = matrix_to_axis_angle(R)
-    return x, v0 @ R.transpose(1, 2) + t.unsqueeze(1), R
+    return x
 
 
 def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.ndarray]:

@@ -80,12 +80,15 @@ class LMOptions:
 
 @dataclasses.dataclass
 class LMOutput:
-    """x: BxP solution; cost: B final costs; iterations: iterations run; converged: B bools."""
+    """x: BxP solution; cost: B final costs; iterations: iterations run; converged: B bools;
+    transforms: the forward kinematics of ``x`` (local rotations Bx55x3x3, posed joints Bx55x3
+    without translation, rest-to-posed transforms Bx55x3x4; see ``SubsetKinematics.transforms``)."""
 
     x: torch.Tensor
     cost: torch.Tensor
     iterations: int
     converged: torch.Tensor
+    transforms: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
 
 
 def levenberg_marquardt(
@@ -121,14 +124,19 @@ def levenberg_marquardt(
     tg = kin.to_slots(targets).to(kin.dtype)
     sw = kin.to_slots((w / norm[:, None]).sqrt(), pad_zero=True).to(kin.dtype)  # cost = weighted mean
 
-    def linearise(idx, xs, state=None):
+    use_priors = priors.active
+
+    def linearise(idx, xs, state):
         everyone = idx.numel() == B
         c, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), _take(sw, idx, everyone), state)
-        c = c + add_priors(xs, priors, H, g, Minv)
+        if use_priors:
+            c = c + add_priors(xs, priors, H, g, Minv)
         return c, H, g, Minv
 
     all_idx = torch.arange(B, device=x.device)
-    cost, H, g, Minv = linearise(all_idx, x, state0)
+    state = state0 if state0 is not None else kin.pose_state(x)
+    fk = [state.rot.clone(), state.P.clone(), state.rel.clone()]  # forward kinematics of x, kept in step with it
+    cost, H, g, Minv = linearise(all_idx, x, state)
     mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
     done = cost < options.abs_tol
     it = 0
@@ -147,28 +155,36 @@ def levenberg_marquardt(
             step = step / big.clamp_min(1.0)[:, None]
         x_new = _take(x, act, everyone) + step
         st_new = kin.pose_state(x_new)
-        c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype) + add_priors(x_new, priors)
+        c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype)
+        if use_priors:
+            c_new = c_new + add_priors(x_new, priors)
         ok = torch.isfinite(c_new) & (c_new < ca)
         rel = (ca - c_new) / ca.clamp_min(1e-300)
         small = step.abs().amax(1) < options.step_tol
         fin = ok & ((rel < options.tol) | (c_new < options.abs_tol) | small)
         full = ok & ~fin
-        nfull = int(full.sum())
-        if nfull == B:  # every body took a full step: no scatter of the big H
+        nok = int(ok.sum())
+        if nok == B:  # every body took its step: no scatter
             x = x_new
+            fk = [st_new.rot, st_new.P, st_new.rel]
+        elif nok:
+            oi = act[ok]
+            x[oi] = x_new[ok]
+            for buf, new in zip(fk, (st_new.rot, st_new.P, st_new.rel)):
+                buf[oi] = new[ok]
+        nfull = int(full.sum())
+        if nfull == B:
             cost, H, g, Minv = linearise(all_idx, x, st_new)
         elif nfull:
             fi = act[full]
-            x[fi] = x_new[full]
             c2, H2, g2, M2 = linearise(fi, x[fi], st_new if nfull == act.numel() else st_new.select(full))
             cost[fi], H[fi], g[fi], Minv[fi] = c2, H2, g2, M2
-        if bool(fin.any()):
+        if nok > nfull:
             di = act[fin]
-            x[di] = x_new[fin]
             cost[di] = c_new[fin]
         mu[act] = torch.where(full, (mua / 3.0).clamp_min(1e-12), torch.where(ok, mua, mua * 4.0))
         done[act] = fin | (mu[act] > 1e12)
-    return LMOutput(x=x, cost=cost, iterations=it, converged=done)
+    return LMOutput(x=x, cost=cost, iterations=it, converged=done, transforms=tuple(fk))
 
 
 def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:

@@ -45,6 +45,11 @@ class Priors:
     joint_limit: float = 0.0
     max_angle: float = 2.5
 
+    @property
+    def active(self) -> bool:
+        """Whether any prior term is switched on."""
+        return self.betas > 0 or self.pose > 0 or self.joint_limit > 0
+
     def __post_init__(self) -> None:
         for f in ("betas", "pose", "joint_limit", "max_angle"):
             v = getattr(self, f)
