@@ -216,6 +216,7 @@ class SubsetKinematics:
             self.fk_steps.append(torch.as_tensor(anc.copy(), device=model.device))
             anc = anc[anc]
         self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
+        self.fk_not_root = (torch.arange(NUM_JOINTS, device=dev) > 0).to(dtype).view(1, -1, 1)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
         for d in range(1, NUM_JOINTS):
@@ -367,19 +368,20 @@ class SubsetKinematics:
 
     def _forward_kinematics(self, rot: torch.Tensor, J_rest: torch.Tensor):
         """Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks it),
-        by pointer jumping: ~4 batched steps instead of one step per tree level."""
-        B = rot.shape[0]
-        b = J_rest - take1(J_rest, self.fk_parent) * (torch.arange(NUM_JOINTS, device=rot.device) > 0)[None, :, None]
-        eye = torch.eye(3, dtype=rot.dtype, device=rot.device).expand(B, 1, 3, 3)
-        A = torch.cat([rot, eye], 1)  # Bx56x3x3
-        t = torch.cat([b, b.new_zeros(B, 1, 3)], 1)  # Bx56x3
+        by pointer jumping on homogeneous 4x4 transforms: ~4 batched compositions instead of one
+        step per tree level."""
+        B, J = rot.shape[0], NUM_JOINTS
+        G = rot.new_zeros(B, J + 1, 4, 4)  # local transforms [rot_k | J_k - J_parent(k)], node 55: identity
+        G[:, :J, :3, :3] = rot
+        G[:, :J, :3, 3] = J_rest - take1(J_rest, self.fk_parent) * self.fk_not_root
+        G[:, J, :3, :3] = torch.eye(3, dtype=rot.dtype, device=rot.device)
+        G[:, :, 3, 3] = 1.0
         for anc in self.fk_steps:
-            Aa = take1(A, anc)
-            t = (Aa @ t.unsqueeze(-1)).squeeze(-1) + take1(t, anc)
-            A = Aa @ A
-        R, P = A[:, :NUM_JOINTS], t[:, :NUM_JOINTS]
-        trans = P - (R @ J_rest.unsqueeze(-1)).squeeze(-1)
-        return P, R, torch.cat([R, trans.unsqueeze(-1)], dim=-1)
+            G = take1(G, anc) @ G
+        R, P = G[:, :J, :3, :3], G[:, :J, :3, 3]
+        rel = G[:, :J, :3].clone()
+        rel[..., 3] -= (R @ J_rest.unsqueeze(-1)).squeeze(-1)
+        return P, R, rel
 
     def transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Forward kinematics of packed parameters BxP: local rotations Bx55x3x3, posed joints
