@@ -90,18 +90,16 @@ def segment_init_with_state(
     src = kin.rest_vertices().to(dt)[keep]  # Kx3
     tgt = targets[:, keep]  # BxKx3
     wts = weights[:, keep] * sw  # BxK
-
-    def per_joint(a: torch.Tensor) -> torch.Tensor:  # BxKx... -> BxJx... sums over each segment
-        return a.new_zeros(B, J, *a.shape[2:]).index_add_(1, seg, a)
-
-    wsum = per_joint(wts)  # BxJ
-    count = per_joint((wts > 0).to(dt))
-    mu_s = per_joint(wts.unsqueeze(-1) * src) / wsum.clamp_min(1e-12).unsqueeze(-1)
-    mu_t = per_joint(wts.unsqueeze(-1) * tgt) / wsum.clamp_min(1e-12).unsqueeze(-1)
-    ts = per_joint(wts[..., None, None] * tgt.unsqueeze(-1) * src.unsqueeze(-2))  # sum w y x^T
-    cov = ts - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_s.unsqueeze(-2)
-    tt = per_joint(wts[..., None, None] * tgt.unsqueeze(-1) * tgt.unsqueeze(-2))
-    spread = tt - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_t.unsqueeze(-2)  # target scatter
+    # every segment's moments in one scatter: [w, [w > 0], w x, w y, w y x^T, w y y^T] per landmark
+    wy = wts.unsqueeze(-1) * tgt
+    feats = torch.cat([wts.unsqueeze(-1), (wts > 0).to(dt).unsqueeze(-1), wts.unsqueeze(-1) * src, wy,
+                       (wy.unsqueeze(-1) * src.unsqueeze(-2)).flatten(2), (wy.unsqueeze(-1) * tgt.unsqueeze(-2)).flatten(2)], -1)
+    mom = feats.new_zeros(B, J, feats.shape[-1]).index_add_(1, seg, feats)  # BxJx26
+    wsum, count = mom[..., 0], mom[..., 1]
+    inv = 1.0 / wsum.clamp_min(1e-12).unsqueeze(-1)
+    mu_s, mu_t = mom[..., 2:5] * inv, mom[..., 5:8] * inv
+    cov = mom[..., 8:17].view(B, J, 3, 3) - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_s.unsqueeze(-2)
+    spread = mom[..., 17:26].view(B, J, 3, 3) - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_t.unsqueeze(-2)  # target scatter
     # not collinear: the second eigenvalue of the scatter is not negligible
     tr = torch.diagonal(spread, dim1=-2, dim2=-1).sum(-1)
     pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
@@ -126,7 +124,7 @@ def segment_init_with_state(
     x = targets.new_zeros(B, kin.num_params)
     x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
     # translation: match the weighted centroids
-    st = kin.pose_state(x)
+    st = kin.pose_state(x, local)
     v = kin.from_slots(st.verts).to(dt)
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)

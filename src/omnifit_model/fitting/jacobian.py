@@ -216,6 +216,7 @@ class SubsetKinematics:
             self.fk_steps.append(torch.as_tensor(anc.copy(), device=model.device))
             anc = anc[anc]
         self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
+        self._cross_idx = torch.as_tensor([5, 6, 1], device=dev)
         self.fk_not_root = (torch.arange(NUM_JOINTS, device=dev) > 0).to(dtype).view(1, -1, 1)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
@@ -345,13 +346,13 @@ class SubsetKinematics:
         return self.J_template[0] + coeffs @ self.J_dirs[0].T
 
     # -- forward -------------------------------------------------------------------------------
-    def _pose(self, x: torch.Tensor):
+    def _pose(self, x: torch.Tensor, rot: torch.Tensor | None = None):
         B = x.shape[0]
         x = x.to(self.dtype)
         transl = x[:, :3]
         theta = x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3)
         coeffs = x[:, 3 + 3 * NUM_JOINTS :]
-        rot = lbs.batch_rodrigues(theta)  # Bx55x3x3
+        rot = lbs.batch_rodrigues(theta) if rot is None else rot.to(self.dtype)  # Bx55x3x3
         J_rest = self.J_template + (coeffs @ self.J_dirs_flat).view(B, NUM_JOINTS, 3)
         P, R, rel = self._forward_kinematics(rot, J_rest)
         # coordinate-major (Bx3xL, BxCxL): every elementwise op below runs along the L slots,
@@ -455,9 +456,10 @@ class SubsetKinematics:
             cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
         return cb
 
-    def pose_state(self, x: torch.Tensor) -> PoseState:
-        """Forward intermediates for packed parameters BxP (reused by :meth:`normal_equations_slots`)."""
-        return self._pose(x)
+    def pose_state(self, x: torch.Tensor, rot: torch.Tensor | None = None) -> PoseState:
+        """Forward intermediates for packed parameters BxP (reused by :meth:`normal_equations_slots`);
+        ``rot``: the local rotations Bx55x3x3 of ``x``'s axis-angles when the caller has them."""
+        return self._pose(x, rot)
 
     def cost(self, state: PoseState, targets_s: torch.Tensor, sw_s: torch.Tensor) -> torch.Tensor:
         """B weighted sums of squares of a :class:`PoseState` against slot-ordered targets BxLx3
@@ -572,7 +574,8 @@ class SubsetKinematics:
         N = x.new_zeros(B, 3 * n, 3, K + 2, dtype=nd).index_add_(1, self.c_N_flat, Ng)
         N = N.view(B, 3, n, 3, K + 2).transpose(1, 2)[:, :J]  # BxJx3(u)x3(a)x(K+2)
         # sum_i [u_ik]x rhs_i = sum_i u_ik x rhs_i: pose-shape, pose gradient and (last column) pose-translation
-        cross = torch.stack([N[:, :, 1, 2] - N[:, :, 2, 1], N[:, :, 2, 0] - N[:, :, 0, 2], N[:, :, 0, 1] - N[:, :, 1, 0]], 2)
+        # (u x rhs)_p = (N - N^T)[q, r] for (p, q, r) = (0, 1, 2), (1, 2, 0), (2, 0, 1): flat entries 5, 6, 1 of the 3x3
+        cross = (N - N.transpose(2, 3)).reshape(B, J, 9, K + 2).index_select(2, self._cross_idx)  # BxJx3x(K+2)
         # shape-shape and shape gradient from one Gram of the rhs rows; translation rows by a sum
         rf = rhs.view(B, L * 3, K + 2)
         Hs = rf.transpose(1, 2) @ rf[..., : K + 1]  # (K+2)x(K+1): [Hss | gs] and the sw row
