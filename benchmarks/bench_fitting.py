@@ -61,12 +61,21 @@ def fit_batched(model, lm, ids, batch, weights=None, **kw):
         out_j.append(r.joints)
         out_r.append(r.residuals)
         iters.append(r.iterations)
-    class R:  # noqa: N801 - tiny record
-        pass
-    rr = R()
-    rr.vertices, rr.joints, rr.residuals = torch.cat(out_v), torch.cat(out_j), torch.cat(out_r)
-    rr.walls, rr.cpus, rr.iterations = walls, cpus, iters
-    return rr
+    return _Run(torch.cat(out_v), torch.cat(out_j), torch.cat(out_r), walls, cpus, iters)
+
+
+class _Run:
+    """Fits of a sequence of chunks: concatenated outputs and per-chunk wall / cpu times and iterations."""
+
+    def __init__(self, vertices, joints, residuals, walls, cpus, iterations):
+        self.vertices, self.joints, self.residuals = vertices, joints, residuals
+        self.walls, self.cpus, self.iterations = walls, cpus, iterations
+
+    @staticmethod
+    def cat(runs: list[_Run]) -> _Run:
+        return _Run(torch.cat([r.vertices for r in runs]), torch.cat([r.joints for r in runs]),
+                    torch.cat([r.residuals for r in runs]), sum((r.walls for r in runs), []),
+                    sum((r.cpus for r in runs), []), sum((r.iterations for r in runs), []))
 
 
 def peak_memory_subprocess(batch: int, threads: int) -> dict:
@@ -103,7 +112,8 @@ def main() -> int:
     ap.add_argument("--bodies", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scan-bodies", type=int, default=8)
-    ap.add_argument("--paper-b1", type=int, default=3, help="bodies timed one by one with the paper schedule")
+    ap.add_argument("--paper-b1", type=int, default=5, help="bodies timed one by one with both methods (batch-1 pairs)")
+    ap.add_argument("--reps", type=int, default=3, help="repetitions of each batch-1 fit (median taken)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     mach = machine()
@@ -117,15 +127,20 @@ def main() -> int:
     lm = gt.vertices[:, ids].double()
     data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": "open", "model_checksum": model.checksum}
 
-    # -- accuracy on exact landmarks: fast and paper, batches of 64 (the first batch is also the speed check);
-    # one untimed warm-up body per method first, so that one-time set-up (the solver's per-model caches,
-    # about 0.05 s, paid once per model and landmark set) is not charged to the batch-64 timing
+    # -- accuracy on exact landmarks: fast and paper, batches of 64, the two methods alternating batch by
+    # batch (each full batch is also a paired batch-64 speed sample: this VM's speed drifts by 20-50 %
+    # within minutes, so the two methods are only compared on neighbouring runs); one untimed warm-up body
+    # per method first, so that one-time set-up (the solver's per-model caches, about 0.05 s, paid once per
+    # model and landmark set) is not charged to the timings
     fit_batched(model, lm[:1], ids, 1, method="fast")
     fit_batched(model, lm[:1], ids, 1, method="paper")
-    print("fast, exact landmarks ...", flush=True)
-    fast = fit_batched(model, lm, ids, 64, method="fast")
-    print("paper, exact landmarks ...", flush=True)
-    paper = fit_batched(model, lm, ids, 64, method="paper")
+    print("fast and paper, exact landmarks ...", flush=True)
+    fast_parts, paper_parts = [], []
+    for s in range(0, n, 64):
+        fast_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="fast"))
+        paper_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="paper"))
+    fast, paper = _Run.cat(fast_parts), _Run.cat(paper_parts)
+    full = [i for i, s in enumerate(range(0, n, 64)) if min(64, n - s) == 64] or [0]
     data["oracle"] = {"fast": errors(fast, gt), "paper": errors(paper, gt),
                       "fast_residual": stats(fast.residuals), "paper_residual": stats(paper.residuals),
                       "fast_iterations_max_per_batch": fast.iterations}
@@ -146,34 +161,45 @@ def main() -> int:
     one_err["visible_residual"] = stats(one.residuals[w > 0])
     data["one_side_visible"] = one_err
 
-    # -- speed: batch 1 and batch 64, same bodies for both methods
+    # -- speed: batch 1 and batch 64, same bodies for both methods, paired (each body / batch timed with
+    # both methods back to back; the headline is the median of the paired ratios)
     print("speed ...", flush=True)
-    k1 = min(10, n)
-    f1 = fit_batched(model, lm[:k1], ids, 1, method="fast")
-    fit_batched(model, lm[:1], ids, 1, method="paper")  # warm-up
-    p1 = fit_batched(model, lm[: args.paper_b1], ids, 1, method="paper")
-    f64 = fast.walls[0] / min(64, n)
-    p64 = paper.walls[0] / min(64, n)
+    k1 = max(1, min(args.paper_b1, n))
+    f1_runs, p1_runs, pair1 = [], [], []
+    for b in range(k1):
+        fr = [fit_batched(model, lm[b : b + 1], ids, 1, method="fast") for _ in range(args.reps)]
+        pr = [fit_batched(model, lm[b : b + 1], ids, 1, method="paper") for _ in range(args.reps)]
+        f1_runs.append(fr[0])
+        p1_runs.append(pr[0])
+        fw, pw = float(np.median([r.walls[0] for r in fr])), float(np.median([r.walls[0] for r in pr]))
+        fc, pc = float(np.median([r.cpus[0] for r in fr])), float(np.median([r.cpus[0] for r in pr]))
+        pair1.append((fw, pw, fc, pc))
+    f1, p1 = _Run.cat(f1_runs), _Run.cat(p1_runs)
+    pair64 = [(fast.walls[i] / 64, paper.walls[i] / 64, fast.cpus[i] / 64, paper.cpus[i] / 64) for i in full]
+    if n < 64:
+        pair64 = [(fast.walls[0] / n, paper.walls[0] / n, fast.cpus[0] / n, paper.cpus[0] / n)]
+
+    def summary(pairs, key):
+        med = lambda j: float(np.median([p[j] for p in pairs]))  # noqa: E731
+        return {
+            f"fast_wall_s{key}": med(0), f"paper_wall_s{key}": med(1), f"fast_cpu_s{key}": med(2), f"paper_cpu_s{key}": med(3),
+            "speedup_wall": float(np.median([p[1] / p[0] for p in pairs])),
+            "speedup_cpu": float(np.median([p[3] / p[2] for p in pairs])),
+            "speedup_wall_pairs": [round(p[1] / p[0], 1) for p in pairs],
+        }
+
     speed = {
         "batch1": {
-            "fast_wall_s": float(np.median(f1.walls)), "fast_cpu_s": float(np.median(f1.cpus)),
-            "paper_wall_s": float(np.median(p1.walls)), "paper_cpu_s": float(np.median(p1.cpus)),
-            "fast_bodies": k1, "paper_bodies": args.paper_b1,
+            **summary(pair1, ""), "bodies": k1, "repetitions": args.reps,
             "fast_mean_residual_cm": float(f1.residuals.mean() * CM),
             "paper_mean_residual_cm": float(p1.residuals.mean() * CM),
         },
         "batch64": {
-            "fast_wall_s_per_body": f64, "paper_wall_s_per_body": p64,
-            "fast_cpu_s_per_body": fast.cpus[0] / min(64, n), "paper_cpu_s_per_body": paper.cpus[0] / min(64, n),
-            "fast_mean_residual_cm": float(fast.residuals[:64].mean() * CM),
-            "paper_mean_residual_cm": float(paper.residuals[:64].mean() * CM),
+            **summary(pair64, "_per_body"), "batches": len(pair64),
+            "fast_mean_residual_cm": float(fast.residuals[: 64 * len(full)].mean() * CM),
+            "paper_mean_residual_cm": float(paper.residuals[: 64 * len(full)].mean() * CM),
         },
     }
-    for k in ("batch1", "batch64"):
-        s = speed[k]
-        key = "" if k == "batch1" else "_per_body"
-        s["speedup_wall"] = s[f"paper_wall_s{key}"] / s[f"fast_wall_s{key}"]
-        s["speedup_cpu"] = s[f"paper_cpu_s{key}"] / s[f"fast_cpu_s{key}"]
     data["speed"] = speed
     print("memory ...", flush=True)
     data["memory_batch64"] = peak_memory_subprocess(64, args.threads)
@@ -228,6 +254,11 @@ Landmark residual, mean [cm]: fast {o['fast_residual']['mean_cm']:.5f}, paper {o
 one-sided fit, residual on the visible landmarks: mean {one_err['visible_residual']['mean_cm']:.5f} cm.
 
 ### Speed (same bodies, same run; wall time per body, CPU time in brackets)
+
+Paired timings: batch 1 = {sp_['batch1']['bodies']} bodies, each fitted {sp_['batch1']['repetitions']} times with each method
+back to back (median per body); batch 64 = the {sp_['batch64']['batches']} full accuracy batches, each fitted with both methods
+back to back. Times are medians over the pairs; the speed-up is the median of the paired ratios
+(batch 1: {sp_['batch1']['speedup_wall_pairs']}; batch 64: {sp_['batch64']['speedup_wall_pairs']}).
 
 | batch | fast [s/body] | paper [s/body] | speed-up wall (cpu) | mean residual fast / paper [cm] |
 |---|---|---|---|---|

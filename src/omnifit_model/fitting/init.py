@@ -133,13 +133,14 @@ def segment_init_with_state(
 
 
 @dataclasses.dataclass
-class _Wave:
-    """Weak joints refined together (their parents are strong or in an earlier wave).
+class _WeakPlan:
+    """Weakly observed joints in waves (a wave's parents are strong or in an earlier wave).
 
-    Constant parts, n joints, A own landmarks + C strong children per joint (padded):
-    ``joints`` / ``parent`` [n]; ``lm`` [n*A] landmark ids; ``lm_w`` [n,A] skin weights (0: padding);
-    ``child`` [n*C] joint ids; ``child_ok`` [n,C] (0: padding); ``bone`` [n,3,1] rest offset
-    parent -> joint; ``X`` [n,A+C,3] rest points relative to the joint; ``X2`` [n,A+C] their squared norms."""
+    The n weak joints of all waves, in wave order, each with A own landmarks and C strong
+    children (padded): ``joints`` / ``parent`` [n]; ``lm`` [n*A] landmark ids; ``lm_w`` [n,A] skin
+    weights (0: padding); ``child`` [n*C] joint ids; ``child_ok`` [n,C] (0: padding); ``bone``
+    [n,3,1] rest offset parent -> joint; ``X`` [n,A+C,3] rest points relative to the joint; ``X2``
+    [n,A+C] their squared norms; ``waves``: (start, stop) of each wave along n."""
 
     joints: torch.Tensor
     parent: torch.Tensor
@@ -150,12 +151,13 @@ class _Wave:
     bone: torch.Tensor
     X: torch.Tensor
     X2: torch.Tensor
+    waves: list[tuple[int, int]]
 
 
-def _weak_waves(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float, dtype) -> list[_Wave]:
-    """Waves of weakly observed joints (fewer than ``min_strong`` landmarks of skin weight
-    ``min_weight`` or more), parents before children; joints with neither own landmarks
-    nor strong children are left out (they inherit their parent's rotation anyway)."""
+def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float, dtype) -> _WeakPlan:
+    """The weakly observed joints (fewer than ``min_strong`` landmarks of skin weight ``min_weight``
+    or more), parents before children; joints with neither own landmarks nor strong children are
+    left out (they inherit their parent's rotation anyway)."""
     w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55, landmark order
     dom = w.argmax(1)
     wd = w[np.arange(len(w)), dom]
@@ -165,29 +167,30 @@ def _weak_waves(kin: SubsetKinematics, min_weight: float, min_strong: int, own_w
     own = {k: np.flatnonzero((dom == k) & (wd >= own_weight)) for k in weak}
     kids = {k: [c for c in range(1, NUM_JOINTS) if par[c] == k and c not in weak] for k in weak}
     todo = sorted(k for k in weak if len(own[k]) or kids[k])
+    order, waves = [], []
+    while todo:
+        ks = [k for k in todo if par[k] not in todo]
+        todo = [k for k in todo if k not in ks]
+        waves.append((len(order), len(order) + len(ks)))
+        order += ks
     Jr = kin.J_template.detach().cpu().double().numpy()
     rest = kin.rest_vertices().detach().cpu().double().numpy()
-    waves, done = [], set()
-    while todo:
-        ks = [k for k in todo if par[k] not in weak or par[k] in done or par[k] not in todo]
-        todo = [k for k in todo if k not in ks]
-        done.update(ks)
-        n, A, C = len(ks), max(1, max(len(own[k]) for k in ks)), max(1, max(len(kids[k]) for k in ks))
-        lm, lm_w = np.zeros((n, A), np.int64), np.zeros((n, A))
-        ch, ch_ok = np.zeros((n, C), np.int64), np.zeros((n, C))
-        X = np.zeros((n, A + C, 3))
-        for i, k in enumerate(ks):
-            o, c = own[k], kids[k]
-            lm[i, : len(o)], lm_w[i, : len(o)] = o, wd[o]
-            ch[i, : len(c)], ch_ok[i, : len(c)] = c, 1.0
-            X[i, : len(o)] = rest[o] - Jr[k]
-            X[i, A : A + len(c)] = Jr[c] - Jr[k]
-        bone = (Jr[ks] - Jr[[par[k] for k in ks]])[:, :, None]
-        t = lambda a, **kw: torch.as_tensor(a, device=kin.device, **kw)  # noqa: E731
-        f = {"dtype": dtype}
-        waves.append(_Wave(t(ks), t([par[k] for k in ks]), t(lm.reshape(-1)), t(lm_w, **f), t(ch.reshape(-1)), t(ch_ok, **f),
-                           t(bone, **f), t(X, **f), t((X * X).sum(-1), **f)))
-    return waves
+    n, A, C = len(order), max([1] + [len(own[k]) for k in order]), max([1] + [len(kids[k]) for k in order])
+    lm, lm_w = np.zeros((n, A), np.int64), np.zeros((n, A))
+    ch, ch_ok = np.zeros((n, C), np.int64), np.zeros((n, C))
+    X = np.zeros((n, A + C, 3))
+    for i, k in enumerate(order):
+        o, c = own[k], kids[k]
+        lm[i, : len(o)], lm_w[i, : len(o)] = o, wd[o]
+        ch[i, : len(c)], ch_ok[i, : len(c)] = c, 1.0
+        X[i, : len(o)] = rest[o] - Jr[k]
+        X[i, A : A + len(c)] = Jr[c] - Jr[k]
+    pa = [par[k] for k in order]
+    t = lambda a, **kw: torch.as_tensor(a, device=kin.device, **kw)  # noqa: E731
+    f = {"dtype": dtype}
+    return _WeakPlan(t(order, dtype=torch.int64), t(pa, dtype=torch.int64), t(lm.reshape(-1)), t(lm_w, **f), t(ch.reshape(-1)),
+                     t(ch_ok, **f), t((Jr[order] - Jr[pa])[:, :, None] if n else np.zeros((0, 3, 1)), **f), t(X, **f),
+                     t((X * X).sum(-1), **f), waves)
 
 
 def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight, min_strong=6, own_weight=0.3,
@@ -197,27 +200,31 @@ def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight
     well-observed children's estimated joint positions, pulled towards its parent's rotation
     (which fixes what the data leave free, e.g. a finger's twist)."""
     key = (min_weight, min_strong, own_weight, targets.dtype)
-    plan = kin.__dict__.get("_weak_plan")
-    if plan is None or plan[0] != key:
-        plan = kin._weak_plan = (key, _weak_waves(kin, min_weight, min_strong, own_weight, targets.dtype))
-    B = targets.shape[0]
+    cached = kin.__dict__.get("_weak_plan")
+    if cached is None or cached[0] != key:
+        cached = kin._weak_plan = (key, _weak_plan(kin, min_weight, min_strong, own_weight, targets.dtype))
+    pl: _WeakPlan = cached[1]
+    if not pl.waves:
+        return world
+    B, n = targets.shape[0], pl.joints.shape[0]
     Jr = kin.J_template.to(targets.dtype)
     # joint positions of the usable segments: where their Kabsch puts the rest joint
     Ph = mu_t - (R @ (mu_s - Jr).unsqueeze(-1)).squeeze(-1)  # BxJx3
-    W = world.clone()
+    # the targets of every wave at once: own landmarks and strong children's joints (known before any wave)
+    Y = torch.cat([targets.index_select(1, pl.lm).view(B, n, -1, 3), Ph.index_select(1, pl.child).view(B, n, -1, 3)], 2)
     cw = child_weight * weights.sum(1) / (weights > 0).sum(1).clamp_min(1)  # B: a child joint counts as a few landmarks
-    okf = usable.to(targets.dtype)
-    for wv in plan[1]:
-        n = wv.joints.shape[0]
-        Rp = W.index_select(1, wv.parent)  # Bxnx3x3
-        Pk = Ph.index_select(1, wv.parent) + (Rp @ wv.bone).squeeze(-1)  # Bxnx3 joint positions
-        Y = torch.cat([targets.index_select(1, wv.lm).view(B, n, -1, 3), Ph.index_select(1, wv.child).view(B, n, -1, 3)], 2)
-        Y = Y - Pk.unsqueeze(2)
-        wt = torch.cat([weights.index_select(1, wv.lm).view(B, n, -1) * wv.lm_w,
-                        okf.index_select(1, wv.child).view(B, n, -1) * wv.child_ok * cw[:, None, None]], 2)  # Bxnx(A+C)
-        Cv = (Y * wt.unsqueeze(-1)).transpose(-1, -2) @ wv.X  # Bxnx3x3: sum w y x^T
-        lam = reg * (wt * wv.X2).sum(-1) + 1e-12
-        Rk = rotation_from_cov(torch.addcmul(Cv, lam[..., None, None], Rp))
-        W.index_copy_(1, wv.joints, Rk)
-        Ph.index_copy_(1, wv.joints, Pk)
+    wt = torch.cat([weights.index_select(1, pl.lm).view(B, n, -1) * pl.lm_w,
+                    usable.index_select(1, pl.child).view(B, n, -1) * pl.child_ok * cw[:, None, None]], 2)  # Bxnx(A+C)
+    lam = (reg * (wt * pl.X2).sum(-1) + 1e-12)[..., None, None]
+    YW = Y * wt.unsqueeze(-1)
+    W = world.clone()
+    for a, b in pl.waves:
+        ks, par = pl.joints[a:b], pl.parent[a:b]
+        Rp = W.index_select(1, par)  # Bxnx3x3
+        Pk = Ph.index_select(1, par) + (Rp @ pl.bone[a:b]).squeeze(-1)  # Bxnx3 joint positions
+        # sum w (y - Pk) x^T = sum w y x^T - Pk (sum w x)^T
+        Cv = YW[:, a:b].transpose(-1, -2) @ pl.X[a:b] - Pk.unsqueeze(-1) * (wt[:, a:b].unsqueeze(-2) @ pl.X[a:b])
+        Rk = rotation_from_cov(torch.addcmul(Cv, lam[:, a:b], Rp))
+        W.index_copy_(1, ks, Rk)
+        Ph.index_copy_(1, ks, Pk)
     return W
