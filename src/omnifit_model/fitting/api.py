@@ -144,7 +144,9 @@ def fit_to_landmarks(
     parts = []
     for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache
         tg, wc = targets[s : s + options.chunk], w[s : s + options.chunk]
-        with torch.no_grad():
+        # inference mode: no autograd bookkeeping at all (less per-op overhead than no_grad); the
+        # full-body skinning runs outside it and _concat copies what is left into ordinary tensors
+        with torch.inference_mode():
             root_R, t_rigid, v0 = rigid_alignment(kin, tg, wc)
             if init == "segments":
                 x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R),
@@ -159,8 +161,11 @@ def fit_to_landmarks(
 def _concat(parts: list[FitResult], t0: float) -> FitResult:
     """One FitResult of the chunks' results (iterations: the most any chunk ran)."""
     if len(parts) == 1:
-        parts[0].wall_time = time.perf_counter() - t0
-        return parts[0]
+        p = parts[0]
+        own = lambda t: t.clone() if t.is_inference() else t  # noqa: E731 - the solver's tensors come from inference mode
+        return FitResult(BodyParams(**{f.name: own(getattr(p.params, f.name)) for f in dataclasses.fields(BodyParams)}),
+                         own(p.vertices), own(p.joints), own(p.residuals), p.iterations, time.perf_counter() - t0,
+                         p.method, own(p.converged))
     cat = torch.cat
     params = BodyParams(**{f.name: cat([getattr(p.params, f.name) for p in parts]) for f in dataclasses.fields(BodyParams)})
     return FitResult(params, cat([p.vertices for p in parts]), cat([p.joints for p in parts]), cat([p.residuals for p in parts]),

@@ -83,8 +83,9 @@ def segment_init_with_state(
     if cache is None or cache[0] != min_weight:
         seg, sw = _segments(kin, min_weight)
         keep = np.flatnonzero(seg >= 0)
-        kin._init_cache = (min_weight, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
-                           torch.as_tensor(sw[keep], dtype=dt, device=dev))
+        with torch.inference_mode(False):  # caches outlive the call: plain tensors
+            kin._init_cache = (min_weight, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
+                               torch.as_tensor(sw[keep], dtype=dt, device=dev))
     _, keep, seg, sw = kin._init_cache
     J = NUM_JOINTS
     src = kin.rest_vertices().to(dt)[keep]  # Kx3
@@ -202,7 +203,8 @@ def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight
     key = (min_weight, min_strong, own_weight, targets.dtype)
     cached = kin.__dict__.get("_weak_plan")
     if cached is None or cached[0] != key:
-        cached = kin._weak_plan = (key, _weak_plan(kin, min_weight, min_strong, own_weight, targets.dtype))
+        with torch.inference_mode(False):  # caches outlive the call: plain tensors
+            cached = kin._weak_plan = (key, _weak_plan(kin, min_weight, min_strong, own_weight, targets.dtype))
     pl: _WeakPlan = cached[1]
     if not pl.waves:
         return world

@@ -453,7 +453,8 @@ class SubsetKinematics:
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
             names = ("J_dirs", "dirs", "c_Wc_g", "c_coef_T")
-            cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
+            with torch.inference_mode(False):  # caches outlive the call: plain tensors
+                cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
         return cb
 
     def pose_state(self, x: torch.Tensor, rot: torch.Tensor | None = None) -> PoseState:
