@@ -34,10 +34,11 @@ class LMOptions:
 
     Attributes:
         max_iters: iteration cap.
-        tol: stop a body when its relative cost decrease in an accepted step is below this.
+        tol: stop a body when its relative cost decrease in an accepted step is below this, or
+            when a step is rejected although the quadratic model promised less than this.
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
-            this (4e-9: 63 micrometres rms; on exact landmarks the last step then typically
-            lands at 10-30 micrometres).
+            this (1e-8: 0.1 mm rms; on exact landmarks the last step then typically lands at
+            10-60 micrometres rms, a V2V of about 0.006 cm).
         step_tol: stop a body when no parameter moved more than this in an accepted step.
         mu0: initial damping.
         eps: absolute floor of the damped diagonal (keeps unobserved parameters fixed).
@@ -58,7 +59,7 @@ class LMOptions:
 
     max_iters: int = 30
     tol: float = 1e-6
-    abs_tol: float = 4e-9
+    abs_tol: float = 1e-8
     step_tol: float = 1e-7
     mu0: float = 1e-6
     eps: float = 1e-9
@@ -147,9 +148,12 @@ def levenberg_marquardt(
             break
         everyone = act.numel() == B
         ga, ca, mua = _take(g, act, everyone), _take(cost, act, everyone), _take(mu, act, everyone)
-        La = _damped_cholesky(_take(H, act, everyone), mua, options, options.solve_dtype)
-        step = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La).squeeze(-1).to(x.dtype)
-        step = kin.params_step(step, _take(Minv, act, everyone))  # world-frame pose increments -> axis-angles
+        Ha = _take(H, act, everyone)
+        La = _damped_cholesky(Ha, mua, options, options.solve_dtype)
+        sw_ = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La)  # BxPx1, world-frame pose increments
+        # decrease the quadratic model promises for this step: -g.s - s^T H s / 2
+        pred = (-(ga.to(La.dtype).unsqueeze(1) @ sw_) - 0.5 * (sw_.transpose(1, 2) @ (Ha.to(La.dtype) @ sw_))).view(-1).to(x.dtype)
+        step = kin.params_step(sw_.squeeze(-1).to(x.dtype), _take(Minv, act, everyone))  # -> axis-angle changes
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
             step = step / big.clamp_min(1.0)[:, None]
@@ -162,6 +166,9 @@ def levenberg_marquardt(
         rel = (ca - c_new) / ca.clamp_min(1e-300)
         small = step.abs().amax(1) < options.step_tol
         fin = ok & ((rel < options.tol) | (c_new < options.abs_tol) | small)
+        # a rejected step whose promised decrease is already below tol: nothing left to gain (the
+        # noise floor of noisy landmarks, where a float32 step cannot improve the float64 cost)
+        flat = ~ok & (pred < options.tol * ca)
         full = ok & ~fin
         nok = int(ok.sum())
         if nok == B:  # every body took its step: no scatter
@@ -183,7 +190,7 @@ def levenberg_marquardt(
             di = act[fin]
             cost[di] = c_new[fin]
         mu[act] = torch.where(full, (mua / 3.0).clamp_min(1e-12), torch.where(ok, mua, mua * 4.0))
-        done[act] = fin | (mu[act] > 1e12)
+        done[act] = fin | flat | (mu[act] > 1e12)
     return LMOutput(x=x, cost=cost, iterations=it, converged=done, transforms=tuple(fk))
 
 
