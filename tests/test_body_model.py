@@ -102,6 +102,19 @@ def test_forward_subset_equals_full_forward(tiny_npz, dtype):
         m.forward_subset(p, [440])
 
 
+def test_forward_with_transforms_equals_forward(tiny_npz):
+    """Given the forward kinematics of the params, only the skinning runs; the result is the forward's."""
+    from omnifit_data.body import lbs
+
+    m = load_body_model(tiny_npz, cache=False, dtype=torch.float64)
+    p = _params(m, 3, seed=7)
+    rot = lbs.batch_rodrigues(p.full_pose())
+    joints, _, rel = lbs.batch_rigid_transform(rot, m.rest_joints(m._coeffs(p)), m.parents)
+    out, ref = m.forward_with_transforms(p, rot, joints, rel), m(p)
+    torch.testing.assert_close(out.vertices, ref.vertices, atol=1e-12, rtol=0)
+    torch.testing.assert_close(out.joints, ref.joints, atol=1e-12, rtol=0)
+
+
 def test_gradients_flow_and_dtype_moves_invalidate_cache(tiny_npz):
     m = load_body_model(tiny_npz, cache=False)
     p = _params(m, 2, seed=4)

@@ -24,10 +24,13 @@ from omnifit_model.fitting import (
     mpjpe,
     v2v,
 )
+from omnifit_model.fitting.init import rigid_alignment, segment_init_with_state
 from omnifit_model.fitting.jacobian import (
     SubsetKinematics,
+    inverse_left_jacobian_so3,
     left_jacobian_so3,
     pack_params,
+    skew,
     unpack_params,
 )
 from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
@@ -74,6 +77,36 @@ def test_left_jacobian_matches_finite_differences():
         W = dR @ R.transpose(-1, -2)  # = [Jl e_q]x
         w = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], dim=-1)
         torch.testing.assert_close(w, Jl[:, :, q], atol=1e-8, rtol=0)
+
+
+def test_inverse_left_jacobian_and_skew():
+    g = torch.Generator().manual_seed(3)
+    r = torch.randn(6, 3, generator=g, dtype=torch.float64) * torch.tensor([1e-9, 1e-4, 0.3, 1.0, 2.0, 3.0], dtype=torch.float64)[:, None]
+    eye = torch.eye(3, dtype=torch.float64).expand(6, 3, 3)
+    torch.testing.assert_close(inverse_left_jacobian_so3(r) @ left_jacobian_so3(r), eye, atol=1e-12, rtol=0)
+    v = torch.randn(4, 3, generator=g, dtype=torch.float64)
+    torch.testing.assert_close((skew(r[:4]) @ v.unsqueeze(-1)).squeeze(-1), torch.linalg.cross(r[:4], v), atol=1e-14, rtol=0)
+
+
+def test_world_frame_step_map(open_model, open_ids):
+    """The solver's pose unknowns are world-frame rotations of each joint's subtree: the step map
+    turns them into axis-angle changes that move the landmarks as the world-frame Jacobian predicts."""
+    kin = SubsetKinematics(open_model, open_ids[::4])
+    g = torch.Generator().manual_seed(8)
+    x = 0.4 * torch.randn(1, kin.num_params, generator=g, dtype=torch.float64)
+    st = kin.pose_state(x)
+    d = torch.zeros(1, kin.num_params, dtype=torch.float64)
+    k = 18  # left elbow: its whole subtree turns about the elbow joint
+    w = torch.tensor([[0.3, -0.2, 0.5]], dtype=torch.float64) * 1e-6
+    d[:, 3 + 3 * k : 6 + 3 * k] = w
+    step = kin.params_step(d, kin.step_map(st.theta, st.R))
+    moved = kin.pose_state(x + step).verts - st.verts  # BxLx3 slot order
+    u = st.verts - st.joints[:, k : k + 1]  # lever arm about the elbow (only subtree vertices move)
+    expect = torch.linalg.cross(w.expand_as(u[0]), u[0]).unsqueeze(0) * kin.W[:, k].view(1, -1, 1)
+    # vertices skinned fully inside the subtree follow the rigid rotation exactly (to first order)
+    inside = kin.W[:, k] > 1 - 1e-9
+    assert int(inside.sum()) > 5
+    torch.testing.assert_close(moved[:, inside], expect[:, inside], atol=1e-11, rtol=0)
 
 
 def test_axis_angle_round_trip_including_near_pi():
@@ -268,6 +301,48 @@ def test_priors_pull_towards_zero_and_keep_the_fit(open_model, open_ids, open_bo
     assert float(ang(capped).max()) < 0.6 < float(ang(free).max())  # the hinge trades against the data: no hard cap
 
 
+def test_weak_joint_refinement_improves_the_start(open_model, open_ids):
+    """Collars, neck, feet and fingers have few landmarks of their own: the refined segment start
+    puts them much closer, which saves solver iterations."""
+    p = random_bodies(open_model, 16, torch.Generator().manual_seed(11), max_angle=math.pi / 4, eye_max_angle=0.0)
+    with torch.no_grad():
+        lm = open_model(p).vertices[:, open_ids].double()
+    kin = SubsetKinematics(open_model, open_ids)
+    w = torch.ones(16, len(open_ids), dtype=torch.float64)
+    R, _, _ = rigid_alignment(kin, lm, w)
+    truth = pack_params(p.to(torch.float64), kin.num_coeffs)
+
+    weak = [12, 13, 14] + list(range(25, 55))  # neck, collars, fingers
+
+    def weak_error(x):  # mean world-rotation angle error of the weakly observed joints, degrees
+        def world(th):
+            rot = batch_rodrigues(th.reshape(-1, 55, 3))
+            out = [rot[:, 0]]
+            for j in range(1, 55):
+                out.append(out[int(kin.parents[j])] @ rot[:, j])
+            return torch.stack(out, 1)
+        Wa, Wb = world(x[:, 3:168]), world(truth[:, 3:168])
+        c = (((Wa.transpose(-1, -2) @ Wb).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+        return float(torch.rad2deg(torch.acos(c[:, weak])).mean())
+
+    x_ref, _ = segment_init_with_state(kin, lm, w, root_R=R, refine=True)
+    x_old, _ = segment_init_with_state(kin, lm, w, root_R=R, refine=False)
+    assert weak_error(x_ref) < 0.7 * weak_error(x_old)
+    r_ref = fit_to_landmarks(open_model, lm, open_ids)
+    assert bool(r_ref.converged.all()) and r_ref.iterations <= 4
+
+
+def test_results_are_ordinary_tensors(open_model, open_ids, open_bodies):
+    """The solver runs in inference mode; what it returns must still work with autograd and in place."""
+    for lm in (open_bodies[2][:1], open_bodies[2]):
+        r = fit_to_landmarks(open_model, lm, open_ids, options=LMOptions(chunk=4))
+        for t in (r.params.betas, r.params.body_pose, r.vertices, r.joints, r.residuals, r.converged):
+            assert not t.is_inference()
+        x = r.params.body_pose.clone().requires_grad_(True)
+        (x * r.params.body_pose).sum().backward()
+        r.vertices.add_(0.0)
+
+
 def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
     """Solving in chunks (the default, for cache locality) gives the same fits as one batch."""
     lm = open_bodies[2][:5]
@@ -371,7 +446,7 @@ def test_oracle_accuracy_200_bodies(open_model, open_ids):
 @pytest.mark.slow
 def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
     """Regression guard only (CPU time, one body): the issue asks for 50x; benchmarks/bench_fitting.py
-    measures the real ratio (26-33x at batch 1 and 32-35x at batch 64 on the 2-core dev machine, see BENCHMARKS.md)."""
+    measures the real ratio in back-to-back pairs (see BENCHMARKS.md)."""
     import time
 
     lm = open_bodies[2][:1]
