@@ -5,8 +5,11 @@
 * :func:`segment_init`: a weighted Kabsch *per body segment* (the landmarks a joint
   dominates), turned into local axis-angles along the kinematic tree. Segments with
   too few visible landmarks inherit their parent's world rotation (local identity).
-  This puts most joints within a few degrees of the answer, so Levenberg-Marquardt
-  starts in its quadratic-convergence region.
+  Joints with few landmarks of their own (collars, neck, feet, finger segments) are
+  then refined parents first (:func:`_refine_weak`): a Kabsch about the joint's
+  estimated position of its own landmarks and its well-observed children's estimated
+  joints, pulled towards the parent's rotation. On exact landmarks this halves their
+  rotation error and Levenberg-Marquardt then needs 2 iterations for most bodies.
 """
 
 from __future__ import annotations
