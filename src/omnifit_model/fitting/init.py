@@ -83,13 +83,14 @@ def segment_init_with_state(
     B, M = targets.shape[:2]
     dt, dev = targets.dtype, targets.device
     cache = getattr(kin, "_init_cache", None)
-    if cache is None or cache[0] != min_weight:
+    if cache is None or cache[:2] != (min_weight, min_count):
         seg, sw = _segments(kin, min_weight)
         keep = np.flatnonzero(seg >= 0)
+        cand = np.flatnonzero(np.bincount(seg[keep], minlength=NUM_JOINTS) >= min_count)  # segments that can be usable
         with torch.inference_mode(False):  # caches outlive the call: plain tensors
-            kin._init_cache = (min_weight, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
-                               torch.as_tensor(sw[keep], dtype=dt, device=dev))
-    _, keep, seg, sw = kin._init_cache
+            kin._init_cache = (min_weight, min_count, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
+                               torch.as_tensor(sw[keep], dtype=dt, device=dev), torch.as_tensor(cand, device=dev))
+    _, _, keep, seg, sw, cand = kin._init_cache
     J = NUM_JOINTS
     src = kin.rest_vertices().to(dt)[keep]  # Kx3
     tgt = targets[:, keep]  # BxKx3
@@ -108,7 +109,8 @@ def segment_init_with_state(
     tr = torch.diagonal(spread, dim1=-2, dim2=-1).sum(-1)
     pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
     usable = (count >= min_count) & (pair > 1e-3 * tr * tr)
-    R = rotation_from_cov(cov)
+    # Kabsch rotations only where a segment can be usable (the others are replaced below anyway)
+    R = torch.eye(3, dtype=dt, device=dev).repeat(B, J, 1, 1).index_copy_(1, cand, rotation_from_cov(cov.index_select(1, cand)))
     if root_R is None:
         root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
     R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
