@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from omnifit_model.fitting.jacobian import SubsetKinematics
@@ -137,22 +138,26 @@ def levenberg_marquardt(
     all_idx = torch.arange(B, device=x.device)
     state = state0 if state0 is not None else kin.pose_state(x)
     fk = [state.rot.clone(), state.P.clone(), state.rel.clone()]  # forward kinematics of x, kept in step with it
-    cost, H, g, Minv = linearise(all_idx, x, state)
-    mu = torch.full((B,), options.mu0, dtype=x.dtype, device=x.device)
+    cost_t, H, g, Minv = linearise(all_idx, x, state)
+    # the per-body bookkeeping (costs, damping, decisions) is a handful of numbers: kept in numpy,
+    # which costs a fraction of the same logic in small torch ops
+    cost = cost_t.detach().double().cpu().numpy().copy()
+    mu = np.full(B, options.mu0)
     done = cost < options.abs_tol
     it = 0
     for it in range(1, options.max_iters + 1):
-        act = torch.nonzero(~done).squeeze(1)
-        if act.numel() == 0:
+        act_np = np.flatnonzero(~done)
+        if act_np.size == 0:
             it -= 1
             break
-        everyone = act.numel() == B
-        ga, ca, mua = _take(g, act, everyone), _take(cost, act, everyone), _take(mu, act, everyone)
-        Ha = _take(H, act, everyone)
-        La = _damped_cholesky(Ha, mua, options, options.solve_dtype)
+        everyone = act_np.size == B
+        act = all_idx if everyone else torch.from_numpy(act_np).to(x.device)
+        mua = mu[act_np]
+        ga, Ha = _take(g, act, everyone), _take(H, act, everyone)
+        La = _damped_cholesky(Ha, torch.from_numpy(mua).to(x.device), options, options.solve_dtype)
         sw_ = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La)  # BxPx1, world-frame pose increments
         # decrease the quadratic model promises for this step: -g.s - s^T H s / 2
-        pred = (-(ga.to(La.dtype).unsqueeze(1) @ sw_) - 0.5 * (sw_.transpose(1, 2) @ (Ha.to(La.dtype) @ sw_))).view(-1).to(x.dtype)
+        pred = -(ga.to(La.dtype).unsqueeze(1) @ sw_) - 0.5 * (sw_.transpose(1, 2) @ (Ha.to(La.dtype) @ sw_))
         step = kin.params_step(sw_.squeeze(-1).to(x.dtype), _take(Minv, act, everyone))  # -> axis-angle changes
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
@@ -162,36 +167,40 @@ def levenberg_marquardt(
         c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype)
         if use_priors:
             c_new = c_new + add_priors(x_new, priors)
-        ok = torch.isfinite(c_new) & (c_new < ca)
-        rel = (ca - c_new) / ca.clamp_min(1e-300)
-        small = step.abs().amax(1) < options.step_tol
-        fin = ok & ((rel < options.tol) | (c_new < options.abs_tol) | small)
+        cn, pr, smax = torch.stack([c_new, pred.view(-1).to(x.dtype), step.abs().amax(1)]).double().cpu().numpy()
+        ca = cost[act_np]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(cn) & (cn < ca)
+        rel = (ca - np.where(ok, cn, ca)) / np.maximum(ca, 1e-300)
+        fin = ok & ((rel < options.tol) | (cn < options.abs_tol) | (smax < options.step_tol))
         # a rejected step whose promised decrease is already below tol: nothing left to gain (the
         # noise floor of noisy landmarks, where a float32 step cannot improve the float64 cost)
-        flat = ~ok & (pred < options.tol * ca)
+        flat = ~ok & (pr < options.tol * ca)
         full = ok & ~fin
-        nok = int(ok.sum())
+        nok, nfull = int(ok.sum()), int(full.sum())
         if nok == B:  # every body took its step: no scatter
             x = x_new
             fk = [st_new.rot, st_new.P, st_new.rel]
         elif nok:
-            oi = act[ok]
-            x[oi] = x_new[ok]
+            okt = torch.from_numpy(ok).to(x.device)
+            oi = act[okt]
+            x[oi] = x_new[okt]
             for buf, new in zip(fk, (st_new.rot, st_new.P, st_new.rel)):
-                buf[oi] = new[ok]
-        nfull = int(full.sum())
+                buf[oi] = new[okt]
         if nfull == B:
-            cost, H, g, Minv = linearise(all_idx, x, st_new)
+            cost_t, H, g, Minv = linearise(all_idx, x, st_new)
+            cost = cost_t.detach().double().cpu().numpy().copy()
         elif nfull:
-            fi = act[full]
-            c2, H2, g2, M2 = linearise(fi, x[fi], st_new if nfull == act.numel() else st_new.select(full))
-            cost[fi], H[fi], g[fi], Minv[fi] = c2, H2, g2, M2
-        if nok > nfull:
-            di = act[fin]
-            cost[di] = c_new[fin]
-        mu[act] = torch.where(full, (mua / 3.0).clamp_min(1e-12), torch.where(ok, mua, mua * 4.0))
-        done[act] = fin | flat | (mu[act] > 1e12)
-    return LMOutput(x=x, cost=cost, iterations=it, converged=done, transforms=tuple(fk))
+            fullt = torch.from_numpy(full).to(x.device)
+            fi = act[fullt]
+            c2, H2, g2, M2 = linearise(fi, x[fi], st_new if nfull == act_np.size else st_new.select(fullt))
+            cost[act_np[full]] = c2.detach().double().cpu().numpy()
+            H[fi], g[fi], Minv[fi] = H2, g2, M2
+        cost[act_np[fin]] = cn[fin]
+        mu[act_np] = np.where(full, np.maximum(mua / 3.0, 1e-12), np.where(ok, mua, mua * 4.0))
+        done[act_np] = fin | flat | (mu[act_np] > 1e12)
+    return LMOutput(x=x, cost=torch.from_numpy(cost).to(device=x.device, dtype=x.dtype), iterations=it,
+                    converged=torch.from_numpy(done).to(x.device), transforms=tuple(fk))
 
 
 def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:
