@@ -332,6 +332,26 @@ def test_weak_joint_refinement_improves_the_start(open_model, open_ids):
     assert bool(r_ref.converged.all()) and r_ref.iterations <= 4
 
 
+def test_better_start_keeps_the_better_of_segment_and_rigid(open_model, open_ids, open_bodies):
+    from omnifit_model.fitting.api import _better_start
+
+    lm = open_bodies[2][:4]
+    kin = SubsetKinematics(open_model, open_ids)
+    w = torch.ones(4, len(open_ids), dtype=torch.float64)
+    xs, st = segment_init_with_state(kin, lm, w)
+    x0, _ = _better_start(kin, lm, w, xs, st, good_rms=0.0)  # always compared: the segment start wins
+    assert torch.equal(x0, xs)
+    bad = xs.clone()
+    bad[:2, 3:168] = 2.0  # two wildly wrong segment starts
+    x1, st1 = _better_start(kin, lm, w, bad, kin.pose_state(bad))
+    R, t, _ = rigid_alignment(kin, lm[:2], w[:2])
+    from omnifit_model.fitting.init import rigid_params
+
+    torch.testing.assert_close(x1[:2], rigid_params(kin, R, t))
+    assert torch.equal(x1[2:], bad[2:])
+    torch.testing.assert_close(st1.verts, kin.pose_state(x1).verts)
+
+
 def test_results_are_ordinary_tensors(open_model, open_ids, open_bodies):
     """The solver runs in inference mode; what it returns must still work with autograd and in place."""
     for lm in (open_bodies[2][:1], open_bodies[2]):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import numpy as np
@@ -76,17 +75,22 @@ def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
     return kin
 
 
-def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, make_xb, vb: torch.Tensor):
-    """Per body, whichever of two starts fits the landmarks better: ``xa`` [B,P] (already
-    posed, ``sta``) or ``make_xb()`` [B,P] with landmarks ``vb`` [B,M,3] (ties keep ``xb``).
-    Returns (x0 [B,P], its pose state); ``xb`` is only made and posed when it wins somewhere."""
+def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: PoseState, good_rms: float = 0.1):
+    """Per body, whichever fits the landmarks better: the segment start ``xa`` [B,P] (already posed,
+    ``sta``) or the rigid start (rest pose, one Kabsch; ties keep the rigid one). Where every body's
+    segment start is already within ``good_rms`` metres rms of its landmarks (a rest-pose body cannot
+    do much better) the rigid start is not even computed.
+    Returns (x0 [B,P], its pose state); the rigid start is only posed where it wins."""
     tg = kin.to_slots(targets).to(kin.dtype)
     sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
-    cost_b = ((vb - targets).square().sum(-1) * w).sum(1).to(kin.dtype)
-    better = kin.cost(sta, tg, sw) < cost_b
+    cost_a = kin.cost(sta, tg, sw)  # weighted sums of squares
+    if bool((cost_a <= good_rms**2 * w.sum(1).to(cost_a.dtype)).all()):
+        return xa, sta
+    R, t, vb = rigid_alignment(kin, targets, w)
+    better = cost_a < ((vb - targets).square().sum(-1) * w).sum(1).to(kin.dtype)
     if bool(better.all()):
         return xa, sta
-    xb = make_xb()
+    xb = rigid_params(kin, R, t)
     return torch.where(better[:, None], xa, xb), sta.where(better, kin.pose_state(xb))
 
 
@@ -147,12 +151,10 @@ def fit_to_landmarks(
         # inference mode: no autograd bookkeeping at all (less per-op overhead than no_grad); the
         # full-body skinning runs outside it and _concat copies what is left into ordinary tensors
         with torch.inference_mode():
-            root_R, t_rigid, v0 = rigid_alignment(kin, tg, wc)
             if init == "segments":
-                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc, root_R=root_R),
-                                           functools.partial(rigid_params, kin, root_R, t_rigid), v0)
+                x0, state0 = _better_start(kin, tg, wc, *segment_init_with_state(kin, tg, wc))
             else:
-                x0, state0 = rigid_params(kin, root_R, t_rigid), None
+                x0, state0 = rigid_params(kin, *rigid_alignment(kin, tg, wc)[:2]), None
             sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
         parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, sol.transforms))
     return _concat(parts, t0)
