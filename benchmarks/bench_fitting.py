@@ -112,7 +112,7 @@ def main() -> int:
     ap.add_argument("--bodies", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scan-bodies", type=int, default=8)
-    ap.add_argument("--paper-b1", type=int, default=5, help="bodies timed one by one with both methods (batch-1 pairs)")
+    ap.add_argument("--paper-b1", type=int, default=8, help="bodies timed one by one with both methods (batch-1 pairs)")
     ap.add_argument("--reps", type=int, default=3, help="repetitions of each batch-1 fit (median taken)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
