@@ -49,15 +49,16 @@ def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
 
 
-def _per_slot_matmul(eq: str, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``torch.einsum(eq, a, b)`` for the per-slot products of :meth:`SubsetKinematics.normal_equations_slots`
-    (a batch of tiny matrices, one per slot). With one body the batched GEMM gets only three
-    columns, a case CPU BLAS handles ~2x slower than six; the body is then doubled and one copy kept."""
-    bt = a if eq.startswith("b") else b
-    if bt.shape[0] != 1:
-        return torch.einsum(eq, a, b)
-    two = (a.expand(2, *a.shape[1:]), b) if bt is a else (a, b.expand(2, *b.shape[1:]))
-    return torch.einsum(eq, *two)[:1]
+def _per_slot_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``out[n, m] = a[n, m] @ b[m]`` for ``a`` BxLxRxC and per-slot matrices ``b`` LxCxK: BxLxRxK
+    (a permuted view), one batched GEMM over the slots. With one body the GEMM gets only R = 3 rows,
+    a case CPU BLAS handles ~2x slower than six; the body is then doubled and one copy kept."""
+    B, L, R, C = a.shape
+    at = a.permute(1, 0, 2, 3)
+    if B == 1:
+        at = at.expand(L, 2, R, C)
+    out = torch.bmm(at.reshape(L, -1, C), b).view(L, -1, R, b.shape[-1])
+    return (out[:, :1] if B == 1 else out).permute(1, 0, 2, 3)
 
 
 _SKEW = np.zeros((3, 9))
@@ -70,7 +71,8 @@ def skew(v: torch.Tensor) -> torch.Tensor:
     key = (v.dtype, v.device)
     E = _SKEW_CACHE.get(key)
     if E is None:
-        E = _SKEW_CACHE[key] = torch.as_tensor(_SKEW, dtype=v.dtype, device=v.device)
+        with torch.inference_mode(False):  # a cache that outlives the call: plain tensors
+            E = _SKEW_CACHE[key] = torch.as_tensor(_SKEW, dtype=v.dtype, device=v.device)
     return (v @ E).view(*v.shape, 3)
 
 
@@ -217,6 +219,7 @@ class SubsetKinematics:
             anc = anc[anc]
         self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
         self._cross_idx = torch.as_tensor([5, 6, 1], device=dev)
+        self._fk_template: dict = {}
         self.fk_not_root = (torch.arange(NUM_JOINTS, device=dev) > 0).to(dtype).view(1, -1, 1)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
@@ -372,11 +375,14 @@ class SubsetKinematics:
         by pointer jumping on homogeneous 4x4 transforms: ~4 batched compositions instead of one
         step per tree level."""
         B, J = rot.shape[0], NUM_JOINTS
-        G = rot.new_zeros(B, J + 1, 4, 4)  # local transforms [rot_k | J_k - J_parent(k)], node 55: identity
+        key = (rot.dtype, rot.device)
+        G0 = self._fk_template.get(key)
+        if G0 is None:  # identity transforms: node 55 stays one, the others get [rot_k | J_k - J_parent(k)]
+            with torch.inference_mode(False):
+                G0 = self._fk_template[key] = torch.eye(4, dtype=rot.dtype, device=rot.device).repeat(1, J + 1, 1, 1)
+        G = G0.repeat(B, 1, 1, 1)
         G[:, :J, :3, :3] = rot
         G[:, :J, :3, 3] = J_rest - take1(J_rest, self.fk_parent) * self.fk_not_root
-        G[:, J, :3, :3] = torch.eye(3, dtype=rot.dtype, device=rot.device)
-        G[:, :, 3, 3] = 1.0
         for anc in self.fk_steps:
             G = take1(G, anc) @ G
         R, P = G[:, :J, :3, :3], G[:, :J, :3, 3]
@@ -548,7 +554,7 @@ class SubsetKinematics:
         D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
         Tw = (A.permute(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]).contiguous()  # BxLx3x3: sw_i T_i
         Js = (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K)
-        Js.add_(_per_slot_matmul("bmrc,mck->bmrk", Tw, cb["dirs"]))
+        Js.add_(_per_slot_matmul(Tw, cb["dirs"]))
         rhs = torch.cat([Js, r.unsqueeze(-1), sw[:, :, None, None].expand(B, L, 3, 1)], -1)  # BxLx3x(K+2)
         # lever arms u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k (x_id: vertex i moved by joint d), times sw_i.
         # Coordinate-major throughout (CPU kernels vectorise along the long slot axis, not along xyz):
@@ -557,7 +563,7 @@ class SubsetKinematics:
         th = torch.cat([t.transpose(1, 2) * sw.unsqueeze(1), sw.unsqueeze(1)], 1)  # Bx4xL: sw_i [t_i; 1]
         xs = (rel.reshape(B, 3 * J, 4) @ th).view(B, -1).index_select(1, self.c_pair_gather).view(B, 3, -1)  # Bx3x(L nD)
         nD = self.num_influences
-        u = _per_slot_matmul("bmaj,mjc->bmac", xs.view(B, 3, L, nD).permute(0, 2, 1, 3), cb["c_coef_T"])  # BxLx3xcmax
+        u = _per_slot_matmul(xs.view(B, 3, L, nD).permute(0, 2, 1, 3), cb["c_coef_T"])  # BxLx3xcmax
         U = torch.addcmul(u.reshape(B, G, rmax, 3, cmax), swc.unsqueeze(3),
                           take1(P, self.c_gcols).transpose(2, 3).unsqueeze(2), value=-1).reshape(B * G, rmax, 3 * cmax)
         Ut = U.transpose(1, 2)

@@ -40,14 +40,23 @@ def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     return U @ Vh
 
 
+_VEE: dict = {}
+
+
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     """...x3x3 rotation matrices to ...x3 axis-angle vectors (angle in [0, pi]).
 
     Stable near 0 (first-order) and near pi (axis from the symmetric part).
     """
-    cos = ((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) * 0.5).clamp(-1.0, 1.0)
+    cos = ((torch.diagonal(R, dim1=-2, dim2=-1).sum(-1) - 1.0) * 0.5).clamp(-1.0, 1.0)
     angle = torch.acos(cos)
-    vee = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], dim=-1)
+    # vee(R - R^T): entries (2,1), (0,2), (1,0) minus (1,2), (2,0), (0,1) of the flattened matrix
+    idx = _VEE.get(R.device)
+    if idx is None:
+        with torch.inference_mode(False):  # a cache that outlives the call: plain tensors
+            idx = _VEE[R.device] = (torch.tensor([7, 2, 3], device=R.device), torch.tensor([5, 6, 1], device=R.device))
+    Rf = R.reshape(*R.shape[:-2], 9)
+    vee = Rf.index_select(-1, idx[0]) - Rf.index_select(-1, idx[1])
     sin = torch.sin(angle)
     small = angle < 1e-6
     scale = torch.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * sin.clamp_min(1e-12)))
