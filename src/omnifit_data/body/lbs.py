@@ -63,7 +63,10 @@ def blend_shapes(coeffs: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     Returns:
         BxVx3 offsets to add to the template.
     """
-    return torch.einsum("bk,vck->bvc", coeffs, dirs)
+    # one GEMM over the flattened directions (a view when contiguous); an einsum here would copy
+    # the whole Vx3xK tensor into K-major order on every call
+    V, C, K = dirs.shape
+    return (dirs.reshape(V * C, K) @ coeffs.T).T.reshape(coeffs.shape[0], V, C)
 
 
 def vertices2joints(J_regressor: torch.Tensor, vertices: torch.Tensor) -> torch.Tensor:
