@@ -135,10 +135,13 @@ def main() -> int:
     fit_batched(model, lm[:1], ids, 1, method="fast")
     fit_batched(model, lm[:1], ids, 1, method="paper")
     print("fast and paper, exact landmarks ...", flush=True)
-    fast_parts, paper_parts = [], []
+    fast_parts, paper_parts, fast_after = [], [], []
     for s in range(0, n, 64):
         fast_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="fast"))
         paper_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="paper"))
+        # fast takes well under a second, paper tens of seconds: fast is timed again right after paper,
+        # so that its pair time (median of before / after / after) brackets the paper run
+        fast_after.append([fit_batched(model, lm[s : s + 64], ids, 64, method="fast") for _ in range(2)])
     fast, paper = _Run.cat(fast_parts), _Run.cat(paper_parts)
     full = [i for i, s in enumerate(range(0, n, 64)) if min(64, n - s) == 64] or [0]
     data["oracle"] = {"fast": errors(fast, gt), "paper": errors(paper, gt),
@@ -175,9 +178,11 @@ def main() -> int:
         fc, pc = float(np.median([r.cpus[0] for r in fr])), float(np.median([r.cpus[0] for r in pr]))
         pair1.append((fw, pw, fc, pc))
     f1, p1 = _Run.cat(f1_runs), _Run.cat(p1_runs)
-    pair64 = [(fast.walls[i] / 64, paper.walls[i] / 64, fast.cpus[i] / 64, paper.cpus[i] / 64) for i in full]
-    if n < 64:
-        pair64 = [(fast.walls[0] / n, paper.walls[0] / n, fast.cpus[0] / n, paper.cpus[0] / n)]
+    def bracketed(i, key):  # fast's time for batch i: median of the run before paper and the two after it
+        return float(np.median([getattr(fast, key)[i]] + [getattr(r, key)[0] for r in fast_after[i]]))
+
+    nb = min(64, n)
+    pair64 = [(bracketed(i, "walls") / nb, paper.walls[i] / nb, bracketed(i, "cpus") / nb, paper.cpus[i] / nb) for i in full]
 
     def summary(pairs, key):
         med = lambda j: float(np.median([p[j] for p in pairs]))  # noqa: E731
@@ -256,8 +261,9 @@ one-sided fit, residual on the visible landmarks: mean {one_err['visible_residua
 ### Speed (same bodies, same run; wall time per body, CPU time in brackets)
 
 Paired timings: batch 1 = {sp_['batch1']['bodies']} bodies, each fitted {sp_['batch1']['repetitions']} times with each method
-back to back (median per body); batch 64 = the {sp_['batch64']['batches']} full accuracy batches, each fitted with both methods
-back to back. Times are medians over the pairs; the speed-up is the median of the paired ratios
+back to back (median per body); batch 64 = the {sp_['batch64']['batches']} full accuracy batches, each fitted with fast, then paper,
+then fast twice more (fast's time: the median of its three runs, which bracket the paper run).
+Times are medians over the pairs; the speed-up is the median of the paired ratios
 (batch 1: {sp_['batch1']['speedup_wall_pairs']}; batch 64: {sp_['batch64']['speedup_wall_pairs']}).
 
 | batch | fast [s/body] | paper [s/body] | speed-up wall (cpu) | mean residual fast / paper [cm] |
