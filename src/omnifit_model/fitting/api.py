@@ -96,7 +96,7 @@ def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: Pose
 
 def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, transforms=None) -> FitResult:
     """The FitResult of ``params``; with ``transforms`` (the solver's float64 forward kinematics of
-    ``params``, see ``SubsetKinematics.transforms``) only the skinning runs on the full body."""
+    ``params``, ``LMOutput.transforms``) only the skinning runs on the full body."""
     params = params.to(model.dtype)
     with torch.no_grad():
         out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)

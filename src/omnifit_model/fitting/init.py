@@ -22,20 +22,13 @@ import torch
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
 from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
 
-__all__ = ["rigid_init", "rigid_init_with_vertices", "rigid_alignment", "rigid_params", "segment_init", "segment_init_with_state"]
+__all__ = ["rigid_init", "rigid_alignment", "rigid_params", "segment_init", "segment_init_with_state"]
 
 
 def rigid_init(kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """BxP packed parameters: rest pose and mean shape, rigidly aligned to ``targets`` [B,M,3]."""
-    return rigid_init_with_vertices(kin, targets, weights)[0]
-
-
-def rigid_init_with_vertices(
-    kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`rigid_init`, its posed landmarks BxMx3 (landmark order) and its root rotation Bx3x3."""
-    R, t, v = rigid_alignment(kin, targets, weights)
-    return rigid_params(kin, R, t), v, R
+    R, t, _ = rigid_alignment(kin, targets, weights)
+    return rigid_params(kin, R, t)
 
 
 def rigid_alignment(
@@ -59,11 +52,16 @@ def rigid_params(kin: SubsetKinematics, R: torch.Tensor, t: torch.Tensor) -> tor
     return x
 
 
+def _dominant(kin: SubsetKinematics) -> tuple[np.ndarray, np.ndarray]:
+    """Per landmark (landmark order), its dominant joint and its skin weight to that joint."""
+    w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55
+    dom = w.argmax(1)
+    return dom, w[np.arange(len(w)), dom]
+
+
 def _segments(kin: SubsetKinematics, min_weight: float) -> tuple[np.ndarray, np.ndarray]:
     """Per landmark, the joint it belongs to (-1: none) and its skin weight to that joint."""
-    w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55, landmark order
-    dom = w.argmax(1)
-    wd = w[np.arange(len(w)), dom]
+    dom, wd = _dominant(kin)
     return np.where(wd >= min_weight, dom, -1), np.where(wd >= min_weight, wd, 0.0)
 
 
@@ -166,9 +164,7 @@ def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_we
     """The weakly observed joints (fewer than ``min_strong`` landmarks of skin weight ``min_weight``
     or more), parents before children; joints with neither own landmarks nor strong children are
     left out (they inherit their parent's rotation anyway)."""
-    w = kin.weights[kin.landmark_slot].detach().cpu().double().numpy()  # Mx55, landmark order
-    dom = w.argmax(1)
-    wd = w[np.arange(len(w)), dom]
+    dom, wd = _dominant(kin)
     counts = np.bincount(dom[wd >= min_weight], minlength=NUM_JOINTS)
     par = kin.parents.tolist()
     weak = {k for k in range(1, NUM_JOINTS) if counts[k] < min_strong}

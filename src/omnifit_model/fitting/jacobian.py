@@ -390,16 +390,6 @@ class SubsetKinematics:
         rel[..., 3] -= (R @ J_rest.unsqueeze(-1)).squeeze(-1)
         return P, R, rel
 
-    def transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Forward kinematics of packed parameters BxP: local rotations Bx55x3x3, posed joints
-        Bx55x3 (no translation) and rest-to-posed transforms Bx55x3x4 (see
-        :meth:`BodyModel.forward_with_transforms`)."""
-        B = x.shape[0]
-        x = x.to(self.dtype)
-        rot = lbs.batch_rodrigues(x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3))
-        P, _, rel = self._forward_kinematics(rot, self.J_template + (x[:, 3 + 3 * NUM_JOINTS :] @ self.J_dirs_flat).view(B, NUM_JOINTS, 3))
-        return rot, P, rel
-
     def slot_vertices(self, x: torch.Tensor) -> torch.Tensor:
         """BxLx3 posed vertices in slot order."""
         return self._pose(x).verts
@@ -493,11 +483,13 @@ class SubsetKinematics:
         g[:, sl] = (Mk.transpose(-1, -2) @ g[:, sl].reshape(B, J, 3, 1)).reshape(B, -1)
         return c, H, g
 
-    def step_map(self, theta: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    def step_map(self, theta: torch.Tensor, R: torch.Tensor, R_par: torch.Tensor | None = None) -> torch.Tensor:
         """Bx55x3x3 ``M_k^-1 = J_l(theta_k)^-1 R_par(k)^T`` for axis-angles Bx55x3 and world rotations
         Bx55x3x3: the axis-angle change ``dtheta_k = M_k^-1 delta_k`` that rotates joint k's subtree
-        by the small world-frame angle ``delta_k`` (to first order)."""
-        return inverse_left_jacobian_so3(theta) @ self._rpar(R).transpose(-1, -2)
+        by the small world-frame angle ``delta_k`` (to first order). ``R_par``: the parents' world
+        rotations when the caller has them."""
+        R_par = self._rpar(R) if R_par is None else R_par
+        return inverse_left_jacobian_so3(theta) @ R_par.transpose(-1, -2)
 
     @staticmethod
     def params_step(step: torch.Tensor, Minv: torch.Tensor) -> torch.Tensor:
@@ -547,7 +539,7 @@ class SubsetKinematics:
         K = self.dirs.shape[-1]
         cb = self._ne_buffers()
         R_par = self._rpar(R)
-        Minv = inverse_left_jacobian_so3(theta) @ R_par.transpose(-1, -2)  # step_map(theta, R)
+        Minv = self.step_map(theta, R, R_par)
         swc = cb["c_Wc_g"] * sw.view(B, G, rmax, 1)  # BxGxrmaxxcmax: sw_i W_ik on each chunk's joints
         # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
         # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)

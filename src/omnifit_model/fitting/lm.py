@@ -84,7 +84,8 @@ class LMOptions:
 class LMOutput:
     """x: BxP solution; cost: B final costs; iterations: iterations run; converged: B bools;
     transforms: the forward kinematics of ``x`` (local rotations Bx55x3x3, posed joints Bx55x3
-    without translation, rest-to-posed transforms Bx55x3x4; see ``SubsetKinematics.transforms``)."""
+    without translation, rest-to-posed transforms Bx55x3x4: the arguments of
+    ``BodyModel.forward_with_transforms``)."""
 
     x: torch.Tensor
     cost: torch.Tensor
