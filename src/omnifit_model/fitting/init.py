@@ -78,7 +78,8 @@ def segment_init_with_state(
 ) -> tuple[torch.Tensor, PoseState]:
     """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver).
     ``root_R``: the whole-body Kabsch rotation Bx3x3 when the caller has it (:func:`rigid_alignment`; it
-    stands in for the pelvis segment where that is not usable, and is only computed here when needed)."""
+    stands in for the pelvis segment where that is not usable, and is only computed here when needed).
+    ``refine``: refine the weakly observed joints (:func:`_refine_weak`); off only for comparisons."""
     B, M = targets.shape[:2]
     dt, dev = targets.dtype, targets.device
     cache = getattr(kin, "_init_cache", None)
@@ -111,7 +112,7 @@ def segment_init_with_state(
     # Kabsch rotations only where a segment can be usable (the others are replaced below anyway)
     R = torch.eye(3, dtype=dt, device=dev).repeat(B, J, 1, 1).index_copy_(1, cand, rotation_from_cov(cov.index_select(1, cand)))
     if root_R is None and not bool(usable[:, 0].all()):  # the pelvis alone does not fix the root somewhere
-        root_R, _ = kabsch(kin.rest_vertices().to(dt), targets, weights)
+        root_R = rigid_alignment(kin, targets, weights)[0]
     if root_R is not None:
         R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
     # world -> local along the tree; an unusable segment takes the rotation of its nearest usable
