@@ -33,7 +33,7 @@ from omnifit_model.fitting.jacobian import (
     skew,
     unpack_params,
 )
-from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle
+from omnifit_model.fitting.rigid import det3, kabsch, matrix_to_axis_angle, rotation_from_cov
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,6 +134,23 @@ def test_kabsch_recovers_a_rigid_motion_with_weights():
     torch.testing.assert_close(t2, t, atol=1e-10, rtol=0)
 
 
+def test_rotation_from_cov_is_the_best_proper_rotation():
+    """Reflected and degenerate covariances still give det +1 rotations, each at least as good
+    (tr R^T C) as any of 2000 random rotations; det3 equals LAPACK's determinant."""
+    g = torch.Generator().manual_seed(6)
+    C = torch.randn(50, 3, 3, generator=g, dtype=torch.float64)
+    C[:10] = -C[:10]
+    C[10:15, :, 2] = C[10:15, :, 1]  # rank 2
+    torch.testing.assert_close(det3(C), torch.linalg.det(C), atol=1e-12, rtol=0)
+    R = rotation_from_cov(C)
+    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(50, 3, 3), atol=1e-12, rtol=0)
+    torch.testing.assert_close(det3(R), torch.ones(50, dtype=torch.float64), atol=1e-12, rtol=0)
+    Q = batch_rodrigues(torch.randn(2000, 3, generator=g, dtype=torch.float64) * 2)
+    best = (R * C).sum((1, 2))
+    others = torch.einsum("qij,bij->bq", Q, C)
+    assert bool((best[:, None] >= others - 1e-9).all())
+
+
 def test_errors_golden_values():
     a = torch.zeros(1, 2, 3, dtype=torch.float64)
     b = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
@@ -182,11 +199,15 @@ def test_analytic_jacobian_matches_forward_mode(which, tiny_model, open_model, o
         torch.testing.assert_close(jac[b], ref, atol=1e-10, rtol=0)
 
 
-@pytest.mark.parametrize("which", ["tiny", "open"])
-def test_normal_equations_match_dense_jacobian(which, tiny_model, open_model, open_ids):
+@pytest.mark.parametrize("which,layout", [("tiny", {}), ("open", {}), ("open", {"chunk": 4, "max_explicit": 0}), ("open", {"chunk": 64, "max_explicit": 12})])
+def test_normal_equations_match_dense_jacobian(which, layout, tiny_model, open_model, open_ids):
+    """The slot normal equations (cover-path moments + explicit joints, any chunk layout) equal J^T W J."""
     model = tiny_model if which == "tiny" else open_model
     ids = np.arange(model.num_vertices) if which == "tiny" else open_ids
-    kin = SubsetKinematics(model, ids, ne_dtype=torch.float64)
+    kin = SubsetKinematics(model, ids, ne_dtype=torch.float64, **layout)
+    if layout:
+        G, rmax, ce = kin.slot_shape
+        assert rmax <= layout["chunk"] and ce >= 1
     g = torch.Generator().manual_seed(5)
     B, M = 2, len(ids)
     x = 0.4 * torch.randn(B, kin.num_params, generator=g, dtype=torch.float64)

@@ -121,6 +121,75 @@ def unpack_params(x: torch.Tensor, num_betas: int) -> BodyParams:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """Slot layout of :class:`SubsetKinematics`: G chunks of ``rmax`` slots.
+
+    slot_landmark: L landmark of each slot (padding slots repeat a real one); slot_valid: L bools;
+    cover: G deepest joint whose subtree holds every influence of every landmark of the chunk;
+    explicit: G x ce joints below ``cover`` that influence some landmark of the chunk (55: padding)."""
+
+    slot_landmark: np.ndarray
+    slot_valid: np.ndarray
+    cover: np.ndarray
+    explicit: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        G, ce = self.explicit.shape
+        return G, self.slot_landmark.size // G, ce
+
+
+def _chunk_layout(w: np.ndarray, anc: np.ndarray, chunk: int, max_explicit: int) -> _Layout:
+    """Cut M landmarks with skin weights ``w`` [M,55] into chunks (``anc[d, a]``: a is d or an
+    ancestor of d). A landmark's lever arm about any joint on the root path of its *cover* (the
+    deepest joint whose subtree holds all its influences) is ``v_i - s_i P_k``, so those joints
+    only need the chunk's moments; the joints below the chunk's cover are *explicit* columns.
+    Landmarks are ordered depth-first by cover and cut greedily so that a chunk holds at most
+    ``chunk`` landmarks and ``max_explicit`` explicit joints (more only for a single landmark)."""
+    J = NUM_JOINTS
+    depth = anc.sum(1)
+    par = [int(np.flatnonzero(anc[d] & (depth == depth[d] - 1))[0]) if d else -1 for d in range(J)]
+    children = [[c for c in range(1, J) if par[c] == j] for j in range(J)]
+    order, stack = [], [0]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(reversed(children[j]))
+    dfs = np.empty(J, np.int64)
+    dfs[order] = np.arange(J)
+    infl = w > 0
+    reach = (infl.astype(np.int64) @ anc.astype(np.int64)) > 0  # M x 55: W_ik > 0
+
+    def lca(joints) -> int:
+        common = anc[np.asarray(joints)].all(0)
+        return int(np.flatnonzero(common)[np.argmax(depth[common])])
+
+    cov = np.array([lca(np.flatnonzero(r)) for r in infl])
+    key = [(dfs[c], tuple(np.flatnonzero(reach[i] & ~anc[c]).tolist()), i) for i, c in enumerate(cov)]
+    chunks, cur = [], []
+    for _, _, i in sorted(key):
+        trial = cur + [i]
+        c = lca(cov[trial])
+        if cur and (len(trial) > chunk or int((reach[trial].any(0) & ~anc[c]).sum()) > max_explicit):
+            chunks.append(cur)
+            trial = [i]
+        cur = trial
+    chunks.append(cur)
+    covers = np.array([lca(cov[r]) for r in chunks])
+    expls = [np.flatnonzero(reach[r].any(0) & ~anc[c]) for r, c in zip(chunks, covers)]
+    G, rmax, ce = len(chunks), max(len(r) for r in chunks), max(1, max(e.size for e in expls))
+    slot_lm = np.zeros(G * rmax, np.int64)
+    valid = np.zeros(G * rmax, bool)
+    explicit = np.full((G, ce), J, np.int64)
+    for g, (r, e) in enumerate(zip(chunks, expls)):
+        slot_lm[g * rmax : (g + 1) * rmax] = r[0]
+        slot_lm[g * rmax : g * rmax + len(r)] = r
+        valid[g * rmax : g * rmax + len(r)] = True
+        explicit[g, : e.size] = e
+    return _Layout(slot_lm, valid, covers, explicit)
+
+
 @dataclasses.dataclass
 class SubsetState:
     """Posed subset and the pieces the Jacobian needs.
@@ -170,12 +239,13 @@ class PoseState:
 class SubsetKinematics:
     """Posed vertices of a fixed subset and their analytic Jacobian.
 
-    Internally the M landmarks are stored in *slots*: grouped by the limb of their
-    dominant joint (walk up the tree while the parent has one child), cut into
-    chunks of at most ``chunk`` landmarks and padded to one chunk size (padding
-    slots repeat a real landmark and always get weight 0). Each chunk's columns are
-    the joints that influence any of its landmarks (``W_ik > 0``), so one batched
-    GEMM per iteration forms every non-zero block of the Gram matrices.
+    Internally the M landmarks are stored in *slots*, cut into chunks of at most
+    ``chunk`` landmarks and padded to one chunk size (padding slots repeat a real
+    landmark and always get weight 0); see :func:`_chunk_layout`. A landmark's lever
+    arm about any joint on the root path of its chunk's *cover* joint is ``v_i - s_i P_k``,
+    so those (many) joints only need the chunk's moments; the few joints below the cover
+    that influence the chunk are explicit columns. One batched GEMM per iteration forms
+    every chunk's Gram and moment products, and the tree aggregates them.
 
     Args:
         model: any SMPL-X-layout :class:`BodyModel` (with or without pose correctives).
@@ -185,6 +255,7 @@ class SubsetKinematics:
             about twice as fast; the residual is still float64, so the fixed point of
             the iteration, and hence the accuracy, does not change).
         chunk: landmarks per chunk.
+        max_explicit: explicit joints per chunk (a chunk is cut before it needs more).
     """
 
     def __init__(
@@ -193,7 +264,8 @@ class SubsetKinematics:
         vertex_ids,
         dtype: torch.dtype = torch.float64,
         ne_dtype: torch.dtype = torch.float32,
-        chunk: int = 32,
+        chunk: int = 16,
+        max_explicit: int = 6,
     ) -> None:
         ids_np = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
         if ids_np.size and (ids_np.min() < 0 or ids_np.max() >= model.num_vertices):
@@ -230,87 +302,91 @@ class SubsetKinematics:
         self.J_template = model.J_template.to(**kw)  # 55x3
         self.J_dirs = model.J_dirs.to(**kw)  # 55x3xK
 
-        # -- slot layout --------------------------------------------------------------------
+        # -- slot layout (see _chunk_layout) -------------------------------------------------------
         w = model.weights[torch.as_tensor(ids_np, device=dev)].detach().cpu().double().numpy()  # Mx55
         Wn = w @ S.T  # W[i, k] = sum_{d in sub(k)} w_id
-        nchild = np.bincount(np.asarray(par[1:]), minlength=NUM_JOINTS)
-
-        def limb(d: int) -> int:
-            while d != 0 and nchild[par[d]] == 1:
-                d = par[d]
-            return d
-
-        key = np.array([limb(int(d)) for d in w.argmax(1)])
-        parts = []  # (rows, column set) pieces of at most `chunk` rows
-        for k in np.unique(key):
-            rows = np.flatnonzero(key == k)
-            c = set(np.flatnonzero((Wn[rows] > 0).any(0)).tolist())
-            for part in np.array_split(rows, -(-len(rows) // chunk)):
-                parts.append((part, c))
-        # first-fit packing: pieces share a chunk while rows fit and the column union stays small
-        cap = max(len(c) for _, c in parts)
-        chunks_rows, chunks_cols = [], []
-        for part, c in sorted(parts, key=lambda pc: -len(pc[0])):
-            for gi in range(len(chunks_rows)):
-                u = chunks_cols[gi] | c
-                if sum(len(r) for r in chunks_rows[gi]) + len(part) <= chunk and len(u) <= cap:
-                    chunks_rows[gi].append(part)
-                    chunks_cols[gi] = u
-                    break
-            else:
-                chunks_rows.append([part])
-                chunks_cols.append(set(c))
-        chunks = [np.concatenate(r) for r in chunks_rows]
-        cols = [np.array(sorted(c), np.int64) for c in chunks_cols]
-        G = len(chunks)
-        rmax = max(len(r) for r in chunks)
-        cmax = max(len(c) for c in cols)
+        lay = _chunk_layout(w, anc > 0, chunk, max_explicit)
+        G, rmax, ce = lay.shape
         L = G * rmax
-        slot_lm = np.zeros(L, np.int64)
-        slot_valid = np.zeros(L, bool)
-        gcols = np.full((G, cmax), NUM_JOINTS, np.int64)  # NUM_JOINTS = padding column
-        for gi, (r, c) in enumerate(zip(chunks, cols)):
-            slot_lm[gi * rmax : gi * rmax + len(r)] = r
-            slot_lm[gi * rmax + len(r) : (gi + 1) * rmax] = r[0]
-            slot_valid[gi * rmax : gi * rmax + len(r)] = True
-            gcols[gi, : len(c)] = c
+        slot_lm, slot_valid, cover, expl = lay.slot_landmark, lay.slot_valid, lay.cover, lay.explicit
         landmark_slot = np.empty(M, np.int64)
         landmark_slot[slot_lm[slot_valid]] = np.flatnonzero(slot_valid)
-        kidx = np.repeat(gcols, rmax, axis=0)  # L x cmax
         ws = w[slot_lm]
-        nz = [np.flatnonzero(row > 0) for row in ws]
-        nD = max(len(z) for z in nz)
-        infl = np.zeros((L, nD), np.int64)
-        winf = np.zeros((L, nD))
-        for i, z in enumerate(nz):
-            infl[i, : len(z)] = z
-            winf[i, : len(z)] = ws[i, z]
-        S_ext = np.vstack([S, np.zeros((1, NUM_JOINTS))])
-        W_ext = np.hstack([Wn[slot_lm], np.zeros((L, 1))])
+        Ws = Wn[slot_lm]
+        s_row = ws.sum(1)  # W_ik on every covering joint k (1 up to rounding)
         n = NUM_JOINTS + 1
-        self.slot_shape = (G, rmax, cmax)
+        S_ext = np.vstack([S, np.zeros((1, NUM_JOINTS))])
+        kslot = np.repeat(expl, rmax, axis=0)  # L x ce: the explicit joints of each slot's chunk (55: padding)
+        Wexp = np.take_along_axis(np.hstack([Ws, np.zeros((L, 1))]), kslot, axis=1) * slot_valid[:, None]
+        pair_slot, pair_e = np.nonzero(Wexp > 0)  # (slot, explicit column) pairs with a lever arm
+        pair_joint = kslot[pair_slot, pair_e]
+        npair = pair_slot.size
+        pos = np.full((L, ce), npair, np.int64)  # -> row of [lever arms; 0]
+        pos[pair_slot, pair_e] = np.arange(npair)
+        ancl = anc > 0  # ancl[d, a]: a is d or an ancestor of d
+        ap_k, ap_l = np.nonzero(ancl.T)  # ordered ancestor pairs (k above or at l)
+        ap_index = np.full((NUM_JOINTS, NUM_JOINTS), -1, np.int64)
+        ap_index[ap_k, ap_l] = np.arange(ap_k.size)
+        tri_ge, tri_k = [], []  # (chunk, explicit column) x joints of the chunk's cover path
+        for g in range(G):
+            path = np.flatnonzero(ancl[cover[g]])
+            for e in np.flatnonzero(expl[g] < NUM_JOINTS):
+                tri_ge += [g * ce + e] * path.size
+                tri_k += path.tolist()
+        tri_ge, tri_k = np.asarray(tri_ge, np.int64), np.asarray(tri_k, np.int64)
+        tri_ap = ap_index[tri_k, expl.reshape(-1)[tri_ge]]
+        Pn = 3 + 3 * NUM_JOINTS + self.num_coeffs
+        ab = np.arange(3)
+        hrow = lambda j: 3 + 3 * np.asarray(j)[..., None] + ab  # noqa: E731 - H rows of joints' pose blocks
+        # ancestor-pair blocks land at (k, l) and, transposed, at (l, k) (k != l)
+        off = ap_k != ap_l
+        blk = lambda r, c: (r[..., :, None] * Pn + c[..., None, :]).reshape(-1)  # noqa: E731
+        self.c_ap_flat = torch.as_tensor(np.concatenate([blk(hrow(ap_k), hrow(ap_l)), blk(hrow(ap_l[off]), hrow(ap_k[off]))]), device=dev)
+        self.c_ap_k = torch.as_tensor(ap_k, device=dev)
+        self.c_ap_l = torch.as_tensor(ap_l, device=dev)
+        self.c_ap_off = torch.as_tensor(np.flatnonzero(off), device=dev)
+        # Gram entry (g, (e, a), (e', b)) = Q_{e e'}[a, b] -> -Q^T at H[(e', a), (e, b)]; moment rows and
+        # columns and padding joints -> the spare element Pn^2; traces tr Q_{e e'} at H[(e, a), (e', a)]
+        er = (3 + 3 * expl)[..., None] + ab  # G x ce x 3: H rows of (e, a)
+        real = np.broadcast_to((expl < NUM_JOINTS)[..., None], er.shape)
+        ee = er.transpose(0, 2, 1)[:, None, :, :, None] * Pn + er[:, :, None, None, :]  # [g, e, a, e', b] -> H[(e', a), (e, b)]
+        ok = real.transpose(0, 2, 1)[:, None, :, :, None] & real[:, :, None, None, :]
+        gr = np.full((G, 4 + 3 * ce, 4 + 3 * ce), Pn * Pn, np.int64)
+        gr[:, 4:, 4:] = np.where(ok, ee, Pn * Pn).reshape(G, 3 * ce, 3 * ce)
+        self.c_gr_flat = torch.as_tensor(gr.reshape(-1), device=dev)
+        trf = er[:, :, None, :] * Pn + er[:, None, :, :]  # [g, e, e', a] -> H[(e, a), (e', a)]
+        okt = real[:, :, None, :] & real[:, None, :, :]
+        self.c_tr_flat = torch.as_tensor(np.where(okt, trf, Pn * Pn).reshape(-1), device=dev)
+        self.c_tri_ge = torch.as_tensor(tri_ge, device=dev)
+        self.c_tri_k = torch.as_tensor(tri_k, device=dev)
+        self.c_tri_ap = torch.as_tensor((9 * tri_ap[:, None] + np.arange(9)).reshape(-1), device=dev)  # element indices: index_add_ is slow on slices
+        # rows (g, c) of a chunk's N = U~^T rhs: explicit column (e, b) -> joint row 3 expl + b; the 4
+        # moment rows and padding -> spare rows (joints 55, 56)
+        nrow = np.full((G, 4 + 3 * ce), 3 * n, np.int64)
+        nrow[:, 4:] = (3 * expl[..., None] + ab).reshape(G, -1)
+        self.c_nrow = torch.as_tensor(nrow.reshape(-1), device=dev)
+        self.c_zc = torch.as_tensor(ancl[cover].T.astype(np.float64), **kw)  # 55 x G: k on chunk g's cover path
+        self.c_anc = torch.as_tensor(ancl.astype(np.float64), **kw)  # 55 x 55: E_j = sum_{k on j's root path} D_k
+        self.c_pair_slot = torch.as_tensor(pair_slot, device=dev)
+        self.c_pair_joint = torch.as_tensor(pair_joint, device=dev)
+        self.c_pair_W = torch.as_tensor(Wexp[pair_slot, pair_e], **kw)
+        self.c_pair_coef = torch.as_tensor(ws[pair_slot] * S_ext[pair_joint], **kw)  # npair x 55: w_id [d in sub(k)]
+        # U~^T of chunk g: row c, column r (slot i = g rmax + r) from the flat [sw v (3 x L) | sw s (L) | lever arms (3 npair) | 0 (3)]
+        ut = np.empty((G, 4 + 3 * ce, rmax), np.int64)
+        slots = np.arange(L).reshape(G, rmax)
+        ut[:, :3] = slots[:, None, :] + L * ab[None, :, None]  # sw v is coordinate-major (3 x L)
+        ut[:, 3] = 3 * L + slots
+        ut[:, 4:] = (4 * L + 3 * pos.reshape(G, rmax, ce).transpose(0, 2, 1)[:, :, None, :] + ab[None, None, :, None]).reshape(G, 3 * ce, rmax)
+        self.c_ut_gather = torch.as_tensor(ut.reshape(-1), device=dev)
+        self.c_s = torch.as_tensor(s_row, **kw)
+        # shape Jacobian: sum_k W_ik D_k = s_i E_cover + sum_e W_i,e D_e (rows of [E; D; 0])
+        self.c_shape_cols = torch.as_tensor(np.hstack([cover[:, None], np.where(expl < NUM_JOINTS, NUM_JOINTS + expl, 2 * NUM_JOINTS)]), device=dev)
+        self.c_shape_coef = torch.as_tensor(np.hstack([s_row[:, None] * slot_valid[:, None], Wexp]).reshape(G, rmax, 1 + ce), **kw)
+        self.slot_shape = (G, rmax, ce)
         self.num_slots = L
         self.slot_landmark = torch.as_tensor(slot_lm, device=dev)
         self.slot_valid = torch.as_tensor(slot_valid, device=dev)
         self.landmark_slot = torch.as_tensor(landmark_slot, device=dev)
-        self.num_influences = nD
-        ab = np.arange(3)
-        self.c_gcols = torch.as_tensor(np.minimum(gcols, NUM_JOINTS - 1), device=dev)  # G x cmax
-        # the lever arms of a chunk form a rmax x (3 cmax) matrix, columns (axis a, column c); element
-        # ((a, c), (b, c')) of its Gram lands in the dense (56 x 3) x (56 x 3) matrix at row gcol(c) 3 + a,
-        # column gcol(c') 3 + b (joint 55 = padding, dropped afterwards)
-        row = (gcols[:, None, :] * 3 + ab[None, :, None]).reshape(G, 3 * cmax)
-        self.c_dense_flat = torch.as_tensor((row[:, :, None] * (3 * n) + row[:, None, :]).reshape(-1), device=dev)
-        # and row (a, c) of a chunk's N = U^T rhs accumulates into joint gcol(c), axis a of an (3 x 56) layout
-        self.c_N_flat = torch.as_tensor((ab[None, :, None] * n + gcols[:, None, :]).reshape(-1), device=dev)
-        # sw_i x_id of every (slot i, influence d) pair, axis a, sits at ((3 d + a) L + i) of the
-        # (3 x 55) x L matrix rel [t; 1]
-        pair_slot, pair_joint = np.repeat(np.arange(L), nD), infl.reshape(-1)
-        self.c_pair_gather = torch.as_tensor(((3 * pair_joint[None, :] + ab[:, None]) * L + pair_slot[None, :]).reshape(-1), device=dev)
-        # c[i, j, c] = S[gcol(c), d_ij] w_ij: lever arm of column c = sum_j c[i, j, c] x_ij - W_ic P_gcol(c)
-        coef = S_ext[kidx[:, :, None], infl[:, None, :]] * winf[:, None, :]  # L x cmax x nD
-        self.c_coef_T = torch.as_tensor(np.ascontiguousarray(coef.transpose(0, 2, 1)), **kw)  # L x nD x cmax
-        self.c_Wc_g = torch.as_tensor(np.take_along_axis(W_ext, kidx, axis=1).reshape(G, rmax, cmax), **kw)
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
         self.v_template = model.v_template[sids].to(**kw)  # Lx3
         self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
@@ -448,7 +524,7 @@ class SubsetKinematics:
         """The constant buffers :meth:`normal_equations_slots` needs, in ``ne_dtype`` (cast once)."""
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
-            names = ("J_dirs", "dirs", "c_Wc_g", "c_coef_T")
+            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_coef", "c_pair_W", "c_s", "c_zc", "c_anc")
             with torch.inference_mode(False):  # caches outlive the call: plain tensors
                 cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
         return cb
@@ -509,9 +585,11 @@ class SubsetKinematics:
             :meth:`step_map` (``dtheta_k = Minv_k delta_k``, see :meth:`params_step`).
 
         Without pose correctives this never forms the Jacobian: ``sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T``
-        with the Gram matrix ``Q = U^T U`` of the lever arms (one row per landmark, not three), and every
-        product only runs over each chunk's influencing joints. The world frame spares the left Jacobian
-        and the block-diagonal products a parametrisation by axis-angles needs.
+        with ``Q_kl = sum_i u_ik u_il^T`` over the lever arms (one row per landmark, not three). Per chunk,
+        one GEMM gives the Gram of its rows ``[sw v | sw s | sw u_ik (explicit joints)]`` and their
+        products with ``[sw Js | r | sw]``; the moment parts are summed up the tree (every joint on the
+        cover path of a chunk sees ``u = v - s P_k``), the explicit parts are scattered. The world frame
+        spares the left Jacobian and the block-diagonal products a parametrisation by axis-angles needs.
         With pose correctives it falls back to the dense Jacobian.
         """
         B, L = targets_s.shape[:2]
@@ -532,46 +610,68 @@ class SubsetKinematics:
         r64 = (verts - targets_s) * sw.unsqueeze(-1)  # BxLx3, float64
         cost = (r64 * r64).sum((1, 2))
         nd = self.ne_dtype
-        r, sw, P, R, theta, rel, t, A = (a.to(nd) for a in (r64, sw, P, R, theta, rel, t, A))
+        v = verts - x[:, None, :3]  # posed slots without the translation, the frame of P
+        r, sw, P, R, theta, rel, t, A, v = (a.to(nd) for a in (r64, sw, P, R, theta, rel, t, A, v))
         J = NUM_JOINTS
-        n = J + 1
-        G, rmax, cmax = self.slot_shape
+        G, rmax, ce = self.slot_shape
+        nc = 4 + 3 * ce
         K = self.dirs.shape[-1]
+        Pn = 3 + 3 * J + K
         cb = self._ne_buffers()
         R_par = self._rpar(R)
         Minv = self.step_map(theta, R, R_par)
-        swc = cb["c_Wc_g"] * sw.view(B, G, rmax, 1)  # BxGxrmaxxcmax: sw_i W_ik on each chunk's joints
-        # rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i], with the shape
-        # Jacobian Js_i = T_i dirs_i + sum_k W_ik (R_par(k) - R_k) Jdirs_k (the rest joints move with it)
-        D = take1((R_par - R) @ cb["J_dirs"].unsqueeze(0), self.c_gcols)  # BxGxcmaxx3xK
+        # -- rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i] -----------------
+        # shape Jacobian Js_i = T_i dirs_i + sum_k W_ik D_k, D_k = (R_par(k) - R_k) Jdirs_k (the rest joints
+        # move with the coefficients); on a chunk's cover path W_ik = s_i, so that part is s_i E_cover with
+        # E_j = sum of D_k along j's root path
+        D = ((R_par - R) @ cb["J_dirs"].unsqueeze(0)).view(B, J, 3 * K)
+        Dx = torch.cat([cb["c_anc"] @ D, D, D.new_zeros(B, 1, 3 * K)], 1)
+        swc = cb["c_shape_coef"] * sw.view(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
+        Js = (swc @ take1(Dx, self.c_shape_cols)).view(B, L, 3, K)
         Tw = (A.permute(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]).contiguous()  # BxLx3x3: sw_i T_i
-        Js = (swc @ D.reshape(B, G, cmax, 3 * K)).view(B, L, 3, K)
         Js.add_(_per_slot_matmul(Tw, cb["dirs"]))
         rhs = torch.cat([Js, r.unsqueeze(-1), sw[:, :, None, None].expand(B, L, 3, 1)], -1)  # BxLx3x(K+2)
-        # lever arms u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k (x_id: vertex i moved by joint d), times sw_i.
-        # Coordinate-major throughout (CPU kernels vectorise along the long slot axis, not along xyz):
-        # sw_i x_id for every (slot, influence) pair, then one per-slot GEMM against the chunk's columns
-        # (every joint's transform applied to every slot is one small GEMM; the pairs are then picked out)
-        th = torch.cat([t.transpose(1, 2) * sw.unsqueeze(1), sw.unsqueeze(1)], 1)  # Bx4xL: sw_i [t_i; 1]
-        xs = (rel.reshape(B, 3 * J, 4) @ th).view(B, -1).index_select(1, self.c_pair_gather).view(B, 3, -1)  # Bx3x(L nD)
-        nD = self.num_influences
-        u = _per_slot_matmul(xs.view(B, 3, L, nD).permute(0, 2, 1, 3), cb["c_coef_T"])  # BxLx3xcmax
-        U = torch.addcmul(u.reshape(B, G, rmax, 3, cmax), swc.unsqueeze(3),
-                          take1(P, self.c_gcols).transpose(2, 3).unsqueeze(2), value=-1).reshape(B * G, rmax, 3 * cmax)
-        Ut = U.transpose(1, 2)
-        Pn = 3 + 3 * J + K
-        H = x.new_empty(B, Pn, Pn, dtype=nd)
-        # pose-pose: sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T with Q = sum_i u_ik u_il^T;
-        # the chunks' Grams are summed into one dense (56 x 3)^2 matrix (joint 55: padding)
-        Q = x.new_zeros(B, (3 * n) * (3 * n), dtype=nd).index_add_(1, self.c_dense_flat, (Ut @ U).view(B, -1))
-        Q = Q.view(B, n, 3, n, 3)[:, :J, :, :J]
-        Hpp = H[:, 3 : 3 + 3 * J, 3 : 3 + 3 * J].view(B, J, 3, J, 3)
-        Hpp.copy_(Q.transpose(2, 4)).neg_()
-        Hpp.diagonal(dim1=2, dim2=4).add_(torch.diagonal(Q, dim1=2, dim2=4).sum(-1, keepdim=True))
-        # pose-shape, pose gradient and pose-translation from N_k = sum_i u_ik rhs_i^T
-        Ng = (Ut @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G * 3 * cmax, 3, K + 2)
-        N = x.new_zeros(B, 3 * n, 3, K + 2, dtype=nd).index_add_(1, self.c_N_flat, Ng)
-        N = N.view(B, 3, n, 3, K + 2).transpose(1, 2)[:, :J]  # BxJx3(u)x3(a)x(K+2)
+        # -- lever-arm rows U~_i = [sw v_i | sw s_i | sw u_ik for the chunk's explicit joints k] -----------
+        # u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k = A_ik [t_i; 1] - W_ik P_k, A_ik the partially
+        # blended transform (one GEMM over every (slot, explicit joint) pair with W_ik > 0)
+        swp = take1(sw, self.c_pair_slot)
+        npair = swp.shape[1]
+        Ap = (cb["c_pair_coef"] @ rel.reshape(B, J, 12)).view(B * npair, 3, 4)
+        thp = torch.cat([take1(t, self.c_pair_slot), torch.ones_like(swp).unsqueeze(-1)], -1) * swp.unsqueeze(-1)
+        up = torch.addcmul(torch.bmm(Ap, thp.view(B * npair, 4, 1)).view(B, npair, 3), (swp * cb["c_pair_W"]).unsqueeze(-1),
+                           take1(P, self.c_pair_joint), value=-1)
+        # U~ transposed (rows: the chunk's columns, one column per slot), gathered in one go
+        src = torch.cat([(v * sw.unsqueeze(-1)).transpose(1, 2).reshape(B, -1), sw * cb["c_s"], up.view(B, -1), up.new_zeros(B, 3)], 1)
+        UtT = src.index_select(1, self.c_ut_gather).view(B * G, nc, rmax)
+        Gr = (UtT @ UtT.transpose(1, 2)).view(B, G, nc, nc)
+        Nr = (UtT @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G, nc, 3, K + 2)
+        Hbuf = x.new_zeros(B, Pn * Pn + 1, dtype=nd)  # the last element collects what belongs nowhere
+        H = Hbuf[:, : Pn * Pn].view(B, Pn, Pn)
+        # -- pose-pose: sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T with Q_kl = sum_i u_ik u_il^T ------------
+        # (a) k above or at l, both on the cover path of the chunk: sum over the chunks below l of
+        #     sw^2 (v - s P_k)(v - s P_l)^T = Mvv - Mvs P_l^T - P_k (Mvs - Mss P_l)^T (moments of l)
+        Mg = (cb["c_zc"] @ Gr[:, :, :4].reshape(B, G, -1)).view(B, J, 4, nc)
+        a_l = torch.addcmul(Mg[:, :, :3, :3], Mg[:, :, :3, 3:4], P.unsqueeze(2), value=-1)
+        b_l = torch.addcmul(Mg[:, :, :3, 3], Mg[:, :, 3, 3:4], P, value=-1)
+        Pk = take1(P, self.c_ap_k)
+        Qap = torch.addcmul(take1(a_l, self.c_ap_l), Pk.unsqueeze(-1), take1(b_l, self.c_ap_l).unsqueeze(-2), value=-1)
+        # (b) k on the cover path, l an explicit joint: sum sw^2 (v - s P_k) u_l^T
+        Gme = Gr[:, :, :4, 4:].reshape(B, G, 4, ce, 3).transpose(2, 3).reshape(B, G * ce, 4, 3)
+        Gt = take1(Gme, self.c_tri_ge)
+        Qap.view(B, -1).index_add_(1, self.c_tri_ap, torch.addcmul(Gt[:, :, :3], take1(P, self.c_tri_k).unsqueeze(-1), Gt[:, :, 3:4], value=-1).view(B, -1))
+        tr = Qap.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * torch.eye(3, dtype=nd, device=x.device)
+        Hbuf.index_add_(1, self.c_ap_flat, torch.cat([(tr - Qap.transpose(-1, -2)).reshape(B, -1),
+                                                      (tr - Qap).index_select(1, self.c_ap_off).reshape(B, -1)], 1))
+        # (c) both explicit joints of a chunk: -Q_kl^T straight from the chunks' Grams (every other entry of
+        # them goes to the spare element), then the traces
+        Hbuf.index_add_(1, self.c_gr_flat, Gr.view(B, -1).neg())  # (index_add_ with alpha != 1 is ~50x slower)
+        tr = Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3).diagonal(dim1=3, dim2=5).sum(-1)  # BxGxcexce
+        Hbuf.index_add_(1, self.c_tr_flat, tr.unsqueeze(-1).expand(B, G, ce, ce, 3).reshape(B, -1))
+        # -- N_k = sum_i u_ik rhs_i^T (pose-shape, gradient, pose-translation) ----------------------------
+        # cover paths: sum sw (v - s P_k) rhs^T from the moment rows; explicit joints: their own rows
+        Mn = (cb["c_zc"] @ Nr[:, :, :4].reshape(B, G, -1)).view(B, J, 4, 3, K + 2)
+        N = x.new_zeros(B, 3 * (J + 2), 3, K + 2, dtype=nd).index_add_(1, self.c_nrow, Nr.view(B, G * nc, 3, K + 2))
+        N = N[:, : 3 * J].view(B, J, 3, 3, K + 2) + torch.addcmul(Mn[:, :, :3], P[:, :, :, None, None], Mn[:, :, 3:4], value=-1)
         # sum_i [u_ik]x rhs_i = sum_i u_ik x rhs_i: pose-shape, pose gradient and (last column) pose-translation
         # (u x rhs)_p = (N - N^T)[q, r] for (p, q, r) = (0, 1, 2), (1, 2, 0), (2, 0, 1): flat entries 5, 6, 1 of the 3x3
         cross = (N - N.transpose(2, 3)).reshape(B, J, 9, K + 2).index_select(2, self._cross_idx)  # BxJx3x(K+2)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
+__all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -31,13 +31,20 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     return R, t
 
 
+def det3(m: torch.Tensor) -> torch.Tensor:
+    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2; LAPACK's
+    batched LU costs tens of microseconds per call for 3x3 matrices)."""
+    return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
+
+
 def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     """...x3x3 cross-covariances ``sum w y x^T`` (target x source) -> the proper rotations R
-    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T``)."""
+    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T = U V^T - 2 u_3 v_3^T``
+    where ``det(U V^T) = -1``)."""
     U, _, Vh = torch.linalg.svd(cov)
-    d = torch.linalg.det(U) * torch.linalg.det(Vh)  # +-1
-    U[..., 2].mul_(torch.where(d < 0, -1.0, 1.0).to(U.dtype).unsqueeze(-1))
-    return U @ Vh
+    R = U @ Vh
+    flip = (det3(R) < 0).to(R.dtype)[..., None, None]
+    return R - (2.0 * flip) * (U[..., :, 2:] @ Vh[..., 2:, :])
 
 
 _VEE: dict = {}
