@@ -366,7 +366,8 @@ class SubsetKinematics:
         nrow[:, 4:] = (3 * expl[..., None] + ab).reshape(G, -1)
         self.c_nrow = torch.as_tensor(nrow.reshape(-1), device=dev)
         self.c_zc = torch.as_tensor(ancl[cover].T.astype(np.float64), **kw)  # 55 x G: k on chunk g's cover path
-        self.c_anc = torch.as_tensor(ancl.astype(np.float64), **kw)  # 55 x 55: E_j = sum_{k on j's root path} D_k
+        # [E; D] = [anc; I] D: E_j = sum_{k on j's root path} D_k
+        self.c_anc_ext = torch.as_tensor(np.vstack([ancl, np.eye(NUM_JOINTS)]).astype(np.float64), **kw)
         self.c_pair_slot = torch.as_tensor(pair_slot, device=dev)
         self.c_pair_joint = torch.as_tensor(pair_joint, device=dev)
         self.c_pair_W = torch.as_tensor(Wexp[pair_slot, pair_e], **kw)
@@ -380,7 +381,8 @@ class SubsetKinematics:
         self.c_ut_gather = torch.as_tensor(ut.reshape(-1), device=dev)
         self.c_s = torch.as_tensor(s_row, **kw)
         # shape Jacobian: sum_k W_ik D_k = s_i E_cover + sum_e W_i,e D_e (rows of [E; D; 0])
-        self.c_shape_cols = torch.as_tensor(np.hstack([cover[:, None], np.where(expl < NUM_JOINTS, NUM_JOINTS + expl, 2 * NUM_JOINTS)]), device=dev)
+        # (padding columns point at row 0: their coefficients are 0)
+        self.c_shape_cols = torch.as_tensor(np.hstack([cover[:, None], np.where(expl < NUM_JOINTS, NUM_JOINTS + expl, 0)]), device=dev)
         self.c_shape_coef = torch.as_tensor(np.hstack([s_row[:, None] * slot_valid[:, None], Wexp]).reshape(G, rmax, 1 + ce), **kw)
         self.slot_shape = (G, rmax, ce)
         self.num_slots = L
@@ -524,7 +526,7 @@ class SubsetKinematics:
         """The constant buffers :meth:`normal_equations_slots` needs, in ``ne_dtype`` (cast once)."""
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
-            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_coef", "c_pair_W", "c_s", "c_zc", "c_anc")
+            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
             with torch.inference_mode(False):  # caches outlive the call: plain tensors
                 cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
         return cb
@@ -581,7 +583,7 @@ class SubsetKinematics:
 
         Returns:
             cost B (weighted sum of squares, float64), H BxPxP (``J^T W J``) and g BxP (``J^T W r``)
-            in ``ne_dtype`` (float64 on the dense pose-corrective path), and the step map Bx55x3x3 of
+            in ``ne_dtype`` (float64 on the dense pose-corrective path), and the float64 step map Bx55x3x3 of
             :meth:`step_map` (``dtheta_k = Minv_k delta_k``, see :meth:`params_step`).
 
         Without pose correctives this never forms the Jacobian: ``sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T``
@@ -611,21 +613,21 @@ class SubsetKinematics:
         cost = (r64 * r64).sum((1, 2))
         nd = self.ne_dtype
         v = verts - x[:, None, :3]  # posed slots without the translation, the frame of P
-        r, sw, P, R, theta, rel, t, A, v = (a.to(nd) for a in (r64, sw, P, R, theta, rel, t, A, v))
+        R_par = self._rpar(R)
+        Minv = self.step_map(theta, R, R_par)  # float64, as the steps it maps
+        dR = (R_par - R).to(nd)
+        r, sw, P, rel, t, A, v = (a.to(nd) for a in (r64, sw, P, rel, t, A, v))
         J = NUM_JOINTS
         G, rmax, ce = self.slot_shape
         nc = 4 + 3 * ce
         K = self.dirs.shape[-1]
         Pn = 3 + 3 * J + K
         cb = self._ne_buffers()
-        R_par = self._rpar(R)
-        Minv = self.step_map(theta, R, R_par)
         # -- rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i] -----------------
         # shape Jacobian Js_i = T_i dirs_i + sum_k W_ik D_k, D_k = (R_par(k) - R_k) Jdirs_k (the rest joints
         # move with the coefficients); on a chunk's cover path W_ik = s_i, so that part is s_i E_cover with
         # E_j = sum of D_k along j's root path
-        D = ((R_par - R) @ cb["J_dirs"].unsqueeze(0)).view(B, J, 3 * K)
-        Dx = torch.cat([cb["c_anc"] @ D, D, D.new_zeros(B, 1, 3 * K)], 1)
+        Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"].unsqueeze(0)).view(B, J, 3 * K)  # [E; D]
         swc = cb["c_shape_coef"] * sw.view(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
         Js = (swc @ take1(Dx, self.c_shape_cols)).view(B, L, 3, K)
         Tw = (A.permute(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]).contiguous()  # BxLx3x3: sw_i T_i
