@@ -380,7 +380,7 @@ class SubsetKinematics:
         ut[:, 4:] = (4 * L + 3 * pos.reshape(G, rmax, ce).transpose(0, 2, 1)[:, :, None, :] + ab[None, None, :, None]).reshape(G, 3 * ce, rmax)
         self.c_ut_gather = torch.as_tensor(ut.reshape(-1), device=dev)
         self.c_s = torch.as_tensor(s_row, **kw)
-        # shape Jacobian: sum_k W_ik D_k = s_i E_cover + sum_e W_i,e D_e (rows of [E; D; 0])
+        # shape Jacobian: sum_k W_ik D_k = s_i E_cover + sum_e W_i,e D_e (rows of [E; D])
         # (padding columns point at row 0: their coefficients are 0)
         self.c_shape_cols = torch.as_tensor(np.hstack([cover[:, None], np.where(expl < NUM_JOINTS, NUM_JOINTS + expl, 0)]), device=dev)
         self.c_shape_coef = torch.as_tensor(np.hstack([s_row[:, None] * slot_valid[:, None], Wexp]).reshape(G, rmax, 1 + ce), **kw)

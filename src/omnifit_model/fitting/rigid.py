@@ -32,8 +32,8 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
 
 
 def det3(m: torch.Tensor) -> torch.Tensor:
-    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2; LAPACK's
-    batched LU costs tens of microseconds per call for 3x3 matrices)."""
+    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2), without
+    the batched LU factorisation ``torch.linalg.det`` runs."""
     return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
 
 
