@@ -33,7 +33,7 @@ from omnifit_model.fitting.jacobian import (
     skew,
     unpack_params,
 )
-from omnifit_model.fitting.rigid import det3, kabsch, matrix_to_axis_angle, rotation_from_cov
+from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,19 +136,29 @@ def test_kabsch_recovers_a_rigid_motion_with_weights():
 
 def test_rotation_from_cov_is_the_best_proper_rotation():
     """Reflected and degenerate covariances still give det +1 rotations, each at least as good
-    (tr R^T C) as any of 2000 random rotations; det3 equals LAPACK's determinant."""
+    (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is unique."""
     g = torch.Generator().manual_seed(6)
-    C = torch.randn(50, 3, 3, generator=g, dtype=torch.float64)
+    C = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
     C[:10] = -C[:10]
     C[10:15, :, 2] = C[10:15, :, 1]  # rank 2
-    torch.testing.assert_close(det3(C), torch.linalg.det(C), atol=1e-12, rtol=0)
+    C[15:20] = torch.randn(5, 3, 1, generator=g, dtype=torch.float64) @ torch.randn(5, 1, 3, generator=g, dtype=torch.float64)  # rank 1
+    C[20] = 0.0
+    C[21] = torch.eye(3, dtype=torch.float64)
     R = rotation_from_cov(C)
-    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(50, 3, 3), atol=1e-12, rtol=0)
-    torch.testing.assert_close(det3(R), torch.ones(50, dtype=torch.float64), atol=1e-12, rtol=0)
+    eye = torch.eye(3, dtype=torch.float64).expand(60, 3, 3)
+    torch.testing.assert_close(R @ R.transpose(1, 2), eye, atol=1e-12, rtol=0)
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(60, dtype=torch.float64), atol=1e-12, rtol=0)
     Q = batch_rodrigues(torch.randn(2000, 3, generator=g, dtype=torch.float64) * 2)
     best = (R * C).sum((1, 2))
     others = torch.einsum("qij,bij->bq", Q, C)
     assert bool((best[:, None] >= others - 1e-9).all())
+    U, _, Vh = torch.linalg.svd(C)
+    d = torch.linalg.det(U @ Vh)
+    ref = U @ torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1)) @ Vh
+    unique = torch.ones(60, dtype=torch.bool)
+    unique[15:21] = False
+    torch.testing.assert_close(R[unique], ref[unique], atol=1e-12, rtol=0)
+    torch.testing.assert_close(R[21], torch.eye(3, dtype=torch.float64))
 
 
 def test_errors_golden_values():

@@ -87,10 +87,20 @@ def segment_init_with_state(
         seg, sw = _segments(kin, min_weight)
         keep = np.flatnonzero(seg >= 0)
         cand = np.flatnonzero(np.bincount(seg[keep], minlength=NUM_JOINTS) >= min_count)  # segments that can be usable
+        # where exactly the candidate segments are usable (every landmark seen, none collinear), each
+        # joint takes its nearest candidate ancestor's rotation (the root always counts): a fixed map
+        par = kin.parents.tolist()
+        is_cand = np.zeros(NUM_JOINTS, bool)
+        is_cand[cand] = True
+        is_cand[0] = True
+        src_all = np.arange(NUM_JOINTS)
+        for j in range(1, NUM_JOINTS):  # parents precede their children
+            src_all[j] = j if is_cand[j] else src_all[par[j]]
         with torch.inference_mode(False):  # caches outlive the call: plain tensors
             kin._init_cache = (min_weight, min_count, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
-                               torch.as_tensor(sw[keep], dtype=dt, device=dev), torch.as_tensor(cand, device=dev))
-    _, _, keep, seg, sw, cand = kin._init_cache
+                               torch.as_tensor(sw[keep], dtype=dt, device=dev), torch.as_tensor(cand, device=dev),
+                               torch.as_tensor(is_cand & (np.arange(NUM_JOINTS) > 0), device=dev), torch.as_tensor(src_all, device=dev))
+    _, _, keep, seg, sw, cand, cand_mask, src_all = kin._init_cache
     J = NUM_JOINTS
     src = kin.rest_vertices().to(dt)[keep]  # Kx3
     tgt = targets[:, keep]  # BxKx3
@@ -116,13 +126,17 @@ def segment_init_with_state(
     if root_R is not None:
         R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
     # world -> local along the tree; an unusable segment takes the rotation of its nearest usable
-    # ancestor (the root always counts as usable): pointer jumping, log2(depth) gathers
+    # ancestor (the root always counts as usable): the cached map where the usable segments are
+    # exactly the candidates, else pointer jumping (log2(depth) gathers)
     par = kin.parents.clone()
     par[0] = 0
-    src_j = torch.where(usable, torch.arange(J, device=dev), par.to(dev).expand(B, J))  # BxJ
-    src_j[:, 0] = 0
-    for _ in range(max(1, int(np.ceil(np.log2(len(kin.levels)))) + 1)):
-        src_j = torch.where(usable.gather(1, src_j) | (src_j == 0), src_j, src_j.gather(1, src_j))
+    if bool((usable[:, 1:] == cand_mask[1:]).all()):
+        src_j = src_all.expand(B, J)
+    else:
+        src_j = torch.where(usable, torch.arange(J, device=dev), par.to(dev).expand(B, J))  # BxJ
+        src_j[:, 0] = 0
+        for _ in range(max(1, int(np.ceil(np.log2(len(kin.levels)))) + 1)):
+            src_j = torch.where(usable.gather(1, src_j) | (src_j == 0), src_j, src_j.gather(1, src_j))
     world = R.gather(1, src_j[:, :, None, None].expand(B, J, 3, 3))
     if refine:
         world = _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight)

@@ -462,7 +462,7 @@ class SubsetKinematics:
         G[:, :J, :3, :3] = rot
         G[:, :J, :3, 3] = J_rest - take1(J_rest, self.fk_parent) * self.fk_not_root
         for anc in self.fk_steps:
-            G = take1(G, anc) @ G
+            G = torch.bmm(G.index_select(1, anc).view(-1, 4, 4), G.view(-1, 4, 4)).view(B, J + 1, 4, 4)
         R, P = G[:, :J, :3, :3], G[:, :J, :3, 3]
         rel = G[:, :J, :3].clone()
         rel[..., 3] -= (R @ J_rest.unsqueeze(-1)).squeeze(-1)

@@ -155,11 +155,8 @@ def levenberg_marquardt(
         act = all_idx if everyone else torch.from_numpy(act_np).to(x.device)
         mua = mu[act_np]
         ga, Ha = _take(g, act, everyone), _take(H, act, everyone)
-        La = _damped_cholesky(Ha, torch.from_numpy(mua).to(x.device), options, options.solve_dtype)
-        sw_ = torch.cholesky_solve(-ga.to(La.dtype).unsqueeze(-1), La)  # BxPx1, world-frame pose increments
-        # decrease the quadratic model promises for this step: -g.s - s^T H s / 2
-        pred = -(ga.to(La.dtype).unsqueeze(1) @ sw_) - 0.5 * (sw_.transpose(1, 2) @ (Ha.to(La.dtype) @ sw_))
-        step = kin.params_step(sw_.squeeze(-1).to(x.dtype), _take(Minv, act, everyone))  # -> axis-angle changes
+        sw_ = _damped_solve(Ha, ga, mua, options, options.solve_dtype)  # BxP, world-frame pose increments
+        step = kin.params_step(sw_.to(x.dtype), _take(Minv, act, everyone))  # -> axis-angle changes
         if options.max_step is not None:
             big = step[:, 6:168].abs().amax(1) / options.max_step
             step = step / big.clamp_min(1.0)[:, None]
@@ -168,7 +165,7 @@ def levenberg_marquardt(
         c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype)
         if use_priors:
             c_new = c_new + add_priors(x_new, priors)
-        cn, pr, smax = torch.stack([c_new, pred.view(-1).to(x.dtype), step.abs().amax(1)]).double().cpu().numpy()
+        cn, smax = torch.stack([c_new, step.abs().amax(1)]).double().cpu().numpy()
         ca = cost[act_np]
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(cn) & (cn < ca)
@@ -176,7 +173,9 @@ def levenberg_marquardt(
         fin = ok & ((rel < options.tol) | (cn < options.abs_tol) | (smax < options.step_tol))
         # a rejected step whose promised decrease is already below tol: nothing left to gain (the
         # noise floor of noisy landmarks, where a float32 step cannot improve the float64 cost)
-        flat = ~ok & (pr < options.tol * ca)
+        flat = np.zeros_like(ok)
+        if not ok.all():
+            flat = ~ok & (_predicted_decrease(Ha, ga, sw_) < options.tol * ca)
         full = ok & ~fin
         nok, nfull = int(ok.sum()), int(full.sum())
         if nok == B:  # every body took its step: no scatter
@@ -209,18 +208,30 @@ def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:
     return a if everyone else a[idx]
 
 
-def _damped_cholesky(H: torch.Tensor, mu: torch.Tensor, options: LMOptions, dtype=None) -> torch.Tensor:
-    """Lower Cholesky factors of ``H + mu * (max(diag H, floor * mean diag H) + eps)`` [B,P,P].
+def _predicted_decrease(H: torch.Tensor, g: torch.Tensor, s: torch.Tensor) -> np.ndarray:
+    """B decreases ``-g.s - s^T H s / 2`` that the quadratic model promises for steps ``s`` [B,P]."""
+    s64, g64 = s.double(), g.double()
+    Hs = (H.double() @ s64.unsqueeze(-1)).squeeze(-1)
+    return (-(g64 * s64).sum(1) - 0.5 * (s64 * Hs).sum(1)).cpu().numpy()
 
-    ``H`` BxPxP symmetric positive semi-definite, ``mu`` B damping. Where a matrix is not
-    numerically positive definite its damped diagonal is raised tenfold (up to 20 times).
-    ``dtype``: factorisation dtype (default: that of ``H``)."""
+
+def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMOptions, dtype=None) -> torch.Tensor:
+    """Steps ``s`` [B,P] with ``(H + mu * (max(diag H, floor * mean diag H) + eps)) s = -g``.
+
+    ``H`` BxPxP symmetric positive semi-definite, ``g`` BxP, ``mu`` B damping (numpy). Where a
+    matrix is not numerically positive definite its damped diagonal is raised by ten times the
+    damped diagonal (up to 20 times). ``dtype``: factorisation dtype (default: that of ``H``).
+    On the CPU, batches go to LAPACK one matrix at a time (``potrf``/``potrs``: about 1.5x faster
+    than torch's batched Cholesky, which also clears each factor's upper triangle)."""
     dtype = dtype or H.dtype
     diag = torch.diagonal(H, dim1=-2, dim2=-1)
     dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
     A = H.to(dtype=dtype, copy=True)
     Ad = torch.diagonal(A, dim1=-2, dim2=-1)
-    Ad.add_((mu[:, None] * dd).to(dtype))
+    Ad.add_((torch.from_numpy(mu).to(dd.device)[:, None] * dd).to(dtype))
+    rhs = -g.to(dtype)
+    if A.device.type == "cpu" and A.shape[0] > 1 and dtype in _LAPACK:
+        return _lapack_solve(A, rhs, (dd * 10.0).to(dtype))
     L, info = torch.linalg.cholesky_ex(A)
     for _ in range(20):  # not positive definite: damp harder until it is
         bad = info != 0
@@ -228,4 +239,25 @@ def _damped_cholesky(H: torch.Tensor, mu: torch.Tensor, options: LMOptions, dtyp
             break
         Ad.add_((bad[:, None] * dd * 10.0).to(dtype))
         L, info = torch.linalg.cholesky_ex(A)
-    return L
+    return torch.cholesky_solve(rhs.unsqueeze(-1), L).squeeze(-1)
+
+
+_LAPACK = {torch.float32: ("spotrf", "spotrs"), torch.float64: ("dpotrf", "dpotrs")}
+
+
+def _lapack_solve(A: torch.Tensor, rhs: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+    """Cholesky solves of the CPU batch ``A`` [B,P,P] with right-hand sides [B,P];
+    a matrix that is not positive definite gets ``extra`` [B,P] added to its diagonal (up to 20 times)."""
+    from scipy.linalg import lapack
+
+    potrf, potrs = (getattr(lapack, n) for n in _LAPACK[A.dtype])
+    An, bn, en = A.numpy(), rhs.numpy(), extra.numpy()
+    out = np.empty_like(bn)
+    for b in range(An.shape[0]):
+        a = An[b].T  # symmetric: its Fortran-ordered view is the same matrix
+        for k in range(21):  # not positive definite: damp harder until it is
+            c, info = potrf(a if k == 0 else a + np.diag(k * en[b]), lower=1, clean=0)
+            if info == 0:
+                break
+        out[b] = potrs(c, bn[b], lower=1)[0]
+    return torch.from_numpy(out)

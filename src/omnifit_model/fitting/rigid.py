@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
+__all__ = ["kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -31,20 +31,33 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     return R, t
 
 
-def det3(m: torch.Tensor) -> torch.Tensor:
-    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2), without
-    the batched LU factorisation ``torch.linalg.det`` runs."""
-    return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
-
-
 def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     """...x3x3 cross-covariances ``sum w y x^T`` (target x source) -> the proper rotations R
-    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T = U V^T - 2 u_3 v_3^T``
-    where ``det(U V^T) = -1``)."""
-    U, _, Vh = torch.linalg.svd(cov)
-    R = U @ Vh
-    flip = (det3(R) < 0).to(R.dtype)[..., None, None]
-    return R - (2.0 * flip) * (U[..., :, 2:] @ Vh[..., 2:, :])
+    maximising ``tr(R^T cov)`` (Kabsch).
+
+    With ``cov = U S V^T`` and ``s_1 >= s_2 > 0`` the optimum maps the two leading right singular
+    vectors onto the left ones and is proper: ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``
+    (this equals ``U diag(1, 1, det(U V^T)) V^T``). ``v_1, v_2`` come from one batched symmetric
+    eigendecomposition of ``cov^T cov`` (several times cheaper than a batched SVD of 3x3
+    matrices), ``u_k = cov v_k / s_k``. Rank-1 and zero covariances (every rotation about
+    ``u_1``, or every rotation, is optimal) still give a proper rotation."""
+    V = torch.linalg.eigh(cov.transpose(-1, -2) @ cov)[1][..., 1:].flip(-1)  # ...x3x2: v_1, v_2
+    v1, v2 = V[..., 0], V[..., 1]
+    U = cov @ V
+    n1 = U[..., 0].norm(dim=-1, keepdim=True)
+    a = U[..., 1] - (U[..., 0] * U[..., 1]).sum(-1, keepdim=True) / n1.square().clamp_min(1e-300) * U[..., 0]
+    n2 = a.norm(dim=-1, keepdim=True)
+    scale = n1.clamp_min(1e-300)
+    u1, u2 = U[..., 0] / scale, a / n2.clamp_min(1e-300)
+    bad = n2 <= 1e-12 * scale
+    if bool(bad.any()):  # rank <= 1: complete u_1 (v_1 where cov = 0) by any orthonormal u_2
+        u1 = torch.where(n1 <= 1e-300, v1, u1)
+        e = torch.eye(3, dtype=cov.dtype, device=cov.device)[u1.abs().argmin(-1)]
+        c = torch.linalg.cross(u1, e)
+        u2 = torch.where(bad, c / c.norm(dim=-1, keepdim=True), u2)
+    Uf = torch.stack([u1, u2, torch.linalg.cross(u1, u2)], -1)
+    Vf = torch.stack([v1, v2, torch.linalg.cross(v1, v2)], -1)
+    return Uf @ Vf.transpose(-1, -2)
 
 
 _VEE: dict = {}
