@@ -112,8 +112,8 @@ def main() -> int:
     ap.add_argument("--bodies", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scan-bodies", type=int, default=8)
-    ap.add_argument("--paper-b1", type=int, default=8, help="bodies timed one by one with both methods (batch-1 pairs)")
-    ap.add_argument("--reps", type=int, default=3, help="repetitions of each batch-1 fit (median taken)")
+    ap.add_argument("--paper-b1", type=int, default=12, help="bodies timed one by one with both methods (batch-1 pairs)")
+    ap.add_argument("--reps", type=int, default=3, help="paper runs per batch-1 body (fast runs 2 + 2 per paper run; medians taken)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     mach = machine()
@@ -164,14 +164,19 @@ def main() -> int:
     one_err["visible_residual"] = stats(one.residuals[w > 0])
     data["one_side_visible"] = one_err
 
-    # -- speed: batch 1 and batch 64, same bodies for both methods, paired (each body / batch timed with
-    # both methods back to back; the headline is the median of the paired ratios)
+    # -- speed: batch 1 and batch 64, same bodies for both methods, paired. Batch 1: per body, fast twice,
+    # then each paper run followed by fast twice (f f p f f p f f ...), so that fast's runs bracket every
+    # paper run (this VM's speed drifts within seconds); the body's pair is (median of its fast runs,
+    # median of its paper runs), the headline the median of the paired ratios
     print("speed ...", flush=True)
     k1 = max(1, min(args.paper_b1, n))
     f1_runs, p1_runs, pair1 = [], [], []
     for b in range(k1):
-        fr = [fit_batched(model, lm[b : b + 1], ids, 1, method="fast") for _ in range(args.reps)]
-        pr = [fit_batched(model, lm[b : b + 1], ids, 1, method="paper") for _ in range(args.reps)]
+        fr = [fit_batched(model, lm[b : b + 1], ids, 1, method="fast") for _ in range(2)]
+        pr = []
+        for _ in range(args.reps):
+            pr.append(fit_batched(model, lm[b : b + 1], ids, 1, method="paper"))
+            fr += [fit_batched(model, lm[b : b + 1], ids, 1, method="fast") for _ in range(2)]
         f1_runs.append(fr[0])
         p1_runs.append(pr[0])
         fw, pw = float(np.median([r.walls[0] for r in fr])), float(np.median([r.walls[0] for r in pr]))
@@ -260,8 +265,9 @@ one-sided fit, residual on the visible landmarks: mean {one_err['visible_residua
 
 ### Speed (same bodies, same run; wall time per body, CPU time in brackets)
 
-Paired timings: batch 1 = {sp_['batch1']['bodies']} bodies, each fitted {sp_['batch1']['repetitions']} times with each method
-back to back (median per body); batch 64 = the {sp_['batch64']['batches']} full accuracy batches, each fitted with fast, then paper,
+Paired timings: batch 1 = {sp_['batch1']['bodies']} bodies, each fitted {sp_['batch1']['repetitions']} times with paper and
+{2 + 2 * sp_['batch1']['repetitions']} times with fast, fast twice before and twice after every paper run (median per body and method);
+batch 64 = the {sp_['batch64']['batches']} full accuracy batches, each fitted with fast, then paper,
 then fast twice more (fast's time: the median of its three runs, which bracket the paper run).
 Times are medians over the pairs; the speed-up is the median of the paired ratios
 (batch 1: {sp_['batch1']['speedup_wall_pairs']}; batch 64: {sp_['batch64']['speedup_wall_pairs']}).

@@ -22,6 +22,7 @@ import dataclasses
 
 import numpy as np
 import torch
+from scipy.linalg import lapack
 
 from omnifit_model.fitting.jacobian import SubsetKinematics
 from omnifit_model.fitting.priors import Priors, add_priors
@@ -248,8 +249,6 @@ _LAPACK = {torch.float32: ("spotrf", "spotrs"), torch.float64: ("dpotrf", "dpotr
 def _lapack_solve(A: torch.Tensor, rhs: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
     """Cholesky solves of the CPU batch ``A`` [B,P,P] with right-hand sides [B,P];
     a matrix that is not positive definite gets ``extra`` [B,P] added to its diagonal (up to 20 times)."""
-    from scipy.linalg import lapack
-
     potrf, potrs = (getattr(lapack, n) for n in _LAPACK[A.dtype])
     An, bn, en = A.numpy(), rhs.numpy(), extra.numpy()
     out = np.empty_like(bn)
