@@ -22,6 +22,7 @@ from omnifit_model.fitting import (
     fit_to_points,
     mean_body_at_centroid,
     mpjpe,
+    rigid,
     v2v,
 )
 from omnifit_model.fitting.init import rigid_alignment, segment_init_with_state
@@ -33,7 +34,7 @@ from omnifit_model.fitting.jacobian import (
     skew,
     unpack_params,
 )
-from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
+from omnifit_model.fitting.rigid import det3, kabsch, matrix_to_axis_angle, rotation_from_cov
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,9 +135,12 @@ def test_kabsch_recovers_a_rigid_motion_with_weights():
     torch.testing.assert_close(t2, t, atol=1e-10, rtol=0)
 
 
-def test_rotation_from_cov_is_the_best_proper_rotation():
-    """Reflected and degenerate covariances still give det +1 rotations, each at least as good
-    (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is unique."""
+@pytest.mark.parametrize("path", ["svd", "eigh"])
+def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
+    """Both paths: reflected and degenerate covariances still give det +1 rotations, each at least as
+    good (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is
+    unique; det3 equals LAPACK's determinant."""
+    monkeypatch.setattr(rigid, "SMALL_BATCH", 1000 if path == "svd" else 0)
     g = torch.Generator().manual_seed(6)
     C = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
     C[:10] = -C[:10]
@@ -144,6 +148,7 @@ def test_rotation_from_cov_is_the_best_proper_rotation():
     C[15:20] = torch.randn(5, 3, 1, generator=g, dtype=torch.float64) @ torch.randn(5, 1, 3, generator=g, dtype=torch.float64)  # rank 1
     C[20] = 0.0
     C[21] = torch.eye(3, dtype=torch.float64)
+    torch.testing.assert_close(det3(C), torch.linalg.det(C), atol=1e-12, rtol=0)
     R = rotation_from_cov(C)
     eye = torch.eye(3, dtype=torch.float64).expand(60, 3, 3)
     torch.testing.assert_close(R @ R.transpose(1, 2), eye, atol=1e-12, rtol=0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
+__all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -31,16 +31,32 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     return R, t
 
 
+def det3(m: torch.Tensor) -> torch.Tensor:
+    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2), without
+    the batched LU factorisation ``torch.linalg.det`` runs."""
+    return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
+
+
+SMALL_BATCH = 64  # rotation_from_cov: fewer matrices than this take the SVD path (fewer tensor ops)
+
+
 def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     """...x3x3 cross-covariances ``sum w y x^T`` (target x source) -> the proper rotations R
-    maximising ``tr(R^T cov)`` (Kabsch).
+    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T`` for ``cov = U S V^T``).
 
-    With ``cov = U S V^T`` and ``s_1 >= s_2 > 0`` the optimum maps the two leading right singular
-    vectors onto the left ones and is proper: ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``
-    (this equals ``U diag(1, 1, det(U V^T)) V^T``). ``v_1, v_2`` come from one batched symmetric
-    eigendecomposition of ``cov^T cov`` (several times cheaper than a batched SVD of 3x3
-    matrices), ``u_k = cov v_k / s_k``. Rank-1 and zero covariances (every rotation about
-    ``u_1``, or every rotation, is optimal) still give a proper rotation."""
+    Fewer than :data:`SMALL_BATCH` matrices: from a batched SVD (``U V^T - 2 u_3 v_3^T`` where
+    ``det(U V^T) = -1``). More: with ``s_1 >= s_2 > 0`` the optimum maps the two leading right
+    singular vectors onto the left ones and is proper,
+    ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``, with ``v_1, v_2`` from one batched
+    symmetric eigendecomposition of ``cov^T cov`` (per matrix about twice as fast as LAPACK's
+    3x3 SVD, but twice as many tensor ops) and ``u_k = cov v_k / s_k``. Both paths give a proper
+    rotation for rank-1 and zero covariances too (every rotation about ``u_1``, or every
+    rotation, is then optimal)."""
+    if cov[..., 0, 0].numel() < SMALL_BATCH:
+        U, _, Vh = torch.linalg.svd(cov)
+        R = U @ Vh
+        flip = (det3(R) < 0).to(R.dtype)[..., None, None]
+        return R - (2.0 * flip) * (U[..., :, 2:] @ Vh[..., 2:, :])
     V = torch.linalg.eigh(cov.transpose(-1, -2) @ cov)[1][..., 1:].flip(-1)  # ...x3x2: v_1, v_2
     v1, v2 = V[..., 0], V[..., 1]
     U = cov @ V
