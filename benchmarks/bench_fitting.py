@@ -13,19 +13,26 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import resource
 import subprocess
 import sys
 import time
 
-import numpy as np
-import torch
+# the thread count holds for every BLAS in the process, not only torch's: fast also calls LAPACK
+# through numpy / scipy (OpenBLAS), whose pools are sized when they load
+_THREADS = sys.argv[sys.argv.index("--threads") + 1] if "--threads" in sys.argv[:-1] else "1"
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = _THREADS
 
-from common import machine, machine_line, write_result
-from omnifit_data.body import load_body_model
-from omnifit_data.body.geometry import vertex_normals
-from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v
-from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from common import machine, machine_line, write_result  # noqa: E402
+from omnifit_data.body import load_body_model  # noqa: E402
+from omnifit_data.body.geometry import vertex_normals  # noqa: E402
+from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v  # noqa: E402
+from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies  # noqa: E402
 
 CM = 100.0
 
@@ -246,7 +253,7 @@ def main() -> int:
     mem = data["memory_batch64"]
     md = f"""## SMPL-X fitting (issue 5)
 
-Machine: {machine_line(mach)}; torch threads for both methods: {args.threads}.
+Machine: {machine_line(mach)}; threads for both methods: {args.threads} (torch, and numpy / scipy BLAS).
 Model: open SMPL-X-layout model, 600 landmarks (`model.landmarks(600)`). {n} test bodies: betas ~ N(0, I),
 expression ~ N(0, I), every joint a random axis with angle uniform in [0, 45 deg], eyes at rest (no landmark on an eyeball),
 random yaw and translation. Errors are per body (mean over vertices / joints, no alignment), then median / mean / p99 over bodies.

@@ -135,12 +135,12 @@ def test_kabsch_recovers_a_rigid_motion_with_weights():
     torch.testing.assert_close(t2, t, atol=1e-10, rtol=0)
 
 
-@pytest.mark.parametrize("path", ["svd", "eigh"])
+@pytest.mark.parametrize("path", ["svd-numpy", "svd-torch", "eigh"])
 def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
-    """Both paths: reflected and degenerate covariances still give det +1 rotations, each at least as
+    """Every path: reflected and degenerate covariances still give det +1 rotations, each at least as
     good (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is
     unique; det3 equals LAPACK's determinant."""
-    monkeypatch.setattr(rigid, "SMALL_BATCH", 1000 if path == "svd" else 0)
+    monkeypatch.setattr(rigid, "SMALL_BATCH", 0 if path == "eigh" else 1000)
     g = torch.Generator().manual_seed(6)
     C = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
     C[:10] = -C[:10]
@@ -149,7 +149,8 @@ def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
     C[20] = 0.0
     C[21] = torch.eye(3, dtype=torch.float64)
     torch.testing.assert_close(det3(C), torch.linalg.det(C), atol=1e-12, rtol=0)
-    R = rotation_from_cov(C)
+    R = rotation_from_cov(C.requires_grad_(path == "svd-torch")).detach()
+    C = C.detach()
     eye = torch.eye(3, dtype=torch.float64).expand(60, 3, 3)
     torch.testing.assert_close(R @ R.transpose(1, 2), eye, atol=1e-12, rtol=0)
     torch.testing.assert_close(torch.linalg.det(R), torch.ones(60, dtype=torch.float64), atol=1e-12, rtol=0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
@@ -53,10 +54,11 @@ def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     rotation for rank-1 and zero covariances too (every rotation about ``u_1``, or every
     rotation, is then optimal)."""
     if cov[..., 0, 0].numel() < SMALL_BATCH:
+        if cov.device.type == "cpu" and not cov.requires_grad:  # numpy: a fraction of torch's per-call overhead
+            U, _, Vh = np.linalg.svd(cov.numpy())
+            return torch.from_numpy(_svd_rotation(U, Vh, np.linalg.det(U @ Vh)))
         U, _, Vh = torch.linalg.svd(cov)
-        R = U @ Vh
-        flip = (det3(R) < 0).to(R.dtype)[..., None, None]
-        return R - (2.0 * flip) * (U[..., :, 2:] @ Vh[..., 2:, :])
+        return _svd_rotation(U, Vh, det3(U @ Vh))
     V = torch.linalg.eigh(cov.transpose(-1, -2) @ cov)[1][..., 1:].flip(-1)  # ...x3x2: v_1, v_2
     v1, v2 = V[..., 0], V[..., 1]
     U = cov @ V
@@ -74,6 +76,11 @@ def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
     Uf = torch.stack([u1, u2, torch.linalg.cross(u1, u2)], -1)
     Vf = torch.stack([v1, v2, torch.linalg.cross(v1, v2)], -1)
     return Uf @ Vf.transpose(-1, -2)
+
+
+def _svd_rotation(U, Vh, det):
+    """``U diag(1, 1, sign det) Vh`` for ...x3x3 SVD factors and ``det = det(U Vh)`` (numpy or torch)."""
+    return U @ Vh - (2.0 * (det < 0))[..., None, None] * (U[..., :, 2:] @ Vh[..., 2:, :])
 
 
 _VEE: dict = {}
