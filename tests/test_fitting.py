@@ -164,6 +164,9 @@ def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
     unique = torch.ones(60, dtype=torch.bool)
     unique[15:21] = False
     torch.testing.assert_close(R[unique], ref[unique], atol=1e-12, rtol=0)
+    Rn = rotation_from_cov(C.numpy())  # numpy in, numpy out
+    assert isinstance(Rn, np.ndarray)
+    torch.testing.assert_close(torch.from_numpy(Rn)[unique], ref[unique], atol=1e-12, rtol=0)
     torch.testing.assert_close(R[21], torch.eye(3, dtype=torch.float64))
 
 

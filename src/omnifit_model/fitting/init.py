@@ -72,6 +72,47 @@ def segment_init(
     return segment_init_with_state(kin, targets, weights, min_weight, min_count)[0]
 
 
+@dataclasses.dataclass(frozen=True)
+class _SegmentPlan:
+    """Per-kinematics constants of the segment start (numpy): the K landmarks that belong to a
+    segment (``keep``; ``order`` sorts them by segment, ``starts`` / ``segs``: where each present
+    segment's run begins and which joint it is), their skin weights ``sw`` and rest positions
+    ``src`` [K,3]; ``cand``: the joints with enough landmarks to be usable; ``cand_mask`` [55]
+    (root excluded); ``src_all`` [55]: each joint's nearest candidate ancestor (the root counts);
+    ``par0``: parents with the root its own parent."""
+
+    keep: np.ndarray
+    order: np.ndarray
+    starts: np.ndarray
+    segs: np.ndarray
+    sw: np.ndarray
+    src: np.ndarray
+    cand: np.ndarray
+    cand_mask: np.ndarray
+    src_all: np.ndarray
+    par0: np.ndarray
+
+
+def _segment_plan(kin: SubsetKinematics, min_weight: float, min_count: int) -> _SegmentPlan:
+    seg, sw = _segments(kin, min_weight)
+    keep = np.flatnonzero(seg >= 0)
+    sk = seg[keep]
+    order = np.argsort(sk, kind="stable")
+    segs, starts = np.unique(sk[order], return_index=True)
+    cand = np.flatnonzero(np.bincount(sk, minlength=NUM_JOINTS) >= min_count)
+    par0 = kin.parents.detach().cpu().numpy().astype(np.int64).copy()
+    par0[0] = 0
+    is_cand = np.zeros(NUM_JOINTS, bool)
+    is_cand[cand] = True
+    src_all = np.arange(NUM_JOINTS)
+    for j in range(1, NUM_JOINTS):  # parents precede their children
+        src_all[j] = j if is_cand[j] else src_all[par0[j]]
+    cand_mask = is_cand.copy()
+    cand_mask[0] = False
+    src = kin.rest_vertices().detach().cpu().double().numpy()[keep]
+    return _SegmentPlan(keep, order, starts, segs, sw[keep], src, cand, cand_mask, src_all, par0)
+
+
 def segment_init_with_state(
     kin: SubsetKinematics, targets: torch.Tensor, weights: torch.Tensor, min_weight: float = 0.6, min_count: int = 3,
     root_R: torch.Tensor | None = None, refine: bool = True,
@@ -79,78 +120,70 @@ def segment_init_with_state(
     """:func:`segment_init` and ``kin.pose_state`` of its result (posed once, for the solver).
     ``root_R``: the whole-body Kabsch rotation Bx3x3 when the caller has it (:func:`rigid_alignment`; it
     stands in for the pelvis segment where that is not usable, and is only computed here when needed).
-    ``refine``: refine the weakly observed joints (:func:`_refine_weak`); off only for comparisons."""
-    B, M = targets.shape[:2]
+    ``refine``: refine the weakly observed joints (:func:`_refine_weak`); off only for comparisons.
+
+    The closed-form part runs in float64 numpy on the host (it is a few hundred operations on arrays
+    of a few thousand numbers, where numpy's per-call cost is a fraction of torch's); the pose and the
+    translation are then evaluated with ``kin`` on its device."""
+    B = targets.shape[0]
     dt, dev = targets.dtype, targets.device
-    cache = getattr(kin, "_init_cache", None)
-    if cache is None or cache[:2] != (min_weight, min_count):
-        seg, sw = _segments(kin, min_weight)
-        keep = np.flatnonzero(seg >= 0)
-        cand = np.flatnonzero(np.bincount(seg[keep], minlength=NUM_JOINTS) >= min_count)  # segments that can be usable
-        # where exactly the candidate segments are usable (every landmark seen, none collinear), each
-        # joint takes its nearest candidate ancestor's rotation (the root always counts): a fixed map
-        par = kin.parents.tolist()
-        is_cand = np.zeros(NUM_JOINTS, bool)
-        is_cand[cand] = True
-        is_cand[0] = True
-        src_all = np.arange(NUM_JOINTS)
-        for j in range(1, NUM_JOINTS):  # parents precede their children
-            src_all[j] = j if is_cand[j] else src_all[par[j]]
-        with torch.inference_mode(False):  # caches outlive the call: plain tensors
-            kin._init_cache = (min_weight, min_count, torch.as_tensor(keep, device=dev), torch.as_tensor(seg[keep], device=dev),
-                               torch.as_tensor(sw[keep], dtype=dt, device=dev), torch.as_tensor(cand, device=dev),
-                               torch.as_tensor(is_cand & (np.arange(NUM_JOINTS) > 0), device=dev), torch.as_tensor(src_all, device=dev))
-    _, _, keep, seg, sw, cand, cand_mask, src_all = kin._init_cache
+    key = (min_weight, min_count)
+    cached = kin.__dict__.get("_segment_plan")
+    if cached is None or cached[0] != key:
+        cached = kin._segment_plan = (key, _segment_plan(kin, min_weight, min_count))
+    pl: _SegmentPlan = cached[1]
     J = NUM_JOINTS
-    src = kin.rest_vertices().to(dt)[keep]  # Kx3
-    tgt = targets[:, keep]  # BxKx3
-    wts = weights[:, keep] * sw  # BxK
-    # every segment's moments in one scatter: [w, [w > 0], w x, w y, w y x^T, w y y^T] per landmark
-    wy = wts.unsqueeze(-1) * tgt
-    feats = torch.cat([wts.unsqueeze(-1), (wts > 0).to(dt).unsqueeze(-1), wts.unsqueeze(-1) * src, wy,
-                       (wy.unsqueeze(-1) * src.unsqueeze(-2)).flatten(2), (wy.unsqueeze(-1) * tgt.unsqueeze(-2)).flatten(2)], -1)
-    mom = feats.new_zeros(B, J, feats.shape[-1]).index_add_(1, seg, feats)  # BxJx26
+    y = targets.detach().cpu().double().numpy()  # BxMx3
+    wv = weights.detach().cpu().double().numpy()  # BxM
+    tgt = y[:, pl.keep]  # BxKx3
+    wts = wv[:, pl.keep] * pl.sw  # BxK
+    # every segment's moments, summed over its run of landmarks: [w, [w > 0], w x, w y, w y x^T, w y y^T]
+    wy = wts[..., None] * tgt
+    feats = np.concatenate([wts[..., None], (wts > 0)[..., None], wts[..., None] * pl.src, wy,
+                            (wy[..., :, None] * pl.src[:, None, :]).reshape(B, -1, 9),
+                            (wy[..., :, None] * tgt[..., None, :]).reshape(B, -1, 9)], -1)
+    mom = np.zeros((B, J, feats.shape[-1]))
+    mom[:, pl.segs] = np.add.reduceat(feats[:, pl.order], pl.starts, axis=1)
     wsum, count = mom[..., 0], mom[..., 1]
-    inv = 1.0 / wsum.clamp_min(1e-12).unsqueeze(-1)
+    inv = 1.0 / np.maximum(wsum, 1e-12)[..., None]
     mu_s, mu_t = mom[..., 2:5] * inv, mom[..., 5:8] * inv
-    cov = mom[..., 8:17].view(B, J, 3, 3) - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_s.unsqueeze(-2)
-    spread = mom[..., 17:26].view(B, J, 3, 3) - wsum[..., None, None] * mu_t.unsqueeze(-1) * mu_t.unsqueeze(-2)  # target scatter
+    cov = mom[..., 8:17].reshape(B, J, 3, 3) - wsum[..., None, None] * mu_t[..., :, None] * mu_s[..., None, :]
+    spread = mom[..., 17:26].reshape(B, J, 3, 3) - wsum[..., None, None] * mu_t[..., :, None] * mu_t[..., None, :]  # target scatter
     # not collinear: the second eigenvalue of the scatter is not negligible
-    tr = torch.diagonal(spread, dim1=-2, dim2=-1).sum(-1)
+    tr = np.trace(spread, axis1=-2, axis2=-1)
     pair = 0.5 * (tr * tr - (spread * spread).sum((-1, -2)))  # s1 s2 + s1 s3 + s2 s3
     usable = (count >= min_count) & (pair > 1e-3 * tr * tr)
     # Kabsch rotations only where a segment can be usable (the others are replaced below anyway)
-    R = torch.eye(3, dtype=dt, device=dev).repeat(B, J, 1, 1).index_copy_(1, cand, rotation_from_cov(cov.index_select(1, cand)))
-    if root_R is None and not bool(usable[:, 0].all()):  # the pelvis alone does not fix the root somewhere
+    R = np.broadcast_to(np.eye(3), (B, J, 3, 3)).copy()
+    R[:, pl.cand] = rotation_from_cov(cov[:, pl.cand])
+    if root_R is None and not usable[:, 0].all():  # the pelvis alone does not fix the root somewhere
         root_R = rigid_alignment(kin, targets, weights)[0]
     if root_R is not None:
-        R[:, 0] = torch.where(usable[:, 0, None, None], R[:, 0], root_R)
+        R[:, 0] = np.where(usable[:, 0, None, None], R[:, 0], root_R.detach().cpu().double().numpy())
     # world -> local along the tree; an unusable segment takes the rotation of its nearest usable
     # ancestor (the root always counts as usable): the cached map where the usable segments are
     # exactly the candidates, else pointer jumping (log2(depth) gathers)
-    par = kin.parents.clone()
-    par[0] = 0
-    if bool((usable[:, 1:] == cand_mask[1:]).all()):
-        src_j = src_all.expand(B, J)
+    if (usable[:, 1:] == pl.cand_mask[1:]).all():
+        src_j = np.broadcast_to(pl.src_all, (B, J))
     else:
-        src_j = torch.where(usable, torch.arange(J, device=dev), par.to(dev).expand(B, J))  # BxJ
+        src_j = np.where(usable, np.arange(J), pl.par0)
         src_j[:, 0] = 0
         for _ in range(max(1, int(np.ceil(np.log2(len(kin.levels)))) + 1)):
-            src_j = torch.where(usable.gather(1, src_j) | (src_j == 0), src_j, src_j.gather(1, src_j))
-    world = R.gather(1, src_j[:, :, None, None].expand(B, J, 3, 3))
+            src_j = np.where(np.take_along_axis(usable, src_j, 1) | (src_j == 0), src_j, np.take_along_axis(src_j, src_j, 1))
+    world = R[np.arange(B)[:, None], src_j]
     if refine:
-        world = _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight)
-    local = world.clone()
-    local[:, 1:] = world[:, par[1:]].transpose(-1, -2) @ world[:, 1:]
+        world = _refine_weak(kin, y, wv, world, R, mu_s, mu_t, usable, min_weight)
+    local = world.copy()
+    local[:, 1:] = np.swapaxes(world[:, pl.par0[1:]], -1, -2) @ world[:, 1:]
+    local_t = torch.from_numpy(local).to(device=dev, dtype=dt)
     x = targets.new_zeros(B, kin.num_params)
-    x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
+    x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local_t).reshape(B, -1)
     # translation: match the weighted centroids
-    st = kin.pose_state(x, local)
+    st = kin.pose_state(x, local_t)
     v = kin.from_slots(st.verts).to(dt)
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)
     return x, st.translated(x[:, :3])
-
 
 
 @dataclasses.dataclass
@@ -163,19 +196,19 @@ class _WeakPlan:
     [n,3,1] rest offset parent -> joint; ``X`` [n,A+C,3] rest points relative to the joint; ``X2``
     [n,A+C] their squared norms; ``waves``: (start, stop) of each wave along n."""
 
-    joints: torch.Tensor
-    parent: torch.Tensor
-    lm: torch.Tensor
-    lm_w: torch.Tensor
-    child: torch.Tensor
-    child_ok: torch.Tensor
-    bone: torch.Tensor
-    X: torch.Tensor
-    X2: torch.Tensor
+    joints: np.ndarray
+    parent: np.ndarray
+    lm: np.ndarray
+    lm_w: np.ndarray
+    child: np.ndarray
+    child_ok: np.ndarray
+    bone: np.ndarray
+    X: np.ndarray
+    X2: np.ndarray
     waves: list[tuple[int, int]]
 
 
-def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float, dtype) -> _WeakPlan:
+def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float) -> _WeakPlan:
     """The weakly observed joints (fewer than ``min_strong`` landmarks of skin weight ``min_weight``
     or more), parents before children; joints with neither own landmarks nor strong children are
     left out (they inherit their parent's rotation anyway)."""
@@ -204,47 +237,44 @@ def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_we
         ch[i, : len(c)], ch_ok[i, : len(c)] = c, 1.0
         X[i, : len(o)] = rest[o] - Jr[k]
         X[i, A : A + len(c)] = Jr[c] - Jr[k]
-    pa = [par[k] for k in order]
-    t = lambda a, **kw: torch.as_tensor(a, device=kin.device, **kw)  # noqa: E731
-    f = {"dtype": dtype}
-    return _WeakPlan(t(order, dtype=torch.int64), t(pa, dtype=torch.int64), t(lm.reshape(-1)), t(lm_w, **f), t(ch.reshape(-1)),
-                     t(ch_ok, **f), t((Jr[order] - Jr[pa])[:, :, None] if n else np.zeros((0, 3, 1)), **f), t(X, **f),
-                     t((X * X).sum(-1), **f), waves)
+    pa = np.asarray([par[k] for k in order], np.int64)
+    order = np.asarray(order, np.int64)
+    bone = (Jr[order] - Jr[pa])[:, :, None] if n else np.zeros((0, 3, 1))
+    return _WeakPlan(order, pa, lm.reshape(-1), lm_w, ch.reshape(-1), ch_ok, bone, X, (X * X).sum(-1), waves)
 
 
 def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight, min_strong=6, own_weight=0.3,
                  child_weight=4.0, reg=0.05):
-    """World rotations of weakly observed joints (few own landmarks: collars, neck, feet, fingers),
+    """(numpy: targets BxMx3, weights BxM, world / R Bx55x3x3, mu_s / mu_t Bx55x3, usable Bx55.)
+    World rotations of weakly observed joints (few own landmarks: collars, neck, feet, fingers),
     parents first: a Kabsch about the joint's estimated position of its own landmarks and of its
     well-observed children's estimated joint positions, pulled towards its parent's rotation
     (which fixes what the data leave free, e.g. a finger's twist)."""
-    key = (min_weight, min_strong, own_weight, targets.dtype)
+    key = (min_weight, min_strong, own_weight)
     cached = kin.__dict__.get("_weak_plan")
     if cached is None or cached[0] != key:
-        with torch.inference_mode(False):  # caches outlive the call: plain tensors
-            cached = kin._weak_plan = (key, _weak_plan(kin, min_weight, min_strong, own_weight, targets.dtype))
+        cached = kin._weak_plan = (key, _weak_plan(kin, min_weight, min_strong, own_weight))
     pl: _WeakPlan = cached[1]
     if not pl.waves:
         return world
     B, n = targets.shape[0], pl.joints.shape[0]
-    Jr = kin.J_template.to(targets.dtype)
+    Jr = kin.J_template.detach().cpu().double().numpy()
     # joint positions of the usable segments: where their Kabsch puts the rest joint
-    Ph = mu_t - (R @ (mu_s - Jr).unsqueeze(-1)).squeeze(-1)  # BxJx3
+    Ph = mu_t - (R @ (mu_s - Jr)[..., None])[..., 0]  # BxJx3
     # the targets of every wave at once: own landmarks and strong children's joints (known before any wave)
-    Y = torch.cat([targets.index_select(1, pl.lm).view(B, n, -1, 3), Ph.index_select(1, pl.child).view(B, n, -1, 3)], 2)
-    cw = child_weight * weights.sum(1) / (weights > 0).sum(1).clamp_min(1)  # B: a child joint counts as a few landmarks
-    wt = torch.cat([weights.index_select(1, pl.lm).view(B, n, -1) * pl.lm_w,
-                    usable.index_select(1, pl.child).view(B, n, -1) * pl.child_ok * cw[:, None, None]], 2)  # Bxnx(A+C)
+    Y = np.concatenate([targets[:, pl.lm].reshape(B, n, -1, 3), Ph[:, pl.child].reshape(B, n, -1, 3)], 2)
+    cw = child_weight * weights.sum(1) / np.maximum((weights > 0).sum(1), 1)  # B: a child joint counts as a few landmarks
+    wt = np.concatenate([weights[:, pl.lm].reshape(B, n, -1) * pl.lm_w,
+                         usable[:, pl.child].reshape(B, n, -1) * pl.child_ok * cw[:, None, None]], 2)  # Bxnx(A+C)
     lam = (reg * (wt * pl.X2).sum(-1) + 1e-12)[..., None, None]
-    YW = Y * wt.unsqueeze(-1)
-    W = world.clone()
+    YW = Y * wt[..., None]
+    W = world.copy()
     for a, b in pl.waves:
         ks, par = pl.joints[a:b], pl.parent[a:b]
-        Rp = W.index_select(1, par)  # Bxnx3x3
-        Pk = Ph.index_select(1, par) + (Rp @ pl.bone[a:b]).squeeze(-1)  # Bxnx3 joint positions
+        Rp = W[:, par]  # Bxnx3x3
+        Pk = Ph[:, par] + (Rp @ pl.bone[a:b])[..., 0]  # Bxnx3 joint positions
         # sum w (y - Pk) x^T = sum w y x^T - Pk (sum w x)^T
-        Cv = YW[:, a:b].transpose(-1, -2) @ pl.X[a:b] - Pk.unsqueeze(-1) * (wt[:, a:b].unsqueeze(-2) @ pl.X[a:b])
-        Rk = rotation_from_cov(torch.addcmul(Cv, lam[:, a:b], Rp))
-        W.index_copy_(1, ks, Rk)
-        Ph.index_copy_(1, ks, Pk)
+        Cv = np.swapaxes(YW[:, a:b], -1, -2) @ pl.X[a:b] - Pk[..., :, None] * (wt[:, a:b, None, :] @ pl.X[a:b])
+        W[:, ks] = rotation_from_cov(Cv + lam[:, a:b] * Rp)
+        Ph[:, ks] = Pk
     return W

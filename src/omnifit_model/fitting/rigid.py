@@ -38,44 +38,51 @@ def det3(m: torch.Tensor) -> torch.Tensor:
     return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
 
 
-SMALL_BATCH = 64  # rotation_from_cov: fewer matrices than this take the SVD path (fewer tensor ops)
+SMALL_BATCH = 64  # rotation_from_cov: fewer matrices than this take the SVD path (fewer array ops)
 
 
-def rotation_from_cov(cov: torch.Tensor) -> torch.Tensor:
-    """...x3x3 cross-covariances ``sum w y x^T`` (target x source) -> the proper rotations R
-    maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T`` for ``cov = U S V^T``).
+def rotation_from_cov(cov):
+    """...x3x3 cross-covariances ``sum w y x^T`` (target x source, numpy array or tensor) -> the
+    proper rotations R maximising ``tr(R^T cov)`` (Kabsch: ``U diag(1, 1, det(U V^T)) V^T`` for
+    ``cov = U S V^T``), of the same kind.
 
-    Fewer than :data:`SMALL_BATCH` matrices: from a batched SVD (``U V^T - 2 u_3 v_3^T`` where
-    ``det(U V^T) = -1``). More: with ``s_1 >= s_2 > 0`` the optimum maps the two leading right
-    singular vectors onto the left ones and is proper,
-    ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``, with ``v_1, v_2`` from one batched
-    symmetric eigendecomposition of ``cov^T cov`` (per matrix about twice as fast as LAPACK's
-    3x3 SVD, but twice as many tensor ops) and ``u_k = cov v_k / s_k``. Both paths give a proper
-    rotation for rank-1 and zero covariances too (every rotation about ``u_1``, or every
-    rotation, is then optimal)."""
-    if cov[..., 0, 0].numel() < SMALL_BATCH:
-        if cov.device.type == "cpu" and not cov.requires_grad:  # numpy: a fraction of torch's per-call overhead
-            U, _, Vh = np.linalg.svd(cov.numpy())
-            return torch.from_numpy(_svd_rotation(U, Vh, np.linalg.det(U @ Vh)))
-        U, _, Vh = torch.linalg.svd(cov)
-        return _svd_rotation(U, Vh, det3(U @ Vh))
-    V = torch.linalg.eigh(cov.transpose(-1, -2) @ cov)[1][..., 1:].flip(-1)  # ...x3x2: v_1, v_2
-    v1, v2 = V[..., 0], V[..., 1]
-    U = cov @ V
-    n1 = U[..., 0].norm(dim=-1, keepdim=True)
-    a = U[..., 1] - (U[..., 0] * U[..., 1]).sum(-1, keepdim=True) / n1.square().clamp_min(1e-300) * U[..., 0]
-    n2 = a.norm(dim=-1, keepdim=True)
-    scale = n1.clamp_min(1e-300)
-    u1, u2 = U[..., 0] / scale, a / n2.clamp_min(1e-300)
-    bad = n2 <= 1e-12 * scale
-    if bool(bad.any()):  # rank <= 1: complete u_1 (v_1 where cov = 0) by any orthonormal u_2
-        u1 = torch.where(n1 <= 1e-300, v1, u1)
-        e = torch.eye(3, dtype=cov.dtype, device=cov.device)[u1.abs().argmin(-1)]
-        c = torch.linalg.cross(u1, e)
-        u2 = torch.where(bad, c / c.norm(dim=-1, keepdim=True), u2)
-    Uf = torch.stack([u1, u2, torch.linalg.cross(u1, u2)], -1)
-    Vf = torch.stack([v1, v2, torch.linalg.cross(v1, v2)], -1)
-    return Uf @ Vf.transpose(-1, -2)
+    CPU tensors without gradient and numpy arrays are solved in numpy (a fraction of torch's
+    per-call cost on 3x3 matrices). Fewer than :data:`SMALL_BATCH` matrices: from a batched SVD.
+    More: with ``s_1 >= s_2 > 0`` the optimum maps the two leading right singular vectors onto the
+    left ones and is proper, ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``, with
+    ``v_1, v_2`` from one batched symmetric eigendecomposition of ``cov^T cov`` (per matrix about
+    twice as fast as LAPACK's 3x3 SVD) and ``u_k = cov v_k / s_k``. Other tensors (autograd, GPU):
+    torch's SVD. Every path gives a proper rotation for rank-1 and zero covariances too (every
+    rotation about ``u_1``, or every rotation, is then optimal)."""
+    if isinstance(cov, np.ndarray):
+        return _rotations_np(cov)
+    if cov.device.type == "cpu" and not cov.requires_grad:
+        return torch.from_numpy(_rotations_np(cov.detach().numpy()))
+    U, _, Vh = torch.linalg.svd(cov)
+    return _svd_rotation(U, Vh, det3(U @ Vh))
+
+
+def _rotations_np(cov: np.ndarray) -> np.ndarray:
+    """:func:`rotation_from_cov` for a numpy array ...x3x3."""
+    if cov[..., 0, 0].size < SMALL_BATCH:
+        U, _, Vh = np.linalg.svd(cov)
+        return _svd_rotation(U, Vh, np.linalg.det(U @ Vh))
+    V = np.linalg.eigh(np.swapaxes(cov, -1, -2) @ cov)[1]  # eigenvalues ascending
+    v1, v2 = V[..., 2], V[..., 1]
+    a1, a2 = (cov @ v1[..., None])[..., 0], (cov @ v2[..., None])[..., 0]  # s_1 u_1, s_2 u_2
+    n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
+    u1 = a1 / np.maximum(n1, 1e-300)
+    b = a2 - (u1 * a2).sum(-1, keepdims=True) * u1
+    n2 = np.linalg.norm(b, axis=-1, keepdims=True)
+    u2 = b / np.maximum(n2, 1e-300)
+    bad = n2 <= 1e-12 * np.maximum(n1, 1e-300)
+    if bad.any():  # rank <= 1: complete u_1 (v_1 where cov = 0) by any orthonormal u_2
+        u1 = np.where(n1 <= 1e-300, v1, u1)
+        c = np.cross(u1, np.eye(3, dtype=cov.dtype)[np.abs(u1).argmin(-1)])
+        u2 = np.where(bad, c / np.linalg.norm(c, axis=-1, keepdims=True), u2)
+    Uf = np.stack([u1, u2, np.cross(u1, u2)], -1)
+    Vf = np.stack([v1, v2, np.cross(v1, v2)], -1)
+    return Uf @ np.swapaxes(Vf, -1, -2)
 
 
 def _svd_rotation(U, Vh, det):
