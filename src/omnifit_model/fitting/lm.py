@@ -222,8 +222,9 @@ def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMO
     ``H`` BxPxP symmetric positive semi-definite, ``g`` BxP, ``mu`` B damping (numpy). Where a
     matrix is not numerically positive definite its damped diagonal is raised by ten times the
     damped diagonal (up to 20 times). ``dtype``: factorisation dtype (default: that of ``H``).
-    On the CPU, batches go to LAPACK one matrix at a time (``potrf``/``potrs``: about 1.5x faster
-    than torch's batched Cholesky, which also clears each factor's upper triangle)."""
+    On the CPU, batches of two or more go to LAPACK one matrix at a time (``potrf``/``potrs``, about
+    1.5x faster at 16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's
+    upper triangle); a single matrix and other devices use torch."""
     dtype = dtype or H.dtype
     diag = torch.diagonal(H, dim1=-2, dim2=-1)
     dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
