@@ -194,7 +194,8 @@ class _WeakPlan:
     children (padded): ``joints`` / ``parent`` [n]; ``lm`` [n*A] landmark ids; ``lm_w`` [n,A] skin
     weights (0: padding); ``child`` [n*C] joint ids; ``child_ok`` [n,C] (0: padding); ``bone``
     [n,3,1] rest offset parent -> joint; ``X`` [n,A+C,3] rest points relative to the joint; ``X2``
-    [n,A+C] their squared norms; ``waves``: (start, stop) of each wave along n."""
+    [n,A+C] their squared norms; ``waves``: (start, stop) of each wave along n; ``Jr`` [55,3]
+    the rest joints (mean shape)."""
 
     joints: np.ndarray
     parent: np.ndarray
@@ -206,6 +207,7 @@ class _WeakPlan:
     X: np.ndarray
     X2: np.ndarray
     waves: list[tuple[int, int]]
+    Jr: np.ndarray
 
 
 def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_weight: float) -> _WeakPlan:
@@ -240,7 +242,7 @@ def _weak_plan(kin: SubsetKinematics, min_weight: float, min_strong: int, own_we
     pa = np.asarray([par[k] for k in order], np.int64)
     order = np.asarray(order, np.int64)
     bone = (Jr[order] - Jr[pa])[:, :, None] if n else np.zeros((0, 3, 1))
-    return _WeakPlan(order, pa, lm.reshape(-1), lm_w, ch.reshape(-1), ch_ok, bone, X, (X * X).sum(-1), waves)
+    return _WeakPlan(order, pa, lm.reshape(-1), lm_w, ch.reshape(-1), ch_ok, bone, X, (X * X).sum(-1), waves, Jr)
 
 
 def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight, min_strong=6, own_weight=0.3,
@@ -258,9 +260,8 @@ def _refine_weak(kin, targets, weights, world, R, mu_s, mu_t, usable, min_weight
     if not pl.waves:
         return world
     B, n = targets.shape[0], pl.joints.shape[0]
-    Jr = kin.J_template.detach().cpu().double().numpy()
     # joint positions of the usable segments: where their Kabsch puts the rest joint
-    Ph = mu_t - (R @ (mu_s - Jr)[..., None])[..., 0]  # BxJx3
+    Ph = mu_t - (R @ (mu_s - pl.Jr)[..., None])[..., 0]  # BxJx3
     # the targets of every wave at once: own landmarks and strong children's joints (known before any wave)
     Y = np.concatenate([targets[:, pl.lm].reshape(B, n, -1, 3), Ph[:, pl.child].reshape(B, n, -1, 3)], 2)
     cw = child_weight * weights.sum(1) / np.maximum((weights > 0).sum(1), 1)  # B: a child joint counts as a few landmarks
