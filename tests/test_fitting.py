@@ -200,21 +200,31 @@ def test_pointer_jumping_fk_equals_lbs(open_model, open_ids):
     g = torch.Generator().manual_seed(11)
     rot = batch_rodrigues(torch.randn(3, 55, 3, generator=g, dtype=torch.float64))
     J = torch.randn(3, 55, 3, generator=g, dtype=torch.float64)
-    for a, b in zip(kin._forward_kinematics(rot, J), batch_rigid_transform(rot, J, open_model.parents)):
-        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+    for a, b in zip(kin._forward_kinematics(rot.numpy(), J.numpy()), batch_rigid_transform(rot, J, open_model.parents)):
+        torch.testing.assert_close(torch.from_numpy(a), b, atol=1e-12, rtol=0)
+
+
+def test_host_rodrigues_equals_lbs():
+    from omnifit_model.fitting.jacobian import rodrigues
+
+    g = torch.Generator().manual_seed(12)
+    r = torch.randn(200, 3, generator=g, dtype=torch.float64) * 2
+    r[:3] = torch.tensor([[0.0, 0.0, 0.0], [1e-9, -2e-9, 0.0], [0.0, 0.0, 3.1]], dtype=torch.float64)
+    torch.testing.assert_close(torch.from_numpy(rodrigues(r.numpy())), batch_rodrigues(r), atol=1e-14, rtol=0)
 
 
 @pytest.mark.parametrize("which", ["tiny", "open"])
 def test_analytic_jacobian_matches_forward_mode(which, tiny_model, open_model, open_ids):
-    """The analytic LBS Jacobian (with pose correctives for the tiny SMPL-X fixture) equals jacfwd."""
-    model = tiny_model if which == "tiny" else open_model
+    """The analytic LBS Jacobian (with pose correctives for the tiny SMPL-X fixture) equals jacfwd of the
+    body model's own (torch, float64) forward."""
+    model = load_body_model(TINY if which == "tiny" else "open", dtype=torch.float64)
     ids = np.arange(0, model.num_vertices, 5) if which == "tiny" else open_ids[::6]
     kin = SubsetKinematics(model, ids)
     assert (kin.posedirs is not None) == (which == "tiny")
     x = 0.5 * torch.randn(2, kin.num_params, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
     jac = kin.evaluate(x).jacobian
     for b in range(2):
-        ref = torch.func.jacfwd(lambda xx: kin.evaluate(xx[None], with_jacobian=False).vertices[0])(x[b])
+        ref = torch.func.jacfwd(lambda xx: model(unpack_params(xx[None], kin.num_betas)).vertices[0, ids])(x[b])
         torch.testing.assert_close(jac[b], ref, atol=1e-10, rtol=0)
 
 
@@ -404,14 +414,18 @@ def test_results_are_ordinary_tensors(open_model, open_ids, open_bodies):
 
 
 def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
-    """Solving in chunks (the default, for cache locality) gives the same fits as one batch."""
+    """Solving in chunks (the default, for cache locality) or one body at a time gives the same fits as
+    one batch (up to float32 rounding, which differs by batch in the scatters and GEMMs)."""
     lm = open_bodies[2][:5]
     a = fit_to_landmarks(open_model, lm, open_ids, options=LMOptions(chunk=2))
     b = fit_to_landmarks(open_model, lm, open_ids, options=LMOptions(chunk=64))
+    c = fit_to_landmarks(open_model, lm[3:4], open_ids)
     assert a.vertices.shape == b.vertices.shape == (5, open_model.num_vertices, 3)
     assert a.converged.shape == (5,) and a.residuals.shape == (5, len(open_ids))
-    torch.testing.assert_close(a.vertices, b.vertices, atol=1e-5, rtol=0)  # float32 GEMM rounding differs by batch
+    torch.testing.assert_close(a.vertices, b.vertices, atol=1e-5, rtol=0)
+    torch.testing.assert_close(c.vertices[0], b.vertices[3], atol=1e-5, rtol=0)
     torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-4, rtol=0)
+    torch.testing.assert_close(c.params.body_pose[0], b.params.body_pose[3], atol=1e-4, rtol=0)
 
 
 # -- scan baseline -------------------------------------------------------------------------------------

@@ -97,7 +97,8 @@ def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: Pose
 def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, transforms=None) -> FitResult:
     """The FitResult of ``params``; with ``transforms`` (the solver's float64 forward kinematics of
     ``params``, ``LMOutput.transforms``) only the skinning runs on the full body."""
-    params = params.to(model.dtype)
+    params = params.to(dtype=model.dtype, device=model.device)
+    targets = targets.to(model.device)
     with torch.no_grad():
         out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)
         res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
@@ -145,6 +146,7 @@ def fit_to_landmarks(
     kin = _kinematics(body_model, ids)
     priors = priors or Priors()
     options = options or LMOptions()
+    targets, w = targets.cpu(), w.cpu()  # the solver runs on the host (numpy; see SubsetKinematics)
     parts = []
     for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache
         tg, wc = targets[s : s + options.chunk], w[s : s + options.chunk]

@@ -175,15 +175,15 @@ def segment_init_with_state(
         world = _refine_weak(kin, y, wv, world, R, mu_s, mu_t, usable, min_weight)
     local = world.copy()
     local[:, 1:] = np.swapaxes(world[:, pl.par0[1:]], -1, -2) @ world[:, 1:]
-    local_t = torch.from_numpy(local).to(device=dev, dtype=dt)
-    x = targets.new_zeros(B, kin.num_params)
-    x[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local_t).reshape(B, -1)
+    xn = np.zeros((B, kin.num_params))
+    xn[:, 3 : 3 + 3 * J] = matrix_to_axis_angle(local).reshape(B, -1)
+    x = torch.from_numpy(xn)
     # translation: match the weighted centroids
-    st = kin.pose_state(x, local_t)
-    v = kin.from_slots(st.verts).to(dt)
-    wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
-    x[:, :3] = ((targets - v) * wn.unsqueeze(-1)).sum(1)
-    return x, st.translated(x[:, :3])
+    st = kin.pose_state(x, torch.from_numpy(local))
+    v = st.verts.numpy()[:, kin.landmark_slot.numpy()]
+    wn = wv / np.maximum(wv.sum(1, keepdims=True), 1e-12)
+    xn[:, :3] = ((y - v) * wn[..., None]).sum(1)
+    return x.to(device=dev, dtype=dt), st.translated(x[:, :3])
 
 
 @dataclasses.dataclass

@@ -61,6 +61,36 @@ def _per_slot_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (out[:, :1] if B == 1 else out).permute(1, 0, 2, 3)
 
 
+def _host_array(a, dtype: torch.dtype) -> np.ndarray:
+    """A tensor (or array) as a host numpy array of ``dtype`` (no copy when it already is one)."""
+    if isinstance(a, torch.Tensor):
+        if a.dtype != dtype or a.device.type != "cpu" or a.requires_grad:
+            a = a.detach().to(device="cpu", dtype=dtype)
+        return a.numpy()
+    return np.asarray(a, dtype=np.dtype(str(dtype).split(".")[-1]))
+
+
+def rodrigues(r: np.ndarray) -> np.ndarray:
+    """(numpy) ...x3 axis-angles to ...x3x3 rotations: the host-side twin of
+    :func:`omnifit_data.body.lbs.batch_rodrigues` (same formula and small-angle expansion; a test
+    checks they agree)."""
+    a2 = (r * r).sum(-1)[..., None, None]
+    eps2 = 1e-16
+    small = a2 < eps2
+    a = np.sqrt(np.maximum(a2, eps2))
+    s = np.where(small, 1.0 - a2 / 6.0, np.sin(a) / a)
+    c = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(a)) / (a * a))
+    K = skew_np(r)
+    out = s * K + c * (K @ K)
+    out[..., [0, 1, 2], [0, 1, 2]] += 1.0
+    return out
+
+
+def skew_np(v: np.ndarray) -> np.ndarray:
+    """(numpy) ...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
+    return (v @ _SKEW).reshape(*v.shape, 3)
+
+
 _SKEW = np.zeros((3, 9))
 _SKEW[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]  # row-major [[0,-z,y],[z,0,-x],[-y,x,0]]
 _SKEW_CACHE: dict = {}
@@ -91,15 +121,19 @@ def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
     return eye + c1 * K + c2 * (K @ K)
 
 
-def inverse_left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
-    """Inverse of :func:`left_jacobian_so3` at axis-angle ...x3 ``r`` (angle below 2 pi): ...x3x3,
-    ``I - [r]x / 2 + c [r]x^2`` with ``c = (1 - (a / 2) cot(a / 2)) / a^2``, ``a = |r|``, written as
-    ``(1 - c a^2) I - [r]x / 2 + c r r^T`` (``[r]x^2 = r r^T - a^2 I``)."""
-    a2 = (r * r).sum(-1, keepdim=True)
-    half = 0.5 * a2.sqrt()
-    c = torch.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half / torch.tan(half)) / a2.clamp_min(1e-12))
-    out = torch.addcmul(-0.5 * skew(r), (c * r).unsqueeze(-1), r.unsqueeze(-2))
-    out.diagonal(dim1=-2, dim2=-1).add_(1.0 - c * a2)
+def inverse_left_jacobian_so3(r):
+    """Inverse of :func:`left_jacobian_so3` at axis-angle ...x3 ``r`` (angle below 2 pi; numpy array or
+    tensor, computed in numpy): ...x3x3, ``I - [r]x / 2 + c [r]x^2`` with
+    ``c = (1 - (a / 2) cot(a / 2)) / a^2``, ``a = |r|``, written as ``(1 - c a^2) I - [r]x / 2 + c r r^T``
+    (``[r]x^2 = r r^T - a^2 I``)."""
+    if isinstance(r, torch.Tensor):
+        return torch.from_numpy(inverse_left_jacobian_so3(r.detach().cpu().numpy())).to(r)
+    a2 = (r * r).sum(-1)[..., None]
+    half = 0.5 * np.sqrt(a2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half / np.tan(half)) / np.maximum(a2, 1e-12))
+    out = (c * r)[..., :, None] * r[..., None, :] - 0.5 * skew_np(r)
+    out[..., [0, 1, 2], [0, 1, 2]] += 1.0 - c * a2
     return out
 
 
@@ -272,7 +306,7 @@ class SubsetKinematics:
             raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got [{ids_np.min()}, {ids_np.max()}]")
         if ids_np.size == 0:
             raise ValueError("landmark_ids is empty")
-        dev = model.device
+        dev = torch.device("cpu")  # the solver runs on the host (numpy), whatever the model's device
         kw = {"dtype": dtype, "device": dev}
         self.dtype, self.ne_dtype, self.device = dtype, ne_dtype, dev
         self.num_betas, self.num_expression = model.num_betas, model.num_expression
@@ -291,8 +325,6 @@ class SubsetKinematics:
             anc = anc[anc]
         self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
         self._cross_idx = torch.as_tensor([5, 6, 1], device=dev)
-        self._fk_template: dict = {}
-        self.fk_not_root = (torch.arange(NUM_JOINTS, device=dev) > 0).to(dtype).view(1, -1, 1)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
         for d in range(1, NUM_JOINTS):
@@ -427,45 +459,60 @@ class SubsetKinematics:
         return self.J_template[0] + coeffs @ self.J_dirs[0].T
 
     # -- forward -------------------------------------------------------------------------------
-    def _pose(self, x: torch.Tensor, rot: torch.Tensor | None = None):
-        B = x.shape[0]
-        x = x.to(self.dtype)
-        transl = x[:, :3]
-        theta = x[:, 3 : 3 + 3 * NUM_JOINTS].reshape(B, NUM_JOINTS, 3)
-        coeffs = x[:, 3 + 3 * NUM_JOINTS :]
-        rot = lbs.batch_rodrigues(theta) if rot is None else rot.to(self.dtype)  # Bx55x3x3
-        J_rest = self.J_template + (coeffs @ self.J_dirs_flat).view(B, NUM_JOINTS, 3)
-        P, R, rel = self._forward_kinematics(rot, J_rest)
-        # coordinate-major (Bx3xL, BxCxL): every elementwise op below runs along the L slots,
-        # not along a last axis of size 3 (which CPU kernels cannot vectorise)
-        tT = self.v_template_T + (coeffs @ self.dirs_flat_T).view(B, 3, -1)
-        if self.posedirs_flat_T is not None:
-            tT = tT + (lbs.pose_features(rot) @ self.posedirs_flat_T).view(tT.shape)
-        # linear blend skinning: one GEMM blends the joints' transforms per vertex, then A_i [t_i; 1]
-        A = (rel.reshape(B, NUM_JOINTS, 12).transpose(1, 2) @ self.weights_T).view(B, 3, 4, -1)
-        verts = ((A[:, :, :3] * tT.unsqueeze(1)).sum(2) + A[:, :, 3]).transpose(1, 2) + transl.unsqueeze(1)
-        t = tT.transpose(1, 2)
-        joints = P + transl.unsqueeze(1)
-        return PoseState(theta, rot, P, R, rel, t, A, verts, joints)
+    def _host(self) -> dict[str, np.ndarray]:
+        """numpy views / copies of the constant buffers the host-side forward and normal equations use."""
+        hb = self.__dict__.get("_host_cache")
+        if hb is None:
+            f = lambda t: t.detach().numpy()  # noqa: E731 - zero-copy views of the host buffers
+            hb = self._host_cache = {
+                "J_template": f(self.J_template), "J_dirs_flat": f(self.J_dirs_flat), "v_template_T": f(self.v_template_T),
+                "dirs_flat_T": f(self.dirs_flat_T), "weights_T": f(self.weights_T), "fk_parent": f(self.fk_parent),
+                "fk_steps": [f(a) for a in self.fk_steps], "par_idx": f(self.par_idx),
+                "posedirs_flat_T": None if self.posedirs_flat_T is None else f(self.posedirs_flat_T),
+                "G0": np.broadcast_to(np.eye(4), (1, NUM_JOINTS + 1, 4, 4)).astype(np.dtype(str(self.dtype).split(".")[-1])),
+            }
+        return hb
 
-    def _forward_kinematics(self, rot: torch.Tensor, J_rest: torch.Tensor):
-        """Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks it),
-        by pointer jumping on homogeneous 4x4 transforms: ~4 batched compositions instead of one
-        step per tree level."""
+    def _pose(self, x: torch.Tensor, rot: torch.Tensor | None = None):
+        """The forward in numpy on the host (a fraction of torch's per-call cost on these small
+        arrays); the :class:`PoseState` holds tensors that share the numpy arrays' memory."""
+        hb = self._host()
+        xn = _host_array(x, self.dtype)
+        B, J = xn.shape[0], NUM_JOINTS
+        transl = xn[:, :3]
+        theta = xn[:, 3 : 3 + 3 * J].reshape(B, J, 3)
+        coeffs = xn[:, 3 + 3 * J :]
+        rotn = rodrigues(theta) if rot is None else _host_array(rot, self.dtype)  # Bx55x3x3
+        J_rest = hb["J_template"] + (coeffs @ hb["J_dirs_flat"]).reshape(B, J, 3)
+        P, R, rel = self._forward_kinematics(rotn, J_rest)
+        # coordinate-major (Bx3xL): every elementwise op below runs along the L slots
+        tT = hb["v_template_T"] + (coeffs @ hb["dirs_flat_T"]).reshape(B, 3, -1)
+        if hb["posedirs_flat_T"] is not None:
+            tT += ((rotn[:, 1:] - np.eye(3)).reshape(B, -1) @ hb["posedirs_flat_T"]).reshape(tT.shape)
+        # linear blend skinning: one GEMM blends the joints' transforms per vertex, then A_i [t_i; 1]
+        A = (rel.reshape(B, J, 12).transpose(0, 2, 1) @ hb["weights_T"]).reshape(B, 3, 4, -1)
+        verts = ((A[:, :, :3] * tT[:, None]).sum(2) + A[:, :, 3]).transpose(0, 2, 1) + transl[:, None]
+        t = tT.transpose(0, 2, 1)
+        joints = P + transl[:, None]
+        f = torch.from_numpy
+        return PoseState(f(theta), f(rotn), f(P), f(R), f(rel), f(t), f(A), f(verts), f(joints))
+
+    def _forward_kinematics(self, rot: np.ndarray, J_rest: np.ndarray):
+        """(numpy) Same outputs as :func:`omnifit_data.body.lbs.batch_rigid_transform` (a test checks
+        it) for local rotations Bx55x3x3 and rest joints Bx55x3, by pointer jumping on homogeneous 4x4
+        transforms (node 55: an identity "parent of the root"): ~4 batched compositions instead of
+        one step per tree level."""
+        hb = self._host()
         B, J = rot.shape[0], NUM_JOINTS
-        key = (rot.dtype, rot.device)
-        G0 = self._fk_template.get(key)
-        if G0 is None:  # identity transforms: node 55 stays one, the others get [rot_k | J_k - J_parent(k)]
-            with torch.inference_mode(False):
-                G0 = self._fk_template[key] = torch.eye(4, dtype=rot.dtype, device=rot.device).repeat(1, J + 1, 1, 1)
-        G = G0.repeat(B, 1, 1, 1)
+        G = np.repeat(hb["G0"], B, 0)
         G[:, :J, :3, :3] = rot
-        G[:, :J, :3, 3] = J_rest - take1(J_rest, self.fk_parent) * self.fk_not_root
-        for anc in self.fk_steps:
-            G = torch.bmm(G.index_select(1, anc).view(-1, 4, 4), G.view(-1, 4, 4)).view(B, J + 1, 4, 4)
+        G[:, :J, :3, 3] = J_rest
+        G[:, 1:J, :3, 3] -= J_rest[:, hb["fk_parent"][1:]]
+        for anc in hb["fk_steps"]:
+            G = G[:, anc] @ G
         R, P = G[:, :J, :3, :3], G[:, :J, :3, 3]
-        rel = G[:, :J, :3].clone()
-        rel[..., 3] -= (R @ J_rest.unsqueeze(-1)).squeeze(-1)
+        rel = G[:, :J, :3].copy()
+        rel[..., 3] -= (R @ J_rest[..., None])[..., 0]
         return P, R, rel
 
     def slot_vertices(self, x: torch.Tensor) -> torch.Tensor:
@@ -522,13 +569,25 @@ class SubsetKinematics:
         return torch.einsum("bmrc,bmcjq->bmrjq", T, dt)
 
     # -- Gauss-Newton ----------------------------------------------------------------------------
-    def _ne_buffers(self) -> dict[str, torch.Tensor]:
-        """The constant buffers :meth:`normal_equations_slots` needs, in ``ne_dtype`` (cast once)."""
+    def _ne_buffers(self) -> dict[str, np.ndarray]:
+        """The constant buffers :meth:`normal_equations_slots` needs, as host numpy arrays (the real
+        ones in ``ne_dtype``, cast once), and the index plans of its scatters."""
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
+            nd = np.dtype(str(self.ne_dtype).split(".")[-1])
             names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
-            with torch.inference_mode(False):  # caches outlive the call: plain tensors
-                cb = self._ne_cache = {n: getattr(self, n).to(self.ne_dtype).contiguous() for n in names}
+            cb = {n: getattr(self, n).numpy().astype(nd) for n in names}
+            for n in ("c_shape_cols", "c_pair_slot", "c_pair_joint", "c_ut_gather", "c_ap_k", "c_ap_l", "c_ap_off",
+                      "c_tri_ge", "c_tri_k", "c_tri_ap", "par_idx"):
+                cb[n] = getattr(self, n).numpy()
+            # the scatters and the per-slot products run in torch (on tensors sharing the arrays' memory):
+            # its index_add_ and small batched GEMMs beat numpy's add.at / einsum; every scatter into H
+            # (ancestor-pair blocks, chunk Grams, traces) is one index_add_
+            cb["h_flat"] = torch.cat([self.c_ap_flat, self.c_gr_flat, self.c_tr_flat])
+            cb["c_tri_ap_t"], cb["c_nrow"] = self.c_tri_ap, self.c_nrow
+            cb["c_pair_coef_T"] = np.ascontiguousarray(cb["c_pair_coef"].T)
+            cb["dtype"] = nd
+            self._ne_cache = cb
         return cb
 
     def pose_state(self, x: torch.Tensor, rot: torch.Tensor | None = None) -> PoseState:
@@ -539,8 +598,8 @@ class SubsetKinematics:
     def cost(self, state: PoseState, targets_s: torch.Tensor, sw_s: torch.Tensor) -> torch.Tensor:
         """B weighted sums of squares of a :class:`PoseState` against slot-ordered targets BxLx3
         and square-root weights BxL."""
-        r = (state.verts - targets_s) * sw_s.unsqueeze(-1)
-        return (r * r).sum((1, 2))
+        r = (_host_array(state.verts, self.dtype) - _host_array(targets_s, self.dtype)) * _host_array(sw_s, self.dtype)[..., None]
+        return torch.from_numpy((r * r).sum((1, 2)))
 
     def normal_equations(self, x: torch.Tensor, targets: torch.Tensor, sw: torch.Tensor):
         """Normal equations w.r.t. the packed parameters (cost B, H BxPxP, g BxP) for
@@ -573,8 +632,10 @@ class SubsetKinematics:
     def params_step(step: torch.Tensor, Minv: torch.Tensor) -> torch.Tensor:
         """A step BxP with world-frame pose increments -> the same step in packed parameters."""
         B, J = step.shape[0], NUM_JOINTS
-        pose = (Minv.to(step.dtype) @ step[:, 3 : 3 + 3 * J].reshape(B, J, 3, 1)).reshape(B, 3 * J)
-        return torch.cat([step[:, :3], pose, step[:, 3 + 3 * J :]], 1)
+        s = _host_array(step, step.dtype)
+        out = s.copy()
+        out[:, 3 : 3 + 3 * J] = (_host_array(Minv, step.dtype) @ s[:, 3 : 3 + 3 * J].reshape(B, J, 3, 1)).reshape(B, 3 * J)
+        return torch.from_numpy(out).to(step.device)
 
     def normal_equations_slots(self, x: torch.Tensor, targets_s: torch.Tensor, sw_s: torch.Tensor, state: PoseState | None = None):
         """Gauss-Newton normal equations of ``sum_i sw_i^2 |v_i(x) - y_i|^2`` (slot order), with the
@@ -609,84 +670,98 @@ class SubsetKinematics:
             Jt = Jw.transpose(1, 2)
             f64 = torch.float64
             return (r * r).sum(1).to(f64), (Jt @ Jw).to(f64), (Jt @ r.unsqueeze(-1)).squeeze(-1).to(f64), Minv
-        r64 = (verts - targets_s) * sw.unsqueeze(-1)  # BxLx3, float64
+        return self._normal_equations_host(x, targets_s, sw, st)
+
+    def _normal_equations_host(self, x, targets_s, sw_s, st: PoseState):
+        """:meth:`normal_equations_slots` without pose correctives, in numpy on the host."""
+        cb = self._ne_buffers()
+        nd = cb["dtype"]
+        f64 = lambda a: _host_array(a, self.dtype)  # noqa: E731
+        theta, P, R, rel, A, verts = (f64(a) for a in (st.theta, st.P, st.R, st.rel, st.A, st.verts))
+        tT = f64(st.t).transpose(0, 2, 1)  # Bx3xL (the state's t is a view of it)
+        xn, tg, swn = f64(x), f64(targets_s), f64(sw_s)
+        B, L = tg.shape[:2]
+        r64 = (verts - tg) * swn[..., None]  # BxLx3, float64
         cost = (r64 * r64).sum((1, 2))
-        nd = self.ne_dtype
-        v = verts - x[:, None, :3]  # posed slots without the translation, the frame of P
-        R_par = self._rpar(R)
-        Minv = self.step_map(theta, R, R_par)  # float64, as the steps it maps
-        dR = (R_par - R).to(nd)
-        r, sw, P, rel, t, A, v = (a.to(nd) for a in (r64, sw, P, rel, t, A, v))
+        v = verts - xn[:, None, :3]  # posed slots without the translation, the frame of P
+        R_par = R[:, cb["par_idx"]]
+        R_par[:, 0] = np.eye(3)
+        Minv = inverse_left_jacobian_so3(theta) @ R_par.swapaxes(-1, -2)  # float64, as the steps it maps
+        dR = (R_par - R).astype(nd)
+        r, sw, P, rel, tT, A, v = (a.astype(nd) for a in (r64, swn, P, rel, tT, A, v))
         J = NUM_JOINTS
         G, rmax, ce = self.slot_shape
         nc = 4 + 3 * ce
         K = self.dirs.shape[-1]
         Pn = 3 + 3 * J + K
-        cb = self._ne_buffers()
         # -- rhs rows (one per landmark and axis a): [sw_i Js_i[a, :] | r_i[a] | sw_i] -----------------
         # shape Jacobian Js_i = T_i dirs_i + sum_k W_ik D_k, D_k = (R_par(k) - R_k) Jdirs_k (the rest joints
         # move with the coefficients); on a chunk's cover path W_ik = s_i, so that part is s_i E_cover with
         # E_j = sum of D_k along j's root path
-        Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"].unsqueeze(0)).view(B, J, 3 * K)  # [E; D]
-        swc = cb["c_shape_coef"] * sw.view(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
-        Js = (swc @ take1(Dx, self.c_shape_cols)).view(B, L, 3, K)
-        Tw = (A.permute(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]).contiguous()  # BxLx3x3: sw_i T_i
-        Js.add_(_per_slot_matmul(Tw, cb["dirs"]))
-        rhs = torch.cat([Js, r.unsqueeze(-1), sw[:, :, None, None].expand(B, L, 3, 1)], -1)  # BxLx3x(K+2)
+        Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"]).reshape(B, J, 3 * K)  # [E; D]
+        swc = cb["c_shape_coef"] * sw.reshape(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
+        Js = (swc @ Dx[:, cb["c_shape_cols"]]).reshape(B, L, 3, K)
+        Tw = A.transpose(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]  # BxLx3x3: sw_i T_i
+        Js += Tw @ cb["dirs"]
+        rhs = np.concatenate([Js, r[..., None], np.broadcast_to(sw[:, :, None, None], (B, L, 3, 1))], -1)  # BxLx3x(K+2)
         # -- lever-arm rows U~_i = [sw v_i | sw s_i | sw u_ik for the chunk's explicit joints k] -----------
         # u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k = A_ik [t_i; 1] - W_ik P_k, A_ik the partially
         # blended transform (one GEMM over every (slot, explicit joint) pair with W_ik > 0)
-        swp = take1(sw, self.c_pair_slot)
+        swp = sw[:, cb["c_pair_slot"]]
         npair = swp.shape[1]
-        Ap = (cb["c_pair_coef"] @ rel.reshape(B, J, 12)).view(B * npair, 3, 4)
-        thp = torch.cat([take1(t, self.c_pair_slot), torch.ones_like(swp).unsqueeze(-1)], -1) * swp.unsqueeze(-1)
-        up = torch.addcmul(torch.bmm(Ap, thp.view(B * npair, 4, 1)).view(B, npair, 3), (swp * cb["c_pair_W"]).unsqueeze(-1),
-                           take1(P, self.c_pair_joint), value=-1)
+        # coordinate-major (Bx3x4xnpair, Bx3xnpair), as the forward's skinning
+        Ap = (rel.reshape(B, J, 12).transpose(0, 2, 1) @ cb["c_pair_coef_T"]).reshape(B, 3, 4, npair)
+        upT = (Ap[:, :, :3] * tT[:, None][..., cb["c_pair_slot"]]).sum(2) + Ap[:, :, 3]
+        up = (upT.transpose(0, 2, 1) - cb["c_pair_W"][:, None] * P[:, cb["c_pair_joint"]]) * swp[..., None]
         # U~ transposed (rows: the chunk's columns, one column per slot), gathered in one go
-        src = torch.cat([(v * sw.unsqueeze(-1)).transpose(1, 2).reshape(B, -1), sw * cb["c_s"], up.view(B, -1), up.new_zeros(B, 3)], 1)
-        UtT = src.index_select(1, self.c_ut_gather).view(B * G, nc, rmax)
-        Gr = (UtT @ UtT.transpose(1, 2)).view(B, G, nc, nc)
-        Nr = (UtT @ rhs.view(B * G, rmax, 3 * (K + 2))).view(B, G, nc, 3, K + 2)
-        Hbuf = x.new_zeros(B, Pn * Pn + 1, dtype=nd)  # the last element collects what belongs nowhere
-        H = Hbuf[:, : Pn * Pn].view(B, Pn, Pn)
+        src = np.concatenate([(v * sw[..., None]).transpose(0, 2, 1).reshape(B, -1), sw * cb["c_s"], up.reshape(B, -1),
+                              np.zeros((B, 3), nd)], 1)
+        UtT = src[:, cb["c_ut_gather"]].reshape(B * G, nc, rmax)
+        Gr = (UtT @ UtT.transpose(0, 2, 1)).reshape(B, G, nc, nc)
+        Nr = (UtT @ rhs.reshape(B * G, rmax, 3 * (K + 2))).reshape(B, G * nc, 3 * (K + 2))
         # -- pose-pose: sum_i J_ik^T J_il = tr(Q_kl) I - Q_kl^T with Q_kl = sum_i u_ik u_il^T ------------
         # (a) k above or at l, both on the cover path of the chunk: sum over the chunks below l of
         #     sw^2 (v - s P_k)(v - s P_l)^T = Mvv - Mvs P_l^T - P_k (Mvs - Mss P_l)^T (moments of l)
-        Mg = (cb["c_zc"] @ Gr[:, :, :4].reshape(B, G, -1)).view(B, J, 4, nc)
-        a_l = torch.addcmul(Mg[:, :, :3, :3], Mg[:, :, :3, 3:4], P.unsqueeze(2), value=-1)
-        b_l = torch.addcmul(Mg[:, :, :3, 3], Mg[:, :, 3, 3:4], P, value=-1)
-        Pk = take1(P, self.c_ap_k)
-        Qap = torch.addcmul(take1(a_l, self.c_ap_l), Pk.unsqueeze(-1), take1(b_l, self.c_ap_l).unsqueeze(-2), value=-1)
+        Mg = (cb["c_zc"] @ Gr[:, :, :4].reshape(B, G, -1)).reshape(B, J, 4, nc)
+        a_l = Mg[:, :, :3, :3] - Mg[:, :, :3, 3:4] * P[:, :, None, :]
+        b_l = Mg[:, :, :3, 3] - Mg[:, :, 3, 3:4] * P
+        Qap = a_l[:, cb["c_ap_l"]] - P[:, cb["c_ap_k"], :, None] * b_l[:, cb["c_ap_l"], None, :]
         # (b) k on the cover path, l an explicit joint: sum sw^2 (v - s P_k) u_l^T
-        Gme = Gr[:, :, :4, 4:].reshape(B, G, 4, ce, 3).transpose(2, 3).reshape(B, G * ce, 4, 3)
-        Gt = take1(Gme, self.c_tri_ge)
-        Qap.view(B, -1).index_add_(1, self.c_tri_ap, torch.addcmul(Gt[:, :, :3], take1(P, self.c_tri_k).unsqueeze(-1), Gt[:, :, 3:4], value=-1).view(B, -1))
-        tr = Qap.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None] * torch.eye(3, dtype=nd, device=x.device)
-        Hbuf.index_add_(1, self.c_ap_flat, torch.cat([(tr - Qap.transpose(-1, -2)).reshape(B, -1),
-                                                      (tr - Qap).index_select(1, self.c_ap_off).reshape(B, -1)], 1))
+        Gme = Gr[:, :, :4, 4:].reshape(B, G, 4, ce, 3).transpose(0, 1, 3, 2, 4).reshape(B, G * ce, 4, 3)
+        Gt = Gme[:, cb["c_tri_ge"]]
+        Qf = np.ascontiguousarray(Qap).reshape(B, -1)  # (a fancy-indexed result need not be C-ordered: add in place into a flat view)
+        torch.from_numpy(Qf).index_add_(1, cb["c_tri_ap_t"], torch.from_numpy(
+            np.ascontiguousarray(Gt[:, :, :3] - P[:, cb["c_tri_k"], :, None] * Gt[:, :, 3:4]).reshape(B, -1)))
+        Qap = Qf.reshape(Qap.shape)
+        eye = np.eye(3, dtype=nd)
+        tr = np.trace(Qap, axis1=-2, axis2=-1)[..., None, None] * eye
         # (c) both explicit joints of a chunk: -Q_kl^T straight from the chunks' Grams (every other entry of
-        # them goes to the spare element), then the traces
-        Hbuf.index_add_(1, self.c_gr_flat, Gr.view(B, -1).neg())  # (index_add_ with alpha != 1 is ~50x slower)
-        tr = Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3).diagonal(dim1=3, dim2=5).sum(-1)  # BxGxcexce
-        Hbuf.index_add_(1, self.c_tr_flat, tr.unsqueeze(-1).expand(B, G, ce, ce, 3).reshape(B, -1))
+        # them goes to the spare element), then the traces; all three scatters into H in one
+        trg = np.trace(Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3), axis1=3, axis2=5)  # BxGxcexce
+        vals = np.concatenate([(tr - Qap.transpose(0, 1, 3, 2)).reshape(B, -1), (tr - Qap)[:, cb["c_ap_off"]].reshape(B, -1),
+                               -Gr.reshape(B, -1), np.broadcast_to(trg[..., None], (B, G, ce, ce, 3)).reshape(B, -1)], 1)
+        Hbuf = torch.zeros(B, Pn * Pn + 1, dtype=self.ne_dtype).index_add_(1, cb["h_flat"], torch.from_numpy(np.ascontiguousarray(vals)))
+        H = Hbuf.numpy()[:, : Pn * Pn].reshape(B, Pn, Pn)  # the last element collects what belongs nowhere
         # -- N_k = sum_i u_ik rhs_i^T (pose-shape, gradient, pose-translation) ----------------------------
         # cover paths: sum sw (v - s P_k) rhs^T from the moment rows; explicit joints: their own rows
-        Mn = (cb["c_zc"] @ Nr[:, :, :4].reshape(B, G, -1)).view(B, J, 4, 3, K + 2)
-        N = x.new_zeros(B, 3 * (J + 2), 3, K + 2, dtype=nd).index_add_(1, self.c_nrow, Nr.view(B, G * nc, 3, K + 2))
-        N = N[:, : 3 * J].view(B, J, 3, 3, K + 2) + torch.addcmul(Mn[:, :, :3], P[:, :, :, None, None], Mn[:, :, 3:4], value=-1)
+        Mn = (cb["c_zc"] @ Nr.reshape(B, G, nc, -1)[:, :, :4].reshape(B, G, -1)).reshape(B, J, 4, 3, K + 2)
+        N = torch.zeros(B, 3 * (J + 2), 3 * (K + 2), dtype=self.ne_dtype).index_add_(1, cb["c_nrow"], torch.from_numpy(np.ascontiguousarray(Nr))).numpy()
+        N = N[:, : 3 * J].reshape(B, J, 3, 3, K + 2) + (Mn[:, :, :3] - P[:, :, :, None, None] * Mn[:, :, 3:4])
         # sum_i [u_ik]x rhs_i = sum_i u_ik x rhs_i: pose-shape, pose gradient and (last column) pose-translation
         # (u x rhs)_p = (N - N^T)[q, r] for (p, q, r) = (0, 1, 2), (1, 2, 0), (2, 0, 1): flat entries 5, 6, 1 of the 3x3
-        cross = (N - N.transpose(2, 3)).reshape(B, J, 9, K + 2).index_select(2, self._cross_idx)  # BxJx3x(K+2)
+        cross = (N - N.swapaxes(2, 3)).reshape(B, J, 9, K + 2)[:, :, [5, 6, 1]]  # BxJx3x(K+2)
         # shape-shape and shape gradient from one Gram of the rhs rows; translation rows by a sum
-        rf = rhs.view(B, L * 3, K + 2)
-        Hs = rf.transpose(1, 2) @ rf[..., : K + 1]  # (K+2)x(K+1): [Hss | gs] and the sw row
-        St = (sw.unsqueeze(1) @ rhs.view(B, L, 3 * (K + 2))).view(B, 3, K + 2)  # sum_i sw_i rhs_i
-        H[:, :3, :3] = torch.diag_embed(St[:, :, K + 1])
-        H[:, :3, 3 : 3 + 3 * J] = -skew(N[:, :, :, 0, K + 1]).permute(0, 2, 1, 3).reshape(B, 3, 3 * J)  # sum_i sw_i (-[u_ik]x)
+        rf = rhs.reshape(B, L * 3, K + 2)
+        rft = torch.from_numpy(rf)
+        Hs = (rft.transpose(1, 2) @ rft[..., : K + 1]).numpy()  # (K+2)x(K+1): [Hss | gs] and the sw row (torch: BLAS takes the transpose)
+        St = (sw[:, None] @ rhs.reshape(B, L, 3 * (K + 2))).reshape(B, 3, K + 2)  # sum_i sw_i rhs_i
+        H[:, [0, 1, 2], [0, 1, 2]] = St[:, :, K + 1]
+        H[:, :3, 3 : 3 + 3 * J] = -skew_np(N[:, :, :, 0, K + 1]).transpose(0, 2, 1, 3).reshape(B, 3, 3 * J)  # sum_i sw_i (-[u_ik]x)
         H[:, :3, 3 + 3 * J :] = St[:, :, :K]
         H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = cross[..., :K].reshape(B, 3 * J, K)
         H[:, 3 + 3 * J :, 3 + 3 * J :] = Hs[:, :K, :K]
-        H[:, 3:, :3] = H[:, :3, 3:].transpose(1, 2)
-        H[:, 3 + 3 * J :, 3 : 3 + 3 * J] = H[:, 3 : 3 + 3 * J, 3 + 3 * J :].transpose(1, 2)
-        g = torch.cat([St[:, :, K], cross[..., K].reshape(B, -1), Hs[:, :K, K]], dim=1)
-        return cost.to(torch.float64), H, g, Minv
+        H[:, 3:, :3] = H[:, :3, 3:].transpose(0, 2, 1)
+        H[:, 3 + 3 * J :, 3 : 3 + 3 * J] = H[:, 3 : 3 + 3 * J, 3 + 3 * J :].transpose(0, 2, 1)
+        g = np.concatenate([St[:, :, K], cross[..., K].reshape(B, -1), Hs[:, :K, K]], 1)
+        f = torch.from_numpy
+        return f(cost), f(H), f(g), f(Minv)

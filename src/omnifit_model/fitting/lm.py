@@ -222,18 +222,24 @@ def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMO
     ``H`` BxPxP symmetric positive semi-definite, ``g`` BxP, ``mu`` B damping (numpy). Where a
     matrix is not numerically positive definite its damped diagonal is raised by ten times the
     damped diagonal (up to 20 times). ``dtype``: factorisation dtype (default: that of ``H``).
-    On the CPU, batches of two or more go to LAPACK one matrix at a time (``potrf``/``potrs``, about
-    1.5x faster at 16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's
-    upper triangle); a single matrix and other devices use torch."""
+    On the CPU the matrices go to LAPACK one at a time (``potrf``/``potrs``: about 1.5x faster at
+    16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's upper triangle, and
+    equal for one matrix; each body's step is then the same whatever the batch); other devices use torch."""
     dtype = dtype or H.dtype
+    if H.device.type == "cpu" and dtype in _LAPACK:  # numpy: these are a handful of small array ops
+        Hn = H.numpy()
+        diag = np.diagonal(Hn, axis1=-2, axis2=-1)
+        dd = np.maximum(diag, options.floor * diag.mean(1, keepdims=True)) + options.eps  # BxP
+        nd = _LAPACK_NP[dtype]
+        A = Hn.astype(nd)  # a copy
+        A.reshape(A.shape[0], -1)[:, :: A.shape[-1] + 1] += (mu[:, None] * dd).astype(nd)
+        return _lapack_solve(A, -g.numpy().astype(nd), (dd * 10.0).astype(nd))
     diag = torch.diagonal(H, dim1=-2, dim2=-1)
     dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
     A = H.to(dtype=dtype, copy=True)
     Ad = torch.diagonal(A, dim1=-2, dim2=-1)
     Ad.add_((torch.from_numpy(mu).to(dd.device)[:, None] * dd).to(dtype))
     rhs = -g.to(dtype)
-    if A.device.type == "cpu" and A.shape[0] > 1 and dtype in _LAPACK:
-        return _lapack_solve(A, rhs, (dd * 10.0).to(dtype))
     L, info = torch.linalg.cholesky_ex(A)
     for _ in range(20):  # not positive definite: damp harder until it is
         bad = info != 0
@@ -245,13 +251,13 @@ def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMO
 
 
 _LAPACK = {torch.float32: ("spotrf", "spotrs"), torch.float64: ("dpotrf", "dpotrs")}
+_LAPACK_NP = {torch.float32: np.float32, torch.float64: np.float64}
 
 
-def _lapack_solve(A: torch.Tensor, rhs: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-    """Cholesky solves of the CPU batch ``A`` [B,P,P] with right-hand sides [B,P];
-    a matrix that is not positive definite gets ``extra`` [B,P] added to its diagonal (up to 20 times)."""
-    potrf, potrs = (getattr(lapack, n) for n in _LAPACK[A.dtype])
-    An, bn, en = A.numpy(), rhs.numpy(), extra.numpy()
+def _lapack_solve(An: np.ndarray, bn: np.ndarray, en: np.ndarray) -> torch.Tensor:
+    """Cholesky solves of the batch ``An`` [B,P,P] with right-hand sides [B,P] (numpy);
+    a matrix that is not positive definite gets ``en`` [B,P] added to its diagonal (up to 20 times)."""
+    potrf, potrs = (getattr(lapack, n) for n in _LAPACK[torch.float32 if An.dtype == np.float32 else torch.float64])
     out = np.empty_like(bn)
     for b in range(An.shape[0]):
         a = An[b].T  # symmetric: its Fortran-ordered view is the same matrix

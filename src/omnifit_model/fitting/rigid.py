@@ -90,37 +90,33 @@ def _svd_rotation(U, Vh, det):
     return U @ Vh - (2.0 * (det < 0))[..., None, None] * (U[..., :, 2:] @ Vh[..., 2:, :])
 
 
-_VEE: dict = {}
 
 
-def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
-    """...x3x3 rotation matrices to ...x3 axis-angle vectors (angle in [0, pi]).
+def matrix_to_axis_angle(R):
+    """...x3x3 rotation matrices (numpy array or tensor, computed in numpy on the host) to ...x3
+    axis-angle vectors (angle in [0, pi]), of the same kind.
 
     Stable near 0 (first-order) and near pi (axis from the symmetric part).
     """
-    cos = ((torch.diagonal(R, dim1=-2, dim2=-1).sum(-1) - 1.0) * 0.5).clamp(-1.0, 1.0)
-    angle = torch.acos(cos)
-    # vee(R - R^T): entries (2,1), (0,2), (1,0) minus (1,2), (2,0), (0,1) of the flattened matrix
-    idx = _VEE.get(R.device)
-    if idx is None:
-        with torch.inference_mode(False):  # a cache that outlives the call: plain tensors
-            idx = _VEE[R.device] = (torch.tensor([7, 2, 3], device=R.device), torch.tensor([5, 6, 1], device=R.device))
+    if isinstance(R, torch.Tensor):
+        return torch.from_numpy(matrix_to_axis_angle(R.detach().cpu().numpy())).to(R)
     Rf = R.reshape(*R.shape[:-2], 9)
-    vee = Rf.index_select(-1, idx[0]) - Rf.index_select(-1, idx[1])
-    sin = torch.sin(angle)
+    cos = np.clip((Rf[..., 0] + Rf[..., 4] + Rf[..., 8] - 1.0) * 0.5, -1.0, 1.0)
+    angle = np.arccos(cos)
+    # vee(R - R^T): entries (2,1), (0,2), (1,0) minus (1,2), (2,0), (0,1) of the flattened matrix
+    vee = Rf[..., [7, 2, 3]] - Rf[..., [5, 6, 1]]
     small = angle < 1e-6
-    scale = torch.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * sin.clamp_min(1e-12)))
-    out = vee * scale.unsqueeze(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(small, 0.5 + angle * angle / 12.0, angle / (2.0 * np.maximum(np.sin(angle), 1e-12)))
+    out = vee * scale[..., None]
     # near pi: axis from the symmetric part, (R + R^T) / 2 - cos I = (1 - cos) a a^T
     near_pi = angle > 3.0
-    if bool(near_pi.any()):
-        eye = torch.eye(3, dtype=R.dtype, device=R.device)
-        S = (0.5 * (R + R.transpose(-1, -2)) - cos[..., None, None] * eye) / (1.0 - cos).clamp_min(1e-12)[..., None, None]
-        diag = torch.diagonal(S, dim1=-2, dim2=-1)
-        k = diag.argmax(-1)
-        col = torch.gather(S, -1, k[..., None, None].expand(*k.shape, 3, 1)).squeeze(-1)
-        axis = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        sign = torch.sign((axis * vee).sum(-1, keepdim=True))
-        sign = torch.where(sign == 0, torch.ones_like(sign), sign)
-        out = torch.where(near_pi.unsqueeze(-1), axis * sign * angle.unsqueeze(-1), out)
+    if near_pi.any():
+        S = (0.5 * (R + np.swapaxes(R, -1, -2)) - cos[..., None, None] * np.eye(3)) / np.maximum(1.0 - cos, 1e-12)[..., None, None]
+        k = np.diagonal(S, axis1=-2, axis2=-1).argmax(-1)
+        col = np.take_along_axis(S, k[..., None, None].repeat(3, -2), -1)[..., 0]
+        axis = col / np.maximum(np.linalg.norm(col, axis=-1, keepdims=True), 1e-12)
+        sign = np.sign((axis * vee).sum(-1, keepdims=True))
+        sign = np.where(sign == 0, 1.0, sign)
+        out = np.where(near_pi[..., None], axis * sign * angle[..., None], out)
     return out
