@@ -149,6 +149,7 @@ def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
     C[20] = 0.0
     C[21] = torch.eye(3, dtype=torch.float64)
     torch.testing.assert_close(det3(C), torch.linalg.det(C), atol=1e-12, rtol=0)
+    np.testing.assert_allclose(det3(C.numpy()), np.linalg.det(C.numpy()), atol=1e-12, rtol=0)
     R = rotation_from_cov(C.requires_grad_(path == "svd-torch")).detach()
     C = C.detach()
     eye = torch.eye(3, dtype=torch.float64).expand(60, 3, 3)
@@ -424,8 +425,10 @@ def test_chunked_solve_matches_one_batch(open_model, open_ids, open_bodies):
     assert a.converged.shape == (5,) and a.residuals.shape == (5, len(open_ids))
     torch.testing.assert_close(a.vertices, b.vertices, atol=1e-5, rtol=0)
     torch.testing.assert_close(c.vertices[0], b.vertices[3], atol=1e-5, rtol=0)
-    torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-4, rtol=0)
-    torch.testing.assert_close(c.params.body_pose[0], b.params.body_pose[3], atol=1e-4, rtol=0)
+    # (a weakly observed joint's angle can move by ~1e-4 rad with the rounding; the body does not)
+    torch.testing.assert_close(a.params.body_pose, b.params.body_pose, atol=1e-3, rtol=0)
+    torch.testing.assert_close(c.params.body_pose[0], b.params.body_pose[3], atol=1e-3, rtol=0)
+    torch.testing.assert_close(a.joints, b.joints, atol=1e-5, rtol=0)
 
 
 # -- scan baseline -------------------------------------------------------------------------------------

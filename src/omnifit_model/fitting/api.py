@@ -81,10 +81,10 @@ def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: Pose
     segment start is already within ``good_rms`` metres rms of its landmarks (a rest-pose body cannot
     do much better) the rigid start is not even computed.
     Returns (x0 [B,P], its pose state); the rigid start is only posed where it wins."""
-    tg = kin.to_slots(targets).to(kin.dtype)
-    sw = kin.to_slots(w.sqrt(), pad_zero=True).to(kin.dtype)
+    tg = kin.to_slots(targets.to(kin.dtype))
+    sw = kin.to_slots(w.to(kin.dtype).sqrt(), pad_zero=True)
     cost_a = kin.cost(sta, tg, sw)  # weighted sums of squares
-    if bool((cost_a <= good_rms**2 * w.sum(1).to(cost_a.dtype)).all()):
+    if bool((cost_a.numpy() <= good_rms**2 * w.numpy().sum(1)).all()):
         return xa, sta
     R, t, vb = rigid_alignment(kin, targets, w)
     better = cost_a < ((vb - targets).square().sum(-1) * w).sum(1).to(kin.dtype)

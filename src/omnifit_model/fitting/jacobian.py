@@ -421,6 +421,8 @@ class SubsetKinematics:
         self.slot_landmark = torch.as_tensor(slot_lm, device=dev)
         self.slot_valid = torch.as_tensor(slot_valid, device=dev)
         self.landmark_slot = torch.as_tensor(landmark_slot, device=dev)
+        self._slot_landmark_np, self._landmark_slot_np = slot_lm, landmark_slot
+        self._slot_valid_np = slot_valid.astype(np.float64)
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
         self.v_template = model.v_template[sids].to(**kw)  # Lx3
         self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
@@ -440,15 +442,16 @@ class SubsetKinematics:
 
     # -- slots <-> landmarks -------------------------------------------------------------------
     def to_slots(self, a: torch.Tensor, pad_zero: bool = False) -> torch.Tensor:
-        """BxMx... landmark-ordered -> BxLx... slot-ordered (padding slots zero when ``pad_zero``)."""
-        out = take1(a, self.slot_landmark)
+        """BxMx... landmark-ordered -> BxLx... slot-ordered (padding slots zero when ``pad_zero``);
+        a host tensor (the gather runs in numpy)."""
+        out = _host_array(a, a.dtype)[:, self._slot_landmark_np]
         if pad_zero:
-            out = out * self.slot_valid.view(1, -1, *([1] * (a.ndim - 2))).to(a.dtype)
-        return out
+            out *= self._slot_valid_np.reshape(1, -1, *([1] * (out.ndim - 2)))
+        return torch.from_numpy(out)
 
     def from_slots(self, a: torch.Tensor) -> torch.Tensor:
-        """BxLx... slot-ordered -> BxMx... landmark-ordered."""
-        return take1(a, self.landmark_slot)
+        """BxLx... slot-ordered -> BxMx... landmark-ordered (host tensor)."""
+        return torch.from_numpy(_host_array(a, a.dtype)[:, self._landmark_slot_np])
 
     def rest_vertices(self) -> torch.Tensor:
         """Mx3 template landmarks (zero shape, zero pose), landmark order."""
@@ -575,17 +578,16 @@ class SubsetKinematics:
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
             nd = np.dtype(str(self.ne_dtype).split(".")[-1])
-            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
+            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
             cb = {n: getattr(self, n).numpy().astype(nd) for n in names}
+            cb["c_pair_coef_T"] = self.c_pair_coef.numpy().T.astype(nd, order="C")
             for n in ("c_shape_cols", "c_pair_slot", "c_pair_joint", "c_ut_gather", "c_ap_k", "c_ap_l", "c_ap_off",
-                      "c_tri_ge", "c_tri_k", "c_tri_ap", "par_idx"):
+                      "c_tri_ge", "c_tri_k", "par_idx"):
                 cb[n] = getattr(self, n).numpy()
-            # the scatters and the per-slot products run in torch (on tensors sharing the arrays' memory):
-            # its index_add_ and small batched GEMMs beat numpy's add.at / einsum; every scatter into H
-            # (ancestor-pair blocks, chunk Grams, traces) is one index_add_
+            # the scatters run in torch (on tensors sharing the arrays' memory): its index_add_ beats
+            # numpy's add.at and bincount; every scatter into H (ancestor-pair blocks, chunk Grams, traces) is one
             cb["h_flat"] = torch.cat([self.c_ap_flat, self.c_gr_flat, self.c_tr_flat])
-            cb["c_tri_ap_t"], cb["c_nrow"] = self.c_tri_ap, self.c_nrow
-            cb["c_pair_coef_T"] = np.ascontiguousarray(cb["c_pair_coef"].T)
+            cb["c_tri_ap"], cb["c_nrow"] = self.c_tri_ap, self.c_nrow
             cb["dtype"] = nd
             self._ne_cache = cb
         return cb
@@ -730,7 +732,7 @@ class SubsetKinematics:
         Gme = Gr[:, :, :4, 4:].reshape(B, G, 4, ce, 3).transpose(0, 1, 3, 2, 4).reshape(B, G * ce, 4, 3)
         Gt = Gme[:, cb["c_tri_ge"]]
         Qf = np.ascontiguousarray(Qap).reshape(B, -1)  # (a fancy-indexed result need not be C-ordered: add in place into a flat view)
-        torch.from_numpy(Qf).index_add_(1, cb["c_tri_ap_t"], torch.from_numpy(
+        torch.from_numpy(Qf).index_add_(1, cb["c_tri_ap"], torch.from_numpy(
             np.ascontiguousarray(Gt[:, :, :3] - P[:, cb["c_tri_k"], :, None] * Gt[:, :, 3:4]).reshape(B, -1)))
         Qap = Qf.reshape(Qap.shape)
         eye = np.eye(3, dtype=nd)

@@ -125,8 +125,8 @@ def levenberg_marquardt(
     B, P = x.shape
     w = weights.clamp_min(0)
     norm = w.sum(1).clamp_min(1e-12)
-    tg = kin.to_slots(targets).to(kin.dtype)
-    sw = kin.to_slots((w / norm[:, None]).sqrt(), pad_zero=True).to(kin.dtype)  # cost = weighted mean
+    tg = kin.to_slots(targets.to(kin.dtype))
+    sw = kin.to_slots((w / norm[:, None]).sqrt().to(kin.dtype), pad_zero=True)  # cost = weighted mean
 
     use_priors = priors.active
 

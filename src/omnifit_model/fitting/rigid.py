@@ -32,10 +32,12 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     return R, t
 
 
-def det3(m: torch.Tensor) -> torch.Tensor:
-    """Determinants of ...x3x3 matrices in closed form (row 0 dotted with row 1 x row 2), without
-    the batched LU factorisation ``torch.linalg.det`` runs."""
-    return (m[..., 0, :] * torch.linalg.cross(m[..., 1, :], m[..., 2, :])).sum(-1)
+def det3(m):
+    """Determinants of ...x3x3 matrices (numpy array or tensor) in closed form, without the batched
+    LU factorisation ``torch.linalg.det`` / ``numpy.linalg.det`` run (cofactor expansion along row 0)."""
+    a, b, c = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+    return (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1]) - a[..., 1] * (b[..., 0] * c[..., 2] - b[..., 2] * c[..., 0])
+            + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
 
 
 SMALL_BATCH = 64  # rotation_from_cov: fewer matrices than this take the SVD path (fewer array ops)
@@ -66,7 +68,7 @@ def _rotations_np(cov: np.ndarray) -> np.ndarray:
     """:func:`rotation_from_cov` for a numpy array ...x3x3."""
     if cov[..., 0, 0].size < SMALL_BATCH:
         U, _, Vh = np.linalg.svd(cov)
-        return _svd_rotation(U, Vh, np.linalg.det(U @ Vh))
+        return _svd_rotation(U, Vh, det3(U @ Vh))
     V = np.linalg.eigh(np.swapaxes(cov, -1, -2) @ cov)[1]  # eigenvalues ascending
     v1, v2 = V[..., 2], V[..., 1]
     a1, a2 = (cov @ v1[..., None])[..., 0], (cov @ v2[..., None])[..., 0]  # s_1 u_1, s_2 u_2
@@ -88,8 +90,6 @@ def _rotations_np(cov: np.ndarray) -> np.ndarray:
 def _svd_rotation(U, Vh, det):
     """``U diag(1, 1, sign det) Vh`` for ...x3x3 SVD factors and ``det = det(U Vh)`` (numpy or torch)."""
     return U @ Vh - (2.0 * (det < 0))[..., None, None] * (U[..., :, 2:] @ Vh[..., 2:, :])
-
-
 
 
 def matrix_to_axis_angle(R):
