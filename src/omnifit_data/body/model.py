@@ -41,10 +41,10 @@ class _Subset:
     """Buffers of a vertex subset (``ids is None`` for all vertices)."""
 
     ids: torch.Tensor | None
-    v_template: torch.Tensor  # Mx3
-    dirs: torch.Tensor  # Mx3xK
-    posedirs: torch.Tensor | None  # Px(3M)
-    weights: torch.Tensor  # MxJ
+    v_template_t: torch.Tensor  # 3xM
+    dirs_t: torch.Tensor  # Kx(3M), coordinate-major (all x, then all y, then all z)
+    posedirs_t: torch.Tensor | None  # Px(3M), coordinate-major
+    weights_t: torch.Tensor  # JxM
 
 
 def _nonzero_columns(dirs: np.ndarray) -> int:
@@ -241,8 +241,9 @@ class BodyModel(torch.nn.Module):
             idx = ids.to(self.device)
             vt, dirs, w = self.v_template[idx], self.dirs[idx], self.weights[idx]
             pd = None if self.posedirs is None else self.posedirs[idx]
-        pd_flat = None if pd is None else pd.reshape(-1, pd.shape[-1]).T.contiguous()
-        sub = _Subset(idx, vt.contiguous(), dirs.contiguous(), pd_flat, w.contiguous())
+        # coordinate-major copies (see lbs.skin_vertices_cm)
+        cm = lambda a: a.permute(2, 1, 0).reshape(a.shape[-1], -1).contiguous()  # noqa: E731 - Mx3xK -> Kx(3M)
+        sub = _Subset(idx, vt.T.contiguous(), cm(dirs), None if pd is None else cm(pd), w.T.contiguous())
         if len(self._subsets) > 16:
             self._subsets.clear()
         self._subsets[key] = sub
@@ -277,12 +278,12 @@ class BodyModel(torch.nn.Module):
         return self._skin(sub, coeffs, rot, joints, rel, params.transl)
 
     def _skin(self, sub: _Subset, coeffs, rot, joints, rel, transl) -> BodyOutput:
-        v = sub.v_template + lbs.blend_shapes(coeffs, sub.dirs)
-        if sub.posedirs is not None:
-            v = v + (lbs.pose_features(rot) @ sub.posedirs).view(v.shape)
-        verts = lbs.skin_vertices(v, sub.weights, rel)
-        t = transl.unsqueeze(1)
-        return BodyOutput(vertices=verts + t, joints=joints + t)
+        B = coeffs.shape[0]
+        vt = sub.v_template_t + (coeffs @ sub.dirs_t).view(B, 3, -1)  # Bx3xM
+        if sub.posedirs_t is not None:
+            vt = vt + (lbs.pose_features(rot) @ sub.posedirs_t).view(vt.shape)
+        verts = (lbs.skin_vertices_cm(vt, sub.weights_t, rel) + transl.unsqueeze(-1)).transpose(1, 2).contiguous()
+        return BodyOutput(vertices=verts, joints=joints + transl.unsqueeze(1))
 
     def forward_with_transforms(
         self, params: BodyParams, rot_mats: torch.Tensor, joints: torch.Tensor, rel_transforms: torch.Tensor
