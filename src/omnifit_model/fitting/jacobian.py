@@ -372,23 +372,25 @@ class SubsetKinematics:
         hrow = lambda j: 3 + 3 * np.asarray(j)[..., None] + ab  # noqa: E731 - H rows of joints' pose blocks
         # ancestor-pair blocks land at (k, l) and, transposed, at (l, k) (k != l)
         off = ap_k != ap_l
-        blk = lambda r, c: (r[..., :, None] * Pn + c[..., None, :]).reshape(-1)  # noqa: E731
+        # H is accumulated in a (Pn + 1) x (Pn + 1) buffer: its last element collects what belongs nowhere,
+        # and H is the leading Pn x Pn view (no copy)
+        Pn1 = Pn + 1
+        spare = Pn1 * Pn1 - 1
+        blk = lambda r, c: (r[..., :, None] * Pn1 + c[..., None, :]).reshape(-1)  # noqa: E731
         self.c_ap_flat = torch.as_tensor(np.concatenate([blk(hrow(ap_k), hrow(ap_l)), blk(hrow(ap_l[off]), hrow(ap_k[off]))]), device=dev)
         self.c_ap_k = torch.as_tensor(ap_k, device=dev)
         self.c_ap_l = torch.as_tensor(ap_l, device=dev)
         self.c_ap_off = torch.as_tensor(np.flatnonzero(off), device=dev)
-        # Gram entry (g, (e, a), (e', b)) = Q_{e e'}[a, b] -> -Q^T at H[(e', a), (e, b)]; moment rows and
-        # columns and padding joints -> the spare element Pn^2; traces tr Q_{e e'} at H[(e, a), (e', a)]
+        # explicit Gram entry (g, (e, a), (e', b)) = Q_{e e'}[a, b] -> -Q^T at H[(e', a), (e, b)]; padding
+        # joints -> the spare element; traces tr Q_{e e'} at H[(e, a), (e', a)]
         er = (3 + 3 * expl)[..., None] + ab  # G x ce x 3: H rows of (e, a)
         real = np.broadcast_to((expl < NUM_JOINTS)[..., None], er.shape)
-        ee = er.transpose(0, 2, 1)[:, None, :, :, None] * Pn + er[:, :, None, None, :]  # [g, e, a, e', b] -> H[(e', a), (e, b)]
+        ee = er.transpose(0, 2, 1)[:, None, :, :, None] * Pn1 + er[:, :, None, None, :]  # [g, e, a, e', b] -> H[(e', a), (e, b)]
         ok = real.transpose(0, 2, 1)[:, None, :, :, None] & real[:, :, None, None, :]
-        gr = np.full((G, 4 + 3 * ce, 4 + 3 * ce), Pn * Pn, np.int64)
-        gr[:, 4:, 4:] = np.where(ok, ee, Pn * Pn).reshape(G, 3 * ce, 3 * ce)
-        self.c_gr_flat = torch.as_tensor(gr.reshape(-1), device=dev)
-        trf = er[:, :, None, :] * Pn + er[:, None, :, :]  # [g, e, e', a] -> H[(e, a), (e', a)]
+        self.c_gr_flat = torch.as_tensor(np.where(ok, ee, spare).reshape(-1), device=dev)
+        trf = er[:, :, None, :] * Pn1 + er[:, None, :, :]  # [g, e, e', a] -> H[(e, a), (e', a)]
         okt = real[:, :, None, :] & real[:, None, :, :]
-        self.c_tr_flat = torch.as_tensor(np.where(okt, trf, Pn * Pn).reshape(-1), device=dev)
+        self.c_tr_flat = torch.as_tensor(np.where(okt, trf, spare).reshape(-1), device=dev)
         self.c_tri_ge = torch.as_tensor(tri_ge, device=dev)
         self.c_tri_k = torch.as_tensor(tri_k, device=dev)
         self.c_tri_ap = torch.as_tensor((9 * tri_ap[:, None] + np.arange(9)).reshape(-1), device=dev)  # element indices: index_add_ is slow on slices
@@ -580,6 +582,8 @@ class SubsetKinematics:
             nd = np.dtype(str(self.ne_dtype).split(".")[-1])
             names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
             cb = {n: getattr(self, n).numpy().astype(nd) for n in names}
+            for n in ("J_dirs", "dirs"):  # two zero columns: see the rhs rows
+                cb[n] = np.concatenate([cb[n], np.zeros((*cb[n].shape[:-1], 2), nd)], -1)
             cb["c_pair_coef_T"] = self.c_pair_coef.numpy().T.astype(nd, order="C")
             for n in ("c_shape_cols", "c_pair_slot", "c_pair_joint", "c_ut_gather", "c_ap_k", "c_ap_l", "c_ap_off",
                       "c_tri_ge", "c_tri_k", "par_idx"):
@@ -700,12 +704,14 @@ class SubsetKinematics:
         # shape Jacobian Js_i = T_i dirs_i + sum_k W_ik D_k, D_k = (R_par(k) - R_k) Jdirs_k (the rest joints
         # move with the coefficients); on a chunk's cover path W_ik = s_i, so that part is s_i E_cover with
         # E_j = sum of D_k along j's root path
-        Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"]).reshape(B, J, 3 * K)  # [E; D]
+        # (the directions carry two zero columns, so that the products land straight in the rhs layout)
+        Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"]).reshape(B, J, 3 * (K + 2))  # [E; D]
         swc = cb["c_shape_coef"] * sw.reshape(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
-        Js = (swc @ Dx[:, cb["c_shape_cols"]]).reshape(B, L, 3, K)
+        rhs = (swc @ Dx[:, cb["c_shape_cols"]]).reshape(B, L, 3, K + 2)  # BxLx3x(K+2)
         Tw = A.transpose(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]  # BxLx3x3: sw_i T_i
-        Js += Tw @ cb["dirs"]
-        rhs = np.concatenate([Js, r[..., None], np.broadcast_to(sw[:, :, None, None], (B, L, 3, 1))], -1)  # BxLx3x(K+2)
+        rhs += Tw @ cb["dirs"]
+        rhs[..., K] = r
+        rhs[..., K + 1] = sw[..., None]
         # -- lever-arm rows U~_i = [sw v_i | sw s_i | sw u_ik for the chunk's explicit joints k] -----------
         # u_ik = sum_{d in sub(k)} w_id x_id - W_ik P_k = A_ik [t_i; 1] - W_ik P_k, A_ik the partially
         # blended transform (one GEMM over every (slot, explicit joint) pair with W_ik > 0)
@@ -741,9 +747,9 @@ class SubsetKinematics:
         # them goes to the spare element), then the traces; all three scatters into H in one
         trg = np.trace(Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3), axis1=3, axis2=5)  # BxGxcexce
         vals = np.concatenate([(tr - Qap.transpose(0, 1, 3, 2)).reshape(B, -1), (tr - Qap)[:, cb["c_ap_off"]].reshape(B, -1),
-                               -Gr.reshape(B, -1), np.broadcast_to(trg[..., None], (B, G, ce, ce, 3)).reshape(B, -1)], 1)
-        Hbuf = torch.zeros(B, Pn * Pn + 1, dtype=self.ne_dtype).index_add_(1, cb["h_flat"], torch.from_numpy(np.ascontiguousarray(vals)))
-        H = Hbuf.numpy()[:, : Pn * Pn].reshape(B, Pn, Pn)  # the last element collects what belongs nowhere
+                               -Gr[:, :, 4:, 4:].reshape(B, -1), np.broadcast_to(trg[..., None], (B, G, ce, ce, 3)).reshape(B, -1)], 1)
+        Hbuf = torch.zeros(B, (Pn + 1) ** 2, dtype=self.ne_dtype).index_add_(1, cb["h_flat"], torch.from_numpy(vals))
+        H = Hbuf.numpy().reshape(B, Pn + 1, Pn + 1)[:, :Pn, :Pn]  # the last element collects what belongs nowhere
         # -- N_k = sum_i u_ik rhs_i^T (pose-shape, gradient, pose-translation) ----------------------------
         # cover paths: sum sw (v - s P_k) rhs^T from the moment rows; explicit joints: their own rows
         Mn = (cb["c_zc"] @ Nr.reshape(B, G, nc, -1)[:, :, :4].reshape(B, G, -1)).reshape(B, J, 4, 3, K + 2)
