@@ -82,9 +82,18 @@ def _rotations_np(cov: np.ndarray) -> np.ndarray:
         u1 = np.where(n1 <= 1e-300, v1, u1)
         c = np.cross(u1, np.eye(3, dtype=cov.dtype)[np.abs(u1).argmin(-1)])
         u2 = np.where(bad, c / np.linalg.norm(c, axis=-1, keepdims=True), u2)
-    Uf = np.stack([u1, u2, np.cross(u1, u2)], -1)
-    Vf = np.stack([v1, v2, np.cross(v1, v2)], -1)
+    Uf, Vf = _frame(u1, u2), _frame(v1, v2)
     return Uf @ np.swapaxes(Vf, -1, -2)
+
+
+def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """...x3x3 matrices with columns ``a``, ``b`` and ``a x b`` (numpy's ``cross`` and ``stack`` cost
+    several times these few multiplications on small arrays)."""
+    out = np.empty((*a.shape, 3), a.dtype)
+    out[..., 0], out[..., 1] = a, b
+    a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0, 2], out[..., 1, 2], out[..., 2, 2] = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return out
 
 
 def _svd_rotation(U, Vh, det):
