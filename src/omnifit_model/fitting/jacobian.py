@@ -708,8 +708,8 @@ class SubsetKinematics:
         Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"]).reshape(B, J, 3 * (K + 2))  # [E; D]
         swc = cb["c_shape_coef"] * sw.reshape(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
         rhs = (swc @ Dx[:, cb["c_shape_cols"]]).reshape(B, L, 3, K + 2)  # BxLx3x(K+2)
-        Tw = A.transpose(0, 3, 1, 2)[..., :3] * sw[:, :, None, None]  # BxLx3x3: sw_i T_i
-        rhs += Tw @ cb["dirs"]
+        Tw = A.transpose(3, 0, 1, 2)[..., :3] * sw.T[:, :, None, None]  # LxBx3x3: sw_i T_i, slot-major
+        rhs += (Tw.reshape(L, 3 * B, 3) @ cb["dirs"]).reshape(L, B, 3, K + 2).transpose(1, 0, 2, 3)  # one GEMM per slot
         rhs[..., K] = r
         rhs[..., K + 1] = sw[..., None]
         # -- lever-arm rows U~_i = [sw v_i | sw s_i | sw u_ik for the chunk's explicit joints k] -----------
