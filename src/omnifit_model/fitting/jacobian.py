@@ -580,7 +580,7 @@ class SubsetKinematics:
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
             nd = np.dtype(str(self.ne_dtype).split(".")[-1])
-            names = ("J_dirs", "dirs", "c_shape_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
+            names = ("J_dirs", "dirs", "weights", "c_shape_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
             cb = {n: getattr(self, n).numpy().astype(nd) for n in names}
             for n in ("J_dirs", "dirs"):  # two zero columns: see the rhs rows
                 cb[n] = np.concatenate([cb[n], np.zeros((*cb[n].shape[:-1], 2), nd)], -1)
@@ -708,7 +708,8 @@ class SubsetKinematics:
         Dx = cb["c_anc_ext"] @ (dR @ cb["J_dirs"]).reshape(B, J, 3 * (K + 2))  # [E; D]
         swc = cb["c_shape_coef"] * sw.reshape(B, G, rmax, 1)  # BxGxrmaxx(1+ce)
         rhs = (swc @ Dx[:, cb["c_shape_cols"]]).reshape(B, L, 3, K + 2)  # BxLx3x(K+2)
-        Tw = A.transpose(3, 0, 1, 2)[..., :3] * sw.T[:, :, None, None]  # LxBx3x3: sw_i T_i, slot-major
+        # sw_i T_i, slot-major (LxBx3x3): the blended rotations again by one GEMM (cheaper than transposing A)
+        Tw = (cb["weights"] @ rel[..., :3].transpose(1, 0, 2, 3).reshape(J, 9 * B)).reshape(L, B, 3, 3) * sw.T[:, :, None, None]
         rhs += (Tw.reshape(L, 3 * B, 3) @ cb["dirs"]).reshape(L, B, 3, K + 2).transpose(1, 0, 2, 3)  # one GEMM per slot
         rhs[..., K] = r
         rhs[..., K + 1] = sw[..., None]
