@@ -333,6 +333,24 @@ def test_bad_landmark_input(open_model, open_ids, open_bodies):
 
     with pytest.raises(ValueError, match="LMOptions.chunk"):
         LMOptions(chunk=0)
+    with pytest.raises(ValueError, match="LMOptions.solve_dtype"):
+        LMOptions(solve_dtype=torch.float16)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_damped_solve_exact_on_definite_and_damps_indefinite(dtype):
+    from omnifit_model.fitting.lm import _damped_solve
+
+    g = torch.Generator().manual_seed(2)
+    J = torch.randn(40, 6, generator=g, dtype=torch.float64)
+    H = torch.stack([J.T @ J, torch.diag(torch.tensor([1.0, -1.0, 1.0, 2.0, 1.0, 1.0], dtype=torch.float64))])
+    rhs = torch.randn(2, 6, generator=g, dtype=torch.float64)
+    s = _damped_solve(H, rhs, np.zeros(2), LMOptions(), dtype)  # mu = 0: no damping where H is definite
+    assert s.dtype == dtype and bool(torch.isfinite(s).all())
+    tol = 1e-4 if dtype == torch.float32 else 1e-10
+    torch.testing.assert_close(s[0].double(), -torch.linalg.solve(H[0], rhs[0]), atol=tol, rtol=tol)
+    # the indefinite matrix is damped until it is positive definite: a descent direction
+    assert float((s[1].double() * rhs[1]).sum()) < 0
 
 
 def test_priors_pull_towards_zero_and_keep_the_fit(open_model, open_ids, open_bodies):

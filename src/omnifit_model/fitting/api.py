@@ -102,6 +102,7 @@ def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, 
     with torch.no_grad():
         out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)
         res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
+    converged = None if converged is None else converged.to(model.device)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
 
 

@@ -6,8 +6,15 @@ exact Jacobian with respect to the packed parameter vector
 
     x = [transl (3) | full pose (55 x 3 axis-angle) | coeffs (K = betas + expression)]
 
-The forward is the same computation as ``BodyModel.forward_subset`` (it calls the
-same pure functions of :mod:`omnifit_data.body.lbs`; a test checks equality).
+The forward is the same computation as ``BodyModel.forward_subset`` (tests check
+equality, and the Jacobian against forward-mode autodiff of the body model).
+
+The solver's side (:meth:`SubsetKinematics.pose_state`, :meth:`~SubsetKinematics.normal_equations_slots`,
+the step map) runs in numpy on the host, whatever the model's device: these are a
+few hundred operations on arrays of a few thousand numbers, where numpy's per-call
+cost is a fraction of torch's (the fit of one body is about 1.2x faster than the same
+code in torch). The tensors it returns share the arrays' memory; the scatters use
+torch's ``index_add_`` on such tensors, which beats numpy's.
 
 Derivation (``x_id = R_d (t_i - J_d) + P_d`` is vertex i moved by joint d's
 rigid transform, ``w_id`` its skinning weight, ``R_d`` / ``P_d`` world rotation
@@ -49,18 +56,6 @@ def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
 
 
-def _per_slot_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``out[n, m] = a[n, m] @ b[m]`` for ``a`` BxLxRxC and per-slot matrices ``b`` LxCxK: BxLxRxK
-    (a permuted view), one batched GEMM over the slots. With one body the GEMM gets only R = 3 rows,
-    a case CPU BLAS handles ~2x slower than six; the body is then doubled and one copy kept."""
-    B, L, R, C = a.shape
-    at = a.permute(1, 0, 2, 3)
-    if B == 1:
-        at = at.expand(L, 2, R, C)
-    out = torch.bmm(at.reshape(L, -1, C), b).view(L, -1, R, b.shape[-1])
-    return (out[:, :1] if B == 1 else out).permute(1, 0, 2, 3)
-
-
 def _host_array(a, dtype: torch.dtype) -> np.ndarray:
     """A tensor (or array) as a host numpy array of ``dtype`` (no copy when it already is one)."""
     if isinstance(a, torch.Tensor):
@@ -80,15 +75,10 @@ def rodrigues(r: np.ndarray) -> np.ndarray:
     a = np.sqrt(np.maximum(a2, eps2))
     s = np.where(small, 1.0 - a2 / 6.0, np.sin(a) / a)
     c = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(a)) / (a * a))
-    K = skew_np(r)
+    K = skew(r)
     out = s * K + c * (K @ K)
     out[..., [0, 1, 2], [0, 1, 2]] += 1.0
     return out
-
-
-def skew_np(v: np.ndarray) -> np.ndarray:
-    """(numpy) ...x3 vectors to ...x3x3 cross-product matrices ``[v]x``."""
-    return (v @ _SKEW).reshape(*v.shape, 3)
 
 
 _SKEW = np.zeros((3, 9))
@@ -96,8 +86,11 @@ _SKEW[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]  # row-maj
 _SKEW_CACHE: dict = {}
 
 
-def skew(v: torch.Tensor) -> torch.Tensor:
-    """...x3 vectors to ...x3x3 cross-product matrices ``[v]x`` (one small GEMM)."""
+def skew(v):
+    """...x3 vectors (numpy array or tensor) to ...x3x3 cross-product matrices ``[v]x`` of the same
+    kind (one small GEMM)."""
+    if isinstance(v, np.ndarray):
+        return (v @ _SKEW).reshape(*v.shape, 3)
     key = (v.dtype, v.device)
     E = _SKEW_CACHE.get(key)
     if E is None:
@@ -132,7 +125,7 @@ def inverse_left_jacobian_so3(r):
     half = 0.5 * np.sqrt(a2)
     with np.errstate(divide="ignore", invalid="ignore"):
         c = np.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half / np.tan(half)) / np.maximum(a2, 1e-12))
-    out = (c * r)[..., :, None] * r[..., None, :] - 0.5 * skew_np(r)
+    out = (c * r)[..., :, None] * r[..., None, :] - 0.5 * skew(r)
     out[..., [0, 1, 2], [0, 1, 2]] += 1.0 - c * a2
     return out
 
@@ -324,7 +317,6 @@ class SubsetKinematics:
             self.fk_steps.append(torch.as_tensor(anc.copy(), device=model.device))
             anc = anc[anc]
         self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
-        self._cross_idx = torch.as_tensor([5, 6, 1], device=dev)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
         for d in range(1, NUM_JOINTS):
@@ -765,7 +757,7 @@ class SubsetKinematics:
         Hs = (rft.transpose(1, 2) @ rft[..., : K + 1]).numpy()  # (K+2)x(K+1): [Hss | gs] and the sw row (torch: BLAS takes the transpose)
         St = (sw[:, None] @ rhs.reshape(B, L, 3 * (K + 2))).reshape(B, 3, K + 2)  # sum_i sw_i rhs_i
         H[:, [0, 1, 2], [0, 1, 2]] = St[:, :, K + 1]
-        H[:, :3, 3 : 3 + 3 * J] = -skew_np(N[:, :, :, 0, K + 1]).transpose(0, 2, 1, 3).reshape(B, 3, 3 * J)  # sum_i sw_i (-[u_ik]x)
+        H[:, :3, 3 : 3 + 3 * J] = -skew(N[:, :, :, 0, K + 1]).transpose(0, 2, 1, 3).reshape(B, 3, 3 * J)  # sum_i sw_i (-[u_ik]x)
         H[:, :3, 3 + 3 * J :] = St[:, :, :K]
         H[:, 3 : 3 + 3 * J, 3 + 3 * J :] = cross[..., :K].reshape(B, 3 * J, K)
         H[:, 3 + 3 * J :, 3 + 3 * J :] = Hs[:, :K, :K]

@@ -7,8 +7,8 @@ Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian
 Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r``
 (accumulated in ``SubsetKinematics.ne_dtype``, float32 by default; the cost stays float64)
 with the pose in world-frame increments (no left Jacobian of the axis-angles), solves
-``(H + mu * (diag H + eps)) dx = -g`` with a batched Cholesky factorisation
-(``LMOptions.solve_dtype``, float32 by default: an inexact step only, the cost and the
+``(H + mu * (diag H + eps)) dx = -g`` by a Cholesky factorisation per body (LAPACK on the
+host; ``LMOptions.solve_dtype``, float32 by default: an inexact step only, the cost and the
 acceptance test stay float64) and maps the pose increments back to axis-angle changes.
 A step is kept for a body when it lowers that body's cost (then ``mu`` shrinks),
 otherwise ``mu`` grows and the old linearisation is reused.
@@ -75,6 +75,8 @@ class LMOptions:
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"LMOptions.{f} must be a positive integer, got {v!r}")
+        if self.solve_dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"LMOptions.solve_dtype must be torch.float32 or torch.float64, got {self.solve_dtype!r}")
         for f in ("tol", "abs_tol", "step_tol", "mu0", "eps", "floor"):
             v = getattr(self, f)
             if not (isinstance(v, int | float) and 0 <= v < float("inf")):
@@ -219,45 +221,28 @@ def _predicted_decrease(H: torch.Tensor, g: torch.Tensor, s: torch.Tensor) -> np
 def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMOptions, dtype=None) -> torch.Tensor:
     """Steps ``s`` [B,P] with ``(H + mu * (max(diag H, floor * mean diag H) + eps)) s = -g``.
 
-    ``H`` BxPxP symmetric positive semi-definite, ``g`` BxP, ``mu`` B damping (numpy). Where a
-    matrix is not numerically positive definite its damped diagonal is raised by ten times the
-    damped diagonal (up to 20 times). ``dtype``: factorisation dtype (default: that of ``H``).
-    On the CPU the matrices go to LAPACK one at a time (``potrf``/``potrs``: about 1.5x faster at
-    16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's upper triangle, and
-    equal for one matrix; each body's step is then the same whatever the batch); other devices use torch."""
-    dtype = dtype or H.dtype
-    if H.device.type == "cpu" and dtype in _LAPACK:  # numpy: these are a handful of small array ops
-        Hn = H.numpy()
-        diag = np.diagonal(Hn, axis1=-2, axis2=-1)
-        dd = np.maximum(diag, options.floor * diag.mean(1, keepdims=True)) + options.eps  # BxP
-        nd = _LAPACK_NP[dtype]
-        A = Hn.astype(nd)  # a copy
-        A.reshape(A.shape[0], -1)[:, :: A.shape[-1] + 1] += (mu[:, None] * dd).astype(nd)
-        return _lapack_solve(A, -g.numpy().astype(nd), (dd * 10.0).astype(nd))
-    diag = torch.diagonal(H, dim1=-2, dim2=-1)
-    dd = torch.maximum(diag, options.floor * diag.mean(1, keepdim=True)) + options.eps  # BxP
-    A = H.to(dtype=dtype, copy=True)
-    Ad = torch.diagonal(A, dim1=-2, dim2=-1)
-    Ad.add_((torch.from_numpy(mu).to(dd.device)[:, None] * dd).to(dtype))
-    rhs = -g.to(dtype)
-    L, info = torch.linalg.cholesky_ex(A)
-    for _ in range(20):  # not positive definite: damp harder until it is
-        bad = info != 0
-        if not bool(bad.any()):
-            break
-        Ad.add_((bad[:, None] * dd * 10.0).to(dtype))
-        L, info = torch.linalg.cholesky_ex(A)
-    return torch.cholesky_solve(rhs.unsqueeze(-1), L).squeeze(-1)
+    ``H`` BxPxP symmetric positive semi-definite, ``g`` BxP (host tensors), ``mu`` B damping (numpy).
+    Where a matrix is not numerically positive definite its damped diagonal is raised by ten times
+    the damped diagonal (up to 20 times). ``dtype``: factorisation dtype, float32 or float64
+    (default: that of ``H``). The matrices go to LAPACK one at a time (``potrf``/``potrs``: about 1.5x
+    faster at 16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's upper
+    triangle, and as fast for one matrix)."""
+    nd = np.dtype(str(dtype or H.dtype).split(".")[-1])
+    Hn = H.numpy()
+    diag = np.diagonal(Hn, axis1=-2, axis2=-1)
+    dd = np.maximum(diag, options.floor * diag.mean(1, keepdims=True)) + options.eps  # BxP
+    A = Hn.astype(nd)  # a copy
+    A.reshape(A.shape[0], -1)[:, :: A.shape[-1] + 1] += (mu[:, None] * dd).astype(nd)
+    return _lapack_solve(A, -g.numpy().astype(nd), (dd * 10.0).astype(nd))
 
 
-_LAPACK = {torch.float32: ("spotrf", "spotrs"), torch.float64: ("dpotrf", "dpotrs")}
-_LAPACK_NP = {torch.float32: np.float32, torch.float64: np.float64}
+_LAPACK = {np.dtype(np.float32): ("spotrf", "spotrs"), np.dtype(np.float64): ("dpotrf", "dpotrs")}
 
 
 def _lapack_solve(An: np.ndarray, bn: np.ndarray, en: np.ndarray) -> torch.Tensor:
     """Cholesky solves of the batch ``An`` [B,P,P] with right-hand sides [B,P] (numpy);
     a matrix that is not positive definite gets ``en`` [B,P] added to its diagonal (up to 20 times)."""
-    potrf, potrs = (getattr(lapack, n) for n in _LAPACK[torch.float32 if An.dtype == np.float32 else torch.float64])
+    potrf, potrs = (getattr(lapack, n) for n in _LAPACK[An.dtype])
     out = np.empty_like(bn)
     for b in range(An.shape[0]):
         a = An[b].T  # symmetric: its Fortran-ordered view is the same matrix
