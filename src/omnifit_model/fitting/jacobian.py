@@ -373,16 +373,13 @@ class SubsetKinematics:
         self.c_ap_k = torch.as_tensor(ap_k, device=dev)
         self.c_ap_l = torch.as_tensor(ap_l, device=dev)
         self.c_ap_off = torch.as_tensor(np.flatnonzero(off), device=dev)
-        # explicit Gram entry (g, (e, a), (e', b)) = Q_{e e'}[a, b] -> -Q^T at H[(e', a), (e, b)]; padding
-        # joints -> the spare element; traces tr Q_{e e'} at H[(e, a), (e', a)]
+        # explicit Gram entry (g, (e, a), (e', b)) = Q_{e e'}[a, b] -> -Q^T at H[(e', a), (e, b)] (with the
+        # traces folded in, see normal_equations_slots); padding joints -> the spare element
         er = (3 + 3 * expl)[..., None] + ab  # G x ce x 3: H rows of (e, a)
         real = np.broadcast_to((expl < NUM_JOINTS)[..., None], er.shape)
         ee = er.transpose(0, 2, 1)[:, None, :, :, None] * Pn1 + er[:, :, None, None, :]  # [g, e, a, e', b] -> H[(e', a), (e, b)]
         ok = real.transpose(0, 2, 1)[:, None, :, :, None] & real[:, :, None, None, :]
         self.c_gr_flat = torch.as_tensor(np.where(ok, ee, spare).reshape(-1), device=dev)
-        trf = er[:, :, None, :] * Pn1 + er[:, None, :, :]  # [g, e, e', a] -> H[(e, a), (e', a)]
-        okt = real[:, :, None, :] & real[:, None, :, :]
-        self.c_tr_flat = torch.as_tensor(np.where(okt, trf, spare).reshape(-1), device=dev)
         self.c_tri_ge = torch.as_tensor(tri_ge, device=dev)
         self.c_tri_k = torch.as_tensor(tri_k, device=dev)
         self.c_tri_ap = torch.as_tensor((9 * tri_ap[:, None] + np.arange(9)).reshape(-1), device=dev)  # element indices: index_add_ is slow on slices
@@ -582,7 +579,7 @@ class SubsetKinematics:
                 cb[n] = getattr(self, n).numpy()
             # the scatters run in torch (on tensors sharing the arrays' memory): its index_add_ beats
             # numpy's add.at and bincount; every scatter into H (ancestor-pair blocks, chunk Grams, traces) is one
-            cb["h_flat"] = torch.cat([self.c_ap_flat, self.c_gr_flat, self.c_tr_flat])
+            cb["h_flat"] = torch.cat([self.c_ap_flat, self.c_gr_flat])
             cb["c_tri_ap"], cb["c_nrow"] = self.c_tri_ap, self.c_nrow
             cb["dtype"] = nd
             self._ne_cache = cb
@@ -738,9 +735,12 @@ class SubsetKinematics:
         tr = np.trace(Qap, axis1=-2, axis2=-1)[..., None, None] * eye
         # (c) both explicit joints of a chunk: -Q_kl^T straight from the chunks' Grams (every other entry of
         # them goes to the spare element), then the traces; all three scatters into H in one
-        trg = np.trace(Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3), axis1=3, axis2=5)  # BxGxcexce
+        # (the Gram entry ((e', a), (e, a)) lands on the diagonal of block (e, e'), where tr Q_{e e'} goes:
+        # the traces are added to the Gram before the scatter, tr Q_{e e'} = tr Q_{e' e})
+        Me = -Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3)
+        Me[:, :, :, [0, 1, 2], :, [0, 1, 2]] -= np.trace(Me, axis1=3, axis2=5)[None]
         vals = np.concatenate([(tr - Qap.transpose(0, 1, 3, 2)).reshape(B, -1), (tr - Qap)[:, cb["c_ap_off"]].reshape(B, -1),
-                               -Gr[:, :, 4:, 4:].reshape(B, -1), np.broadcast_to(trg[..., None], (B, G, ce, ce, 3)).reshape(B, -1)], 1)
+                               Me.reshape(B, -1)], 1)
         Hbuf = torch.zeros(B, (Pn + 1) ** 2, dtype=self.ne_dtype).index_add_(1, cb["h_flat"], torch.from_numpy(vals))
         H = Hbuf.numpy().reshape(B, Pn + 1, Pn + 1)[:, :Pn, :Pn]  # the last element collects what belongs nowhere
         # -- N_k = sum_i u_ik rhs_i^T (pose-shape, gradient, pose-translation) ----------------------------
