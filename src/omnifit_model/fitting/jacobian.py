@@ -738,7 +738,9 @@ class SubsetKinematics:
         # (the Gram entry ((e', a), (e, a)) lands on the diagonal of block (e, e'), where tr Q_{e e'} goes:
         # the traces are added to the Gram before the scatter, tr Q_{e e'} = tr Q_{e' e})
         Me = -Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3)
-        Me[:, :, :, [0, 1, 2], :, [0, 1, 2]] -= np.trace(Me, axis1=3, axis2=5)[None]
+        st6 = Me.strides
+        dg = np.lib.stride_tricks.as_strided(Me, (B, G, ce, ce, 3), (*st6[:3], st6[4], st6[3] + st6[5]))  # the (a, a) entries
+        dg -= dg.sum(-1, keepdims=True)
         vals = np.concatenate([(tr - Qap.transpose(0, 1, 3, 2)).reshape(B, -1), (tr - Qap)[:, cb["c_ap_off"]].reshape(B, -1),
                                Me.reshape(B, -1)], 1)
         Hbuf = torch.zeros(B, (Pn + 1) ** 2, dtype=self.ne_dtype).index_add_(1, cb["h_flat"], torch.from_numpy(vals))
