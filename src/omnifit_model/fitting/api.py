@@ -26,16 +26,17 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
     """Validate and convert inputs; returns (targets BxMx3 float64, ids M long, weights BxM float64)."""
     if not isinstance(model, BodyModel):
         raise ValueError(f"body_model must be a BodyModel, got {type(model).__name__}")
-    lm = torch.as_tensor(np.asarray(landmarks) if not isinstance(landmarks, torch.Tensor) else landmarks)
+    lm = _host_numpy(landmarks)  # the checks run in numpy (a fraction of torch's per-call cost)
     if lm.ndim == 2:
-        lm = lm.unsqueeze(0)
+        lm = lm[None]
     if lm.ndim != 3 or lm.shape[-1] != 3:
         raise ValueError(f"landmarks must have shape [B, M, 3] (or [M, 3]), got {list(lm.shape)}")
-    if not (lm.is_floating_point() or lm.dtype in (torch.int32, torch.int64)):
+    if not (np.issubdtype(lm.dtype, np.floating) or lm.dtype in (np.int32, np.int64)):
         raise ValueError(f"landmarks must be numeric, got dtype {lm.dtype}")
-    lm = lm.to(torch.float64)
-    if not bool(torch.isfinite(lm).all()):
-        bad = int((~torch.isfinite(lm)).any(-1).sum())
+    lm = lm.astype(np.float64)
+    finite = np.isfinite(lm)
+    if not finite.all():
+        bad = int((~finite).any(-1).sum())
         raise ValueError(f"landmarks contain NaN or infinite values ({bad} landmark(s)); drop them or give them weight 0 with a finite placeholder")
     ids = np.asarray(landmark_ids.detach().cpu() if isinstance(landmark_ids, torch.Tensor) else landmark_ids)
     if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
@@ -48,19 +49,29 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
         raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got range [{ids.min()}, {ids.max()}]")
     B, M = lm.shape[:2]
     if weights is None:
-        w = torch.ones(B, M, dtype=torch.float64)
+        w = np.ones((B, M))
     else:
-        w = torch.as_tensor(np.asarray(weights) if not isinstance(weights, torch.Tensor) else weights).to(torch.float64)
+        w = _host_numpy(weights).astype(np.float64)
         if w.ndim == 1 and w.shape[0] == M:
-            w = w.unsqueeze(0).expand(B, M)
+            w = np.broadcast_to(w, (B, M)).copy()
         if tuple(w.shape) != (B, M):
             raise ValueError(f"weights must have shape [{B}, {M}] (or [{M}]), got {list(w.shape)}")
-        if not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
+        if not np.isfinite(w).all() or (w < 0).any():
             raise ValueError("weights must be finite and non-negative")
-        if bool(((w > 0).sum(1) < 3).any()):
+        if ((w > 0).sum(1) < 3).any():
             raise ValueError("weights: every body needs at least 3 landmarks with positive weight")
     dev = model.device
-    return lm.to(dev), torch.as_tensor(ids.astype(np.int64), device=dev), w.to(dev)
+    return torch.from_numpy(lm).to(dev), torch.from_numpy(ids.astype(np.int64)).to(dev), torch.from_numpy(w).to(dev)
+
+
+def _host_numpy(a) -> np.ndarray:
+    """An array-like or tensor (any device, half precision too) as a numpy array."""
+    if isinstance(a, torch.Tensor):
+        a = a.detach().cpu()
+        if a.is_floating_point() and a.dtype not in (torch.float32, torch.float64):
+            a = a.double()
+        return a.numpy()
+    return np.asarray(a)
 
 
 def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
@@ -101,7 +112,7 @@ def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, 
     targets = targets.to(model.device)
     with torch.no_grad():
         out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)
-        res = (out.vertices[:, ids].to(targets.dtype) - targets).norm(dim=-1)
+        res = (out.vertices.index_select(1, ids).to(targets.dtype) - targets).norm(dim=-1)
     converged = None if converged is None else converged.to(model.device)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
 
