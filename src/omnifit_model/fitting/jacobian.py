@@ -306,17 +306,17 @@ class SubsetKinematics:
         self.num_coeffs = model.num_betas + model.num_expression
         self.num_params = 3 + 3 * NUM_JOINTS + self.num_coeffs
         self.num_landmarks = M = ids_np.size
-        self.parents = model.parents
-        self.levels = lbs.kinematic_levels(model.parents)
+        self.parents = model.parents.cpu()
+        self.levels = lbs.kinematic_levels(self.parents)
         # pointer-jumping schedule for forward kinematics: node NUM_JOINTS is an identity
         # "parent of the root"; after step s every joint holds its transform relative to its
         # 2^s-th ancestor, so log2(depth) batched compositions give every world transform
         anc = np.array([NUM_JOINTS] + model.parents.tolist()[1:] + [NUM_JOINTS])
         self.fk_steps = []
         while not np.all(anc[:NUM_JOINTS] == NUM_JOINTS):
-            self.fk_steps.append(torch.as_tensor(anc.copy(), device=model.device))
+            self.fk_steps.append(torch.as_tensor(anc.copy(), device=dev))
             anc = anc[anc]
-        self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=model.device)
+        self.fk_parent = torch.as_tensor([0] + model.parents.tolist()[1:], device=dev)
         par = model.parents.tolist()
         anc = np.eye(NUM_JOINTS)  # anc[d, a] = 1 when a is d or an ancestor of d
         for d in range(1, NUM_JOINTS):
@@ -327,7 +327,8 @@ class SubsetKinematics:
         self.J_dirs = model.J_dirs.to(**kw)  # 55x3xK
 
         # -- slot layout (see _chunk_layout) -------------------------------------------------------
-        w = model.weights[torch.as_tensor(ids_np, device=dev)].detach().cpu().double().numpy()  # Mx55
+        rows = lambda t, i: t.detach()[torch.as_tensor(i, device=t.device)].to(**kw)  # noqa: E731 - model rows -> host
+        w = rows(model.weights, ids_np).numpy()  # Mx55
         Wn = w @ S.T  # W[i, k] = sum_{d in sub(k)} w_id
         lay = _chunk_layout(w, anc > 0, chunk, max_explicit)
         G, rmax, ce = lay.shape
@@ -415,8 +416,8 @@ class SubsetKinematics:
         self._slot_landmark_np, self._landmark_slot_np = slot_lm, landmark_slot
         self._slot_valid_np = slot_valid.astype(np.float64)
         sids = torch.as_tensor(ids_np[slot_lm], device=dev)
-        self.v_template = model.v_template[sids].to(**kw)  # Lx3
-        self.dirs = model.dirs[sids].to(**kw)  # Lx3xK
+        self.v_template = rows(model.v_template, sids)  # Lx3
+        self.dirs = rows(model.dirs, sids)  # Lx3xK
         self.v_template_T = self.v_template.T.contiguous()  # 3xL
         self.dirs_flat_T = self.dirs.permute(2, 1, 0).reshape(-1, 3 * L).contiguous()  # Kx3L, coordinate-major
         self.J_dirs_flat = self.J_dirs.reshape(NUM_JOINTS * 3, -1).T.contiguous()  # Kx165
@@ -425,7 +426,7 @@ class SubsetKinematics:
         self.W = torch.as_tensor(Wn[slot_lm], **kw)  # Lx55
         self.subtree = torch.as_tensor(S, **kw)
         if model.posedirs is not None:
-            pd = model.posedirs[sids].to(**kw)  # Lx3x(9*54)
+            pd = rows(model.posedirs, sids)  # Lx3x(9*54)
             self.posedirs = pd.reshape(L, 3, NUM_JOINTS - 1, 9)
             self.posedirs_flat_T = pd.permute(2, 1, 0).reshape(pd.shape[-1], 3 * L).contiguous()  # (9*54)x3L, coordinate-major
         else:
