@@ -64,7 +64,8 @@ def main() -> None:
         "",
         "Acceptance: forward at batch 32 no slower than smplx (ratio ≥ 1), forward_subset ≥ 5× the full forward.",
         "Why faster: joints come from precomputed joint blend shapes (no full-resolution regression), forward kinematics",
-        "runs one batched step per tree level, and all-zero pose correctives are skipped (smplx multiplies them anyway;",
+        "runs one batched step per tree level, the skinning is coordinate-major (every elementwise op runs along the",
+        "vertices, not along an axis of size 3), and all-zero pose correctives are skipped (smplx multiplies them anyway;",
         "for a real SMPL-X file with correctives both pay that cost).",
     ])
     write_result("bench_body", {"machine": m, "summary": data}, md)
