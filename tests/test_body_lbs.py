@@ -57,14 +57,3 @@ def test_lbs_matches_smplx_reference_on_tiny_model(tiny_npz, dtype):
     assert torch.allclose(v, rv, atol=tol)
     assert torch.allclose(j, rj, atol=tol)
 
-
-def test_coordinate_major_skinning_equals_skin_vertices():
-    g = torch.Generator().manual_seed(3)
-    B, V, J = 3, 50, 7
-    v = torch.randn(B, V, 3, generator=g, dtype=torch.float64)
-    w = torch.rand(V, J, generator=g, dtype=torch.float64)
-    w = w / w.sum(1, keepdim=True)
-    rel = torch.randn(B, J, 3, 4, generator=g, dtype=torch.float64)
-    ref = lbs.skin_vertices(v, w, rel)
-    out = lbs.skin_vertices_cm(v.transpose(1, 2).contiguous(), w.T.contiguous(), rel)
-    torch.testing.assert_close(out.transpose(1, 2), ref, atol=1e-12, rtol=0)

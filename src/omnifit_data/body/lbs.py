@@ -23,7 +23,6 @@ __all__ = [
     "kinematic_levels",
     "batch_rigid_transform",
     "pose_features",
-    "skin_vertices",
     "skin_vertices_cm",
     "lbs",
 ]
@@ -156,28 +155,10 @@ def pose_features(rot_mats: torch.Tensor) -> torch.Tensor:
     return (rot_mats[:, 1:] - eye).reshape(rot_mats.shape[0], -1)
 
 
-def skin_vertices(
-    vertices: torch.Tensor, weights: torch.Tensor, rel_transforms: torch.Tensor
-) -> torch.Tensor:
-    """Linear blend skinning.
-
-    Args:
-        vertices: BxVx3 rest-pose vertices (shaped, with pose correctives).
-        weights: VxJ skinning weights (rows sum to 1).
-        rel_transforms: BxJx3x4 per-joint transforms from :func:`batch_rigid_transform`.
-    Returns:
-        BxVx3 posed vertices.
-    """
-    B, J = rel_transforms.shape[:2]
-    T = (weights @ rel_transforms.reshape(B, J, 12)).reshape(B, -1, 3, 4)
-    return (T[..., :3] @ vertices.unsqueeze(-1)).squeeze(-1) + T[..., 3]
-
-
 def skin_vertices_cm(vertices_t: torch.Tensor, weights_t: torch.Tensor, rel_transforms: torch.Tensor) -> torch.Tensor:
-    """Linear blend skinning, coordinate-major: the same result as :func:`skin_vertices` (a test checks
-    it) with the coordinates first, so that every elementwise op runs along the V vertices rather than
-    along a last axis of size 3, which CPU kernels cannot vectorise (about 1.7x faster without
-    autograd, and no slower with it).
+    """Linear blend skinning, coordinate-major: the coordinates come first, so that every elementwise op
+    runs along the V vertices rather than along a last axis of size 3, which CPU kernels cannot
+    vectorise (about 1.7x faster than the vertex-major form without autograd, and no slower with it).
 
     Args:
         vertices_t: Bx3xV rest-pose vertices (shaped, with pose correctives).
@@ -221,4 +202,4 @@ def lbs(
     if posedirs is not None:
         v_shaped = v_shaped + torch.einsum("bp,vcp->bvc", pose_features(rot_mats), posedirs)
     posed_joints, _, rel = batch_rigid_transform(rot_mats, joints, parents)
-    return skin_vertices(v_shaped, weights, rel), posed_joints
+    return skin_vertices_cm(v_shaped.transpose(1, 2), weights.T, rel).transpose(1, 2), posed_joints
