@@ -35,6 +35,7 @@ and posed position of joint d, ``sub(k)`` the subtree rooted at joint k):
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import torch
@@ -56,13 +57,19 @@ def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
 
 
+@functools.lru_cache(maxsize=None)
+def numpy_dtype(dtype: torch.dtype) -> np.dtype:
+    """The numpy dtype of a torch dtype (``torch.float32`` -> ``float32``)."""
+    return torch.empty(0, dtype=dtype).numpy().dtype
+
+
 def _host_array(a, dtype: torch.dtype) -> np.ndarray:
     """A tensor (or array) as a host numpy array of ``dtype`` (no copy when it already is one)."""
     if isinstance(a, torch.Tensor):
         if a.dtype != dtype or a.device.type != "cpu" or a.requires_grad:
             a = a.detach().to(device="cpu", dtype=dtype)
         return a.numpy()
-    return np.asarray(a, dtype=np.dtype(str(dtype).split(".")[-1]))
+    return np.asarray(a, dtype=numpy_dtype(dtype))
 
 
 def rodrigues(r: np.ndarray) -> np.ndarray:
@@ -464,7 +471,7 @@ class SubsetKinematics:
                 "dirs_flat_T": f(self.dirs_flat_T), "weights_T": f(self.weights_T), "fk_parent": f(self.fk_parent),
                 "fk_steps": [f(a) for a in self.fk_steps], "par_idx": f(self.par_idx),
                 "posedirs_flat_T": None if self.posedirs_flat_T is None else f(self.posedirs_flat_T),
-                "G0": np.broadcast_to(np.eye(4), (1, NUM_JOINTS + 1, 4, 4)).astype(np.dtype(str(self.dtype).split(".")[-1])),
+                "G0": np.broadcast_to(np.eye(4), (1, NUM_JOINTS + 1, 4, 4)).astype(numpy_dtype(self.dtype)),
             }
         return hb
 
@@ -569,7 +576,7 @@ class SubsetKinematics:
         ones in ``ne_dtype``, cast once), and the index plans of its scatters."""
         cb = self.__dict__.get("_ne_cache")
         if cb is None:
-            nd = np.dtype(str(self.ne_dtype).split(".")[-1])
+            nd = numpy_dtype(self.ne_dtype)
             names = ("J_dirs", "dirs", "weights", "c_shape_coef", "c_pair_W", "c_s", "c_zc", "c_anc_ext")
             cb = {n: getattr(self, n).numpy().astype(nd) for n in names}
             for n in ("J_dirs", "dirs"):  # two zero columns: see the rhs rows

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from scipy.linalg import lapack
 
-from omnifit_model.fitting.jacobian import SubsetKinematics
+from omnifit_model.fitting.jacobian import SubsetKinematics, numpy_dtype
 from omnifit_model.fitting.priors import Priors, add_priors
 
 __all__ = ["LMOptions", "LMOutput", "levenberg_marquardt"]
@@ -227,7 +227,7 @@ def _damped_solve(H: torch.Tensor, g: torch.Tensor, mu: np.ndarray, options: LMO
     (default: that of ``H``). The matrices go to LAPACK one at a time (``potrf``/``potrs``: about 1.5x
     faster at 16 x 194 x 194 than torch's batched Cholesky, which also clears each factor's upper
     triangle, and as fast for one matrix)."""
-    nd = np.dtype(str(dtype or H.dtype).split(".")[-1])
+    nd = numpy_dtype(dtype or H.dtype)
     Hn = H.numpy()
     diag = np.diagonal(Hn, axis1=-2, axis2=-1)
     dd = np.maximum(diag, options.floor * diag.mean(1, keepdims=True)) + options.eps  # BxP
