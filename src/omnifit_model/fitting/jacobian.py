@@ -57,7 +57,7 @@ def take1(a: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return a.index_select(1, idx.reshape(-1)).view(a.shape[0], *idx.shape, *a.shape[2:])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def numpy_dtype(dtype: torch.dtype) -> np.dtype:
     """The numpy dtype of a torch dtype (``torch.float32`` -> ``float32``)."""
     return torch.empty(0, dtype=dtype).numpy().dtype
