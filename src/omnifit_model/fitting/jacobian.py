@@ -741,10 +741,10 @@ class SubsetKinematics:
         Qap = Qf.reshape(Qap.shape)
         eye = np.eye(3, dtype=nd)
         tr = np.trace(Qap, axis1=-2, axis2=-1)[..., None, None] * eye
-        # (c) both explicit joints of a chunk: -Q_kl^T straight from the chunks' Grams (every other entry of
-        # them goes to the spare element), then the traces; all three scatters into H in one
-        # (the Gram entry ((e', a), (e, a)) lands on the diagonal of block (e, e'), where tr Q_{e e'} goes:
-        # the traces are added to the Gram before the scatter, tr Q_{e e'} = tr Q_{e' e})
+        # (c) both explicit joints of a chunk: tr(Q_kl) I - Q_kl^T from the explicit block of the chunk's Gram
+        # (padding entries go to the spare element). The Gram entry ((e', a), (e, a)) lands on the diagonal of
+        # block (e, e'), where tr Q_{e e'} = tr Q_{e' e} goes: the traces are added before the scatter.
+        # (a), (b) and (c) go into H in one scatter.
         Me = -Gr[:, :, 4:, 4:].reshape(B, G, ce, 3, ce, 3)
         st6 = Me.strides
         dg = np.lib.stride_tricks.as_strided(Me, (B, G, ce, ce, 3), (*st6[:3], st6[4], st6[3] + st6[5]))  # the (a, a) entries
