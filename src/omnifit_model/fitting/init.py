@@ -123,8 +123,8 @@ def segment_init_with_state(
     ``refine``: refine the weakly observed joints (:func:`_refine_weak`); off only for comparisons.
 
     The closed-form part runs in float64 numpy on the host (it is a few hundred operations on arrays
-    of a few thousand numbers, where numpy's per-call cost is a fraction of torch's); the pose and the
-    translation are then evaluated with ``kin`` on its device."""
+    of a few thousand numbers, where numpy's per-call cost is a fraction of torch's), as is ``kin``'s
+    pose of the result and the translation."""
     B = targets.shape[0]
     dt, dev = targets.dtype, targets.device
     key = (min_weight, min_count)
@@ -180,7 +180,7 @@ def segment_init_with_state(
     x = torch.from_numpy(xn)
     # translation: match the weighted centroids
     st = kin.pose_state(x, torch.from_numpy(local))
-    v = st.verts.numpy()[:, kin.landmark_slot.numpy()]
+    v = kin.from_slots(st.verts).numpy()
     wn = wv / np.maximum(wv.sum(1, keepdims=True), 1e-12)
     xn[:, :3] = ((y - v) * wn[..., None]).sum(1)
     return x.to(device=dev, dtype=dt), st.translated(x[:, :3])
