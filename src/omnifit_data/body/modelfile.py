@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["REQUIRED_KEYS", "UnsafeModelFileError", "ModelFileError", "read_model_file", "write_model_npz"]
+__all__ = ["REQUIRED_KEYS", "UnsafeModelFileError", "ModelFileError", "read_model_file", "read_pickle", "write_model_npz"]
 
 REQUIRED_KEYS = ("v_template", "f", "shapedirs", "J_regressor", "weights", "kintree_table")
 
@@ -93,6 +93,8 @@ _NUMPY_GLOBALS = {
     ("numpy._core.multiarray", "scalar"),
     ("numpy", "ndarray"),
     ("numpy", "dtype"),
+    ("numpy.core.numeric", "_frombuffer"),  # arrays in protocol-5 pickles
+    ("numpy._core.numeric", "_frombuffer"),
     ("_codecs", "encode"),  # bytes in protocol-2 pickles written by Python 3
 }
 
@@ -132,6 +134,31 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def read_pickle(path: str | os.PathLike) -> Any:
+    """Any plain-data pickle (dicts, lists, strings, numbers, numpy arrays) through the restricted
+    unpickler; chumpy / sparse objects in a top-level dict become arrays. Dataset files
+    (4D-DRESS, CAPE) are read with this.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        UnsafeModelFileError: the pickle references anything but plain data.
+        ModelFileError: the file is not a readable pickle.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pickle not found: {path}")
+    with open(path, "rb") as fh:
+        try:
+            raw = _RestrictedUnpickler(fh, str(path)).load()
+        except UnsafeModelFileError:
+            raise
+        except Exception as e:
+            raise ModelFileError(f"{path}: cannot unpickle ({type(e).__name__}: {e})") from e
+    if isinstance(raw, dict):
+        return {k: _plain(v) for k, v in raw.items()}
+    return _plain(raw)
+
+
 def read_model_file(path: str | os.PathLike) -> dict[str, Any]:
     """Read an SMPL-X-layout ``.npz`` or ``.pkl`` into a dict of numpy arrays.
 
@@ -151,16 +178,10 @@ def read_model_file(path: str | os.PathLike) -> dict[str, Any]:
         except ValueError as e:
             raise ModelFileError(f"{path}: the .npz holds pickled objects ({e}); re-save it with plain arrays") from e
     elif suffix == ".pkl":
-        with open(path, "rb") as fh:
-            try:
-                raw = _RestrictedUnpickler(fh, str(path)).load()
-            except UnsafeModelFileError:
-                raise
-            except Exception as e:
-                raise ModelFileError(f"{path}: cannot unpickle ({type(e).__name__}: {e})") from e
+        raw = read_pickle(path)
         if not isinstance(raw, dict):
             raise ModelFileError(f"{path}: expected a dict of arrays, got {type(raw).__name__}")
-        data = {str(k): _plain(v) for k, v in raw.items()}
+        data = {str(k): v for k, v in raw.items()}
     else:
         raise ModelFileError(f"{path}: unknown model file type '{suffix}' (expected .npz or .pkl)")
     missing = [k for k in REQUIRED_KEYS if k not in data]

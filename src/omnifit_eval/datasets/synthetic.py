@@ -1,0 +1,452 @@
+"""The pinned synthetic evaluation splits: ``synth-cape-v1`` and ``synth-4ddress-v1`` and their variants.
+
+**Families and variants.** A *family* is a set of generated samples stored once
+(``synth-cape-v1``: 200 samples, ``synth-cape-v1-mini``: the first 16 of them, byte-identical
+files). A *variant* is one input cloud of the same bodies, so every variant of a family scores
+the same ground truth:
+
+=========  ==========================================================================
+variant    input cloud (``EvalSample.points``)
+=========  ==========================================================================
+(none)     full clothed-surface cloud, the first 5,000 of its 20,000 points (ETCH's input size)
+-pts5k     the same 5,000 points (named, for the point-count sweep)
+-pts10k    the first 10,000 points
+-pts20k    all 20,000 points
+-partial   5,000 points visible from one viewer (``partial_mode: view``)
+-depth     5,000 points of a noisy perspective depth sensor (``partial_mode: depth``)
+-scaled    the 5,000 full points renormalised to [-0.9, 0.9] (``scale``/``center`` restore metres)
+=========  ==========================================================================
+
+The full cloud's points are i.i.d. area-uniform in random order
+(:func:`omnifit_data.synth.surface.sample_surface`), so each prefix is itself an area-uniform
+sample; the partial and depth clouds are the samples' own (:func:`~omnifit_data.synth.sample.sample_clothed`
+with ``partial_mode`` view / depth on the same clothed mesh, i.e. exactly the ``points_partial`` that
+:func:`~omnifit_data.synth.sample.make_sample` gives for either mode).
+
+**Seeds: a namespace disjoint from every training config.** Training data comes from
+:func:`omnifit_data.pipeline.generate`, whose sample seeds are
+``sample_seed(root, i) = SeedSequence([root, i]).generate_state(1, uint64)[0] >> 1``: the right
+shift makes every training seed, for *any* root seed and index, an integer in ``[0, 2**63)``.
+Evaluation sample *i* of a preset gets ``eval_seed = 2**63 + preset_slot * 2**32 + i``
+(``preset_slot``: cape_like 0, 4ddress_like 1), which is ``>= 2**63``. So no evaluation seed equals
+any training seed, whatever ``configs/data/*.yaml`` says, and every random stream of a sample
+(``SeedSequence([seed, stage])`` in :mod:`omnifit_data.synth.sample`) starts from an entropy no
+training sample uses. The mix component draw of the training configs (``SeedSequence([root, i, 1])``)
+selects a config, not a seed, so it does not enter. The version number does not enter the seed:
+``-v2`` after a generator change re-draws the same seeds with the new code.
+
+**Pinning.** ``pinned.json`` holds the sha256 of each family's ``split.json`` (see
+:mod:`~omnifit_eval.datasets.store`). ``prepare`` regenerates a family bit for bit and refuses with a
+message naming the split when its hash differs from the pin; a generator change must bump the
+version (a new family name) and pin it (``python -m omnifit_eval.datasets.pin``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omnifit_data.body.fileio import sha256_file
+from omnifit_eval.datasets import store
+from omnifit_eval.datasets.types import EvalSample, Split
+
+__all__ = ["EVAL_SEED_BASE", "PRESET_SLOT", "SynthFamily", "Variant", "FAMILIES", "VARIANTS", "eval_seed",
+           "sample_arrays", "prepare_family", "open_family", "family_split"]
+
+EVAL_SEED_BASE = 1 << 63
+PRESET_SLOT = {"cape_like": 0, "4ddress_like": 1}
+SEED_RULE = ("eval_seed_i = 2**63 + preset_slot * 2**32 + i (cape_like 0, 4ddress_like 1); training seeds "
+             "(SeedSequence([root, i]).generate_state(1, uint64)[0] >> 1) are all < 2**63")
+FULL_POINTS = 20_000
+PARTIAL_POINTS = 5_000
+PARAM_PREFIX = "param."
+
+
+def eval_seed(preset: str, index: int) -> int:
+    """The seed of evaluation sample ``index`` of ``preset`` (see the module doc); always >= 2**63."""
+    if preset not in PRESET_SLOT:
+        raise ValueError(f"unknown preset {preset!r}; valid: {sorted(PRESET_SLOT)}")
+    if not 0 <= index < (1 << 32):
+        raise ValueError(f"evaluation sample index must be in [0, 2**32), got {index}")
+    return EVAL_SEED_BASE + (PRESET_SLOT[preset] << 32) + int(index)
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthFamily:
+    """A stored set of synthetic evaluation samples.
+
+    Attributes:
+        name: ``synth-{cape|4ddress}-v{version}[-mini]``.
+        preset: the synthesis preset (``cape_like`` / ``4ddress_like``).
+        version: bumped whenever the generator's output changes.
+        num_samples: 200 (full) or 16 (``-mini``: the first 16 of the full family).
+    """
+
+    name: str
+    preset: str
+    version: int
+    num_samples: int
+
+    def synth_config(self):
+        """The :class:`~omnifit_data.synth.sample.SynthConfig` of the samples (view partial mode)."""
+        from omnifit_data.synth.sample import SynthConfig
+
+        return SynthConfig(preset=self.preset, num_points=FULL_POINTS, num_partial=PARTIAL_POINTS, render=False,
+                           partial_mode="view", num_landmarks=600, return_mesh=True)
+
+    def sample_spec(self) -> dict[str, Any]:
+        """How each sample is made: shared by a family and its ``-mini`` (whose files are the same bytes)."""
+        from omnifit_data.synth.sample import GENERATOR_VERSION
+
+        cfg = self.synth_config()
+        return {"preset": self.preset, "version": self.version,
+                "generator": "omnifit_data.synth.sample:make_sample", "generator_version": GENERATOR_VERSION,
+                "synth": cfg.to_dict(), "depth_synth": cfg.replace(partial_mode="depth").to_dict(),
+                "seed_rule": SEED_RULE}
+
+    def spec_hash(self) -> str:
+        import hashlib
+
+        return hashlib.sha256(store.canonical_json(self.sample_spec())).hexdigest()
+
+    def spec(self) -> dict[str, Any]:
+        """What the manifest records about how the family was made (no times, no hosts)."""
+        return {"family": self.name, "num_samples": self.num_samples, **self.sample_spec()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One input cloud of a family's samples (see the module table)."""
+
+    suffix: str
+    cloud: str  # "full" | "partial" | "depth"
+    num_points: int
+    scaled: bool
+    description: str
+
+
+VARIANTS: dict[str, Variant] = {v.suffix: v for v in (
+    Variant("", "full", 5_000, False, "full cloud, 5,000 points"),
+    Variant("pts5k", "full", 5_000, False, "full cloud, 5,000 points"),
+    Variant("pts10k", "full", 10_000, False, "full cloud, 10,000 points"),
+    Variant("pts20k", "full", 20_000, False, "full cloud, 20,000 points"),
+    Variant("partial", "partial", PARTIAL_POINTS, False, "single-view partial cloud, 5,000 points"),
+    Variant("depth", "depth", PARTIAL_POINTS, False, "noisy perspective depth-sensor cloud, 5,000 points"),
+    Variant("scaled", "full", 5_000, True, "full cloud, 5,000 points, renormalised to [-0.9, 0.9]"),
+)}
+
+
+def _families() -> dict[str, SynthFamily]:
+    out = {}
+    for short, preset in (("cape", "cape_like"), ("4ddress", "4ddress_like")):
+        for suffix, n in (("", 200), ("-mini", 16)):
+            f = SynthFamily(f"synth-{short}-v1{suffix}", preset, 1, n)
+            out[f.name] = f
+    return out
+
+
+FAMILIES: dict[str, SynthFamily] = _families()
+
+
+# ---------------------------------------------------------------------------------------------
+# one sample (worker side)
+# ---------------------------------------------------------------------------------------------
+def sample_arrays(family: SynthFamily, index: int, body_model) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The stored arrays and metadata of sample ``index`` of ``family`` (pure function of both).
+
+    The view-mode sample is :func:`~omnifit_data.synth.sample.make_sample` itself; the depth cloud
+    runs :func:`~omnifit_data.synth.sample.sample_clothed` in depth mode on the same clothed mesh.
+    """
+    from omnifit_data.synth.mesh import ClothedMesh
+    from omnifit_data.synth.sample import make_sample, sample_clothed
+
+    cfg = family.synth_config()
+    seed = eval_seed(family.preset, index)
+    s = make_sample(seed, cfg, body_model)
+    cv, cf, cc = s.clothed_mesh
+    clothed = ClothedMesh(cv, cf, cc, np.zeros(len(cf), np.int16), ())
+    depth = sample_clothed(seed, cfg.replace(partial_mode="depth"), clothed, s.params["global_orient"])
+    arrays = {
+        "points_full": s.points_full, "points_partial": s.points_partial, "points_depth": depth["points_partial"],
+        "view_dir": s.view_dir, "vertices": s.vertices, "joints": s.joints, "landmarks": s.landmarks,
+        "surface_vertices": cv.astype(np.float32), "surface_faces": cf.astype(np.int32),
+        "norm_center": s.norm_center, "norm_scale": np.asarray([s.norm_scale], np.float32),
+        **{PARAM_PREFIX + k: v for k, v in s.params.items()},
+    }
+    info = depth["info"]
+    meta = {**s.meta, "depth": {k: info[k] for k in ("visible_share", "partial", "rays")}}
+    metadata = {"id": f"{index:06d}", "spec": family.spec_hash(), "meta": store.canonical_json(meta).decode().strip()}
+    return {k: np.asarray(v) for k, v in arrays.items()}, metadata
+
+
+_BODY: dict[str, Any] = {}
+
+
+def _body():
+    if "open" not in _BODY:
+        from omnifit_data.body import load_body_model
+
+        _BODY["open"] = load_body_model("open")
+    return _BODY["open"]
+
+
+def _write_one(family: SynthFamily, root: str, index: int) -> tuple[int, dict[str, Any]]:
+    arrays, metadata = sample_arrays(family, index, _body())
+    info = store.write_sample(Path(root) / store.sample_file(index), arrays, metadata)
+    return index, {"id": metadata["id"], "file": store.sample_file(index), "seed": str(eval_seed(family.preset, index)),
+                   **info}
+
+
+def _init_worker() -> None:
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    torch.set_num_threads(1)
+
+
+@contextlib.contextmanager
+def _single_threaded() -> Iterator[None]:
+    """In-process generation runs single-threaded, like the pool workers (same floating-point order)."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        torch.set_num_threads(n)
+
+
+# ---------------------------------------------------------------------------------------------
+# progress: a bar on a terminal, plain lines otherwise
+# ---------------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def progress_bar(show: bool, total: int, done: int, label: str) -> Iterator[Callable[[int], None]]:
+    if not show or total == 0:
+        yield lambda n: None
+        return
+    if sys.stdout.isatty():
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TextColumn("ETA"), TimeRemainingColumn()) as prog:
+            task = prog.add_task(label, total=total, completed=done)
+            yield lambda n: prog.advance(task, n)
+        return
+    t0, state = time.perf_counter(), {"n": done, "last": -1.0}
+
+    def advance(n: int) -> None:
+        state["n"] += n
+        now = time.perf_counter() - t0
+        if state["n"] >= total or now - state["last"] >= 5.0:
+            state["last"] = now
+            print(f"{label}: {state['n']}/{total} samples ({now:.1f} s)", flush=True)
+
+    yield advance
+
+
+# ---------------------------------------------------------------------------------------------
+# prepare / open a family (driver side)
+# ---------------------------------------------------------------------------------------------
+def _manifest(family: SynthFamily, entries: list[dict[str, Any]]) -> dict[str, Any]:
+    from omnifit_data.synth.sample import landmark_indices
+
+    body = _body()
+    return {"format": store.FORMAT, "schema": store.SCHEMA, **family.spec(), "body_model": "open",
+            "body_model_checksum": body.checksum, "landmark_ids": landmark_indices(body, 600).tolist(),
+            "samples": entries}
+
+
+def _kept(family: SynthFamily, root: Path) -> dict[int, dict[str, Any]]:
+    """Finished sample files of an interrupted prepare (atomic writes: a file that exists is whole)."""
+    for tmp in (root / store.SAMPLES_DIR).glob(".*.tmp"):
+        tmp.unlink()
+    keep: dict[int, dict[str, Any]] = {}
+    for i in range(family.num_samples):
+        p = root / store.sample_file(i)
+        if not p.is_file():
+            continue
+        try:
+            _, meta = store.read_sample(p)
+        except ValueError:
+            p.unlink()
+            continue
+        if meta.get("spec") != family.spec_hash() or meta.get("id") != f"{i:06d}":
+            p.unlink()
+            continue
+        keep[i] = {"id": meta["id"], "file": store.sample_file(i), "seed": str(eval_seed(family.preset, i)),
+                   "sha256": sha256_file(p), "bytes": p.stat().st_size}
+    return keep
+
+
+def _generate(family: SynthFamily, root: Path, todo: list[int], workers: int, advance) -> dict[int, dict[str, Any]]:
+    out: dict[int, dict[str, Any]] = {}
+    if not todo:
+        return out
+    if workers <= 1 or len(todo) == 1:
+        with _single_threaded():
+            for i in todo:
+                out[i] = _write_one(family, str(root), i)[1]
+                advance(1)
+        return out
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    saved = os.environ.get("OMNIFIT_POOL_PRELOAD")
+    os.environ["OMNIFIT_POOL_PRELOAD"] = "1"  # the fork server warms imports, body model and clothing caches once
+    try:
+        try:
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(["omnifit_data.pool_preload"])
+        except ValueError:
+            ctx = mp.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker) as pool:
+            futs = [pool.submit(_write_one, family, str(root), i) for i in todo]
+            try:
+                for fut in cf.as_completed(futs):
+                    i, entry = fut.result()
+                    out[i] = entry
+                    advance(1)
+            except BaseException:
+                for f in futs:
+                    f.cancel()
+                raise
+    finally:
+        if saved is None:
+            os.environ.pop("OMNIFIT_POOL_PRELOAD", None)
+        else:
+            os.environ["OMNIFIT_POOL_PRELOAD"] = saved
+    return out
+
+
+def prepare_family(family: SynthFamily, root: str | os.PathLike, pinned: str | None, split_name: str | None = None,
+                   workers: int = 1, progress: bool = True) -> tuple[Path, str]:
+    """Generate (or finish, or just verify) ``family`` in ``root/family.name``; returns (folder, sha256).
+
+    A folder that already verifies against ``pinned`` is left as it is. Otherwise missing samples are
+    generated (finished files of an interrupted run are kept: writes are atomic, so a file that
+    exists is whole), ``split.json`` is written and its sha256 compared with ``pinned``; a mismatch
+    raises ValueError naming ``split_name``. ``pinned=None`` (a family not pinned yet) skips the
+    comparison.
+    """
+    name = split_name or family.name
+    folder = Path(root) / family.name
+    if pinned is not None and (folder / store.MANIFEST).is_file():
+        with contextlib.suppress(ValueError, FileNotFoundError):
+            open_family(family, root, pinned, name, verify="full")
+            return folder, pinned
+    (folder / store.SAMPLES_DIR).mkdir(parents=True, exist_ok=True)
+    keep = _kept(family, folder)
+    todo = [i for i in range(family.num_samples) if i not in keep]
+    label = f"prepare {name} -> {folder}"
+    with progress_bar(progress, family.num_samples, len(keep), label) as advance:
+        entries = {**keep, **_generate(family, folder, todo, workers, advance)}
+    sha = store.write_manifest(folder, _manifest(family, [entries[i] for i in range(family.num_samples)]))
+    if pinned is not None and sha != pinned:
+        bumped = family.name.replace(f"-v{family.version}", f"-v{family.version + 1}")
+        kept = (f" ({len(keep)} sample files were kept from an earlier run: if that run used other code, "
+                f"delete {folder} and prepare again)") if keep else ""
+        raise ValueError(
+            f"split {name}: the regenerated data (sha256 {sha}) does not match the pinned sha256 {pinned} "
+            f"(src/omnifit_eval/datasets/pinned.json): the generator's output changed, so these are not the samples "
+            f"of the pinned {family.name}; a generator change must bump the split version ({bumped}) and pin it "
+            f"(python -m omnifit_eval.datasets.pin){kept}")
+    return folder, sha
+
+
+def open_family(family: SynthFamily, root: str | os.PathLike, pinned: str | None, split_name: str,
+                verify: str = "full") -> dict[str, Any]:
+    """Read and verify a prepared family; returns its manifest.
+
+    ``verify``: ``"full"`` hashes ``split.json`` and every sample file; ``"manifest"`` hashes
+    ``split.json`` and checks the sample files' sizes only (for worker processes of a run whose
+    driver verified in full).
+    """
+    if verify not in ("full", "manifest"):
+        raise ValueError(f"verify must be 'full' or 'manifest', got {verify!r}")
+    folder = Path(root) / family.name
+    man = store.read_manifest(folder, split_name)
+    sha = sha256_file(folder / store.MANIFEST)
+    if pinned is None:
+        raise ValueError(f"split {split_name}: no sha256 is pinned for {family.name} in src/omnifit_eval/datasets/pinned.json")
+    if sha != pinned:
+        raise ValueError(f"split {split_name}: {folder / store.MANIFEST} has sha256 {sha}, the pinned one is {pinned}: "
+                         f"this is not the pinned {family.name} (regenerate it with `omnifit eval prepare {split_name}`)")
+    if len(man["samples"]) != family.num_samples:
+        raise ValueError(f"split {split_name}: {folder / store.MANIFEST}: field 'samples' lists {len(man['samples'])} "
+                         f"samples, {family.name} has {family.num_samples}")
+    bad = []
+    for s in man["samples"]:
+        p = folder / s["file"]
+        if not p.is_file():
+            bad.append(f"{s['file']} is missing")
+        elif p.stat().st_size != s["bytes"]:
+            bad.append(f"{s['file']} has {p.stat().st_size} bytes, expected {s['bytes']}")
+        elif verify == "full" and sha256_file(p) != s["sha256"]:
+            bad.append(f"{s['file']} does not match its sha256")
+    if bad:
+        more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
+        raise ValueError(f"split {split_name}: {folder}: {'; '.join(bad[:5])}{more}; "
+                         f"regenerate it with `omnifit eval prepare {split_name}`")
+    return man
+
+
+def _load_sample(folder: Path, entry: dict[str, Any], variant: Variant, split_name: str, family: SynthFamily,
+                 index: int) -> EvalSample:
+    arrays, metadata = store.read_sample(folder / entry["file"])
+    if metadata.get("id") != entry["id"]:
+        raise ValueError(f"split {split_name}: {folder / entry['file']}: metadata 'id' is {metadata.get('id')!r}, "
+                         f"split.json says {entry['id']!r}")
+    pts = arrays[f"points_{variant.cloud}"][: variant.num_points]
+    center, scale = np.zeros(3, np.float32), 1.0
+    if variant.scaled:
+        center = arrays["norm_center"].astype(np.float32)
+        scale = float(arrays["norm_scale"][0])
+        pts = ((pts.astype(np.float64) - center) / scale).astype(np.float32)
+    meta = json.loads(metadata["meta"])
+    meta.update(split=split_name, family=family.name, index=index, input=variant.description)
+    params = {k[len(PARAM_PREFIX):]: v for k, v in arrays.items() if k.startswith(PARAM_PREFIX)}
+    return EvalSample(
+        id=entry["id"], points=np.ascontiguousarray(pts, dtype=np.float32), vertices=arrays["vertices"],
+        joints=arrays["joints"], joints_kind="smplx55", landmarks=arrays["landmarks"], params=params,
+        surface=(arrays["surface_vertices"], arrays["surface_faces"].astype(np.int64)), scale=scale, center=center,
+        meta=meta,
+    )
+
+
+def family_split(split_name: str, family: SynthFamily, variant: Variant, root: str | os.PathLike,
+                 pinned: str | None, verify: str = "full") -> Split:
+    """The :class:`Split` of one variant of a prepared, verified family."""
+    man = open_family(family, root, pinned, split_name, verify=verify)
+    folder = Path(root) / family.name
+    entries = man["samples"]
+    notes = (f"synthetic {family.preset} samples, {family.num_samples} bodies of the open SMPL-X-layout model",
+             f"input: {variant.description}",
+             "ground truth: SMPL-X vertices, 55 joints, 600 landmarks and the clothed surface")
+
+    def load(i: int) -> EvalSample:
+        return _load_sample(folder, entries[i], variant, split_name, family, i)
+
+    return Split(name=split_name, sha256=str(pinned), source="synthetic", body_model=man["body_model"],
+                 body_model_checksum=man["body_model_checksum"],
+                 landmark_ids=np.asarray(man["landmark_ids"], dtype=np.int64), root=folder, notes=notes,
+                 _ids=[e["id"] for e in entries], _load=load)
