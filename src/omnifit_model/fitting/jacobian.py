@@ -604,6 +604,12 @@ class SubsetKinematics:
         r = (_host_array(state.verts, self.dtype) - _host_array(targets_s, self.dtype)) * _host_array(sw_s, self.dtype)[..., None]
         return torch.from_numpy((r * r).sum((1, 2)))
 
+    def squared_residuals(self, state: PoseState, targets_s: torch.Tensor) -> np.ndarray:
+        """BxL squared distances (m^2, float64 numpy) of a :class:`PoseState`'s slots to slot-ordered
+        targets BxLx3."""
+        d = _host_array(state.verts, self.dtype) - _host_array(targets_s, self.dtype)
+        return (d * d).sum(-1)
+
     def normal_equations(self, x: torch.Tensor, targets: torch.Tensor, sw: torch.Tensor):
         """Normal equations w.r.t. the packed parameters (cost B, H BxPxP, g BxP) for
         landmark-ordered targets BxMx3 and square-root weights BxM (a reference for tests:

@@ -2,7 +2,15 @@
 
 Cost per body (packed parameters ``x``, see :mod:`omnifit_model.fitting.jacobian`):
 
-    C(x) = sum_i w_i |v_i(x) - y_i|^2 / sum_i w_i  +  priors(x)
+    C(x) = sum_i w_i rho(|v_i(x) - y_i|^2) / sum_i w_i  +  priors(x)
+
+``rho`` is the robust kernel of :mod:`omnifit_model.fitting.robust` (``LMOptions.robust``, by default
+Geman-McClure at ``robust_scale``), minimised by iteratively reweighted least squares inside the LM:
+every linearisation weighs landmark i by ``w_i rho'(r_i^2)`` (a landmark far off, a prediction on the
+wrong finger, counts little), and every accept/reject test compares the robust costs themselves.
+On exact landmarks the residuals go to zero, the IRLS weights to one, and the fit is the
+least-squares one. The noise-scaled priors (:mod:`omnifit_model.fitting.priors`) get their weights
+from the data cost of the same linearisation.
 
 Each iteration builds the normal equations ``H = J^T W J``, ``g = J^T W r``
 (accumulated in ``SubsetKinematics.ne_dtype``, float32 by default; the cost stays float64)
@@ -12,8 +20,10 @@ host; ``LMOptions.solve_dtype``, float32 by default: an inexact step only, the c
 acceptance test stay float64) and maps the pose increments back to axis-angle changes.
 A step is kept for a body when it lowers that body's cost (then ``mu`` shrinks),
 otherwise ``mu`` grows and the old linearisation is reused.
-Bodies stop once their relative cost decrease falls below ``tol``; the loop ends
-when every body has stopped or after ``max_iters``.
+Bodies stop once an accepted step lowers their cost by less than ``tol`` times the cost itself
+(on noisy landmarks the cost levels off at the noise floor, which no absolute tolerance
+reaches), or their cost falls below ``abs_tol`` (exact landmarks); the loop ends when every body
+has stopped or after ``max_iters``.
 """
 
 from __future__ import annotations
@@ -24,8 +34,9 @@ import numpy as np
 import torch
 from scipy.linalg import lapack
 
+from omnifit_model.fitting import robust as rk
 from omnifit_model.fitting.jacobian import SubsetKinematics, numpy_dtype
-from omnifit_model.fitting.priors import Priors, add_priors
+from omnifit_model.fitting.priors import Priors, add_priors, noise_level, noise_precision
 
 __all__ = ["LMOptions", "LMOutput", "levenberg_marquardt"]
 
@@ -36,8 +47,9 @@ class LMOptions:
 
     Attributes:
         max_iters: iteration cap.
-        tol: stop a body when its relative cost decrease in an accepted step is below this, or
-            when a step is rejected although the quadratic model promised less than this.
+        tol: stop a body when an accepted step lowers its cost by less than this fraction of the
+            cost, or when a step is rejected although the quadratic model promised less than
+            that (1e-3, measured: on noisy landmarks the later steps only fit the noise).
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
             this (1e-8: 0.1 mm rms; on exact landmarks the last step then typically lands at
             10-60 micrometres rms, a V2V of about 0.006 cm).
@@ -57,10 +69,18 @@ class LMOptions:
         solve_dtype: dtype of the damped factorisation and solve. float32 (about twice as
             fast) only makes each step slightly inexact: the cost and the acceptance test
             stay float64, so a step is only kept when it truly lowers the cost.
+        robust: robust kernel of the data term, one of :data:`omnifit_model.fitting.robust.KERNELS`
+            (``"none"``: plain least squares).
+        robust_scale: the kernel's scale in metres: landmarks much closer than this count as in
+            least squares, much farther ones hardly at all (Geman-McClure).
+        threads: threads of torch and of the BLAS / LAPACK pools while the fit runs (set inside
+            the call and restored after it); ``None`` leaves the process's settings alone. The solver
+            works on many small arrays, where more threads only add synchronisation: one thread is
+            the fastest at every batch size measured (``benchmarks/bench_fitting.py``).
     """
 
     max_iters: int = 30
-    tol: float = 1e-6
+    tol: float = 1e-3
     abs_tol: float = 1e-8
     step_tol: float = 1e-7
     mu0: float = 1e-6
@@ -69,8 +89,14 @@ class LMOptions:
     max_step: float | None = None
     chunk: int = 16
     solve_dtype: torch.dtype = torch.float32
+    robust: str = "geman_mcclure"
+    robust_scale: float = 0.03
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
+        rk.check_kernel(self.robust, self.robust_scale)
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
+            raise ValueError(f"LMOptions.threads must be None or a positive integer, got {self.threads!r}")
         for f in ("max_iters", "chunk"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -129,20 +155,35 @@ def levenberg_marquardt(
     norm = w.sum(1).clamp_min(1e-12)
     tg = kin.to_slots(targets.to(kin.dtype))
     sw = kin.to_slots((w / norm[:, None]).sqrt().to(kin.dtype), pad_zero=True)  # cost = weighted mean
+    wn = sw.double().square().numpy()  # BxL normalised weights, slot order (padding: 0)
+    kernel, scale = options.robust, options.robust_scale
+    prec = noise_precision(priors, kin.num_betas, kin.num_expression).to(x.dtype) if priors.noise_active else None
+    observed = (w > 0).sum(1).to(torch.float64).numpy()
+    use_priors = priors.active or prec is not None
 
-    use_priors = priors.active
+    def data_cost(state, idx, everyone):
+        """B robust data costs and the BxL squared residuals of a pose state."""
+        r2 = kin.squared_residuals(state, _take(tg, idx, everyone))
+        return (wn[idx.numpy()] * rk.rho(kernel, r2, scale)).sum(1), r2
 
-    def linearise(idx, xs, state):
+    def linearise(idx, xs, state, first=False):
         everyone = idx.numel() == B
-        c, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), _take(sw, idx, everyone), state)
+        c, r2 = data_cost(state, idx, everyone)
+        swl = _take(sw, idx, everyone)
+        if kernel != "none":  # IRLS: each landmark weighed by rho'(r^2) at this linearisation
+            swl = torch.from_numpy(np.sqrt(wn[idx.numpy()] * rk.irls_weight(kernel, r2, scale))).to(kin.dtype)
+        _, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), swl, state)
+        c = torch.from_numpy(c)
+        # the start's misfit is not noise: the noise-scaled priors join from the first relinearisation on
+        D = None if prec is None else torch.from_numpy(noise_level(c.numpy(), observed[idx.numpy()]))[:, None].to(x.dtype) * (prec * 0.0 if first else prec)
         if use_priors:
-            c = c + add_priors(xs, priors, H, g, Minv)
-        return c, H, g, Minv
+            c = c + add_priors(xs, priors, H, g, Minv, D)
+        return c, H, g, Minv, D
 
     all_idx = torch.arange(B, device=x.device)
     state = state0 if state0 is not None else kin.pose_state(x)
     fk = [state.rot.clone(), state.P.clone(), state.rel.clone()]  # forward kinematics of x, kept in step with it
-    cost_t, H, g, Minv = linearise(all_idx, x, state)
+    cost_t, H, g, Minv, D = linearise(all_idx, x, state, first=True)
     # the per-body bookkeeping (costs, damping, decisions) is a handful of numbers: kept in numpy,
     # which costs a fraction of the same logic in small torch ops
     cost = cost_t.detach().double().cpu().numpy().copy()
@@ -165,9 +206,9 @@ def levenberg_marquardt(
             step = step / big.clamp_min(1.0)[:, None]
         x_new = _take(x, act, everyone) + step
         st_new = kin.pose_state(x_new)
-        c_new = kin.cost(st_new, _take(tg, act, everyone), _take(sw, act, everyone)).to(x.dtype)
+        c_new = torch.from_numpy(data_cost(st_new, act, everyone)[0]).to(x.dtype)
         if use_priors:
-            c_new = c_new + add_priors(x_new, priors)
+            c_new = c_new + add_priors(x_new, priors, diag=None if D is None else _take(D, act, everyone))
         cn, smax = torch.stack([c_new, step.abs().amax(1)]).double().cpu().numpy()
         ca = cost[act_np]
         with np.errstate(invalid="ignore"):
@@ -191,14 +232,16 @@ def levenberg_marquardt(
             for buf, new in zip(fk, (st_new.rot, st_new.P, st_new.rel)):
                 buf[oi] = new[okt]
         if nfull == B:
-            cost_t, H, g, Minv = linearise(all_idx, x, st_new)
+            cost_t, H, g, Minv, D = linearise(all_idx, x, st_new)
             cost = cost_t.detach().double().cpu().numpy().copy()
         elif nfull:
             fullt = torch.from_numpy(full).to(x.device)
             fi = act[fullt]
-            c2, H2, g2, M2 = linearise(fi, x[fi], st_new if nfull == act_np.size else st_new.select(fullt))
+            c2, H2, g2, M2, D2 = linearise(fi, x[fi], st_new if nfull == act_np.size else st_new.select(fullt))
             cost[act_np[full]] = c2.detach().double().cpu().numpy()
             H[fi], g[fi], Minv[fi] = H2, g2, M2
+            if D is not None:
+                D[fi] = D2
         cost[act_np[fin]] = cn[fin]
         mu[act_np] = np.where(full, np.maximum(mua / 3.0, 1e-12), np.where(ok, mua, mua * 4.0))
         done[act_np] = fin | flat | (mu[act_np] > 1e12)

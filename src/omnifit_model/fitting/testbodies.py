@@ -3,6 +3,10 @@
 Shapes: betas ~ N(0, I) (expression too, scaled by ``expression_scale``). Poses: every
 joint gets a uniformly random axis and an angle uniform in [0, max_angle]; the root
 additionally gets a uniform yaw about +Y. Translation: uniform in a 1 m box.
+
+Predicted-landmark stand-ins (:func:`perturb_landmarks`): isotropic Gaussian noise of a given
+sigma, plus a fraction of each body's landmarks moved a fixed distance in a random direction
+(outliers: a hand landmark on the wrong finger, a face landmark on the hair).
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import torch
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
 
-__all__ = ["random_rotvecs", "random_bodies", "offset_surface_points"]
+__all__ = ["random_rotvecs", "random_bodies", "offset_surface_points", "perturb_landmarks"]
 
 
 def random_rotvecs(n: int, max_angle: float, generator: torch.Generator, dtype=torch.float64) -> torch.Tensor:
@@ -97,3 +101,32 @@ def offset_surface_points(
         t = tri[f]
         out.append(t[:, 0] + uv[:, :1] * (t[:, 1] - t[:, 0]) + uv[:, 1:] * (t[:, 2] - t[:, 0]))
     return torch.stack(out).to(model.dtype)
+
+
+def perturb_landmarks(
+    landmarks: torch.Tensor,
+    generator: torch.Generator,
+    sigma: float = 0.0,
+    outlier_fraction: float = 0.0,
+    outlier_distance: float = 0.15,
+) -> torch.Tensor:
+    """Noisy copies of BxMx3 ``landmarks`` (metres, float64 out).
+
+    Every coordinate gets N(0, sigma^2) noise; then, per body, ``round(outlier_fraction * M)``
+    landmarks (chosen uniformly without replacement) are moved ``outlier_distance`` metres along a
+    uniformly random direction. The draws come from ``generator`` in a fixed order (noise, then
+    the outliers body by body), so the same generator state gives the same arrays."""
+    if not (0.0 <= outlier_fraction <= 1.0):
+        raise ValueError(f"outlier_fraction must lie in [0, 1], got {outlier_fraction}")
+    if not (sigma >= 0.0 and outlier_distance >= 0.0):
+        raise ValueError(f"sigma and outlier_distance must be non-negative, got {sigma} and {outlier_distance}")
+    lm = landmarks.detach().to(torch.float64)
+    out = lm + sigma * torch.randn(lm.shape, generator=generator, dtype=torch.float64)
+    B, M = lm.shape[:2]
+    k = int(round(outlier_fraction * M))
+    if k:
+        for b in range(B):
+            pick = torch.randperm(M, generator=generator)[:k]
+            d = torch.randn(k, 3, generator=generator, dtype=torch.float64)
+            out[b, pick] += outlier_distance * d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    return out
