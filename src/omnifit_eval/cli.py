@@ -1,0 +1,195 @@
+"""``omnifit eval prepare|run|submit|report`` and ``omnifit leaderboard show``.
+
+Heavy libraries (torch, trimesh, ...) are imported inside the handlers only.
+Settings come from an eval config (``configs/eval/default.yaml`` unless ``--config``); command-line
+flags override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["register", "register_leaderboard", "load_eval_config", "DEFAULT_CONFIG"]
+
+DEFAULT_CONFIG = Path("configs/eval/default.yaml")
+_BUILTIN = {"name": "builtin", "db": "runs/eval/leaderboard.sqlite", "work": "runs/eval/work", "alignment": "none",
+            "workers": 1, "executor": "local", "plausibility": True, "methods": {"scan-icp": {"up": [0, 1, 0]}}}
+ALIGNMENTS = ("none", "root", "procrustes")
+
+
+def load_eval_config(path: str | Path | None = None) -> dict:
+    """An eval config (YAML) over the built-in defaults; ``None``: configs/eval/default.yaml when present."""
+    import yaml
+
+    cfg = {**_BUILTIN, "methods": dict(_BUILTIN["methods"])}
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    if path is not None and not p.is_file():
+        raise FileNotFoundError(f"eval config not found: {p}")
+    if p.is_file():
+        raw = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(raw, dict):
+            raise ValueError(f"{p}: an eval config must be a mapping, got {type(raw).__name__}")
+        unknown = set(raw) - {"name", "db", "work", "alignment", "workers", "executor", "plausibility", "methods", "splits",
+                              "root", "address"}
+        if unknown:
+            raise ValueError(f"{p}: unknown field(s) {sorted(unknown)}")
+        methods = raw.pop("methods", None) or {}
+        if not isinstance(methods, dict):
+            raise ValueError(f"{p}: field 'methods' must map method names to option mappings")
+        cfg.update(raw)
+        cfg["methods"] = {k: dict(v or {}) for k, v in methods.items()}
+        cfg["source"] = str(p)
+    if cfg["alignment"] not in ALIGNMENTS:
+        raise ValueError(f"{p}: field 'alignment' must be one of {list(ALIGNMENTS)}, got {cfg['alignment']!r}")
+    return cfg
+
+
+def _option(text: str) -> tuple[str, object]:
+    import yaml
+
+    key, sep, val = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--option must be KEY=VALUE, got {text!r}")
+    return key, yaml.safe_load(val)
+
+
+def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
+    p.add_argument("--config", default=None, help=f"eval config YAML (default: {DEFAULT_CONFIG} when present)")
+    p.add_argument("--db", default=None, help="leaderboard SQLite file (default: the config's, runs/eval/leaderboard.sqlite)")
+    p.add_argument("--root", default=None, help="where the split's files are (default: $OMNIFIT_DATA/eval or ./data/eval)")
+    if workers:
+        p.add_argument("--work", default=None, help="prediction cache folder for resume (default: runs/eval/work)")
+        p.add_argument("--workers", type=int, default=None, help="local processes, or Ray CPUs (default: the config's, 1)")
+        p.add_argument("--executor", choices=("local", "ray"), default=None, help="local pool (default) or a Ray cluster")
+        p.add_argument("--address", default=None, help="Ray cluster address (auto or HOST:PORT); none: a local Ray instance")
+
+
+def register(subparsers) -> None:
+    pr = subparsers.add_parser("prepare", help="regenerate (synthetic) or check (real) a split and verify its pinned sha256")
+    pr.add_argument("split", metavar="SPLIT", help="split name, e.g. synth-cape-v1-mini (omnifit eval list shows all)")
+    pr.add_argument("--root", default=None, help="output / data folder (default: $OMNIFIT_DATA/eval or ./data/eval)")
+    pr.add_argument("--workers", type=int, default=None, help="generation processes (default: up to 2)")
+    pr.set_defaults(func=_prepare)
+
+    ru = subparsers.add_parser("run", help="run a method on a split, score it and record it in the leaderboard")
+    ru.add_argument("--method", required=True, help="oracle-landmarks, mean-body, scan-icp, omnifit-compact[+scale|+adapter|+multiview]")
+    ru.add_argument("--split", required=True, help="split name")
+    ru.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="none (default), root, procrustes")
+    ru.add_argument("--option", type=_option, action="append", default=[], metavar="KEY=VALUE",
+                    help="method option over the config's (YAML value), e.g. --option steps=[10,20,20,10]")
+    ru.add_argument("--limit", type=int, default=None, help="only the first N samples (a smoke run; noted in the leaderboard)")
+    ru.add_argument("--no-plausibility", action="store_true", help="skip the outside-clothing share")
+    _common(ru)
+    ru.set_defaults(func=_run)
+
+    su = subparsers.add_parser("submit", help="validate and score a folder of external predictions (<id>.npz each)")
+    su.add_argument("pred_dir", metavar="PRED_DIR", help="one <sample id>.npz per sample: vertices [V,3] (+ joints) or SMPL-X params, metres")
+    su.add_argument("--split", required=True, help="split name")
+    su.add_argument("--name", required=True, help="the submission's name in the leaderboard (external:NAME)")
+    su.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="none (default), root, procrustes")
+    _common(su)
+    su.set_defaults(func=_submit)
+
+    rp = subparsers.add_parser("report", help="Markdown, self-contained HTML and JSON reports of the leaderboard")
+    rp.add_argument("--out", required=True, help="output folder (report.md, report.html, report.json)")
+    rp.add_argument("--split", action="append", default=None, help="only these splits (repeatable; default: all)")
+    rp.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="which alignment's rows (default: none)")
+    rp.add_argument("--work", default=None, help="prediction cache for the qualitative sheets (default: the config's)")
+    rp.add_argument("--no-images", action="store_true", help="tables only (no renders, no charts)")
+    _common(rp, workers=False)
+    rp.set_defaults(func=_report)
+
+    ls = subparsers.add_parser("list", help="the known split names and methods")
+    ls.set_defaults(func=_list)
+
+
+def register_leaderboard(subparsers) -> None:
+    sh = subparsers.add_parser("show", help="the leaderboard's runs as a table")
+    sh.add_argument("--split", default=None, help="only this split")
+    sh.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="only this alignment (default: all)")
+    sh.add_argument("--db", default=None, help="leaderboard SQLite file (default: runs/eval/leaderboard.sqlite)")
+    sh.add_argument("--config", default=None, help="eval config YAML (for its db)")
+    sh.set_defaults(func=_show)
+
+
+def _settings(args) -> dict:
+    cfg = load_eval_config(getattr(args, "config", None))
+    for k in ("db", "root", "work", "workers", "executor", "address", "alignment"):
+        v = getattr(args, k, None)
+        if v is not None:
+            cfg[k] = v
+    return cfg
+
+
+def _prepare(args) -> int:
+    from omnifit_eval.datasets import prepare_split
+
+    folder = prepare_split(args.split, args.root, progress=True, workers=args.workers)
+    print(f"split {args.split}: ready and verified in {folder}")
+    return 0
+
+
+def _run(args) -> int:
+    from omnifit_eval.runner import run_eval
+
+    cfg = _settings(args)
+    options = dict(cfg["methods"].get(args.method, {}))
+    options.update(dict(args.option))
+    res = run_eval(args.method, args.split, options=options, alignment=cfg["alignment"], root=cfg.get("root"),
+                   db=cfg["db"], work=cfg["work"], workers=int(cfg["workers"]), executor=cfg["executor"],
+                   address=cfg.get("address"), plausibility=bool(cfg["plausibility"]) and not args.no_plausibility,
+                   limit=args.limit)
+    if res["status"] == "done":
+        print(f"recorded run {res['run_id']} in {cfg['db']}")
+    return 0
+
+
+def _submit(args) -> int:
+    from omnifit_eval.runner import run_eval
+
+    cfg = _settings(args)
+    res = run_eval(f"external:{args.name}", args.split, options={"folder": args.pred_dir, "label": args.name},
+                   alignment=cfg["alignment"], root=cfg.get("root"), db=cfg["db"], work=cfg["work"], workers=1,
+                   plausibility=bool(cfg["plausibility"]))
+    print(f"recorded submission external:{args.name} as run {res['run_id']} in {cfg['db']}")
+    return 0
+
+
+def _report(args) -> int:
+    from omnifit_eval.report import build_report
+
+    cfg = _settings(args)
+    paths = build_report(cfg["db"], args.out, splits=args.split, alignment=cfg["alignment"], images=not args.no_images,
+                         root=cfg.get("root"), work=cfg["work"])
+    for p in paths.values():
+        print(f"wrote {p}")
+    return 0
+
+
+def _list(args) -> int:
+    from omnifit_eval.datasets import SPLITS
+    from omnifit_eval.methods import METHOD_NAMES
+
+    print("splits:")
+    for name in SPLITS:
+        print(f"  {name}")
+    print("methods:")
+    for name in METHOD_NAMES:
+        print(f"  {name}")
+    return 0
+
+
+def _show(args) -> int:
+    from omnifit_eval.leaderboard import Leaderboard
+    from omnifit_eval.report import leaderboard_table
+
+    cfg = _settings(args)
+    if not Path(cfg["db"]).is_file():
+        raise FileNotFoundError(f"leaderboard not found: {cfg['db']} (run `omnifit eval run` first, or pass --db)")
+    runs = Leaderboard(cfg["db"]).latest(split=args.split, alignment=args.alignment)
+    if not runs:
+        print(f"{cfg['db']}: no runs" + (f" on split {args.split}" if args.split else ""))
+        return 0
+    print(leaderboard_table(runs))
+    return 0

@@ -1,0 +1,103 @@
+"""``omnifit-compact``: the landmark predictor's pipeline (:mod:`omnifit_model.infer`).
+
+Variants by name suffix: ``+scale`` (the input is the normalised cloud and the pipeline's scale
+predictor restores metres), ``+adapter`` (the image adapter, with the sample's front render) and
+``+multiview``. A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
+or a missing / mismatched checkpoint makes the method *unavailable* with a one-line note: the run
+skips it and never fails.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+
+import numpy as np
+
+from omnifit_eval.methods.base import Method, Prediction, metric_points, sample_seed, subsample
+
+__all__ = ["OmniFitCompact", "VARIANTS"]
+
+VARIANTS = ("scale", "adapter", "multiview")
+
+
+class OmniFitCompact(Method):
+    """Options: ``checkpoint`` (default "default"), ``batch_size``."""
+
+    name = "omnifit-compact"
+    version = "1"
+
+    def __init__(self, body_model, variants: tuple[str, ...] = (), **options):
+        super().__init__(body_model, **options)
+        bad = [v for v in variants if v not in VARIANTS]
+        if bad:
+            raise ValueError(f"omnifit-compact: unknown variant(s) {bad}; valid: {list(VARIANTS)}")
+        self.variants = tuple(variants)
+        self.name = "omnifit-compact" + "".join(f"+{v}" for v in self.variants)
+        self.batch_size = int(options.get("batch_size", 8))
+        self._pipe = None
+        self._why: str | None = None
+
+    def _pipeline(self):
+        if self._pipe is None and self._why is None:
+            try:
+                from omnifit_model.infer import OmniFitPipeline
+            except ImportError as e:
+                self._why = f"omnifit_model.infer is not available ({e})"
+                return None
+            try:
+                self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model)
+            except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
+                self._why = f"no usable checkpoint: {e}"
+                return None
+            for v in self.variants:
+                if v not in self._accepted():
+                    self._why = f"the installed pipeline does not offer '+{v}'"
+        return self._pipe
+
+    def _accepted(self) -> set[str]:
+        try:
+            params = inspect.signature(self._pipe.__call__).parameters
+        except (TypeError, ValueError):
+            return set()
+        have = set()
+        if "scale" in params or "predict_scale" in params:
+            have.add("scale")
+        if "images" in params or "image" in params:
+            have.add("adapter")
+        if "views" in params or "multiview" in params:
+            have.add("multiview")
+        return have
+
+    def unavailable(self, split=None) -> str | None:
+        self._pipeline()
+        return self._why
+
+    def config(self):
+        cfg = super().config()
+        cfg["name"] = self.name
+        pipe = self._pipeline()
+        cfg["checkpoint"] = getattr(pipe, "checkpoint_sha256", None) or getattr(pipe, "checkpoint", None)
+        cfg["checkpoint"] = None if cfg["checkpoint"] is None else str(cfg["checkpoint"])
+        return cfg
+
+    def predict(self, samples, split):
+        pipe = self._pipeline()
+        if pipe is None:
+            raise ValueError(f"{self.name}: {self._why}")
+        kwargs = {}
+        if "scale" in self.variants:
+            clouds = [np.asarray(s.points, np.float32) for s in samples]
+            kwargs["predict_scale" if "predict_scale" in inspect.signature(pipe.__call__).parameters else "scale"] = True
+        else:
+            clouds = [metric_points(s) for s in samples]
+        n = min(len(c) for c in clouds)  # one batch, one point count (a seeded subset per sample)
+        pts = np.stack([subsample(c, n, sample_seed(s.id)) for c, s in zip(clouds, samples)])
+        t0 = time.perf_counter()
+        res = pipe(pts, **kwargs)
+        dt = time.perf_counter() - t0
+        verts = np.asarray(res.vertices.detach().cpu().float() if hasattr(res.vertices, "detach") else res.vertices, np.float32)
+        joints = np.asarray(res.joints.detach().cpu().float() if hasattr(res.joints, "detach") else res.joints, np.float32)
+        params = res.params.to_numpy() if hasattr(res.params, "to_numpy") else None
+        return [Prediction(verts[b], joints[b], None if params is None else {k: v[b] for k, v in params.items()}, dt / len(samples))
+                for b in range(len(samples))]

@@ -1,0 +1,379 @@
+"""Run a method on a split: predictions (resumable, local pool or Ray), scores, one leaderboard row.
+
+A run is (method + its options, split, alignment). Its predictions do not depend on the
+alignment, so they are cached per (method config, split) under ``work/<split>/<method>-<hash>/``:
+one ``<index>.npz`` per sample (vertices, joints, params, seconds, and the plausibility share),
+written atomically by whoever computed it. An interrupted run keeps every finished file; the rerun
+computes only what is missing, scores everything and writes the leaderboard in one transaction
+(so an interruption never leaves half a run in the leaderboard).
+
+Samples are planned in fixed chunks of the method's ``batch_size`` (chunk *k* = samples
+``k*bs .. (k+1)*bs - 1``), and every worker runs single-threaded (torch and BLAS), so one process,
+``--workers N`` and a Ray cluster give the same per-sample results.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omnifit_eval import metrics as M
+
+__all__ = ["RunTask", "open_split", "run_eval", "run_chunk", "cache_folder", "load_cached", "score_run", "config_hash"]
+
+PLAUSIBILITY_VERTICES = 2000  # evenly spread body vertices tested by the outside-clothing share
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """Everything a worker needs to predict a chunk (picklable)."""
+
+    method: str
+    options: dict[str, Any]
+    split: str
+    root: str | None
+    cache: str
+    plausibility: bool = True
+
+
+def config_hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def cache_folder(work: str | os.PathLike, split, method_config: dict) -> Path:
+    """``work/<split>/<method>-<hash of method config + split sha256>``."""
+    h = config_hash({"method": method_config, "split": split.name, "split_sha256": split.sha256})[:12]
+    safe = method_config["name"].replace("/", "_").replace(":", "_")
+    return Path(work) / split.name / f"{safe}-{h}"
+
+
+def _cache_file(cache: str | os.PathLike, index: int) -> Path:
+    return Path(cache) / f"{index:06d}.npz"
+
+
+def open_split(name: str, root=None, verify: str = "full"):
+    """A split by name: ``toy-<N>`` (:mod:`omnifit_eval.toy`) or a pinned / real one (:func:`omnifit_eval.datasets.load_split`)."""
+    from omnifit_eval.toy import is_toy, toy_split
+
+    if is_toy(name):
+        return toy_split(name)
+    from omnifit_eval.datasets import load_split
+
+    return load_split(name, root, verify=verify)
+
+
+# -- worker side --------------------------------------------------------------------------------
+_CONTEXT: dict[tuple, tuple] = {}
+
+
+def _context(task: RunTask):
+    """(split, body model, method) of a task, built once per process."""
+    key = (task.method, json.dumps(task.options, sort_keys=True, default=str), task.split, task.root)
+    ctx = _CONTEXT.get(key)
+    if ctx is None:
+        from omnifit_data.body import load_body_model
+        from omnifit_eval.methods import create_method
+
+        split = open_split(task.split, task.root, verify="manifest")
+        model = load_body_model(split.body_model)
+        method = create_method(task.method, model, **task.options)
+        _CONTEXT.clear()
+        ctx = _CONTEXT[key] = (split, model, method)
+    return ctx
+
+
+@contextlib.contextmanager
+def _single_thread() -> Iterator[None]:
+    """torch and BLAS on one thread (results independent of the machine's thread count)."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def _plausibility_ids(num_vertices: int) -> np.ndarray:
+    return np.linspace(0, num_vertices - 1, min(PLAUSIBILITY_VERTICES, num_vertices)).round().astype(np.int64)
+
+
+def run_chunk(task: RunTask, indices: list[int]) -> list[int]:
+    """Predict the samples ``indices`` not cached yet and write their files; returns ``indices``."""
+    from omnifit_data.body.fileio import atomic_write
+
+    todo = [i for i in indices if not _cache_file(task.cache, i).is_file()]
+    if not todo:
+        return list(indices)
+    with _single_thread():
+        split, model, method = _context(task)
+        samples = [split[i] for i in todo]
+        preds = method.predict(samples, split)
+        for i, s, p in zip(todo, samples, preds):
+            arrays: dict[str, Any] = {"id": np.array(s.id), "seconds": np.float64(p.seconds)}
+            if p.vertices is not None:
+                arrays["vertices"] = np.asarray(p.vertices, np.float32)
+            if p.joints is not None:
+                arrays["joints"] = np.asarray(p.joints, np.float32)
+            for k, v in (p.params or {}).items():
+                arrays[f"param_{k}"] = np.asarray(v, np.float32)
+            if task.plausibility and s.surface is not None and p.vertices is not None:
+                arrays["outside_share"] = np.float64(M.outside_share(
+                    p.vertices, s.surface[0], s.surface[1], vertex_ids=_plausibility_ids(len(p.vertices))))
+            Path(task.cache).mkdir(parents=True, exist_ok=True)
+            with atomic_write(_cache_file(task.cache, i)) as f:
+                np.savez(f, **arrays)
+    return list(indices)
+
+
+def load_cached(cache: str | os.PathLike, index: int) -> dict[str, np.ndarray]:
+    """One cached prediction as a dict of arrays."""
+    with np.load(_cache_file(cache, index), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+# -- executors ---------------------------------------------------------------------------------
+def _run_local(task: RunTask, chunks: list[list[int]], advance: Callable[[int], None]) -> None:
+    for c in chunks:
+        run_chunk(task, c)
+        advance(len(c))
+
+
+def _run_pool(task: RunTask, chunks: list[list[int]], workers: int, advance: Callable[[int], None]) -> None:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+
+    saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
+    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers before they import numpy / torch
+    try:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["omnifit_eval.runner"])
+    except ValueError:
+        ctx = mp.get_context("spawn")
+    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx)
+    try:
+        pending = {pool.submit(run_chunk, task, c): c for c in chunks}
+        while pending:
+            done, _ = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                fut.result()
+                advance(len(pending.pop(fut)))
+        pool.shutdown(wait=True)
+    except BaseException:  # Ctrl-C, SIGTERM, a failed chunk: stop the workers, keep finished files
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in list(getattr(pool, "_processes", {}).values()):
+            with contextlib.suppress(Exception):
+                p.terminate()
+        raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _ray_chunk(task: RunTask, indices: list[int]) -> list[int]:
+    return run_chunk(task, indices)
+
+
+def _run_ray(task: RunTask, chunks: list[list[int]], workers: int, address: str | None,
+             advance: Callable[[int], None]) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'omnifit[ray]'") from None
+    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+
+    started = False
+    if not ray.is_initialized():
+        env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
+        if address:
+            try:
+                ray.init(address=address, runtime_env=env, log_to_driver=False)
+            except ConnectionError as e:
+                raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with `ray start --head`") from None
+        else:
+            ray.init(num_cpus=max(1, workers), runtime_env=env, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=2)(_ray_chunk)
+        refs = {remote.remote(task, c): c for c in chunks}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+                for r in done:
+                    ray.get(r)
+                    advance(len(refs.pop(r)))
+        except BaseException:
+            for r in refs:
+                with contextlib.suppress(Exception):
+                    ray.cancel(r, force=True)
+            raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+@contextlib.contextmanager
+def _progress(show: bool, total: int, done: int, label: str) -> Iterator[Callable[[int], None]]:
+    """A rich bar on a terminal, plain lines (about every 10 %) otherwise."""
+    if not show:
+        yield lambda n: None
+        return
+    if not sys.stdout.isatty():
+        state = {"n": done, "last": -1, "t0": time.time()}
+        print(f"{label}: {done}/{total} samples cached", flush=True)
+
+        def plain(n: int) -> None:
+            state["n"] += n
+            step = int(10 * state["n"] / max(total, 1))
+            if step != state["last"]:
+                state["last"] = step
+                print(f"{label}: {state['n']}/{total} samples ({time.time() - state['t0']:.0f} s)", flush=True)
+
+        yield plain
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("ETA"), TimeRemainingColumn(), transient=True) as prog:
+        t = prog.add_task(label, total=total, completed=done)
+        yield lambda n: prog.advance(t, n)
+
+
+# -- scoring -------------------------------------------------------------------------------------
+def score_run(split, model, cache: str | os.PathLike, indices: list[int], alignment: str = "none",
+              chunk: int = 64) -> tuple[list[dict[str, Any]], np.ndarray | None]:
+    """Per-sample rows (metrics in cm, seconds) of cached predictions, and the mean per-vertex error [V] (metres)."""
+    regions = model.regions
+    rows: list[dict[str, Any]] = []
+    verr_sum, verr_n = None, 0
+    for s in range(0, len(indices), chunk):
+        part = indices[s : s + chunk]
+        preds = [load_cached(cache, i) for i in part]
+        gts = [split[i] for i in part]
+        kinds = {g.joints_kind for g in gts}
+        if len(kinds) != 1:
+            raise ValueError(f"split {split.name}: mixed joints_kind {sorted(kinds)}")
+
+        def stack(items, key):
+            vals = [it.get(key) if isinstance(it, dict) else getattr(it, key) for it in items]
+            return None if any(v is None for v in vals) else np.stack(vals).astype(np.float64)
+
+        pv, pj = stack(preds, "vertices"), stack(preds, "joints")
+        gv, gj = stack(gts, "vertices"), stack(gts, "joints")
+        res = M.score_batch(pv, gv, pj, gj, regions, alignment=alignment, joints_kind=kinds.pop())
+        if pv is not None and gv is not None:
+            e = M.per_vertex_errors(pv, gv, pj, gj, regions, alignment)
+            verr_sum = e.sum(0) if verr_sum is None else verr_sum + e.sum(0)
+            verr_n += len(e)
+        for b, (p, g) in enumerate(zip(preds, gts)):
+            row = {"sample_id": g.id, **{k: float(v[b]) for k, v in res.items()},
+                   "outside_share": float(p["outside_share"]) if "outside_share" in p else float("nan"),
+                   "seconds": float(p["seconds"])}
+            rows.append(row)
+    return rows, (None if verr_sum is None else (verr_sum / verr_n).astype(np.float32))
+
+
+# -- the whole run -----------------------------------------------------------------------------
+def run_eval(method: str, split: str, options: dict[str, Any] | None = None, alignment: str = "none",
+             root: str | os.PathLike | None = None, db: str | os.PathLike = "runs/eval/leaderboard.sqlite",
+             work: str | os.PathLike = "runs/eval/work", workers: int = 1, executor: str = "local",
+             address: str | None = None, progress: bool = True, plausibility: bool = True,
+             limit: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run ``method`` on ``split``, score it under ``alignment`` and record it in the leaderboard ``db``.
+
+    Args:
+        options: the method's options (a config's ``methods.<name>`` block).
+        workers: local processes (1: this process, single-threaded) or Ray CPUs (``executor="ray"``
+            without ``address``: a local Ray instance).
+        executor: ``"local"`` or ``"ray"``.
+        limit: score only the first ``limit`` samples (smoke runs; recorded in the notes).
+        log: where one-line notes go.
+    Returns:
+        {"status": "done" | "skipped", "run_id", "method", "split", "summary", "seconds_per_sample", "note"}.
+    """
+    from omnifit_data.body import load_body_model
+    from omnifit_eval.leaderboard import Leaderboard, git_commit
+    from omnifit_eval.methods import create_method
+
+    if alignment not in M.ALIGNMENTS:
+        raise ValueError(f"alignment must be one of {list(M.ALIGNMENTS)}, got {alignment!r}")
+    if executor not in ("local", "ray"):
+        raise ValueError(f"unknown executor '{executor}'; valid: local, ray")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    options = dict(options or {})
+    sp = open_split(split, root)
+    model = load_body_model(sp.body_model)
+    if sp.body_model_checksum and model.checksum != sp.body_model_checksum:
+        raise ValueError(f"split {sp.name}: field 'body_model_checksum' is {sp.body_model_checksum[:12]}..., "
+                         f"but body model {sp.body_model!r} has {model.checksum[:12]}...")
+    m = create_method(method, model, **options)
+    why = m.unavailable(sp)
+    if why:
+        log(f"  {m.name} on {sp.name}: skipped ({why})")
+        return {"status": "skipped", "method": m.name, "split": sp.name, "note": why}
+    if hasattr(m, "validate"):
+        m.validate(sp)
+    mcfg = m.config()
+    cache = cache_folder(work, sp, mcfg)
+    n = len(sp) if limit is None else min(int(limit), len(sp))
+    indices = list(range(n))
+    bs = max(1, int(m.batch_size))
+    chunks = [indices[s : s + bs] for s in range(0, n, bs)]
+    todo = [c for c in chunks if not all(_cache_file(cache, i).is_file() for i in c)]
+    cached = n - sum(len(c) for c in todo)
+    task = RunTask(method, options, sp.name, None if root is None else str(root), str(cache), plausibility)
+    t0 = time.time()
+    with _progress(progress, n, cached, f"{m.name} on {sp.name}") as advance:
+        if todo:
+            if executor == "ray":
+                _run_ray(task, todo, workers, address, advance)
+            elif workers == 1 or len(todo) == 1:
+                _run_local(task, todo, advance)
+            else:
+                _run_pool(task, todo, workers, advance)
+    rows, verr = score_run(sp, model, cache, indices, alignment)
+    summary = {k: M.summarize([r[k] for r in rows]) for k in (*M.METRICS, "seconds")}
+    sps = summary["seconds"]["mean"]
+    notes = list(sp.notes)
+    if limit is not None and n < len(sp):
+        notes.append(f"first {n} of {len(sp)} samples")
+    lb = Leaderboard(db)
+    run_id = lb.record_run({"method": m.name, "method_version": m.version, "split": sp.name, "split_sha256": sp.sha256,
+                            "source": sp.source, "alignment": alignment, "num_samples": n, "seconds_per_sample": sps,
+                            "git_commit": git_commit(Path(__file__).parent), "config_hash": config_hash(mcfg)[:16],
+                            "notes": "; ".join(notes), "cache": str(cache)}, rows, summary, verr)
+    log(f"  {m.name} on {sp.name} [{alignment}]: V2V {_fmt(summary['v2v_all_cm']['mean'])} cm, "
+        f"MPJPE {_fmt(summary['mpjpe_all_cm']['mean'])} cm, {_fmt(sps, 2)} s/sample "
+        f"({len(todo) and sum(len(c) for c in todo)} computed, {cached} cached, {time.time() - t0:.0f} s)")
+    return {"status": "done", "run_id": run_id, "method": m.name, "split": sp.name, "summary": summary,
+            "seconds_per_sample": sps, "cache": str(cache), "note": ""}
+
+
+def _fmt(x, nd: int = 3) -> str:
+    return "n/a" if x is None else f"{x:.{nd}f}"
