@@ -1,0 +1,323 @@
+"""Any mesh or point-cloud file -> a clean, metric, seeded point cloud (DESIGN.md §1, ``scan.py``).
+
+One function, :func:`prepare_scan`, serves the CAPE and 4D-DRESS adapters, ``omnifit fit scan`` and
+the landmark pipeline:
+
+1. **Load**: a path (``.ply``, ``.obj``, ``.glb``/``.gltf``, ``.off``, ``.stl`` through trimesh, a
+   scene's meshes joined with their transforms; ``.npz`` with ``vertices``/``faces`` or ``points``;
+   ``.npy`` points; ``.pkl`` with ``vertices``/``faces`` read by the restricted unpickler, e.g. a
+   4D-DRESS ``Meshes_pkl`` file), a ``(vertices, faces)`` pair, or an Nx3 points array.
+2. **Units**: ``units`` (``m``, ``cm``, ``mm``: CAPE's raw scans are millimetres) scales to metres
+   first, so every threshold below is in metres.
+3. **Clean** (meshes, with pymeshlab): merge vertices closer than ``merge_distance`` (duplicated
+   seam vertices), remove duplicate faces, zero-area faces and unreferenced vertices, then remove
+   *debris*: connected components whose bounding-box diagonal is below ``debris`` times the whole
+   mesh's (a floating fragment, scanner noise). Components as large as a shoe or a garment stay,
+   so generated meshes made of several overlapping, non-manifold pieces keep all of them.
+   Nothing is re-triangulated or re-oriented.
+4. **Sample** ``num_points`` points from ``numpy.random.default_rng(seed)``:
+   ``"area"``: i.i.d. area-uniform (:func:`omnifit_data.synth.surface.sample_surface`, as a
+   synthetic sample's cloud); ``"poisson"``: a Poisson-disk set, evenly spread: weighted sample
+   elimination (:func:`sample_elimination`) of ``4 * num_points`` area-uniform candidates. A point
+   cloud input is subsampled (``area``: a seeded random subset; ``poisson``: farthest-point
+   sampling); with fewer points than asked it is returned whole.
+
+The same source, settings and seed give the same points, bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["UNIT_SCALE", "SAMPLINGS", "MESH_SUFFIXES", "ScanCloud", "load_geometry", "clean_mesh", "sample_elimination",
+           "prepare_scan"]
+
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+SAMPLINGS = ("poisson", "area")
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
+POISSON_OVERSAMPLE = 4
+
+
+@dataclasses.dataclass
+class ScanCloud:
+    """A prepared scan.
+
+    Attributes:
+        points: Nx3 float32 points, metres.
+        normals: Nx3 float32 unit normals (interpolated vertex normals of the mesh), or None for a cloud input
+            without normals.
+        mesh: the cleaned mesh ``(vertices [V,3] float32 m, faces [F,3] int64)``, or None for a cloud.
+        units: the units the source was in.
+        source: where the scan came from (a path, or ``"array"``).
+        report: what loading and cleaning did: counts before/after each step (``vertices_in``,
+            ``merged_vertices``, ``duplicate_faces``, ``null_faces``, ``unreferenced_vertices``,
+            ``debris_components``, ``debris_faces``, ``vertices_out``, ``faces_out``, ``components_out``)
+            and the sampling (``sampling``, ``seed``, ``num_points``).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    mesh: tuple[np.ndarray, np.ndarray] | None
+    units: str
+    source: str
+    report: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+# ---------------------------------------------------------------------------------------------
+_VERTEX_KEYS = ("vertices", "verts", "v", "points", "v_posed")
+_FACE_KEYS = ("faces", "f", "triangles")
+
+
+def _from_mapping(d: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray | None]:
+    vk = next((k for k in _VERTEX_KEYS if k in d), None)
+    if vk is None:
+        raise ValueError(f"{where}: no vertex field (looked for {list(_VERTEX_KEYS)}; found {sorted(d)})")
+    fk = next((k for k in _FACE_KEYS if k in d and d[k] is not None), None)
+    return np.asarray(d[vk]), (np.asarray(d[fk]) if fk is not None else None)
+
+
+def load_geometry(source: Any) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """``(vertices [V,3] float64, faces [F,3] int64 or None, source name)`` of a path, pair or array.
+
+    Raises FileNotFoundError for a missing file and ValueError (naming the file and field) for an
+    unreadable one.
+    """
+    if isinstance(source, str | os.PathLike):
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"scan not found: {path}")
+        suffix = path.suffix.lower()
+        where = str(path)
+        if suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                v, f = _from_mapping({k: z[k] for k in z.files}, where)
+        elif suffix == ".npy":
+            v, f = np.load(path, allow_pickle=False), None
+        elif suffix == ".pkl":
+            from omnifit_data.body.modelfile import read_pickle
+
+            d = read_pickle(path)
+            if not isinstance(d, dict):
+                raise ValueError(f"{where}: expected a dict with vertices (and faces), got {type(d).__name__}")
+            v, f = _from_mapping(d, where)
+        elif suffix in MESH_SUFFIXES:
+            v, f = _trimesh_load(path)
+        else:
+            raise ValueError(f"{where}: unknown scan file type '{suffix}' (expected one of "
+                             f"{[*MESH_SUFFIXES, '.npz', '.npy', '.pkl']})")
+    elif isinstance(source, tuple | list) and len(source) == 2 and not np.isscalar(source[0]):
+        where = "array"
+        v, f = np.asarray(source[0]), (None if source[1] is None else np.asarray(source[1]))
+    else:
+        where = "array"
+        v, f = np.asarray(source), None
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise ValueError(f"{where}: vertices/points must be [N,3] with N > 0, got shape {list(v.shape)}")
+    v = v.astype(np.float64)
+    if not np.isfinite(v).all():
+        raise ValueError(f"{where}: vertices/points hold {int((~np.isfinite(v)).any(1).sum())} non-finite rows")
+    if f is not None:
+        if f.size == 0:
+            f = None
+        elif f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"{where}: faces must be [F,3] triangles, got shape {list(f.shape)}")
+        elif f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"{where}: faces index vertices outside [0, {len(v) - 1}]")
+        else:
+            f = f.astype(np.int64)
+    return v, f, where
+
+
+def _trimesh_load(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    import trimesh
+
+    try:
+        obj = trimesh.load(str(path), process=False)
+    except Exception as e:  # trimesh raises many types for broken files
+        raise ValueError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
+    if isinstance(obj, trimesh.Scene):
+        if not obj.geometry:
+            raise ValueError(f"{path}: the scene holds no geometry")
+        meshes = [g for g in obj.dump() if isinstance(g, trimesh.Trimesh)]  # transforms applied
+        if meshes:
+            m = trimesh.util.concatenate(meshes)
+            return np.asarray(m.vertices), np.asarray(m.faces)
+        pts = [np.asarray(g.vertices) for g in obj.dump()]
+        return np.concatenate(pts), None
+    if isinstance(obj, trimesh.Trimesh):
+        return np.asarray(obj.vertices), (np.asarray(obj.faces) if len(obj.faces) else None)
+    if hasattr(obj, "vertices"):  # PointCloud
+        return np.asarray(obj.vertices), None
+    raise ValueError(f"{path}: holds a {type(obj).__name__}, not a mesh or a point cloud")
+
+
+# ---------------------------------------------------------------------------------------------
+# cleaning
+# ---------------------------------------------------------------------------------------------
+def clean_mesh(vertices: np.ndarray, faces: np.ndarray, merge_distance: float = 1e-5,
+               debris: float = 0.05) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Clean a triangle mesh with pymeshlab (module doc, step 3). Metres in, metres out.
+
+    Args:
+        vertices: Vx3 float positions, metres. faces: Fx3 int triangles.
+        merge_distance: vertices closer than this (metres) are merged.
+        debris: components with a bounding-box diagonal below ``debris`` x the mesh's are removed (0: keep all).
+    Returns:
+        (vertices [V',3] float64, faces [F',3] int64, report dict of counts).
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(vertices, np.float64), face_matrix=np.asarray(faces, np.int32)))
+    rep: dict[str, int] = {"vertices_in": int(len(vertices)), "faces_in": int(len(faces))}
+
+    def counts() -> tuple[int, int]:
+        m = ms.current_mesh()
+        return m.vertex_number(), m.face_number()
+
+    v0, _ = counts()
+    if merge_distance > 0:
+        ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(float(merge_distance)))
+    v1, f1 = counts()
+    rep["merged_vertices"] = v0 - v1
+    ms.meshing_remove_duplicate_faces()
+    v2, f2 = counts()
+    rep["duplicate_faces"] = f1 - f2
+    ms.meshing_remove_null_faces()
+    v3, f3 = counts()
+    rep["null_faces"] = f2 - f3
+    ms.meshing_remove_unreferenced_vertices()
+    v4, f4 = counts()
+    rep["unreferenced_vertices"] = v3 - v4
+    before = _components(ms)
+    if debris > 0 and f4 > 0:
+        ms.meshing_remove_connected_component_by_diameter(mincomponentdiag=pymeshlab.PercentageValue(100.0 * debris),
+                                                          removeunref=True)
+    v5, f5 = counts()
+    after = _components(ms)
+    rep.update(debris_components=before - after, debris_faces=f4 - f5, vertices_out=v5, faces_out=f5, components_out=after)
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64), rep
+
+
+def _components(ms) -> int:
+    if ms.current_mesh().face_number() == 0:
+        return 0
+    return int(ms.get_topological_measures()["connected_components_number"])
+
+
+# ---------------------------------------------------------------------------------------------
+# sampling and the whole preparation
+# ---------------------------------------------------------------------------------------------
+def sample_elimination(points: np.ndarray, count: int, area: float, alpha: float = 8.0) -> np.ndarray:
+    """Indices of ``count`` of ``points`` (Mx3 on a surface of ``area`` m^2): weighted sample
+    elimination (Yuksel 2015, "Sample Elimination for Generating Poisson Disk Sample Sets").
+
+    Every candidate weighs ``sum_j (1 - d_ij / (2 r))^alpha`` over its neighbours closer than ``2 r``,
+    with ``r = sqrt(area / (2 sqrt(3) count))`` the radius of the densest packing of ``count``
+    disks on the surface. The most crowded candidates are removed and their neighbours' weights
+    lowered until ``count`` remain. Removal runs in rounds (the parallel form of the greedy loop):
+    each round removes every candidate heavier than all its live neighbours (no two of them are
+    neighbours, so each removal is the one the sequential loop would make there), the last round only
+    the heaviest of them. Deterministic (ties break on the index); returns the kept indices sorted.
+    """
+    from scipy.spatial import cKDTree
+
+    m = len(points)
+    if count >= m:
+        return np.arange(m, dtype=np.int64)
+    r2 = 2.0 * np.sqrt(max(area, 1e-12) / (2.0 * np.sqrt(3.0) * count))
+    pairs = cKDTree(points).query_pairs(r2, output_type="ndarray")
+    d = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    w = (1.0 - d / r2) ** alpha
+    src = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    dst = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    ww = np.concatenate([w, w])
+    weight = np.bincount(src, weights=ww, minlength=m)
+    alive = np.ones(m, dtype=bool)
+    idx = np.arange(m)
+    todo = m - count
+    while todo > 0:
+        ws, wt = weight[src], weight[dst]
+        # src is beaten by a live neighbour dst: heavier, or as heavy with a higher index
+        beaten = (wt > ws) | ((wt == ws) & (dst > src))
+        top = alive.copy()
+        top[src[beaten]] = False
+        cand = idx[top]
+        if len(cand) > todo:
+            order = np.lexsort((-cand, -weight[cand]))  # heaviest first, then the higher index
+            cand = cand[order[:todo]]
+        alive[cand] = False
+        todo -= len(cand)
+        hit = ~alive[src]  # edges from a removed candidate: lower the weight of its (live) neighbour
+        weight -= np.bincount(dst[hit], weights=ww[hit], minlength=m)
+        keep = alive[src] & alive[dst]
+        src, dst, ww = src[keep], dst[keep], ww[keep]
+    return np.flatnonzero(alive).astype(np.int64)
+
+
+def _sample_mesh(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator,
+                 sampling: str) -> tuple[np.ndarray, np.ndarray]:
+    from omnifit_data.synth.surface import face_geometry, sample_surface
+
+    geom = face_geometry(v, f)
+    count = n * (POISSON_OVERSAMPLE if sampling == "poisson" else 1)
+    s = sample_surface(v, f, count, rng, geometry=geom)
+    if sampling == "area":
+        return s.points, s.normals
+    keep = sample_elimination(s.points, n, geom.total_area)
+    return s.points[keep], s.normals[keep]
+
+
+def prepare_scan(source: Any, num_points: int = 5000, seed: int = 0, units: str = "m", clean: bool = True,
+                 sampling: str = "poisson", merge_distance: float = 1e-5, debris: float = 0.05) -> ScanCloud:
+    """Load, convert to metres, clean and sample a scan (see the module doc).
+
+    Args:
+        source: a file path, a ``(vertices, faces)`` pair, or an Nx3 points array.
+        num_points: N points to sample.
+        seed: the sampling seed (``numpy.random.default_rng(seed)``).
+        units: the source's units, one of :data:`UNIT_SCALE`.
+        clean: run :func:`clean_mesh` on a mesh.
+        sampling: ``"poisson"`` or ``"area"``.
+        merge_distance, debris: see :func:`clean_mesh` (metres, fraction).
+    """
+    if units not in UNIT_SCALE:
+        raise ValueError(f"units must be one of {list(UNIT_SCALE)}, got {units!r}")
+    if sampling not in SAMPLINGS:
+        raise ValueError(f"sampling must be one of {list(SAMPLINGS)}, got {sampling!r}")
+    if isinstance(num_points, bool) or not isinstance(num_points, int | np.integer) or num_points < 1:
+        raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
+    v, f, where = load_geometry(source)
+    v = v * UNIT_SCALE[units]
+    rng = np.random.default_rng(seed)
+    report: dict[str, Any] = {"units": units, "sampling": sampling, "seed": int(seed), "num_points": int(num_points)}
+    if f is None:
+        report.update(vertices_in=int(len(v)), faces_in=0)
+        if len(v) <= num_points:
+            pts = v
+        elif sampling == "area":
+            pts = v[np.sort(rng.choice(len(v), num_points, replace=False))]
+        else:  # Poisson-disk-like subset of a cloud: FPS (no surface area to size the disks by)
+            from omnifit_data.body.landmarks import farthest_point_sampling
+
+            pts = v[np.sort(farthest_point_sampling(v, num_points, seed=int(rng.integers(2**63))))]
+        return ScanCloud(points=pts.astype(np.float32), normals=None, mesh=None, units=units, source=where,
+                         report=report)
+    if clean:
+        v, f, rep = clean_mesh(v, f, merge_distance=merge_distance, debris=debris)
+        report.update(rep)
+        if len(f) == 0:
+            raise ValueError(f"{where}: no faces left after cleaning (debris={debris}, merge_distance={merge_distance} m)")
+    else:
+        report.update(vertices_in=int(len(v)), faces_in=int(len(f)))
+    pts, nrm = _sample_mesh(v, f, int(num_points), rng, sampling)
+    return ScanCloud(points=pts.astype(np.float32), normals=nrm.astype(np.float32),
+                     mesh=(v.astype(np.float32), f.astype(np.int64)), units=units, source=where, report=report)
