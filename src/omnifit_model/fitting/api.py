@@ -16,6 +16,7 @@ from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
 from omnifit_model.fitting.priors import Priors
 from omnifit_model.fitting.result import FitResult
+from omnifit_model.fitting.threads import scoped_threads
 
 __all__ = ["fit_to_landmarks", "check_landmark_inputs"]
 
@@ -137,8 +138,11 @@ def fit_to_landmarks(
             (partial views), fractional values express confidence.
         method: ``"fast"`` (Levenberg-Marquardt on the landmark subset, analytic
             Jacobian, Kabsch start) or ``"paper"`` (the published Adam schedule).
-        priors: weak priors for ``fast`` (default :class:`Priors`); ignored by ``paper``.
-        options: solver settings for ``fast``.
+        priors: weak priors for ``fast`` (default :class:`Priors`: noise-scaled priors that vanish
+            on exact landmarks); ignored by ``paper``.
+        options: solver settings for ``fast`` (default :class:`LMOptions`: a Geman-McClure data term
+            at 3 cm, which makes far-off landmarks count little; ``LMOptions(robust="none")`` for
+            plain least squares; one thread inside the call, the caller's settings restored after).
         init: ``fast`` start: ``"segments"`` (default: per body, the better of a per-segment
             Kabsch start and a rigid one) or ``"rigid"`` (one Kabsch of the whole rest-pose
             landmark set).
@@ -155,9 +159,15 @@ def fit_to_landmarks(
         with torch.enable_grad():
             params, steps = fit_paper(body_model, targets, ids, w)
         return _finish(body_model, params, targets, ids, steps, t0, "paper", torch.ones(targets.shape[0], dtype=torch.bool))
-    kin = _kinematics(body_model, ids)
     priors = priors or Priors()
     options = options or LMOptions()
+    with scoped_threads(options.threads):  # the caller's thread settings are restored on return
+        return _fit_fast(body_model, targets, ids, w, priors, options, init, t0)
+
+
+def _fit_fast(body_model, targets, ids, w, priors: Priors, options: LMOptions, init: str, t0: float) -> FitResult:
+    """The ``fast`` method on checked inputs (see :func:`fit_to_landmarks`)."""
+    kin = _kinematics(body_model, ids)
     targets, w = targets.cpu(), w.cpu()  # the solver runs on the host (numpy; see SubsetKinematics)
     parts = []
     for s in range(0, targets.shape[0], options.chunk):  # small chunks: the solver's working set stays in cache

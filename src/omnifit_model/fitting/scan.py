@@ -7,9 +7,10 @@ This stands for the optimisation-based family in the benchmark tables.
    point cloud does not tell front from back or head from feet, every candidate
    (2 signs of up x ``yaw_candidates`` facings) is aligned with a short rigid +
    scale-shape fit; the candidate with the lowest Chamfer distance wins.
-2. **Coarse to fine** bidirectional Chamfer (robust, Geman-McClure-like) with
-   Adam on a fixed vertex subset: (a) root, translation and the first betas;
-   (b) + body pose; (c) + hands, all betas, finer vertex subset.
+2. **Coarse to fine** bidirectional Chamfer with a robust kernel (``ScanOptions.robust``,
+   by default the landmark fitter's Geman-McClure, :mod:`omnifit_model.fitting.robust`: stray
+   points, a bag or a table edge, pull little) with Adam on a fixed vertex subset: (a) root,
+   translation and the first betas; (b) + body pose; (c) + hands, all betas, finer vertex subset.
 3. **Priors**: pose L2 on non-root joints, shape L2, a joint-angle hinge.
 
 Clothing makes the points lie outside the body; the symmetric Chamfer then fits
@@ -28,6 +29,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
+from omnifit_model.fitting import robust as rk
 from omnifit_model.fitting.result import FitResult
 from omnifit_model.fitting.rigid import matrix_to_axis_angle
 
@@ -38,7 +40,10 @@ MIN_POINTS = 16
 
 @dataclasses.dataclass(frozen=True)
 class ScanOptions:
-    """Settings of :func:`fit_to_points` (distances in metres, steps are Adam steps)."""
+    """Settings of :func:`fit_to_points` (distances in metres, steps are Adam steps).
+
+    ``robust`` / ``robust_scale``: the Chamfer terms' kernel (one of
+    :data:`omnifit_model.fitting.robust.KERNELS`) and its scale."""
 
     body_vertices: int = 800
     fine_vertices: int = 2500
@@ -47,11 +52,15 @@ class ScanOptions:
     steps: tuple[int, int, int, int] = (30, 50, 60, 40)  # candidates, (a), (b), (c)
     lr: float = 0.03
     robust_scale: float = 0.05
+    robust: str = "geman_mcclure"
     inside_margin: float = 0.015
     pose_prior: float = 1e-4
     shape_prior: float = 1e-5
     limit_prior: float = 1e-2
     max_angle: float = 2.0
+
+    def __post_init__(self) -> None:
+        rk.check_kernel(self.robust, self.robust_scale, owner="ScanOptions")
 
 
 def check_points(points) -> torch.Tensor:
@@ -89,21 +98,18 @@ def mean_body_at_centroid(model: BodyModel, points: torch.Tensor) -> BodyParams:
     return p
 
 
-def _chamfer(verts: torch.Tensor, pts: torch.Tensor, scale: float, margin: float) -> torch.Tensor:
-    """B robust bidirectional Chamfer costs between BxVx3 body vertices and BxNx3 points."""
+def _chamfer(verts: torch.Tensor, pts: torch.Tensor, scale: float, margin: float, kernel: str = "geman_mcclure") -> torch.Tensor:
+    """B robust bidirectional Chamfer costs between BxVx3 body vertices and BxNx3 points
+    (mean kernel costs in units of ``scale^2``)."""
     with torch.no_grad():  # correspondences (ICP style): nearest neighbours, no gradient through the search
         d = torch.cdist(verts.detach(), pts)  # BxVxN
         nn_v = d.argmin(2)  # BxV
         nn_p = d.argmin(1)  # BxN
-    body_to_pts = (verts - torch.gather(pts, 1, nn_v.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
+    body_to_pts = (verts - torch.gather(pts, 1, nn_v.unsqueeze(-1).expand(-1, -1, 3))).square().sum(-1)
     pts_to_body = (pts - torch.gather(verts, 1, nn_p.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
-    pts_to_body = (pts_to_body - margin).clamp_min(0.0)  # points may lie `margin` outside the body
-
-    def rho(x):
-        x2 = (x / scale) ** 2
-        return x2 / (1.0 + x2)
-
-    return rho(body_to_pts).mean(1) + rho(pts_to_body).mean(1)
+    pts_to_body = (pts_to_body - margin).clamp_min(0.0).square()  # points may lie `margin` outside the body
+    s2 = scale * scale
+    return (rk.rho(kernel, body_to_pts, scale).mean(1) + rk.rho(kernel, pts_to_body, scale).mean(1)) / s2
 
 
 def _candidate_rotations(pts: torch.Tensor, yaw_candidates: int, up: torch.Tensor | None) -> torch.Tensor:
@@ -232,7 +238,7 @@ def _optimise(m: BodyModel, base: BodyParams, state: dict, free: list[str], clou
             opt.zero_grad(set_to_none=True)
             p = _params(base, st)
             verts = m.forward_subset(p, vid).vertices
-            data = _chamfer(verts, cloud, o.robust_scale, o.inside_margin)
+            data = _chamfer(verts, cloud, o.robust_scale, o.inside_margin, o.robust)
             pose = p.body_pose
             hands = torch.cat([p.left_hand_pose, p.right_hand_pose, p.jaw_pose], 1)
             ang = torch.cat([pose, hands], 1).norm(dim=-1)
