@@ -1,0 +1,42 @@
+# compact-v1: the shipped landmark model, sized for 2 CPU cores (see docs/model_card.md).
+#   omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact --out runs/compact-v1
+name: compact
+body_model: open
+model:
+  num_landmarks: 600
+  num_tokens: 128
+  group_size: 32
+  dim: 128
+  heads: 4
+  encoder_depth: 4
+  decoder_depth: 2
+  mlp_ratio: 4.0
+  tokenizer_hidden: 64
+  head: anchored
+landmarks: {count: 600, seed: 0}
+data:
+  num_points: [5000, 10000]
+  partial_ratio: null        # the manifest's reader default (0.5 for train_compact)
+  rotate: yaw
+  num_workers: 0
+  val_samples: 128
+  val_points: 5000
+optim:
+  batch_size: 16
+  lr: 1.0e-3
+  weight_decay: 0.05
+  warmup_steps: 200
+  min_lr_ratio: 0.05
+  grad_clip: 1.0
+  amp: auto
+loss:
+  l1: 1.0
+  anchor: 0.05
+  anchor_sigma: 0.05
+  spread: 0.05
+schedule:
+  steps: 6000
+  log_every: 10
+  checkpoint_every: 100
+  val_every: 250
+  seed: 0

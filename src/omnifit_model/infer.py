@@ -1,0 +1,164 @@
+"""Scan -> SMPL-X with the landmark network: ``OmniFitPipeline``.
+
+```python
+from omnifit_model.infer import OmniFitPipeline
+pipe = OmniFitPipeline.from_checkpoint("default")       # the shipped compact-v1, or a path to a .safetensors file
+res = pipe(points)                                       # [N,3] or [B,N,3] metres (numpy or torch), or a list of clouds
+res.params, res.vertices [B,V,3], res.joints [B,55,3]    # SMPL-X in the input's frame and units (metres)
+res.landmarks [B,M,3], res.spread [B,M] (metres), res.confidence [B,M] (the fitter's weights, in (0, 1])
+```
+
+Steps: each cloud is reduced to ``num_points`` (a seeded uniform subset, the training
+distribution; fewer points are kept as they are), normalised to [-0.9, 0.9] by its own box,
+the network predicts landmarks and spreads, they are mapped back to the input frame, and
+:func:`~omnifit_model.fitting.fit_to_landmarks` fits SMPL-X with the confidences as
+per-landmark weights. Without a scale predictor the input is taken as metric.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from omnifit_data.body.landmarks import LandmarkSet
+from omnifit_data.body.model import BodyModel
+from omnifit_data.body.params import BodyParams
+from omnifit_model.fitting import FitResult, fit_to_landmarks
+from omnifit_model.net.landmark_net import LandmarkNet
+from omnifit_model.net.normalize import denormalize, normalize_cloud
+
+__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "checkpoint_path", "confidence_from_spread"]
+
+CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
+CHECKPOINTS = {"default": "compact-v1", "compact-v1": "compact-v1"}
+
+
+def checkpoint_path(name: str | Path) -> Path:
+    """A shipped checkpoint's file (``"default"``, ``"compact-v1"``) or the given path."""
+    if str(name) in CHECKPOINTS:
+        p = CHECKPOINT_DIR / f"{CHECKPOINTS[str(name)]}.safetensors"
+        if not p.is_file():
+            raise FileNotFoundError(f"the shipped checkpoint {name!r} is not installed ({p} is missing)")
+        return p
+    p = Path(name)
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {p} (shipped names: {sorted(CHECKPOINTS)})")
+    return p
+
+
+def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.02) -> torch.Tensor:
+    """Per-landmark fitting weights from predicted spreads [.., M] (metres): ``min(1, (s0 / spread)^2)``.
+
+    A landmark whose expected error is within ``s0`` (2 cm) counts fully; one of 10 cm counts 1/25.
+    """
+    return (full_weight_spread / spread.clamp_min(1e-6)).square().clamp(max=1.0)
+
+
+@dataclasses.dataclass
+class PipelineResult:
+    """The fit of a batch of B clouds, in the input's frame and units (metres).
+
+    Attributes:
+        params: SMPL-X parameters (batched).
+        vertices: [B,V,3], joints: [B,55,3].
+        landmarks: [B,M,3] predicted landmarks; spread: [B,M] their predicted error scale (metres);
+        confidence: [B,M] the weights the fitter used.
+        fit: the full :class:`FitResult` (residuals, iterations, ...).
+        timings: seconds per stage: prepare, network, fit.
+    """
+
+    params: BodyParams
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    landmarks: torch.Tensor
+    spread: torch.Tensor
+    confidence: torch.Tensor
+    fit: FitResult
+    timings: dict[str, float]
+
+
+def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) -> torch.Tensor:
+    """[B,N,3] float32 from an [N,3] / [B,N,3] array or a list of [Ni,3] clouds (each reduced to num_points)."""
+    clouds = list(points) if isinstance(points, list | tuple) else None
+    if clouds is None:
+        t = torch.as_tensor(np.asarray(points) if not isinstance(points, torch.Tensor) else points)
+        if t.ndim == 2:
+            t = t[None]
+        if t.ndim != 3 or t.shape[-1] != 3:
+            raise ValueError(f"points must be [N, 3] or [B, N, 3], got {list(t.shape)}")
+        clouds = list(t)
+    out = []
+    for i, c in enumerate(clouds):
+        c = torch.as_tensor(np.asarray(c) if not isinstance(c, torch.Tensor) else c).detach().cpu()
+        if c.ndim != 2 or c.shape[-1] != 3:
+            raise ValueError(f"cloud {i}: must be [N, 3], got {list(c.shape)}")
+        if c.shape[0] == 0:
+            raise ValueError(f"cloud {i}: is empty (0 points)")
+        if not c.is_floating_point():
+            c = c.double()
+        bad = ~torch.isfinite(c).all(-1)
+        if bad.any():
+            raise ValueError(f"cloud {i}: {int(bad.sum())} point(s) are NaN or infinite")
+        if c.shape[0] < min_points:
+            raise ValueError(f"cloud {i}: {c.shape[0]} points, fewer than the model needs ({min_points}: one patch per token)")
+        if c.shape[0] > num_points:
+            c = c[torch.randperm(c.shape[0], generator=gen)[:num_points]]
+        out.append(c.float())
+    n = min(len(c) for c in out)
+    if any(len(c) != n for c in out):  # a batch shares one count: the first n rows of a random subset are one too
+        out = [c[torch.randperm(len(c), generator=gen)[:n]] for c in out]
+    return torch.stack(out)
+
+
+class OmniFitPipeline:
+    """Cloud -> landmarks (+ spread) -> SMPL-X. See the module docstring."""
+
+    def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
+                 num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None) -> None:
+        self.net, self.landmarks, self.body_model = net.eval(), landmarks, body_model
+        self.meta = meta or {}
+        self.num_points, self.seed, self.use_confidence, self.fit_options = int(num_points), int(seed), use_confidence, fit_options
+        self.ids = torch.as_tensor(landmarks.indices, dtype=torch.long)
+        self.min_points = max(net.config.num_tokens, net.config.group_size)
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: str | Path = "default", body_model: BodyModel | str | None = None, **kwargs) -> OmniFitPipeline:
+        """A pipeline of a shipped checkpoint name or a ``.safetensors`` path, for ``body_model`` (default: the open model)."""
+        from omnifit_data.body import load_body_model
+        from omnifit_model.net.build import load_landmark_net
+
+        path = checkpoint_path(checkpoint)
+        body = load_body_model(body_model or "open") if not isinstance(body_model, BodyModel) else body_model
+        net, lset, meta = load_landmark_net(path, body)
+        return cls(net, lset, body, meta, **kwargs)
+
+    @torch.no_grad()
+    def predict_landmarks(self, points) -> tuple[torch.Tensor, torch.Tensor]:
+        """(landmarks [B,M,3], spread [B,M]) in the input frame, metres."""
+        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        return self._predict(x)
+
+    def _predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        xn, c, s = normalize_cloud(x.double())
+        out = self.net(xn.float())
+        lm = denormalize(out.landmarks.double(), c, s).float()
+        return lm, (out.log_spread.double().exp() * s[:, None]).float()
+
+    @torch.no_grad()
+    def __call__(self, points, weights=None) -> PipelineResult:
+        t0 = time.perf_counter()
+        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        t1 = time.perf_counter()
+        lm, spread = self._predict(x)
+        t2 = time.perf_counter()
+        conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
+        if weights is not None:
+            conf = conf * torch.as_tensor(weights, dtype=conf.dtype)
+        fit = fit_to_landmarks(self.body_model, lm, self.ids, weights=conf, options=self.fit_options)
+        t3 = time.perf_counter()
+        return PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
+                              {"prepare": t1 - t0, "network": t2 - t1, "fit": t3 - t2})

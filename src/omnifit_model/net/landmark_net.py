@@ -1,0 +1,172 @@
+"""The compact OmniFit landmark network: point tokens -> encoder -> landmark queries -> xyz + spread.
+
+```python
+cfg = LandmarkNetConfig(num_landmarks=600, num_tokens=128, dim=128)
+net = LandmarkNet(cfg, template)          # template [M,3]: the landmarks' rest-pose positions, normalised
+out = net(points_norm)                    # points [B,N,3] in the [-0.9, 0.9] frame
+out.landmarks [B,M,3], out.log_spread [B,M], out.anchor_logits [B,M,G], out.centres [B,G,3]
+```
+
+Design (measured choices, see docs/model_card.md):
+
+* **Tokenizer** (Point-BERT): ``num_tokens`` farthest-point centres, ``group_size``-NN groups,
+  a two-stage mini-PointNet per group, a positional MLP of each centre.
+* **Encoder**: ``encoder_depth`` pre-norm transformer blocks over the tokens.
+* **Conditional landmark decoder** (Perceiver style): one learnable query per landmark id, plus
+  an MLP embedding of that landmark's position on the rest-pose template (so that queries
+  start distinct and similar landmarks start similar); ``decoder_depth`` blocks of
+  self-attention over the queries and cross-attention to the tokens.
+* **Anchored head** (``head="anchored"``): each landmark is an attention-weighted mean of the
+  token centres, plus an MLP offset: ``x_m = sum_t softmax(a_m)_t c_t + o_m``. The logits
+  ``a`` [B,M,G] are returned so that the trainer can supervise them directly (a heat map over
+  tokens, see :mod:`omnifit_model.train.losses`), which is what lets the model leave the
+  mean-pose plateau early on a CPU budget. ``head="direct"`` regresses xyz with an MLP.
+* **Spread**: ``log_spread`` [B,M], the log of a Laplace scale per landmark (normalised
+  frame); the fitter turns it into per-landmark weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from omnifit_model.net.blocks import DecoderBlock, EncoderBlock
+from omnifit_model.net.tokenizer import PointTokenizer
+
+__all__ = ["LandmarkNetConfig", "LandmarkNet", "LandmarkOutput"]
+
+HEADS = ("anchored", "direct")
+
+
+@dataclasses.dataclass(frozen=True)
+class LandmarkNetConfig:
+    """Sizes of the landmark network (every field settable from YAML or the command line).
+
+    Attributes:
+        num_landmarks: M queries, one per landmark id.
+        num_tokens: G point tokens (farthest-point centres).
+        group_size: k points per token group.
+        dim: token and query width.
+        heads: attention heads.
+        encoder_depth, decoder_depth: transformer blocks.
+        mlp_ratio: MLP hidden width / dim.
+        tokenizer_hidden: mini-PointNet width.
+        head: "anchored" or "direct".
+    """
+
+    num_landmarks: int = 600
+    num_tokens: int = 128
+    group_size: int = 32
+    dim: int = 128
+    heads: int = 4
+    encoder_depth: int = 4
+    decoder_depth: int = 2
+    mlp_ratio: float = 4.0
+    tokenizer_hidden: int = 64
+    head: str = "anchored"
+
+    def __post_init__(self) -> None:
+        for f in ("num_landmarks", "num_tokens", "group_size", "dim", "heads", "encoder_depth", "decoder_depth", "tokenizer_hidden"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.endswith("depth") else 1):
+                raise ValueError(f"model.{f} must be a positive integer, got {v!r}")
+        if self.dim % self.heads:
+            raise ValueError(f"model.dim ({self.dim}) must be divisible by model.heads ({self.heads})")
+        if not self.mlp_ratio > 0:
+            raise ValueError(f"model.mlp_ratio must be > 0, got {self.mlp_ratio!r}")
+        if self.head not in HEADS:
+            raise ValueError(f"model.head must be one of {list(HEADS)}, got {self.head!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "model") -> LandmarkNetConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass
+class LandmarkOutput:
+    """Network output, all in the normalised frame.
+
+    Attributes:
+        landmarks: [B,M,3] predicted landmark positions.
+        log_spread: [B,M] log Laplace scale of each landmark's error (larger = less sure).
+        anchor_logits: [B,M,G] attention logits of the anchored head over the tokens (None for "direct").
+        centres: [B,G,3] the token centres.
+    """
+
+    landmarks: torch.Tensor
+    log_spread: torch.Tensor
+    anchor_logits: torch.Tensor | None
+    centres: torch.Tensor
+
+
+class LandmarkNet(nn.Module):
+    """Cloud (normalised frame) -> dense landmarks and their spreads."""
+
+    def __init__(self, config: LandmarkNetConfig, template: torch.Tensor | None = None) -> None:
+        super().__init__()
+        c = self.config = config
+        if template is None:
+            template = torch.zeros(c.num_landmarks, 3)
+        if tuple(template.shape) != (c.num_landmarks, 3):
+            raise ValueError(f"template must be [{c.num_landmarks}, 3], got {list(template.shape)}")
+        self.register_buffer("template", template.float().clone())
+        self.tokenizer = PointTokenizer(c.num_tokens, c.group_size, c.dim, c.tokenizer_hidden)
+        self.encoder = nn.ModuleList(EncoderBlock(c.dim, c.heads, c.mlp_ratio) for _ in range(c.encoder_depth))
+        self.enc_norm = nn.LayerNorm(c.dim)
+        self.query = nn.Parameter(torch.randn(c.num_landmarks, c.dim) * 0.02)
+        self.query_pos = nn.Sequential(nn.Linear(3, c.dim), nn.GELU(), nn.Linear(c.dim, c.dim))
+        self.decoder = nn.ModuleList(DecoderBlock(c.dim, c.heads, c.mlp_ratio) for _ in range(c.decoder_depth))
+        self.dec_norm = nn.LayerNorm(c.dim)
+        if c.head == "anchored":
+            self.anchor_q = nn.Linear(c.dim, c.dim)
+            self.anchor_k = nn.Linear(c.dim, c.dim)
+            self.offset = nn.Sequential(nn.Linear(c.dim, c.dim), nn.GELU(), nn.Linear(c.dim, 3))
+            nn.init.zeros_(self.offset[-1].weight)
+            nn.init.zeros_(self.offset[-1].bias)
+        else:
+            self.xyz = nn.Sequential(nn.Linear(c.dim, c.dim), nn.GELU(), nn.Linear(c.dim, 3))
+        self.spread = nn.Linear(c.dim, 1)
+        nn.init.zeros_(self.spread.weight)
+        nn.init.constant_(self.spread.bias, math.log(0.05))
+
+    def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tokens [B,G,D] (encoded, normalised) and centres [B,G,3] of ``points`` [B,N,3]."""
+        if points.ndim != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
+        if points.shape[1] < self.config.num_tokens:
+            raise ValueError(f"the cloud has {points.shape[1]} points, fewer than the model's "
+                             f"{self.config.num_tokens} tokens; give at least {max(self.config.num_tokens, self.config.group_size)} points")
+        x, centres = self.tokenizer(points)
+        for blk in self.encoder:
+            x = blk(x)
+        return self.enc_norm(x), centres
+
+    def decode(self, tokens: torch.Tensor, centres: torch.Tensor) -> LandmarkOutput:
+        B = tokens.shape[0]
+        q = (self.query + self.query_pos(self.template)).expand(B, -1, -1)
+        for blk in self.decoder:
+            q = blk(q, tokens)
+        q = self.dec_norm(q)
+        if self.config.head == "anchored":
+            logits = self.anchor_q(q) @ self.anchor_k(tokens).transpose(1, 2) / math.sqrt(q.shape[-1])  # [B,M,G]
+            lm = logits.softmax(-1) @ centres + self.offset(q)
+        else:
+            logits, lm = None, self.xyz(q)
+        return LandmarkOutput(lm, self.spread(q).squeeze(-1), logits, centres)
+
+    def forward(self, points: torch.Tensor) -> LandmarkOutput:
+        return self.decode(*self.encode(points))
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

@@ -1,0 +1,225 @@
+"""Training configuration: one YAML file per experiment (``configs/model/*.yaml``), overridable
+from the command line with dotted keys (``--set model.dim=192 optim.lr=3e-4``).
+
+Sections: ``model`` (:class:`~omnifit_model.net.landmark_net.LandmarkNetConfig`), ``landmarks``
+(count, allocation, seed of the body model's dense set), ``data`` (reader settings), ``optim``,
+``loss``, ``schedule`` (steps, logging, checkpoint and validation intervals).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from omnifit_model.net.landmark_net import LandmarkNetConfig
+
+__all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
+           "load_config", "apply_overrides"]
+
+
+def _check_fields(cls, d: Any, source: str) -> dict:
+    if d is None:
+        return {}
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: must be a mapping, got {type(d).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
+    return d
+
+
+def _positive(source: str, name: str, v: Any, integer: bool = True, zero: bool = False) -> None:
+    ok_type = (isinstance(v, int) and not isinstance(v, bool)) if integer else (isinstance(v, int | float) and not isinstance(v, bool))
+    if not ok_type or v < 0 or (v == 0 and not zero):
+        raise ValueError(f"{source}.{name} must be a {'non-negative' if zero else 'positive'} {'integer' if integer else 'number'}, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LandmarkConfig:
+    """The landmark set: ``body_model.landmarks(count, allocation, seed)``."""
+
+    count: int = 600
+    allocation: dict[str, int] | None = None
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Reader settings (see :class:`omnifit_data.shards.reader.ShardDataset`).
+
+    Attributes:
+        num_points: an int or [lo, hi]: points per cloud, one count per batch.
+        partial_ratio: share of single-view partial clouds (None: the manifest's reader default).
+        rotate: "yaw", "so3" or None.
+        num_workers: DataLoader worker processes (0: read in the training process).
+        val_samples: validation samples (the first ones of --val), val_points: their point count.
+    """
+
+    num_points: int | tuple[int, int] = (5000, 10000)
+    partial_ratio: float | None = None
+    rotate: str | None = "yaw"
+    num_workers: int = 0
+    val_samples: int = 128
+    val_points: int = 5000
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """AdamW with linear warm-up then cosine decay to ``lr * min_lr_ratio``."""
+
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 200
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    amp: str = "auto"  # "auto" (bf16 autocast on CUDA, off on CPU), "bf16", "fp16", "off"
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Weights of the loss terms (see :mod:`omnifit_model.train.losses`); ``anchor_sigma`` in normalised units."""
+
+    l1: float = 1.0
+    anchor: float = 0.05
+    anchor_sigma: float = 0.05
+    spread: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleConfig:
+    """Steps and intervals (in optimizer steps)."""
+
+    steps: int = 6000
+    log_every: int = 10
+    checkpoint_every: int = 200
+    val_every: int = 500
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    name: str = "compact"
+    body_model: str = "open"
+    model: LandmarkNetConfig = LandmarkNetConfig()
+    landmarks: LandmarkConfig = LandmarkConfig()
+    data: DataConfig = DataConfig()
+    optim: OptimConfig = OptimConfig()
+    loss: LossConfig = LossConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+
+    def __post_init__(self) -> None:
+        s = "config"
+        if self.model.num_landmarks != self.landmarks.count:
+            raise ValueError(f"{s}: model.num_landmarks ({self.model.num_landmarks}) must equal landmarks.count ({self.landmarks.count})")
+        np_ = self.data.num_points
+        lo, hi = (np_, np_) if isinstance(np_, int) else tuple(np_)
+        if not (isinstance(lo, int) and isinstance(hi, int) and 0 < lo <= hi):
+            raise ValueError(f"{s}.data.num_points must be an int or [lo, hi] with 0 < lo <= hi, got {np_!r}")
+        if lo < self.model.num_tokens or lo < self.model.group_size:
+            raise ValueError(f"{s}.data.num_points: {lo} points is fewer than model.num_tokens ({self.model.num_tokens}) "
+                             f"or model.group_size ({self.model.group_size})")
+        if self.data.partial_ratio is not None and not 0 <= self.data.partial_ratio <= 1:
+            raise ValueError(f"{s}.data.partial_ratio must be in [0, 1] or null, got {self.data.partial_ratio!r}")
+        if self.data.rotate not in ("yaw", "so3", None):
+            raise ValueError(f"{s}.data.rotate must be 'yaw', 'so3' or null, got {self.data.rotate!r}")
+        _positive(f"{s}.data", "num_workers", self.data.num_workers, zero=True)
+        _positive(f"{s}.data", "val_samples", self.data.val_samples, zero=True)
+        _positive(f"{s}.data", "val_points", self.data.val_points)
+        _positive(f"{s}.optim", "batch_size", self.optim.batch_size)
+        _positive(f"{s}.optim", "lr", self.optim.lr, integer=False)
+        _positive(f"{s}.optim", "weight_decay", self.optim.weight_decay, integer=False, zero=True)
+        _positive(f"{s}.optim", "warmup_steps", self.optim.warmup_steps, zero=True)
+        _positive(f"{s}.optim", "grad_clip", self.optim.grad_clip, integer=False, zero=True)
+        if not 0 <= self.optim.min_lr_ratio <= 1:
+            raise ValueError(f"{s}.optim.min_lr_ratio must be in [0, 1], got {self.optim.min_lr_ratio!r}")
+        if self.optim.amp not in ("auto", "bf16", "fp16", "off"):
+            raise ValueError(f"{s}.optim.amp must be auto, bf16, fp16 or off, got {self.optim.amp!r}")
+        for k in ("l1", "anchor", "spread"):
+            _positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
+        _positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
+        for k in ("steps", "log_every", "checkpoint_every", "val_every"):
+            _positive(f"{s}.schedule", k, getattr(self.schedule, k))
+        if self.model.head != "anchored" and self.loss.anchor > 0:
+            raise ValueError(f"{s}.loss.anchor must be 0 for model.head={self.model.head!r} (it supervises the anchored head)")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
+        d = _check_fields(cls, d, source)
+        kw: dict[str, Any] = {k: d[k] for k in ("name", "body_model") if k in d}
+        sections = {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig, "optim": OptimConfig,
+                    "loss": LossConfig, "schedule": ScheduleConfig}
+        for key, sub in sections.items():
+            vals = dict(_check_fields(sub, d.get(key), f"{source}: {key}"))
+            if key == "data" and isinstance(vals.get("num_points"), list):
+                vals["num_points"] = tuple(vals["num_points"])
+            if key == "optim" and isinstance(vals.get("betas"), list):
+                vals["betas"] = tuple(vals["betas"])
+            try:
+                kw[key] = sub(**vals)
+            except TypeError as e:
+                raise ValueError(f"{source}: {key}: {e}") from None
+        return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of the config."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _parse_value(text: str) -> Any:
+    import yaml
+
+    v = yaml.safe_load(text)
+    if isinstance(v, str):  # YAML 1.1 reads "3e-4" as a string
+        try:
+            return float(v)
+        except ValueError:
+            pass
+    return v
+
+
+def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """``["model.dim=192", "optim.lr=3e-4"]`` applied to a nested dict (a copy); values parsed as YAML."""
+    out = json.loads(json.dumps(d))
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. model.dim=192")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {item!r}: {p!r} is not a section")
+        node[parts[-1]] = _parse_value(text)
+    return out
+
+
+def load_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
+    """A :class:`TrainConfig` from a YAML file (None: the defaults) and dotted overrides."""
+    import yaml
+
+    d: dict[str, Any] = {}
+    source = "config"
+    if path is not None:
+        path = Path(path)
+        source = str(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        try:
+            d = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+        if not isinstance(d, dict):
+            raise ValueError(f"{path}: the top level must be a mapping")
+    if overrides:
+        d = apply_overrides(d, overrides)
+    return TrainConfig.from_dict(d, source)

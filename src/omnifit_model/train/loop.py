@@ -1,0 +1,380 @@
+"""The landmark trainer: a plain PyTorch loop (nanoGPT-style), one process or many under ``torchrun``.
+
+```bash
+omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact --out runs/compact
+torchrun --nproc_per_node 8 -m omnifit_model.train landmarks --config configs/model/paper.yaml --data ... --out ...
+```
+
+* Data: :class:`~omnifit_data.shards.reader.ShardDataset` (point counts per batch from
+  ``data.num_points``, partial clouds by the manifest's ratio, yaw or SO(3) rotations); each cloud
+  and its targets are normalised to [-0.9, 0.9] by the cloud's own box (as at inference).
+* Scale-out: the sampler makes *global* batches of ``batch_size * world_size`` keys and rank r
+  reads its slice, so N processes of batch b follow exactly the run of 1 process of batch N*b
+  (DDP averages the gradients; gloo on CPU, NCCL on GPUs).
+* Exact resume: ``ckpt-last.pt`` holds model, optimizer, scheduler, step, data position and RNG
+  state; a resumed run reaches bitwise the same weights as an uninterrupted one. Ctrl-C or
+  SIGTERM writes it and exits with 130.
+* Logs: ``log.csv`` (every ``log_every`` steps), ``val.csv``, TensorBoard when installed,
+  a progress line (terminal) or plain lines at least every 10 s (logs).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from omnifit_data.body.fileio import atomic_write, sha256_file
+from omnifit_data.body.regions import REGION_NAMES
+from omnifit_model.net.build import build_landmark_net, provenance
+from omnifit_model.net.normalize import normalize_cloud
+from omnifit_model.train import losses
+from omnifit_model.train.checkpoint import FORMAT, load_state, save_state, save_weights
+from omnifit_model.train.config import TrainConfig
+
+__all__ = ["train", "TrainResult", "evaluate", "lr_at"]
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What a run ended with: ``step`` reached, ``stopped`` (before ``schedule.steps``), ``interrupted`` (by a signal),
+    the last validation errors [cm] per region and the paths written."""
+
+    step: int
+    stopped: bool
+    interrupted: bool
+    val_cm: dict[str, float] | None
+    out: Path
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning-rate factor at ``step``: linear warm-up, then cosine to ``min_lr_ratio``."""
+    o, total = cfg.optim, cfg.schedule.steps
+    if o.warmup_steps and step < o.warmup_steps:
+        return (step + 1) / o.warmup_steps
+    t = min(1.0, (step - o.warmup_steps) / max(1, total - o.warmup_steps))
+    return o.min_lr_ratio + (1 - o.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t))
+
+
+class _RankBatches(torch.utils.data.Sampler):
+    """This rank's slice of the global batches, from global batch ``start`` of epoch ``epoch`` on."""
+
+    def __init__(self, base, rank: int, world: int, start: int) -> None:
+        self.base, self.rank, self.world, self.start = base, rank, world, start
+
+    def __len__(self) -> int:
+        return max(0, len(self.base) - self.start)
+
+    def __iter__(self) -> Iterator[list]:
+        per = self.base.batch_size // self.world
+        for b, keys in enumerate(self.base):
+            if b >= self.start:
+                yield keys[self.rank * per:(self.rank + 1) * per]
+
+
+def _dist() -> tuple[int, int, torch.device]:
+    """(rank, world size, device); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return 0, 1, torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    import torch.distributed as dist
+
+    cuda = torch.cuda.is_available()
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if cuda else "gloo")
+    rank = dist.get_rank()
+    dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0"))) if cuda else torch.device("cpu")
+    if cuda:
+        torch.cuda.set_device(dev)
+    return rank, world, dev
+
+
+def _amp(cfg: TrainConfig, device: torch.device):
+    mode = cfg.optim.amp
+    if mode == "auto":
+        mode = "bf16" if device.type == "cuda" else "off"
+    if mode == "off":
+        return torch.autocast(device.type, enabled=False)
+    return torch.autocast(device.type, dtype=torch.bfloat16 if mode == "bf16" else torch.float16)
+
+
+def _batch_targets(batch: dict[str, Any], ids: torch.Tensor | None, device: torch.device):
+    pts = batch["points"].to(device, torch.float32)
+    tgt = batch["landmarks"] if ids is None else batch["vertices"].index_select(1, ids)
+    x, c, s = normalize_cloud(pts)
+    return x, (tgt.to(device, torch.float32) - c[:, None]) / s[:, None, None], c, s
+
+
+def _loss(net, cfg: TrainConfig, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    out = net(x)
+    l1 = losses.landmark_l1(out.landmarks, y)
+    total = cfg.loss.l1 * l1
+    parts = {"l1": float(l1.detach())}
+    if cfg.loss.anchor > 0 and out.anchor_logits is not None:
+        a = losses.anchor_heatmap_loss(out.anchor_logits.float(), out.centres, y, cfg.loss.anchor_sigma)
+        total = total + cfg.loss.anchor * a
+        parts["anchor"] = float(a.detach())
+    if cfg.loss.spread > 0:
+        sp = losses.spread_nll(out.log_spread.float(), out.landmarks, y)
+        total = total + cfg.loss.spread * sp
+        parts["spread"] = float(sp.detach())
+    parts["loss"] = float(total.detach())
+    return total, parts
+
+
+@torch.no_grad()
+def evaluate(net, loader, ids, region: np.ndarray, device: torch.device) -> dict[str, float]:
+    """Mean landmark error [cm] over All and per region (metres after undoing the normalisation)."""
+    was = net.training
+    net.eval()
+    errs = []
+    for batch in loader:
+        x, y, c, s = _batch_targets(batch, ids, device)
+        pred = net(x).landmarks
+        errs.append(((pred - y).norm(dim=-1) * s[:, None]).cpu())
+    net.train(was)
+    e = torch.cat(errs).numpy() * 100.0  # [n, M] cm
+    out = {"all": float(e.mean())}
+    for code, name in enumerate(REGION_NAMES):
+        m = region == code
+        if m.any():
+            out[name] = float(e[:, m].mean())
+    return out
+
+
+class _Log:
+    """CSV rows (atomic rewrite is not needed: appended lines, flushed), optional TensorBoard."""
+
+    def __init__(self, path: Path, fields: list[str], tb_dir: Path | None) -> None:
+        self.path, self.fields = path, fields
+        new = not path.exists()
+        self.f = open(path, "a", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=fields, extrasaction="ignore")
+        if new:
+            self.w.writeheader()
+        self.tb = None
+        if tb_dir is not None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(tb_dir))
+            except Exception:  # tensorboard not installed
+                self.tb = None
+
+    def row(self, step: int, vals: dict[str, Any], prefix: str) -> None:
+        self.w.writerow({"step": step, **vals})
+        self.f.flush()
+        if self.tb is not None:
+            for k, v in vals.items():
+                if isinstance(v, int | float):
+                    self.tb.add_scalar(f"{prefix}/{k}", v, step)
+
+    def close(self) -> None:
+        self.f.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop rows past ``step`` (written after the checkpoint a resumed run restarts from)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= step]
+    with atomic_write(path, "w") as f:
+        csv.writer(f).writerows(keep)
+
+
+def _manifest_sha(root: Path) -> str:
+    return sha256_file(root / "manifest.json")
+
+
+def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
+          stop_after: int | None = None, progress: bool = True) -> TrainResult:
+    """Train (or resume, when ``out/ckpt-last.pt`` exists) the landmark network.
+
+    Args:
+        cfg: the resolved config (its copy goes to ``out/config.yaml``).
+        data, val: shard folders (``val`` optional).
+        out: run folder.
+        stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
+            would, for resumable chunks of a long run.
+    """
+    import yaml
+
+    from omnifit_data.body import load_body_model
+    from omnifit_data.shards.reader import ShardBatchSampler, ShardDataset, collate
+
+    rank, world, device = _dist()
+    main_proc = rank == 0
+    out = Path(out)
+    data = Path(data)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    if cfg.optim.batch_size % 1:
+        raise ValueError("optim.batch_size must be an integer")
+    body = load_body_model(cfg.body_model)
+    lset = body.landmarks(cfg.landmarks.count, cfg.landmarks.allocation, cfg.landmarks.seed)
+    ds = ShardDataset(data, fields=("points", "landmarks"), num_points=cfg.data.num_points,
+                      partial_ratio=cfg.data.partial_ratio, rotate=cfg.data.rotate, seed=cfg.schedule.seed)
+    man_body = (ds.manifest.get("body_model") or {}).get("checksum")
+    if man_body is not None and man_body != body.checksum:
+        raise ValueError(f"{data / 'manifest.json'}: field 'body_model.checksum' {man_body[:12]}... differs from the "
+                         f"training body model's {body.checksum[:12]}...")
+    stored = int((ds.manifest.get("config", {}).get("synth") or {}).get("num_landmarks", 600))
+    same_set = stored == lset.count and np.array_equal(lset.indices, body.landmarks(stored).indices)
+    ids = None
+    if not same_set:  # another landmark set: read the ground-truth vertices and take its ids
+        ds = ShardDataset(data, fields=("points", "vertices"), num_points=cfg.data.num_points,
+                          partial_ratio=cfg.data.partial_ratio, rotate=cfg.data.rotate, seed=cfg.schedule.seed)
+        ids = torch.as_tensor(lset.indices, dtype=torch.long)
+    gbatch = cfg.optim.batch_size * world
+    if len(ds) < gbatch:
+        raise ValueError(f"{data}: {len(ds)} samples, fewer than one global batch of {gbatch}")
+    torch.manual_seed(cfg.schedule.seed)
+    net = build_landmark_net(cfg.model, body, lset).to(device)
+    decay = [p for n, p in net.named_parameters() if p.ndim >= 2 and n != "query"]
+    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2 or n == "query"]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+                            lr=cfg.optim.lr, betas=cfg.optim.betas)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, cfg))
+    meta = provenance(cfg.model, lset, data_manifest_sha256=_manifest_sha(data), data_config_hash=ds.manifest.get("config_hash"),
+                      train_config_hash=cfg.hash(), name=cfg.name)
+    step, epoch, batch_in_epoch, best, seen = 0, 0, 0, float("inf"), 0
+    last = out / "ckpt-last.pt"
+    if last.exists():
+        st = load_state(last)
+        if st["config_hash"] != cfg.hash():
+            raise ValueError(f"{last}: was written by another config (hash {st['config_hash'][:12]}... vs {cfg.hash()[:12]}...); "
+                             "use a new --out or the same config")
+        if st["meta"]["data_manifest_sha256"] != meta["data_manifest_sha256"]:
+            raise ValueError(f"{last}: was trained on other data (manifest sha256 differs from {data / 'manifest.json'})")
+        net.load_state_dict(st["model"])
+        opt.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["scheduler"])
+        step, epoch, batch_in_epoch, best, seen = st["step"], st["epoch"], st["batch_in_epoch"], st["best"], st["samples_seen"]
+        torch.set_rng_state(st["rng"])
+        if main_proc:
+            print(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})", flush=True)
+    ddp = net
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        ddp = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    val_loader, region = None, np.asarray(lset.region)
+    if val is not None and cfg.data.val_samples > 0:
+        vds = ShardDataset(val, fields=("points", "landmarks") if ids is None else ("points", "vertices"),
+                           num_points=cfg.data.val_points, rotate=cfg.data.rotate, seed=12345)
+        sub = torch.utils.data.Subset(vds, range(min(cfg.data.val_samples, len(vds))))
+        val_loader = torch.utils.data.DataLoader(sub, batch_size=cfg.optim.batch_size, shuffle=False, collate_fn=collate)
+    if main_proc:
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_write(out / "config.yaml", "w") as f:
+            yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
+        _truncate_log(out / "log.csv", step)
+        _truncate_log(out / "val.csv", step)
+        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", "loss", "l1", "anchor", "spread", "samples_per_s", "elapsed_s"],
+                   out / "tb")
+        vlog = _Log(out / "val.csv", ["step", "samples_seen", "all", *REGION_NAMES], None)
+    stop = {"flag": False}
+
+    def _on_signal(signum, frame):  # finish the step, checkpoint, exit
+        stop["flag"] = True
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main_proc else {}
+
+    def checkpoint(tag: str = "last") -> None:
+        if not main_proc:
+            return
+        save_state(out / f"ckpt-{tag}.pt", {
+            "format": FORMAT, "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "best": best, "samples_seen": seen,
+            "rng": torch.get_rng_state(), "config": cfg.to_dict(), "config_hash": cfg.hash(), "meta": meta})
+
+    base = ShardBatchSampler(ds, gbatch, shuffle=True, drop_last=True)
+    tty = progress and sys.stdout.isatty()
+    t_start, t_last_print, ran, val_cm = time.perf_counter(), 0.0, 0, None
+    window: list[tuple[float, int]] = []
+    amp = _amp(cfg, device)
+    net.train()
+    try:
+        while step < cfg.schedule.steps and not stop["flag"]:
+            base.set_epoch(epoch)
+            loader = torch.utils.data.DataLoader(ds, batch_sampler=_RankBatches(base, rank, world, batch_in_epoch),
+                                                 num_workers=cfg.data.num_workers, collate_fn=collate,
+                                                 persistent_workers=False)
+            for batch in loader:
+                t0 = time.perf_counter()
+                x, y, _, _ = _batch_targets(batch, ids, device)
+                with amp:
+                    loss, parts = _loss(ddp, cfg, x, y)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.optim.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.grad_clip)
+                opt.step()
+                sched.step()
+                step += 1
+                ran += 1
+                batch_in_epoch += 1
+                seen += gbatch
+                window = (window + [(time.perf_counter() - t0, gbatch)])[-20:]
+                if main_proc:
+                    rate = sum(n for _, n in window) / max(1e-9, sum(t for t, _ in window))
+                    if step % cfg.schedule.log_every == 0:
+                        log.row(step, {"epoch": epoch, "samples_seen": seen, "lr": sched.get_last_lr()[0], **parts,
+                                       "samples_per_s": round(rate, 2), "elapsed_s": round(time.perf_counter() - t_start, 1)}, "train")
+                    now = time.perf_counter()
+                    if progress and (tty or now - t_last_print >= 10.0 or step == cfg.schedule.steps):
+                        eta = (cfg.schedule.steps - step) * gbatch / max(rate, 1e-9)
+                        line = (f"step {step}/{cfg.schedule.steps}  loss {parts['loss']:.4f}  l1 {parts['l1']:.4f}  "
+                                f"{rate:.1f} samples/s  ETA {eta / 60:.1f} min")
+                        print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+                        t_last_print = now
+                if val_loader is not None and (step % cfg.schedule.val_every == 0 or step == cfg.schedule.steps):
+                    if main_proc:
+                        val_cm = evaluate(net, val_loader, ids, region, device)
+                        vlog.row(step, {"samples_seen": seen, **{k: round(v, 3) for k, v in val_cm.items()}}, "val")
+                        if tty:
+                            print()
+                        print(f"val step {step}: landmark error [cm] " + "  ".join(f"{k} {v:.2f}" for k, v in val_cm.items()), flush=True)
+                        if val_cm["all"] < best:
+                            best = val_cm["all"]
+                            save_weights(out / "best.safetensors", net.state_dict(), {**meta, "step": step, "val_cm": val_cm})
+                if step % cfg.schedule.checkpoint_every == 0:
+                    checkpoint()
+                if step >= cfg.schedule.steps or stop["flag"] or (stop_after is not None and ran >= stop_after):
+                    break
+            else:
+                epoch, batch_in_epoch = epoch + 1, 0
+                continue
+            if stop_after is not None and ran >= stop_after:
+                break
+        checkpoint()
+        if main_proc and step >= cfg.schedule.steps:
+            save_weights(out / "final.safetensors", net.state_dict(), {**meta, "step": step, "val_cm": val_cm})
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if main_proc:
+            if tty:
+                print()
+            log.close()
+            vlog.close()
+    stopped = step < cfg.schedule.steps
+    if main_proc and stopped:
+        print(f"stopped at step {step}; resume with the same command (it continues from {last})", flush=True)
+    return TrainResult(step, stopped, stop["flag"], val_cm, out)

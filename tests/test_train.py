@@ -1,0 +1,145 @@
+"""The landmark trainer: exact resume, DDP equivalence, config handling, logs, overfitting (slow)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from omnifit_model.train.checkpoint import load_state
+from omnifit_model.train.config import TrainConfig, apply_overrides, load_config
+from omnifit_model.train.loop import lr_at, train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["model.num_tokens=16", "model.group_size=8", "model.dim=32", "model.heads=2", "model.encoder_depth=1",
+        "model.decoder_depth=1", "model.tokenizer_hidden=16", "data.num_points=[256, 384]", "optim.batch_size=4",
+        "optim.warmup_steps=2", "schedule.log_every=1", "schedule.checkpoint_every=2", "schedule.val_every=3",
+        "data.val_samples=4", "data.val_points=256"]
+
+
+@pytest.fixture(scope="module")
+def tiny_shards(tmp_path_factory):
+    """8 real samples (cape_like, small clouds, no render), one shard."""
+    from omnifit_data.pipeline import generate, resolve_config
+
+    out = tmp_path_factory.mktemp("lmshards") / "tiny8"
+    cfg = resolve_config({"name": "tiny8", "num_samples": 8, "samples_per_shard": 8, "seed": 99, "body_model": "open",
+                          "generator": "omnifit_data.synth.sample:make_sample",
+                          "synth": {"preset": "cape_like", "num_points": 1024, "num_partial": 512, "image_size": 16,
+                                    "render": False, "num_landmarks": 600}})
+    generate(cfg, out, workers=0, progress=False)
+    return out
+
+
+def _cfg(*extra: str) -> TrainConfig:
+    return load_config(ROOT / "configs/model/compact.yaml", [*TINY, *extra])
+
+
+def _weights(run: Path) -> dict[str, torch.Tensor]:
+    return load_state(run / "ckpt-last.pt")["model"]
+
+
+def test_shipped_configs_load():
+    c = load_config(ROOT / "configs/model/compact.yaml")
+    p = load_config(ROOT / "configs/model/paper.yaml")
+    assert c.model.num_landmarks == 600 and p.model.dim > c.model.dim
+    assert load_config(None).model == TrainConfig().model
+
+
+@pytest.mark.parametrize("override, match", [
+    ("optim.lr=-1", "optim.lr"), ("model.num_landmarks=500", "landmarks.count"), ("data.num_points=[10, 5]", "num_points"),
+    ("data.rotate=sideways", "rotate"), ("optim.amp=fp8", "amp"), ("model.head=direct", "loss.anchor"),
+    ("data.num_points=8", "fewer than model.num_tokens"), ("schedule.bogus=1", "unknown field")])
+def test_config_errors_name_the_field(override, match):
+    with pytest.raises(ValueError, match=match):
+        load_config(ROOT / "configs/model/compact.yaml", [override])
+
+
+def test_overrides_and_bad_yaml(tmp_path):
+    d = apply_overrides({"optim": {"lr": 1.0}}, ["optim.lr=3e-4", "model.dim=64"])
+    assert d == {"optim": {"lr": 3e-4}, "model": {"dim": 64}}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        apply_overrides({}, ["optim.lr"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: [unclosed\n")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        load_config(bad)
+    with pytest.raises(FileNotFoundError):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_lr_schedule():
+    c = _cfg("schedule.steps=100", "optim.warmup_steps=10", "optim.min_lr_ratio=0.1")
+    assert lr_at(0, c) == pytest.approx(0.1) and lr_at(9, c) == pytest.approx(1.0)
+    assert lr_at(10, c) == pytest.approx(1.0) and lr_at(100, c) == pytest.approx(0.1)
+    assert lr_at(55, c) == pytest.approx(0.1 + 0.9 * 0.5)
+
+
+def test_exact_resume_is_bitwise(tiny_shards, tmp_path):
+    cfg = _cfg("schedule.steps=5")
+    full = train(cfg, tiny_shards, tmp_path / "full", val=tiny_shards, progress=False)
+    assert full.step == 5 and not full.stopped
+    part = train(cfg, tiny_shards, tmp_path / "part", val=tiny_shards, stop_after=2, progress=False)
+    assert part.step == 2 and part.stopped and not part.interrupted
+    res = train(cfg, tiny_shards, tmp_path / "part", val=tiny_shards, progress=False)
+    assert res.step == 5
+    a, b = _weights(tmp_path / "full"), _weights(tmp_path / "part")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # the logs of the resumed run have each step once, like the uninterrupted one
+    rows = list(csv.DictReader(open(tmp_path / "part" / "log.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5]
+    full_rows = list(csv.DictReader(open(tmp_path / "full" / "log.csv")))
+    assert [r["loss"] for r in rows] == [r["loss"] for r in full_rows]
+    assert (tmp_path / "part" / "final.safetensors").is_file() and (tmp_path / "part" / "config.yaml").is_file()
+    val = list(csv.DictReader(open(tmp_path / "part" / "val.csv")))
+    assert [int(r["step"]) for r in val] == [3, 5] and all(float(r["hands"]) > 0 for r in val)
+
+
+def test_resume_refuses_another_config(tiny_shards, tmp_path):
+    train(_cfg("schedule.steps=3"), tiny_shards, tmp_path / "r", stop_after=1, progress=False)
+    with pytest.raises(ValueError, match="another config"):
+        train(_cfg("schedule.steps=3", "optim.lr=0.01"), tiny_shards, tmp_path / "r", progress=False)
+
+
+def test_ddp_two_processes_match_one_with_double_batch(tiny_shards, tmp_path):
+    cfg_one = _cfg("schedule.steps=3", "optim.batch_size=8", "schedule.val_every=100")
+    train(cfg_one, tiny_shards, tmp_path / "one", progress=False)
+    cfg_two = apply_overrides(cfg_one.to_dict(), ["optim.batch_size=4"])
+    (tmp_path / "two.yaml").write_text(yaml.safe_dump(cfg_two))
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_"))}
+    env["OMP_NUM_THREADS"] = "1"
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+                        "-m", "omnifit_model.train", "landmarks", "--config", str(tmp_path / "two.yaml"),
+                        "--data", str(tiny_shards), "--out", str(tmp_path / "two")],
+                       capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    a, b = _weights(tmp_path / "one"), _weights(tmp_path / "two")
+    for k in a:
+        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6), (k, float((a[k] - b[k]).abs().max()))
+    # and the runs did train: the weights moved away from the seeded initialisation
+    from omnifit_data.body import load_body_model
+    from omnifit_model.net.build import build_landmark_net
+
+    body = load_body_model("open")
+    torch.manual_seed(cfg_one.schedule.seed)
+    init = build_landmark_net(cfg_one.model, body, body.landmarks(600)).state_dict()
+    assert max(float((a[k] - init[k]).abs().max()) for k in a) > 1e-4
+
+
+@pytest.mark.slow
+def test_overfits_eight_samples(tiny_shards, tmp_path):
+    """Network, loss and normalisation agree: 8 samples are learnt to < 0.5 cm mean landmark error."""
+    cfg = _cfg("schedule.steps=1500", "optim.batch_size=8", "optim.lr=2e-3", "optim.weight_decay=0", "optim.warmup_steps=50",
+               "data.partial_ratio=0", "data.rotate=null", "data.num_points=1024", "data.val_points=1024", "data.val_samples=8",
+               "model.num_tokens=64", "model.group_size=16", "model.dim=64", "model.encoder_depth=2",
+               "schedule.val_every=250", "schedule.checkpoint_every=500", "schedule.log_every=50")
+    res = train(cfg, tiny_shards, tmp_path / "fit", val=tiny_shards, progress=False)
+    assert res.val_cm["all"] < 0.5, res.val_cm
