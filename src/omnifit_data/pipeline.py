@@ -243,24 +243,42 @@ def generator_source_hash(generator: Callable[..., Any]) -> str | None:
 _CTX: dict[str, tuple[Callable[..., Any], Any, Any]] = {}
 
 
+def build_context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
+    """(generator, synth config — a list of them for a ``mix`` —, body model) of a resolved config.
+
+    The driver calls it before it writes anything, so that a bad ``synth`` block, generator or
+    body model fails with nothing left behind; every worker builds it once (:func:`_context`).
+    """
+    from omnifit_data.body import load_body_model
+
+    gen = resolve_generator(config["generator"])
+    load = _synth_loader(config, gen)
+    if config.get("mix"):
+        synth = []
+        for j, c in enumerate(config["mix"]):
+            try:
+                synth.append(load(copy.deepcopy(c["synth"])))
+            except (ValueError, TypeError, KeyError) as e:
+                raise ValueError(f"field 'mix[{j}].synth': {e}") from e
+    else:
+        try:
+            synth = load(copy.deepcopy(config["synth"]))
+        except (ValueError, TypeError, KeyError) as e:
+            raise ValueError(f"field 'synth': {e}") from e
+    body = load_body_model(config["body_model"])
+    return gen, synth, body
+
+
 def _context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
-    """(generator, synth config — a list of them for a ``mix`` —, body model), built once per process and config."""
+    """:func:`build_context`, once per process and config, single-threaded torch."""
     key = config_hash(config)
     if key not in _CTX:
         import torch
 
-        from omnifit_data.body import load_body_model
-
         torch.set_num_threads(1)
-        gen = resolve_generator(config["generator"])
-        load = _synth_loader(config, gen)
-        if config.get("mix"):
-            synth = [load(copy.deepcopy(c["synth"])) for c in config["mix"]]
-        else:
-            synth = load(copy.deepcopy(config["synth"]))
-        body = load_body_model(config["body_model"])
+        ctx = build_context(config)
         _CTX.clear()
-        _CTX[key] = (gen, synth, body)
+        _CTX[key] = ctx
     return _CTX[key]
 
 
@@ -291,18 +309,14 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
     return entry
 
 
-_QUEUE: Any = None
-
-
-def _init_pool_worker(queue: Any) -> None:
-    global _QUEUE
-    _QUEUE = queue
+def _init_pool_worker() -> None:
     os.environ.update(_SINGLE_THREAD_ENV)
 
 
 def _pool_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
-    q = _QUEUE
-    return generate_shard(config, out, shard, on_sample=(lambda: q.put(1)) if q is not None else None)
+    from omnifit_data.workers import report
+
+    return generate_shard(config, out, shard, on_sample=lambda: report(1))
 
 
 def _ray_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
@@ -384,33 +398,45 @@ def _keep_existing(out: Path, config: dict[str, Any], man: dict[str, Any]) -> di
 
 
 def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, executor: str = "local",
-             address: str | None = None, progress: bool = True) -> dict[str, Any]:
+             address: str | None = None, progress: bool = True, source: str = "config") -> dict[str, Any]:
     """Generate (or finish) the shards of a resolved config in ``out``; return the manifest.
+
+    The config is checked in full (generator, ``synth`` block, body model) before anything is
+    written: a config that fails leaves no folder behind. A folder that holds no shard yet (an
+    earlier run that failed or was stopped before its first shard) takes the new config.
+    Ctrl-C / SIGTERM (``KeyboardInterrupt``) stop the workers at once; the manifest keeps every
+    finished shard, half-written temporaries are removed, and a rerun finishes the folder.
 
     Args:
         config: from :func:`load_config` / :func:`resolve_config`.
         out: output folder (gets ``manifest.json``, ``config.yaml``, ``shard-*.h5``).
         workers: local processes (``local``; 0 = in this process, for debugging), or CPUs of the
             local Ray instance started when ``address`` is None (``ray``).
-        executor: ``"local"`` (process pool) or ``"ray"`` (one ``ray.remote`` task per shard).
+        executor: ``"local"`` (process pool, :func:`omnifit_data.workers.run_pool`) or ``"ray"``
+            (one ``ray.remote`` task per shard).
         address: Ray cluster address (``"auto"`` or ``HOST:PORT``); None starts a local instance.
-        progress: show a rich progress bar with ETA.
+        progress: show progress (a bar on a terminal, plain lines every 10 s otherwise).
+        source: the config's name in error messages (its file).
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor '{executor}'; valid: local, ray")
-    if workers < 0:
-        raise ValueError(f"--workers must be >= 0, got {workers}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"--workers must be an integer >= 0 (0 = in this process), got {workers!r}")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; --out must be a folder (new or from an earlier run)")
+    try:
+        gen, _, body = build_context(config)  # everything that can fail on the config, before any write
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from e
     with _folder_lock(out):
-        from omnifit_data.body import load_body_model
-
-        body = load_body_model(config["body_model"])
-        gen = resolve_generator(config["generator"])
         man = _new_manifest(config, body.checksum, generator_version(gen))
         man["generator"]["source_sha256"] = generator_source_hash(gen)
         old_path = out / MANIFEST
-        if old_path.is_file():
-            old = load_manifest(out)
+        old = load_manifest(out) if old_path.is_file() else None
+        if old is not None and not old["shards"] and not any(out.glob("shard-*.h5")):
+            old = None  # nothing was made here yet: the folder takes this config
+        if old is not None:
             if old["config_hash"] != man["config_hash"]:
                 raise ValueError(f"{old_path}: folder holds shards of a different config (hash {old['config_hash'][:12]}..., "
                                  f"new {man['config_hash'][:12]}...); use a new --out folder or delete this one")
@@ -419,94 +445,60 @@ def generate(config: dict[str, Any], out: str | os.PathLike, workers: int = 1, e
                 if was != now and old["shards"]:
                     raise ValueError(f"{old_path}: field '{field}' is {was!r} but this run has {now!r}: finishing the folder "
                                      "would mix samples of two versions; use a new --out folder")
-        elif any(out.glob("shard-*.h5")):
-            raise ValueError(f"{out}: holds shard files but no manifest.json; use a new --out folder or delete them")
             was = old.get("generator", {}).get("source_sha256")
             if old["shards"] and was and was != man["generator"]["source_sha256"]:
                 print(f"omnifit: warning: {old_path}: the generator's source files changed since this folder was started "
                       "(field 'generator.source_sha256'); kept shards were made by the old code", file=sys.stderr)
+        elif any(out.glob("shard-*.h5")):
+            raise ValueError(f"{out}: holds shard files but no manifest.json; use a new --out folder or delete them")
         with atomic_write(out / CONFIG_COPY, "w") as f:
             yaml.safe_dump(config, f, sort_keys=False)
-        keep = _keep_existing(out, config, load_manifest(out) if old_path.is_file() else {})
+        keep = _keep_existing(out, config, old or {})
         man["shards"] = list(keep.values())
         write_manifest(out, man)
         plan = plan_shards(config)
         todo = [k for k, _, _ in plan if k not in keep]
         total = config["num_samples"]
         done_samples = sum(e["count"] for e in keep.values())
-        with _progress(progress, total, done_samples, f"{config['name']} -> {out}") as advance:
-            def finished(entry: dict[str, Any]) -> None:
-                man["shards"].append(entry)
-                write_manifest(out, man)
+        from omnifit_data.progress import progress as show_progress
 
-            if todo:
-                if executor == "ray":
-                    _run_ray(config, out, todo, workers, address, finished, advance)
-                elif workers == 0:
-                    for k in todo:
-                        finished(generate_shard(config, out, k, on_sample=lambda: advance(1)))
-                else:
-                    _run_pool(config, out, todo, workers, finished, advance)
+        try:
+            with show_progress(total, done_samples, f"{config['name']} -> {out}", "samples", enabled=progress) as advance:
+                def finished(entry: dict[str, Any]) -> None:
+                    man["shards"].append(entry)
+                    write_manifest(out, man)
+
+                if todo:
+                    if executor == "ray":
+                        _run_ray(config, out, todo, workers, address, finished, advance)
+                    elif workers == 0:
+                        for k in todo:
+                            finished(generate_shard(config, out, k, on_sample=lambda: advance(1)))
+                    else:
+                        _run_pool(config, out, todo, workers, finished, advance)
+        except BaseException:
+            if executor == "local":  # the workers are stopped: their half-written shards go
+                for tmp in out.glob(".shard-*.tmp"):
+                    tmp.unlink(missing_ok=True)
+            raise
         man["complete"] = len(man["shards"]) == len(plan)
         write_manifest(out, man)
         return load_manifest(out)
 
 
-@contextlib.contextmanager
-def _progress(show: bool, total: int, completed: int, label: str) -> Iterator[Callable[[int], None]]:
-    if not show:
-        yield lambda n: None
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    with Progress(*cols) as prog:
-        task = prog.add_task(label, total=total, completed=completed)
-        yield lambda n: prog.advance(task, n)
-
-
 def _run_pool(config, out, todo, workers, finished, advance) -> None:
-    import concurrent.futures as cf
-    import multiprocessing as mp
-    import queue as queue_mod
+    """The shards ``todo`` on a :func:`omnifit_data.workers.run_pool` of ``workers`` processes.
 
-    saved = {k: os.environ.get(k) for k in (*_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD")}
-    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers' server before it imports numpy/torch
-    # forkserver: one clean server process (no threads; imports, body model and clothing caches warmed
-    # once by omnifit_data.pool_preload) forks the workers, so each starts in well under a second
-    # instead of ~2.5 s; spawn where forkserver does not exist.
-    os.environ["OMNIFIT_POOL_PRELOAD"] = "1"
-    try:
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["omnifit_data.pipeline", "omnifit_data.pool_preload"])
-    except ValueError:
-        ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    try:
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                    initializer=_init_pool_worker, initargs=(q,)) as pool:
-            pending = {pool.submit(_pool_task, config, str(out), k) for k in todo}
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-                with contextlib.suppress(queue_mod.Empty):
-                    while True:
-                        advance(q.get_nowait())
-                for fut in done:
-                    finished(fut.result())
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    The pool's fork server (one clean process, no threads) imports and warms everything once
+    (:mod:`omnifit_data.pool_preload`: imports, body model, clothing caches), so each worker starts
+    in well under a second instead of ~2.5 s; every process runs single-threaded.
+    """
+    from omnifit_data.workers import run_pool
+
+    run_pool(_pool_task, [(config, str(out), k) for k in todo], workers,
+             on_result=lambda i, entry: finished(entry), on_message=advance,
+             initializer=_init_pool_worker, preload=["omnifit_data.pipeline", "omnifit_data.pool_preload"],
+             env={**_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"})
 
 
 def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
@@ -536,13 +528,19 @@ def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
     try:
         task = ray.remote(num_cpus=1, max_retries=2)(_ray_task)
         refs = {task.remote(config, str(out.resolve()), k): k for k in todo}
-        while refs:
-            done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
-            for r in done:
-                entry = ray.get(r)
-                refs.pop(r)
-                finished(entry)
-                advance(entry["count"])
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+                for r in done:
+                    entry = ray.get(r)
+                    refs.pop(r)
+                    finished(entry)
+                    advance(entry["count"])
+        except BaseException:  # Ctrl-C, SIGTERM or a failed task: the queued and running tasks go too
+            for r in refs:
+                with contextlib.suppress(Exception):
+                    ray.cancel(r, force=True)
+            raise
     finally:
         if started:
             ray.shutdown()

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 
 #: set by :func:`warm`: None (not run), "ok", or the reason it stopped early
@@ -57,4 +58,7 @@ def warm() -> str:
 
 
 if os.environ.get("OMNIFIT_POOL_PRELOAD") == "1":
+    # a fork server: a terminal's Ctrl-C reaches the whole process group, but the driver decides when
+    # the pool stops (omnifit_data.workers); the server ignores SIGINT from here on, and so do its workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     warm()

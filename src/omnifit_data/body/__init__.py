@@ -1,14 +1,29 @@
 """SMPL-X-layout body models: parameters, skinning, regions, landmarks.
 
-This package depends on nothing else of OmniFit.
+This package depends on nothing else of OmniFit. Its names load on first use (PEP 562), so
+importing a torch-free part (``fileio``, ``modelfile``, ``registry.resolve_model_path``) or a
+command-line module does not import torch.
 """
 
-from omnifit_data.body.landmarks import LandmarkSet, select_landmarks
-from omnifit_data.body.model import BodyModel
-from omnifit_data.body.params import BodyOutput, BodyParams
-from omnifit_data.body.regions import REGION_NAMES, REGION_RULE, Regions
-from omnifit_data.body.registry import OPEN_MODEL_PATH, load_body_model
-from omnifit_data.body.skeleton import JOINT_NAMES, PARENTS
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_LAZY = {
+    "LandmarkSet": "landmarks",
+    "select_landmarks": "landmarks",
+    "BodyModel": "model",
+    "BodyOutput": "params",
+    "BodyParams": "params",
+    "REGION_NAMES": "regions",
+    "REGION_RULE": "regions",
+    "Regions": "regions",
+    "OPEN_MODEL_PATH": "registry",
+    "load_body_model": "registry",
+    "JOINT_NAMES": "skeleton",
+    "PARENTS": "skeleton",
+}
 
 __all__ = [
     "BodyModel",
@@ -24,3 +39,24 @@ __all__ = [
     "load_body_model",
     "select_landmarks",
 ]
+
+if TYPE_CHECKING:
+    from omnifit_data.body.landmarks import LandmarkSet, select_landmarks
+    from omnifit_data.body.model import BodyModel
+    from omnifit_data.body.params import BodyOutput, BodyParams
+    from omnifit_data.body.regions import REGION_NAMES, REGION_RULE, Regions
+    from omnifit_data.body.registry import OPEN_MODEL_PATH, load_body_model
+    from omnifit_data.body.skeleton import JOINT_NAMES, PARENTS
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'omnifit_data.body' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"omnifit_data.body.{mod}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -10,22 +10,23 @@ __all__ = ["register", "export_mesh"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    spec_help = "body model: open (default), smplx, or a model file path (.npz / .pkl)"
     p = sub.add_parser("info", help="vertices, faces, joints, region counts, stature, checksum")
-    p.add_argument("spec", nargs="?", default="open", help="open (default), smplx, or a model file path")
+    p.add_argument("spec", nargs="?", default="open", help=spec_help)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_info)
 
     p = sub.add_parser("export", help="pose a body from a parameter file and write a mesh")
-    p.add_argument("spec", nargs="?", default="open")
+    p.add_argument("spec", nargs="?", default="open", help=spec_help)
     p.add_argument("--params", required=True, help=".npz with SMPL-X keys (betas, body_pose [B,63], ...)")
     p.add_argument("--out", required=True, help="output mesh (.obj or .ply); a batch writes name_000.obj, ...")
     p.set_defaults(func=_export)
 
     p = sub.add_parser("landmarks", help="choose a dense landmark set and save it as JSON")
-    p.add_argument("spec", nargs="?", default="open")
-    p.add_argument("--count", type=int, default=600)
+    p.add_argument("spec", nargs="?", default="open", help=spec_help)
+    p.add_argument("--count", type=int, default=600, help="number of landmarks, >= 1 (default 600)")
     p.add_argument("--allocation", default=None, help='JSON, e.g. \'{"head": 120, "body": 300, "hands": 180}\'')
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="farthest-point sampling seed (default 0)")
     p.add_argument("--out", required=True, help="output .json")
     p.set_defaults(func=_landmarks)
 
@@ -35,20 +36,58 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_build_open)
 
 
-def _info(args: argparse.Namespace) -> int:
+INFO_VERSION = 1  # bump when BodyModel.info() changes what it reports
+
+
+def _cache_dir() -> Path:
+    """Where ``body info`` keeps its per-file results: $OMNIFIT_CACHE_DIR, else $XDG_CACHE_HOME/omnifit."""
+    import os
+
+    root = os.environ.get("OMNIFIT_CACHE_DIR")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "omnifit"
+
+
+def model_info(spec: str) -> dict:
+    """``BodyModel.info()`` of a spec, cached by the model file's sha256 (a hit needs no torch).
+
+    Loading a model imports torch (seconds); the cache makes a repeated ``body info`` of the
+    same file start in a fraction of a second. The key is the file's content, so an edited file
+    is a miss; the cache is best effort (an unwritable cache folder only costs the speed-up).
+    """
+    from omnifit_data.body.fileio import sha256_file, write_json
+    from omnifit_data.body.registry import resolve_model_path
+
+    path = resolve_model_path(spec)
+    cached = _cache_dir() / "body_info" / f"{sha256_file(path)}-v{INFO_VERSION}.json"
+    try:
+        info = json.loads(cached.read_text())
+        if isinstance(info, dict) and "checksum" in info:
+            info["source"] = str(path)
+            return info
+    except (OSError, ValueError):
+        pass
     from omnifit_data.body.registry import load_body_model
 
-    info = load_body_model(args.spec).info()
+    info = load_body_model(spec).info()
+    try:
+        write_json(cached, info)
+    except OSError:
+        pass
+    return info
+
+
+def _info(args: argparse.Namespace) -> int:
+    info = model_info(args.spec)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=f"body model: {args.spec}", show_header=False)
-    for k, v in info.items():
-        t.add_row(k, ", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else str(v))
-    Console().print(t)
+    print(f"body model: {args.spec}")
+    width = max(len(k) for k in info)
+    for k, v in info.items():  # plain lines: nothing is cut, whatever the terminal width
+        text = ", ".join(f"{a}: {b}" for a, b in v.items()) if isinstance(v, dict) else str(v)
+        print(f"  {k:<{width}}  {text}")
     return 0
 
 
@@ -95,6 +134,8 @@ def _export(args: argparse.Namespace) -> int:
 def _landmarks(args: argparse.Namespace) -> int:
     from omnifit_data.body.registry import load_body_model
 
+    if args.count < 1:
+        raise ValueError(f"--count must be >= 1, got {args.count}")
     model = load_body_model(args.spec)
     allocation = None
     if args.allocation:

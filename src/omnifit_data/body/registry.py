@@ -13,9 +13,10 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from omnifit_data.body.model import BodyModel
+if TYPE_CHECKING:  # imported where a model is built: resolving a path needs no torch
+    from omnifit_data.body.model import BodyModel
 
 __all__ = ["OPEN_MODEL_PATH", "resolve_model_path", "load_body_model"]
 
@@ -66,6 +67,8 @@ def resolve_model_path(spec: str | os.PathLike = "open") -> Path:
 
 @lru_cache(maxsize=8)
 def _load_cached(path: str, mtime: float, kwargs: tuple) -> BodyModel:
+    from omnifit_data.body.model import BodyModel
+
     return BodyModel.from_file(path, **dict(kwargs))
 
 
@@ -77,5 +80,7 @@ def load_body_model(spec: str | os.PathLike = "open", cache: bool = True, **kwar
     """
     path = resolve_model_path(spec)
     if not cache:
+        from omnifit_data.body.model import BodyModel
+
         return BodyModel.from_file(path, **kwargs)
     return _load_cached(str(path), path.stat().st_mtime, tuple(sorted(kwargs.items())))

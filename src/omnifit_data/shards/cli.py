@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -18,17 +19,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("generate", help="generate HDF5 shards from a data config (resumable)")
     p.add_argument("--config", required=True, help="data config YAML (configs/data/*.yaml)")
     p.add_argument("--out", required=True, help="output folder (a rerun finishes an interrupted run)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes, or CPUs of a local Ray instance (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local worker processes (0 = no pool: in this process, for debugging), "
+                        "or CPUs of a local Ray instance (default 1)")
     p.add_argument("--executor", choices=("local", "ray"), default="local", help="local process pool or Ray (default local)")
     p.add_argument("--address", default=None, help="Ray cluster address: auto or HOST:PORT (default: start a local instance)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set num_samples=100 --set synth.image_size=128")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress (default: a bar on a terminal, a plain line every 10 s in a log)")
     p.set_defaults(func=_generate)
 
     p = subparsers.add_parser("verify", help="check a shard folder: checksums, schema, NaN/inf, ranges, counts")
     p.add_argument("dir", help="shard folder")
     p.add_argument("--no-checksum", action="store_true", help="skip the sha256 comparison (faster)")
+    p.add_argument("--no-progress", action="store_true", help="no progress")
     p.set_defaults(func=_verify)
 
     p = subparsers.add_parser("inspect", help="render one stored sample's contact sheet")
@@ -45,12 +50,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _generate(args: argparse.Namespace) -> int:
+    import shlex
+
     from omnifit_data.pipeline import generate, load_config
 
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0 = in this process), got {args.workers}")
     cfg = load_config(args.config, args.overrides)
     t0 = time.perf_counter()
-    man = generate(cfg, args.out, workers=args.workers, executor=args.executor, address=args.address,
-                   progress=not args.no_progress)
+    try:
+        man = generate(cfg, args.out, workers=args.workers, executor=args.executor, address=args.address,
+                       progress=not args.no_progress, source=str(args.config))
+    except KeyboardInterrupt as e:
+        done = _recorded_samples(args.out)
+        again = " ".join(shlex.quote(a) for a in ["omnifit", "data", "generate", "--config", args.config, "--out", args.out,
+                                                  "--workers", str(args.workers), *sum((["--set", o] for o in args.overrides), [])])
+        print(f"omnifit: stopped; {done} of {cfg['num_samples']} samples are finished and recorded in "
+              f"{Path(args.out) / 'manifest.json'}; resume with: {again}", file=sys.stderr)
+        e.reported = True
+        raise
     dt = time.perf_counter() - t0
     n = sum(s["count"] for s in man["shards"])
     size = sum(s["bytes"] for s in man["shards"])
@@ -59,10 +77,17 @@ def _generate(args: argparse.Namespace) -> int:
     return 0 if man["complete"] else 1
 
 
+def _recorded_samples(out: str) -> int:
+    try:
+        return sum(int(s["count"]) for s in json.loads((Path(out) / "manifest.json").read_text())["shards"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
 def _verify(args: argparse.Namespace) -> int:
     from omnifit_data.shards.verify import verify_dir
 
-    man, probs = verify_dir(args.dir, checksum=not args.no_checksum, progress=True)
+    man, probs = verify_dir(args.dir, checksum=not args.no_checksum, progress=not args.no_progress)
     n = sum(s["count"] for s in man["shards"])
     if probs:
         for p in probs:

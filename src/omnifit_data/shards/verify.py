@@ -19,7 +19,7 @@ import hdf5plugin  # noqa: F401  (registers the compression filters)
 import numpy as np
 
 from omnifit_data.body.fileio import sha256_file
-from omnifit_data.shards.manifest import load_manifest, sample_seed
+from omnifit_data.shards.manifest import MANIFEST, load_manifest, sample_seed
 from omnifit_data.shards.schema import FIELDS, check_shard_schema
 
 __all__ = ["Problem", "verify_shard", "verify_dir", "open_shard"]
@@ -93,8 +93,9 @@ def verify_shard(path: str | os.PathLike, entry: dict[str, Any] | None = None, r
         return [Problem(name, None, str(e))]
     if entry is not None and checksum:
         digest = sha256_file(path)
+        sha_msg = f"sha256 {digest[:12]}... differs from the manifest's {entry['sha256'][:12]}..."
         if digest != entry["sha256"]:
-            probs.append(Problem(name, None, f"sha256 {digest[:12]}... differs from the manifest's {entry['sha256'][:12]}..."))
+            probs.append(Problem(name, None, sha_msg))
     with h5:
         try:
             n, _ = check_shard_schema(h5, path)
@@ -131,8 +132,14 @@ def verify_shard(path: str | os.PathLike, entry: dict[str, Any] | None = None, r
                 want = np.array([sample_seed(root_seed, int(i)) for i in idx], dtype=np.uint64)
                 if not np.array_equal(a, want):
                     probs.append(Problem(name, f.name, "seeds do not follow the manifest's seed rule"))
-    if probs and entry is not None and all(p.field is None for p in probs) and any("sha256" in p.message for p in probs):
-        probs.append(Problem(name, None, "every field reads back cleanly: the damage is in the file's structure or unused bytes"))
+    if entry is not None and checksum and len(probs) == 1 and probs[0].message == sha_msg:
+        # the file hashes differently but is intact as far as it can be checked (every field reads back,
+        # every chunk's Fletcher-32 checksum holds; schema, values, indices, seeds are right): blame the record
+        probs = [Problem(MANIFEST, f"sha256 of {name}",
+                         f"records {entry['sha256'][:12]}... but the file hashes to {digest[:12]}...; the shard itself "
+                         "reads back intact (every field and chunk checksum, schema, values, indices, seeds), so the "
+                         "recorded value is the likely fault (an edited manifest); if the record is right, bytes "
+                         "outside the stored data changed")]
     return probs
 
 
@@ -146,13 +153,12 @@ def verify_dir(root: str | os.PathLike, checksum: bool = True, progress: bool = 
     man = load_manifest(root)
     probs: list[Problem] = []
     shards = man["shards"]
-    it = shards
-    if progress:
-        from rich.progress import track
+    from omnifit_data.progress import progress as show_progress
 
-        it = track(shards, description="verifying")
-    for s in it:
-        probs += verify_shard(root / s["file"], s, man["root_seed"], checksum=checksum)
+    with show_progress(len(shards), 0, f"verifying {root}", "shards", enabled=progress) as advance:
+        for s in shards:
+            probs += verify_shard(root / s["file"], s, man["root_seed"], checksum=checksum)
+            advance(1)
     covered = np.zeros(int(man["num_samples"]), dtype=np.int64)
     for s in shards:
         lo, hi = int(s["start"]), int(s["start"]) + int(s["count"])

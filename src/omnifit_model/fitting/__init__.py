@@ -5,15 +5,35 @@ from omnifit_model.fitting import fit_to_landmarks, fit_to_points
 res = fit_to_landmarks(model, landmarks, ids)            # method="fast" (default) or "paper"
 res.params, res.vertices, res.joints, res.residuals      # residuals [B, M] in metres
 ```
+
+On predicted landmarks (noisy, with outliers) pass the confidences as ``weights``: the default
+``fast`` solver weighs every landmark by its confidence and by a Geman-McClure kernel
+(``LMOptions(robust="geman_mcclure", robust_scale=0.05)``; ``robust="none"`` for plain least
+squares), holds weakly observed parameters with noise-scaled priors that vanish on exact input
+(:class:`Priors`), and runs single-threaded inside the call (``LMOptions.threads``), restoring the
+caller's thread settings afterwards.
 """
 
-from omnifit_model.fitting.api import check_landmark_inputs, fit_to_landmarks
-from omnifit_model.fitting.errors import mpjpe, per_vertex_error, v2v
-from omnifit_model.fitting.lm import LMOptions
-from omnifit_model.fitting.paper import PAPER_SCHEDULE
-from omnifit_model.fitting.priors import Priors
-from omnifit_model.fitting.result import FitResult
-from omnifit_model.fitting.scan import ScanOptions, fit_to_points, mean_body_at_centroid
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# names load on first use (PEP 562): the command-line module imports this package without torch
+_LAZY = {
+    "FitResult": "result",
+    "LMOptions": "lm",
+    "PAPER_SCHEDULE": "paper",
+    "Priors": "priors",
+    "ScanOptions": "scan",
+    "check_landmark_inputs": "api",
+    "fit_to_landmarks": "api",
+    "fit_to_points": "scan",
+    "mean_body_at_centroid": "scan",
+    "mpjpe": "errors",
+    "per_vertex_error": "errors",
+    "v2v": "errors",
+}
 
 __all__ = [
     "FitResult",
@@ -29,3 +49,25 @@ __all__ = [
     "per_vertex_error",
     "v2v",
 ]
+
+if TYPE_CHECKING:
+    from omnifit_model.fitting.api import check_landmark_inputs, fit_to_landmarks
+    from omnifit_model.fitting.errors import mpjpe, per_vertex_error, v2v
+    from omnifit_model.fitting.lm import LMOptions
+    from omnifit_model.fitting.paper import PAPER_SCHEDULE
+    from omnifit_model.fitting.priors import Priors
+    from omnifit_model.fitting.result import FitResult
+    from omnifit_model.fitting.scan import ScanOptions, fit_to_points, mean_body_at_centroid
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'omnifit_model.fitting' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"omnifit_model.fitting.{mod}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
