@@ -20,12 +20,23 @@ import numpy as np
 
 __all__ = ["register", "write_sample", "write_point_ply"]
 
+SAMPLE_DESCRIPTION = """\
+Generate one synthetic clothed human and write it as plain files:
+
+    omnifit data sample --preset cape_like --seed 7 --out runs/sample7/
+
+writes clothed.ply (mesh with vertex colours), body.obj, points_full.ply (points, normals,
+colours), points_partial.ply, landmarks.ply, front.png and mask.png, params.npz (SMPL-X keys),
+sample.json (meta, camera, view, normalisation, the resolved config) and contact_sheet.png.
+Every write is atomic; meshes keep their vertex order.
+"""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from omnifit_data.synth.sample import PRESETS
 
     p = subparsers.add_parser("sample", help="generate one synthetic clothed human and write it as files",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=SAMPLE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default=None, help=f"clothing preset: {' | '.join(PRESETS)} (default: cape_like)")
     p.add_argument("--seed", type=int, default=0, help="sample seed (default 0)")
     p.add_argument("--out", required=True, help="output folder")
@@ -52,15 +63,19 @@ def _cmd_sample(args: argparse.Namespace) -> int:
     import yaml
 
     from omnifit_data.body import load_body_model
+    from omnifit_data.paths import output_folder
     from omnifit_data.synth.sample import SynthConfig, make_sample
 
+    output_folder(args.out)
     d: dict[str, Any] = {}
     if args.config:
         path = Path(args.config)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such config file")
-        with open(path) as f:
-            d = yaml.safe_load(f) or {}
+        try:
+            d = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: invalid YAML ({' '.join(str(e).split())})") from None
         if not isinstance(d, dict):
             raise ValueError(f"{path}: a synth config must be a mapping")
     d.update(_parse_overrides(args.set))

@@ -1,45 +1,95 @@
 """``omnifit fit landmarks`` and ``omnifit fit scan``.
 
-Both write ``params.npz`` (flat SMPL-X keys, float32) and ``body.obj`` (``body_000.obj``,
-... for several bodies) into ``--out`` and print residual statistics in centimetres.
+Both run the same four stages, each announced on its own line: load the input, bring it to
+metres and check that it can be one human (``--units``, bounding-box extent, counts), fit with the
+chosen method, write the outputs. ``--out`` gets ``params.npz`` (flat SMPL-X keys, float32),
+``body.obj`` (``body_000.obj``, ... for several bodies) and ``summary.json`` (method, input,
+units, extent, residuals in centimetres, ``warnings`` and ``implausible``). A fit whose residual
+is implausible (rms above :data:`~omnifit_model.fitting.plausibility.RMS_LIMIT_M`) is still
+written, flagged, and the command exits with 3 so that a script notices.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["register", "read_landmarks", "read_points", "write_outputs"]
+from omnifit_model.fitting.plausibility import (
+    MIN_LANDMARKS,
+    MIN_SCAN_POINTS,
+    RMS_LIMIT_M,
+    UNIT_SCALE,
+    check_count,
+    check_extent,
+    extent_m,
+    rms_m,
+)
+
+__all__ = ["register", "read_landmarks", "read_ids", "read_points", "write_outputs", "SCAN_METHODS", "EXIT_IMPLAUSIBLE"]
+
+EXIT_IMPLAUSIBLE = 3
+PAPER_NOTE = ("'paper' is the reference, not a fitter to use: the paper's stated Adam schedule from a zero start, "
+              "about 15 cm V2V on our benchmark (against well under 1 cm for 'fast')")
+
+
+def _common(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--out", required=True, help="output folder (params.npz, body.obj, summary.json)")
+    p.add_argument("--model", default="open", help="body model: 'open' (default), 'smplx' or a model file path")
+    p.add_argument("--units", choices=tuple(UNIT_SCALE), default="m",
+                   help=f"unit of the {what} coordinates (default m); converted to metres before fitting")
+    p.add_argument("--skip-extent-check", action="store_true",
+                   help="fit even when the input's extent is not that of one human in the given units")
 
 
 def register(subparsers) -> None:
-    lm = subparsers.add_parser("landmarks", help="fit SMPL-X to 3D landmarks (.ply, .npy or .json)")
-    lm.add_argument("landmarks_file", metavar="LMK", help="landmark positions in metres: .npy [M,3] or [B,M,3], .ply points, or .json")
-    lm.add_argument("--out", required=True, help="output folder")
-    lm.add_argument("--method", choices=("fast", "paper"), default="fast", help="solver (default: fast)")
-    lm.add_argument("--model", default="open", help="body model: 'open' (default), 'smplx' or a model file path")
-    lm.add_argument("--landmarks", dest="landmark_set", default=None,
-                    help="landmark set JSON (omnifit body landmarks); default: the model's FPS set of the same count")
+    lm = subparsers.add_parser(
+        "landmarks", help="fit SMPL-X to 3D landmarks (.ply, .npy or .json)",
+        description="Fit SMPL-X to 3D landmark positions. A landmark file must carry its vertex ids "
+                    "(JSON field 'ids'), come with --ids, or hold exactly the default landmark set.",
+        epilog=f"Method 'fast' is the fitter. {PAPER_NOTE}. Exit codes: 0 fitted, 2 bad input, "
+               f"3 fitted but implausible (landmark rms > {RMS_LIMIT_M['landmarks'] * 100:.0f} cm).")
+    lm.add_argument("landmarks_file", metavar="LMK",
+                    help="landmark positions: .npy [M,3] or [B,M,3], .ply points, or .json "
+                         "({'landmarks': [[x,y,z],...], optional 'ids', 'weights'})")
+    lm.add_argument("--method", choices=("fast", "paper"), default="fast",
+                    help="fast (default): Levenberg-Marquardt; paper: the paper's Adam schedule, a reference only "
+                         "(about 15 cm V2V)")
+    lm.add_argument("--ids", "--landmarks", dest="ids", default=None, metavar="FILE",
+                    help="the landmarks' vertex ids: a landmark set JSON (omnifit body landmarks) or a .npy / .json "
+                         "list of ints; default: the ids in the landmark file, else the model's default set")
+    _common(lm, "landmark")
     lm.set_defaults(func=_run_landmarks)
-    sc = subparsers.add_parser("scan", help="fit SMPL-X to a (clothed) scan or point cloud (.ply or .obj)")
-    sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud, metres")
-    sc.add_argument("--out", required=True, help="output folder")
-    sc.add_argument("--model", default="open", help="body model: 'open' (default), 'smplx' or a model file path")
+
+    sc = subparsers.add_parser(
+        "scan", help="fit SMPL-X to a (clothed) scan or point cloud (.ply or .obj)",
+        description="Fit SMPL-X to a scan mesh or a point cloud.",
+        epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
+    sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply or .obj)")
+    sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=default_scan_method(),
+                    help="icp (default): the optimisation baseline (Chamfer, coarse to fine)")
     sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
     sc.add_argument("--points", type=int, default=20000, help="points sampled from a mesh surface (default 20000)")
+    _common(sc, "scan")
     sc.set_defaults(func=_run_scan)
 
 
-def read_landmarks(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """BxMx3 float64 landmarks and optional BxM weights from .npy / .ply / .json."""
+# ----------------------------------------------------------------------------- reading
+
+
+def read_landmarks(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """BxMx3 float64 landmarks (input units), optional BxM (or M) weights and M vertex ids from .npy / .ply / .json."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"landmark file not found: {path}")
     suffix = path.suffix.lower()
-    weights = None
+    weights = ids = None
     if suffix == ".npy":
         try:
             arr = np.load(path, allow_pickle=False)
@@ -56,20 +106,19 @@ def read_landmarks(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     elif suffix == ".json":
         try:
             d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, ValueError) as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from e
         if isinstance(d, dict):
             if "landmarks" not in d:
-                raise ValueError(f"{path}: missing field 'landmarks' (a list of [x, y, z] in metres)")
+                raise ValueError(f"{path}: missing field 'landmarks' (a list of [x, y, z])")
             arr = d["landmarks"]
             if "weights" in d:
-                weights = np.asarray(d["weights"], dtype=np.float64)
+                weights = _numeric(d["weights"], path, "weights")
+            if d.get("ids", d.get("indices")) is not None:
+                ids = _int_ids(d.get("ids", d.get("indices")), path, "ids")
         else:
             arr = d
-        try:
-            arr = np.asarray(arr, dtype=np.float64)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{path}: field 'landmarks' is not a numeric [M, 3] array ({e})") from e
+        arr = _numeric(arr, path, "landmarks")
     else:
         raise ValueError(f"{path}: unsupported landmark format '{suffix}' (use .npy, .ply or .json)")
     arr = np.asarray(arr)
@@ -82,11 +131,52 @@ def read_landmarks(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
         raise ValueError(f"{path}: landmarks must have shape [M, 3] or [B, M, 3], got {list(arr.shape)}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{path}: landmarks contain NaN or infinite values")
-    return arr, weights
+    return arr, weights, ids
 
 
-def read_points(path: str | Path, n_points: int = 20000, seed: int = 0) -> np.ndarray:
-    """Nx3 float64 points of a scan: a mesh is sampled uniformly by area, a cloud is used as is."""
+def _numeric(v: Any, path: Path, field: str) -> np.ndarray:
+    try:
+        return np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: field '{field}' is not a numeric array ({e})") from e
+
+
+def _int_ids(v: Any, path: Path, field: str) -> np.ndarray:
+    a = np.asarray(v)
+    if a.ndim != 1 or not (np.issubdtype(a.dtype, np.integer) or a.size == 0):
+        raise ValueError(f"{path}: field '{field}' must be a list of integer vertex ids, got shape {list(a.shape)} "
+                         f"dtype {a.dtype}")
+    return a.astype(np.int64)
+
+
+def read_ids(path: str | Path, model) -> np.ndarray:
+    """M vertex ids from a landmark set JSON (``omnifit body landmarks``), a JSON list or a .npy of ints."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--ids file not found: {path}")
+    if path.suffix.lower() == ".npy":
+        try:
+            return _int_ids(np.load(path, allow_pickle=False), path, "ids")
+        except (OSError, ValueError, EOFError) as e:
+            raise ValueError(f"{path}: cannot read as .npy of vertex ids ({e})") from e
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from e
+    if isinstance(d, dict) and "schema" in d:
+        from omnifit_data.body import LandmarkSet
+
+        return np.asarray(LandmarkSet.load_json(path, model).indices, dtype=np.int64)
+    if isinstance(d, dict):
+        d = d.get("ids", d.get("indices"))
+        if d is None:
+            raise ValueError(f"{path}: missing field 'ids' (a list of vertex ids)")
+    return _int_ids(d, path, "ids")
+
+
+def read_points(path: str | Path, n_points: int = 20000, seed: int = 0) -> tuple[np.ndarray, str]:
+    """Nx3 float64 points of a scan (input units), and what they are: a mesh is sampled uniformly by area
+    (``"mesh"``), a cloud is used as is (``"cloud"``)."""
     import trimesh
 
     path = Path(path)
@@ -104,9 +194,11 @@ def read_points(path: str | Path, n_points: int = 20000, seed: int = 0) -> np.nd
         raise ValueError(f"{path}: the scan holds no points")
     if isinstance(geom, trimesh.Trimesh) and len(geom.faces) and geom.area > 0:
         pts, _ = trimesh.sample.sample_surface(geom, n_points, seed=seed)
-    else:
-        pts = np.asarray(geom.vertices)
-    return np.asarray(pts, dtype=np.float64)
+        return np.asarray(pts, dtype=np.float64), "mesh"
+    return np.asarray(geom.vertices, dtype=np.float64), "cloud"
+
+
+# ----------------------------------------------------------------------------- writing
 
 
 def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
@@ -129,51 +221,161 @@ def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
     return written
 
 
-def _print_stats(label: str, result, weights=None) -> None:
-    s = result.residual_stats(weights)
-    print(f"{label}: {result.batch_size} body(ies), {result.iterations} iterations, {result.wall_time:.2f} s")
-    print(f"  residual [cm]: mean {s['mean_cm']:.4f}  median {s['median_cm']:.4f}  max {s['max_cm']:.4f}")
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _warn(text: str) -> None:
+    print(f"omnifit: warning: {text}", file=sys.stderr, flush=True)
+
+
+def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, stage: str = "4/4") -> int:
+    """Residual check, outputs and summary.json; returns the exit code."""
+    from omnifit_data.body.fileio import write_json
+
+    r = res.residuals.detach().cpu().double().numpy()
+    rms = rms_m(r, weights)
+    stats = res.residual_stats(None if weights is None else _as_tensor(weights, r.shape))
+    limit = RMS_LIMIT_M[kind]
+    warnings = list(summary.pop("warnings", []))
+    implausible = not (rms <= limit)
+    if implausible:
+        warnings.append(f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; "
+                        "check the input's units, ids and coverage")
+    _say(f"[{stage}] writing {args.out}")
+    written = write_outputs(args.out, res, model.faces)
+    summary.update({
+        "method": res.method,
+        "bodies": res.batch_size,
+        "iterations": res.iterations,
+        "seconds": round(res.wall_time, 3),
+        "residual_cm": {"rms": round(rms * 100, 4), **{k.removesuffix("_cm"): round(v, 4) for k, v in stats.items()}},
+        "rms_limit_cm": limit * 100,
+        "implausible": implausible,
+        "warnings": warnings,
+        "outputs": [p.name for p in written] + ["summary.json"],
+    })
+    written.append(write_json(Path(args.out) / "summary.json", summary))
+    _say(f"fit {kind} ({res.method}): {res.batch_size} body(ies), {res.iterations} iterations, {res.wall_time:.2f} s")
+    _say(f"  residual [cm]: rms {rms * 100:.4f}  mean {stats['mean_cm']:.4f}  median {stats['median_cm']:.4f}  "
+         f"max {stats['max_cm']:.4f}")
+    for w in warnings:
+        _warn(w)
+    _say("wrote " + ", ".join(str(p) for p in written))
+    return EXIT_IMPLAUSIBLE if implausible else 0
+
+
+def _as_tensor(weights, shape):
+    import torch
+
+    return torch.as_tensor(np.broadcast_to(np.asarray(weights, dtype=np.float64), shape).copy())
+
+
+# ----------------------------------------------------------------------------- landmarks
 
 
 def _run_landmarks(args: argparse.Namespace) -> int:
+    from omnifit_data.paths import output_folder
+
+    output_folder(args.out)
+    src = str(args.landmarks_file)
+    _say(f"[1/4] loading {src}")
+    lm, weights, file_ids = read_landmarks(args.landmarks_file)
+    lm = lm * UNIT_SCALE[args.units]
+    B, M = lm.shape[:2]
+    check_count(M, MIN_LANDMARKS, src, "landmarks")
+    diag = extent_m(lm) if args.skip_extent_check else check_extent(lm, src, args.units, "landmarks")
+
     import torch
 
-    from omnifit_data.body import LandmarkSet, load_body_model
+    from omnifit_data.body import load_body_model
     from omnifit_model.fitting.api import fit_to_landmarks
 
-    lm, weights = read_landmarks(args.landmarks_file)
     model = load_body_model(args.model)
-    M = lm.shape[1]
-    if args.landmark_set:
-        lset = LandmarkSet.load_json(args.landmark_set, model)
+    if args.ids:
+        ids, ids_from = read_ids(args.ids, model), f"--ids {args.ids}"
+    elif file_ids is not None:
+        ids, ids_from = file_ids, f"{src} field 'ids'"
     else:
-        lset = model.landmarks(M)
-    if lset.count != M:
-        raise ValueError(f"{args.landmarks_file}: {M} landmarks, but the landmark set has {lset.count} ids")
+        ids, ids_from = None, "the default landmark set"
+        default = model.landmarks()
+        if default.count != M:
+            raise ValueError(f"{src}: {M} landmarks, but the default landmark set has {default.count}; a file of another "
+                             f"count must carry its vertex ids (JSON field 'ids') or come with --ids FILE "
+                             f"(e.g. from `omnifit body landmarks --count {M}`)")
+        ids = np.asarray(default.indices, dtype=np.int64)
+    if len(ids) != M:
+        raise ValueError(f"{src}: {M} landmarks, but {ids_from} has {len(ids)} ids; the counts must match")
+    _say(f"[2/4] {B} body(ies) x {M} landmarks, extent {diag:.3f} m ({args.units} -> m), ids from {ids_from}")
+    warnings = []
+    if args.method == "paper":
+        warnings.append(PAPER_NOTE)
+    _say(f"[3/4] fitting ({args.method})")
     with torch.no_grad():
-        res = fit_to_landmarks(model, lm, lset.indices, weights=weights, method=args.method)
-    written = write_outputs(args.out, res, model.faces)
-    _print_stats(f"fit landmarks ({args.method})", res, None if weights is None else torch.as_tensor(weights))
-    print("wrote " + ", ".join(str(p) for p in written))
-    return 0
+        res = fit_to_landmarks(model, lm, ids, weights=weights, method=args.method)
+    summary = {"input": src, "kind": "landmarks", "units": args.units, "extent_m": round(diag, 4),
+               "landmarks": M, "ids_from": ids_from, "model": args.model, "warnings": warnings}
+    return _finish(args, "landmarks", res, model, summary, weights)
+
+
+# ----------------------------------------------------------------------------- scan
+
+
+def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
+    from omnifit_model.fitting.scan import fit_to_points
+
+    return fit_to_points(model, points, up=up, on_stage=on_stage)
+
+
+#: scan fitting methods: name -> fit(model, points [N,3] metres, up or None, on_stage) -> FitResult
+SCAN_METHODS: dict[str, Callable[..., Any]] = {"icp": _fit_icp}
+
+
+def default_scan_method() -> str:
+    """The method ``fit scan`` uses without ``--method``."""
+    return "icp"
+
+
+def _parse_up(text: str | None) -> list[float] | None:
+    if not text:
+        return None
+    try:
+        up = [float(v) for v in text.split(",")]
+    except ValueError as e:
+        raise ValueError(f"--up must be three comma-separated numbers, got {text!r}") from e
+    if len(up) != 3 or not np.all(np.isfinite(up)) or not any(up):
+        raise ValueError(f"--up must be three comma-separated numbers, not all zero, got {text!r}")
+    return up
 
 
 def _run_scan(args: argparse.Namespace) -> int:
-    from omnifit_data.body import load_body_model
-    from omnifit_model.fitting.scan import fit_to_points
+    from omnifit_data.paths import output_folder
 
-    pts = read_points(args.scan_file, args.points)
-    up = None
-    if args.up:
-        try:
-            up = [float(v) for v in args.up.split(",")]
-        except ValueError as e:
-            raise ValueError(f"--up must be three comma-separated numbers, got {args.up!r}") from e
-        if len(up) != 3:
-            raise ValueError(f"--up must be three comma-separated numbers, got {args.up!r}")
+    output_folder(args.out)
+    up = _parse_up(args.up)
+    if args.points < MIN_SCAN_POINTS:
+        raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
+    src = str(args.scan_file)
+    t0 = time.perf_counter()
+    _say(f"[1/4] loading {src}")
+    pts, kind = read_points(args.scan_file, args.points)
+    pts = pts * UNIT_SCALE[args.units]
+    check_count(len(pts), MIN_SCAN_POINTS, src, "points")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{src}: the scan holds NaN or infinite coordinates")
+    diag = extent_m(pts) if args.skip_extent_check else check_extent(pts, src, args.units, "scan's points")
+    _say(f"[2/4] {len(pts)} points ({'sampled from the mesh' if kind == 'mesh' else 'the cloud as is'}), "
+         f"extent {diag:.3f} m ({args.units} -> m)")
+
+    from omnifit_data.body import load_body_model
+
     model = load_body_model(args.model)
-    res = fit_to_points(model, pts, up=up)
-    written = write_outputs(args.out, res, model.faces)
-    _print_stats("fit scan", res)
-    print("wrote " + ", ".join(str(p) for p in written))
-    return 0
+    _say(f"[3/4] fitting ({args.method})")
+
+    def on_stage(text: str) -> None:
+        _say(f"  {text} ({time.perf_counter() - t0:.1f} s)")
+
+    res = SCAN_METHODS[args.method](model, pts, up, on_stage)
+    summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
+               "points_from": kind, "model": args.model, "up": up}
+    return _finish(args, "scan", res, model, summary)

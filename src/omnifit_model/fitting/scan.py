@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -143,6 +144,7 @@ def fit_to_points(
     options: ScanOptions | None = None,
     up=None,
     generator: torch.Generator | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> FitResult:
     """Fit SMPL-X parameters to point clouds.
 
@@ -152,6 +154,7 @@ def fit_to_points(
         options: see :class:`ScanOptions`.
         up: optional world up direction (3,) when known (e.g. ``(0, 1, 0)``).
         generator: torch.Generator for the vertex / point subsets (default: seed 0).
+        on_stage: called with a short description as each of the four stages starts (progress).
     Returns:
         FitResult; ``residuals`` are BxN point-to-body (nearest vertex) distances, metres.
     """
@@ -170,7 +173,9 @@ def fit_to_points(
     cloud = pts[:, _subsample(N, o.cloud_points, g)].to(dt)
     centroid = pts.mean(1).to(dt)
 
+    stage = on_stage if on_stage is not None else (lambda text: None)
     # -- 1. candidates: root rotation + translation + stature-like betas ----------------------------
+    stage(f"1/4 orientation: {2 * o.yaw_candidates if up_t is None else o.yaw_candidates} candidates, {o.steps[0]} steps")
     R = _candidate_rotations(pts, o.yaw_candidates, up_t).to(dt)  # BxCx3x3
     C = R.shape[1]
     rest_c = m(m.zero_params(1)).vertices[0].mean(0)
@@ -194,11 +199,14 @@ def fit_to_points(
     # -- 2. coarse to fine ---------------------------------------------------------------------
     for name in ("body_pose", "left_hand_pose", "right_hand_pose", "jaw_pose", "expression"):
         state.setdefault(name, getattr(p, name).clone())
+    stage(f"2/4 body pose, coarse: {o.steps[1]} steps")
     stage_b = _optimise(m, p, state, ["global_orient", "transl", "betas", "body_pose"], cloud, vid, o, o.steps[1])
     state = stage_b["state"]
+    stage(f"3/4 body pose, fine: {o.steps[2]} steps")
     stage_c = _optimise(m, p, state, ["global_orient", "transl", "betas", "body_pose"], cloud, vid_fine, o, o.steps[2])
     state = stage_c["state"]
     everything = ["global_orient", "transl", "betas", "body_pose", "left_hand_pose", "right_hand_pose", "jaw_pose"]
+    stage(f"4/4 hands, jaw and all betas: {o.steps[3]} steps")
     stage_d = _optimise(m, p, state, everything, cloud, vid_fine, o, o.steps[3], lr=o.lr * 0.3)
     params = _params(p, stage_d["state"])
     with torch.no_grad():
