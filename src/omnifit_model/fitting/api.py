@@ -141,7 +141,7 @@ def fit_to_landmarks(
         priors: weak priors for ``fast`` (default :class:`Priors`: noise-scaled priors that vanish
             on exact landmarks); ignored by ``paper``.
         options: solver settings for ``fast`` (default :class:`LMOptions`: a Geman-McClure data term
-            at 3 cm, which makes far-off landmarks count little; ``LMOptions(robust="none")`` for
+            at 5 cm, which makes far-off landmarks count little; ``LMOptions(robust="none")`` for
             plain least squares; one thread inside the call, the caller's settings restored after).
         init: ``fast`` start: ``"segments"`` (default: per body, the better of a per-segment
             Kabsch start and a rigid one) or ``"rigid"`` (one Kabsch of the whole rest-pose

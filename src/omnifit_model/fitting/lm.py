@@ -90,7 +90,7 @@ class LMOptions:
     chunk: int = 16
     solve_dtype: torch.dtype = torch.float32
     robust: str = "geman_mcclure"
-    robust_scale: float = 0.03
+    robust_scale: float = 0.05
     threads: int | None = 1
 
     def __post_init__(self) -> None:

@@ -139,6 +139,9 @@ def add_priors(
     if priors.pose <= 0 and priors.joint_limit <= 0 and diag is None:
         return cost
     th = x[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
+    if H is None and g is None and priors.joint_limit <= 0:  # the cost alone (a trial step): no blocks
+        lam = priors.pose + (0.0 if diag is None else diag[:, POSE0 + 3 : COEF0].to(x.dtype).reshape(B, NUM_JOINTS - 1, 3))
+        return cost + (lam * th * th).sum((1, 2))
     hb = x.new_zeros(B, NUM_JOINTS - 1, 3, 3)  # d2 / dtheta_j^2 of the pose terms (block diagonal)
     gb = x.new_zeros(B, NUM_JOINTS - 1, 3)
     if priors.pose > 0 or diag is not None:
