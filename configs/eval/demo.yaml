@@ -12,12 +12,13 @@ methods:
   oracle-landmarks: {fit: fast}
   mean-body: {}
   scan-icp:
-    # the demo's shorter schedule: half the Adam steps of ScanOptions' default (180), smaller vertex and
-    # point subsets, the known up axis (4 facings tried instead of 8). About 3.5x cheaper per sample
-    # than the default; full runs use configs/eval/default.yaml.
+    # the demo's shorter schedule: two thirds of ScanOptions' default Adam steps (120 of 180), smaller
+    # vertex and point subsets (the nearest-neighbour search, B x V x N, is most of the cost), the known
+    # up axis (4 facings tried instead of 8). Full runs use configs/eval/default.yaml.
     up: [0, 1, 0]
     batch_size: 4
     steps: [20, 35, 40, 25]
-    fine_vertices: 1500
-    cloud_points: 1500
+    body_vertices: 600
+    fine_vertices: 1000
+    cloud_points: 1000
   omnifit-compact: {checkpoint: default, batch_size: 8}

@@ -153,10 +153,19 @@ def _run_local(task: RunTask, chunks: list[list[int]], advance: Callable[[int], 
 
 
 def _run_pool(task: RunTask, chunks: list[list[int]], workers: int, advance: Callable[[int], None]) -> None:
+    """The chunks on ``workers`` local processes (single-threaded); Ctrl-C / SIGTERM stop them, finished files stay."""
+    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+
+    try:
+        from omnifit_data.workers import run_pool
+    except ImportError:  # pragma: no cover - the project's pool is part of the package
+        run_pool = None
+    if run_pool is not None:
+        run_pool(run_chunk, [(task, c) for c in chunks], workers, lambda i, res: advance(len(chunks[i])),
+                 preload=["omnifit_eval.runner"], env=_SINGLE_THREAD_ENV)
+        return
     import concurrent.futures as cf
     import multiprocessing as mp
-
-    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
 
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
     os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers before they import numpy / torch
@@ -175,8 +184,9 @@ def _run_pool(task: RunTask, chunks: list[list[int]], workers: int, advance: Cal
                 advance(len(pending.pop(fut)))
         pool.shutdown(wait=True)
     except BaseException:  # Ctrl-C, SIGTERM, a failed chunk: stop the workers, keep finished files
+        procs = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
-        for p in list(getattr(pool, "_processes", {}).values()):
+        for p in procs:
             with contextlib.suppress(Exception):
                 p.terminate()
         raise
