@@ -46,6 +46,11 @@ def test_flipped_byte_in_a_sample_is_refused(mini_copy):
         load_split(MINI + "-partial", root=mini_copy)
     # the manifest-only check still sees the right size; the full check is the default
     assert len(load_split(MINI, root=mini_copy, verify="manifest")) == 16
+    before = {q.name: q.stat().st_mtime_ns for q in p.parent.iterdir()}
+    prepare_split(MINI, root=mini_copy, progress=False)  # repairs: regenerates only the damaged file
+    after = {q.name: q.stat().st_mtime_ns for q in p.parent.iterdir()}
+    assert [k for k in after if after[k] != before[k]] == [p.name]
+    assert len(load_split(MINI + "-partial", root=mini_copy)) == 16
 
 
 def test_flipped_byte_in_the_manifest_is_refused(mini_copy):

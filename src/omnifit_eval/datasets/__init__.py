@@ -22,7 +22,8 @@ from omnifit_eval.datasets.types import EvalSample, Split
 __all__ = ["EvalSample", "Split", "SplitSpec", "SPLITS", "load_split", "prepare_split"]
 
 
-def prepare_split(name: str, root: str | os.PathLike | None = None, progress: bool = True, workers: int | None = None) -> Path:
+def prepare_split(name: str, root: str | os.PathLike | None = None, progress: bool = True, workers: int | None = None,
+                  **options) -> Path:
     """Make split ``name`` ready to load and verify it; returns the folder its files are in.
 
     Synthetic splits are regenerated bit for bit (only what is missing; a folder that verifies is
@@ -32,9 +33,12 @@ def prepare_split(name: str, root: str | os.PathLike | None = None, progress: bo
 
     Args:
         workers: generation processes (default: up to 2, one for <= 16 samples).
+        options: adapter options of the real datasets (see :func:`load_split`).
     """
     spec = get_spec(name)
     if spec.source == "synthetic":
+        if options:
+            raise ValueError(f"split {name}: synthetic splits take no options, got {sorted(options)}")
         from omnifit_eval.datasets.synthetic import FAMILIES, prepare_family
 
         fam = FAMILIES[spec.family]
@@ -45,7 +49,7 @@ def prepare_split(name: str, root: str | os.PathLike | None = None, progress: bo
         return folder
     from omnifit_eval.datasets.real import prepare_real
 
-    return prepare_real(spec, root, progress=progress)
+    return prepare_real(spec, root, progress=progress, **options)
 
 
 def load_split(name: str, root: str | os.PathLike | None = None, verify: str = "full", **options) -> Split:

@@ -276,25 +276,37 @@ def _manifest(family: SynthFamily, entries: list[dict[str, Any]]) -> dict[str, A
             "samples": entries}
 
 
-def _kept(family: SynthFamily, root: Path) -> dict[int, dict[str, Any]]:
-    """Finished sample files of an interrupted prepare (atomic writes: a file that exists is whole)."""
+def _trusted_hashes(folder: Path, pinned: str | None) -> dict[str, str]:
+    """Per-file sha256s of an existing ``split.json`` that matches the pin (so they are the pinned files'), else {}."""
+    path = folder / store.MANIFEST
+    if pinned is None or not path.is_file() or sha256_file(path) != pinned:
+        return {}
+    with contextlib.suppress(ValueError, KeyError, TypeError):
+        return {s["file"]: s["sha256"] for s in json.loads(path.read_text())["samples"]}
+    return {}
+
+
+def _kept(family: SynthFamily, root: Path, trusted: dict[str, str]) -> dict[int, dict[str, Any]]:
+    """Finished sample files that can stay: whole (writes are atomic), of this family's spec, and, where the
+    pinned manifest is at hand (``trusted``), equal to the pinned file. Others are deleted."""
     for tmp in (root / store.SAMPLES_DIR).glob(".*.tmp"):
         tmp.unlink()
     keep: dict[int, dict[str, Any]] = {}
     for i in range(family.num_samples):
-        p = root / store.sample_file(i)
+        rel = store.sample_file(i)
+        p = root / rel
         if not p.is_file():
             continue
+        sha = sha256_file(p)
         try:
             _, meta = store.read_sample(p)
         except ValueError:
+            meta = {}
+        if meta.get("spec") != family.spec_hash() or meta.get("id") != f"{i:06d}" or (trusted and trusted.get(rel) != sha):
             p.unlink()
             continue
-        if meta.get("spec") != family.spec_hash() or meta.get("id") != f"{i:06d}":
-            p.unlink()
-            continue
-        keep[i] = {"id": meta["id"], "file": store.sample_file(i), "seed": str(eval_seed(family.preset, i)),
-                   "sha256": sha256_file(p), "bytes": p.stat().st_size}
+        keep[i] = {"id": meta["id"], "file": rel, "seed": str(eval_seed(family.preset, i)), "sha256": sha,
+                   "bytes": p.stat().st_size}
     return keep
 
 
@@ -342,10 +354,11 @@ def prepare_family(family: SynthFamily, root: str | os.PathLike, pinned: str | N
                    workers: int = 1, progress: bool = True) -> tuple[Path, str]:
     """Generate (or finish, or just verify) ``family`` in ``root/family.name``; returns (folder, sha256).
 
-    A folder that already verifies against ``pinned`` is left as it is. Otherwise missing samples are
-    generated (finished files of an interrupted run are kept: writes are atomic, so a file that
-    exists is whole), ``split.json`` is written and its sha256 compared with ``pinned``; a mismatch
-    raises ValueError naming ``split_name``. ``pinned=None`` (a family not pinned yet) skips the
+    A folder that already verifies against ``pinned`` is left as it is. Otherwise missing or damaged
+    samples are generated (finished files of an interrupted run are kept: writes are atomic, so a
+    file that exists is whole; where the folder's ``split.json`` is the pinned one, a file must also
+    match its listed sha256), ``split.json`` is written and its sha256 compared with ``pinned``; a
+    mismatch raises ValueError naming ``split_name``. ``pinned=None`` (a family not pinned yet) skips the
     comparison.
     """
     name = split_name or family.name
@@ -355,7 +368,7 @@ def prepare_family(family: SynthFamily, root: str | os.PathLike, pinned: str | N
             open_family(family, root, pinned, name, verify="full")
             return folder, pinned
     (folder / store.SAMPLES_DIR).mkdir(parents=True, exist_ok=True)
-    keep = _kept(family, folder)
+    keep = _kept(family, folder, _trusted_hashes(folder, pinned))
     todo = [i for i in range(family.num_samples) if i not in keep]
     label = f"prepare {name} -> {folder}"
     with progress_bar(progress, family.num_samples, len(keep), label) as advance:
