@@ -12,7 +12,7 @@ model:
   decoder_depth: 2
   mlp_ratio: 4.0
   tokenizer_hidden: 64
-  head: anchored
+  head: vote
 landmarks: {count: 600, seed: 0}
 data:
   num_points: [5000, 10000]
@@ -33,9 +33,10 @@ loss:
   l1: 1.0
   anchor: 0.05
   anchor_sigma: 0.05
+  vote: 1.0
   spread: 0.05
 schedule:
-  steps: 6000
+  steps: 2400
   log_every: 10
   checkpoint_every: 100
   val_every: 250

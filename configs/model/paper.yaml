@@ -12,7 +12,7 @@ model:
   decoder_depth: 12
   mlp_ratio: 4.0
   tokenizer_hidden: 128
-  head: anchored
+  head: vote
 landmarks: {count: 600, seed: 0}
 data:
   num_points: [5000, 20000]
@@ -33,6 +33,7 @@ loss:
   l1: 1.0
   anchor: 0.05
   anchor_sigma: 0.05
+  vote: 1.0
   spread: 0.05
 schedule:
   steps: 200000

@@ -16,6 +16,10 @@ Design (measured choices, see docs/model_card.md):
   an MLP embedding of that landmark's position on the rest-pose template (so that queries
   start distinct and similar landmarks start similar); ``decoder_depth`` blocks of
   self-attention over the queries and cross-attention to the tokens.
+* **Vote head** (``head="vote"``, the default): every token votes for every landmark's position
+  (its centre plus a per-landmark offset from a linear map of its feature), and the decoder's
+  attention logits ``a`` [B,M,G] weigh the votes: ``x_m = sum_t softmax(a_m)_t v_tm``. Tokens
+  near a landmark learn a short, local offset (dense supervision, P2P-style voting).
 * **Anchored head** (``head="anchored"``): each landmark is an attention-weighted mean of the
   token centres, plus an MLP offset: ``x_m = sum_t softmax(a_m)_t c_t + o_m``. The logits
   ``a`` [B,M,G] are returned so that the trainer can supervise them directly (a heat map over
@@ -39,7 +43,7 @@ from omnifit_model.net.tokenizer import PointTokenizer
 
 __all__ = ["LandmarkNetConfig", "LandmarkNet", "LandmarkOutput"]
 
-HEADS = ("anchored", "direct")
+HEADS = ("vote", "anchored", "direct")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +59,7 @@ class LandmarkNetConfig:
         encoder_depth, decoder_depth: transformer blocks.
         mlp_ratio: MLP hidden width / dim.
         tokenizer_hidden: mini-PointNet width.
-        head: "anchored" or "direct".
+        head: "vote", "anchored" or "direct".
     """
 
     num_landmarks: int = 600
@@ -67,7 +71,7 @@ class LandmarkNetConfig:
     decoder_depth: int = 2
     mlp_ratio: float = 4.0
     tokenizer_hidden: int = 64
-    head: str = "anchored"
+    head: str = "vote"
 
     def __post_init__(self) -> None:
         for f in ("num_landmarks", "num_tokens", "group_size", "dim", "heads", "encoder_depth", "decoder_depth", "tokenizer_hidden"):
@@ -102,12 +106,14 @@ class LandmarkOutput:
         log_spread: [B,M] log Laplace scale of each landmark's error (larger = less sure).
         anchor_logits: [B,M,G] attention logits of the anchored head over the tokens (None for "direct").
         centres: [B,G,3] the token centres.
+        votes: [B,G,M,3] each token's vote for each landmark's position ("vote" head; None otherwise).
     """
 
     landmarks: torch.Tensor
     log_spread: torch.Tensor
     anchor_logits: torch.Tensor | None
     centres: torch.Tensor
+    votes: torch.Tensor | None = None
 
 
 class LandmarkNet(nn.Module):
@@ -128,7 +134,13 @@ class LandmarkNet(nn.Module):
         self.query_pos = nn.Sequential(nn.Linear(3, c.dim), nn.GELU(), nn.Linear(c.dim, c.dim))
         self.decoder = nn.ModuleList(DecoderBlock(c.dim, c.heads, c.mlp_ratio) for _ in range(c.decoder_depth))
         self.dec_norm = nn.LayerNorm(c.dim)
-        if c.head == "anchored":
+        if c.head == "vote":
+            self.anchor_q = nn.Linear(c.dim, c.dim)
+            self.anchor_k = nn.Linear(c.dim, c.dim)
+            self.vote = nn.Linear(c.dim, 3 * c.num_landmarks)
+            nn.init.zeros_(self.vote.weight)
+            nn.init.zeros_(self.vote.bias)
+        elif c.head == "anchored":
             self.anchor_q = nn.Linear(c.dim, c.dim)
             self.anchor_k = nn.Linear(c.dim, c.dim)
             self.offset = nn.Sequential(nn.Linear(c.dim, c.dim), nn.GELU(), nn.Linear(c.dim, 3))
@@ -158,12 +170,19 @@ class LandmarkNet(nn.Module):
         for blk in self.decoder:
             q = blk(q, tokens)
         q = self.dec_norm(q)
-        if self.config.head == "anchored":
-            logits = self.anchor_q(q) @ self.anchor_k(tokens).transpose(1, 2) / math.sqrt(q.shape[-1])  # [B,M,G]
-            lm = logits.softmax(-1) @ centres + self.offset(q)
-        else:
+        votes = None
+        if self.config.head == "direct":
             logits, lm = None, self.xyz(q)
-        return LandmarkOutput(lm, self.spread(q).squeeze(-1), logits, centres)
+        else:
+            logits = self.anchor_q(q) @ self.anchor_k(tokens).transpose(1, 2) / math.sqrt(q.shape[-1])  # [B,M,G]
+            w = logits.softmax(-1)
+            if self.config.head == "vote":
+                G, M = tokens.shape[1], q.shape[1]
+                votes = centres[:, :, None] + self.vote(tokens).view(B, G, M, 3)  # [B,G,M,3]
+                lm = torch.einsum("bmg,bgmc->bmc", w, votes)
+            else:
+                lm = w @ centres + self.offset(q)
+        return LandmarkOutput(lm, self.spread(q).squeeze(-1), logits, centres, votes)
 
     def forward(self, points: torch.Tensor) -> LandmarkOutput:
         return self.decode(*self.encode(points))

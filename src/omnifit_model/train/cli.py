@@ -19,6 +19,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
                    help="stop with a checkpoint after this many steps of this call (resumable chunks)")
     p.set_defaults(func=_landmarks)
+    e = sub.add_parser("export", help="write a run's weights as one .safetensors file (fp16, with provenance)",
+                       description="Export the weights of a training run (its last or best state) as a self-contained "
+                                   ".safetensors file that OmniFitPipeline.from_checkpoint and `fit scan --checkpoint` read.")
+    e.add_argument("run", help="run folder (holds ckpt-last.pt)")
+    e.add_argument("--out", required=True, help="output .safetensors file")
+    e.add_argument("--fp32", action="store_true", help="keep float32 weights (default: fp16, half the size)")
+    e.set_defaults(func=_export)
 
 
 def _landmarks(args: argparse.Namespace) -> int:
@@ -30,3 +37,18 @@ def _landmarks(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.overrides)
     res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after)
     return 130 if res.interrupted else 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from omnifit_model.train.checkpoint import load_state, save_weights
+
+    run = Path(args.run)
+    st = load_state(run / "ckpt-last.pt")
+    out = Path(args.out)
+    if out.suffix != ".safetensors":
+        raise ValueError(f"--out {out}: must end in .safetensors")
+    save_weights(out, st["model"], {**st["meta"], "step": st["step"], "samples_seen": st["samples_seen"]}, half=not args.fp32)
+    print(f"{out}: weights of {run} at step {st['step']} ({st['samples_seen']} samples seen)")
+    return 0

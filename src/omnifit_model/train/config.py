@@ -88,6 +88,7 @@ class LossConfig:
     l1: float = 1.0
     anchor: float = 0.05
     anchor_sigma: float = 0.05
+    vote: float = 1.0
     spread: float = 0.05
 
 
@@ -140,13 +141,13 @@ class TrainConfig:
             raise ValueError(f"{s}.optim.min_lr_ratio must be in [0, 1], got {self.optim.min_lr_ratio!r}")
         if self.optim.amp not in ("auto", "bf16", "fp16", "off"):
             raise ValueError(f"{s}.optim.amp must be auto, bf16, fp16 or off, got {self.optim.amp!r}")
-        for k in ("l1", "anchor", "spread"):
+        for k in ("l1", "anchor", "vote", "spread"):
             _positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
         _positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
         for k in ("steps", "log_every", "checkpoint_every", "val_every"):
             _positive(f"{s}.schedule", k, getattr(self.schedule, k))
-        if self.model.head != "anchored" and self.loss.anchor > 0:
-            raise ValueError(f"{s}.loss.anchor must be 0 for model.head={self.model.head!r} (it supervises the anchored head)")
+        if self.model.head == "direct" and (self.loss.anchor > 0 or self.loss.vote > 0):
+            raise ValueError(f"{s}.loss.anchor and loss.vote must be 0 for model.head='direct' (they supervise the attention and the votes)")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:

@@ -124,6 +124,10 @@ def _loss(net, cfg: TrainConfig, x: torch.Tensor, y: torch.Tensor) -> tuple[torc
         a = losses.anchor_heatmap_loss(out.anchor_logits.float(), out.centres, y, cfg.loss.anchor_sigma)
         total = total + cfg.loss.anchor * a
         parts["anchor"] = float(a.detach())
+    if cfg.loss.vote > 0 and out.votes is not None:
+        v = losses.vote_loss(out.votes.float(), y, losses.heat_target(out.centres, y, cfg.loss.anchor_sigma))
+        total = total + cfg.loss.vote * v
+        parts["vote"] = float(v.detach())
     if cfg.loss.spread > 0:
         sp = losses.spread_nll(out.log_spread.float(), out.landmarks, y)
         total = total + cfg.loss.spread * sp
@@ -286,7 +290,7 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
             yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
         _truncate_log(out / "log.csv", step)
         _truncate_log(out / "val.csv", step)
-        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", "loss", "l1", "anchor", "spread", "samples_per_s", "elapsed_s"],
+        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", "loss", "l1", "anchor", "vote", "spread", "samples_per_s", "elapsed_s"],
                    out / "tb")
         vlog = _Log(out / "val.csv", ["step", "samples_seen", "all", *REGION_NAMES], None)
     stop = {"flag": False}

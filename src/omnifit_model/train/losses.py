@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["landmark_l1", "anchor_heatmap_loss", "spread_nll"]
+__all__ = ["landmark_l1", "anchor_heatmap_loss", "vote_loss", "spread_nll", "heat_target"]
 
 
 def landmark_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -22,13 +22,28 @@ def landmark_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pred - target).abs().mean()
 
 
+def heat_target(centres: torch.Tensor, target: torch.Tensor, sigma: float) -> torch.Tensor:
+    """[B,M,G] Gaussian heat map of each landmark ``target`` [B,M,3] over the token ``centres`` [B,G,3], normalised over G."""
+    d2 = torch.cdist(target, centres).square()
+    return torch.softmax(-d2 / (2.0 * sigma * sigma), dim=-1)
+
+
+def vote_loss(votes: torch.Tensor, target: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
+    """Heat-weighted L1 of each token's vote: ``sum_t heat_mt |v_tm - y_m|_1``, mean over B x M x 3.
+
+    ``votes`` [B,G,M,3], ``target`` [B,M,3], ``heat`` [B,M,G] (:func:`heat_target`): the tokens near a
+    landmark learn to point at it.
+    """
+    err = (votes - target[:, None]).abs().sum(-1)  # [B,G,M]
+    return (err * heat.transpose(1, 2)).sum(1).mean() / 3.0
+
+
 def anchor_heatmap_loss(logits: torch.Tensor, centres: torch.Tensor, target: torch.Tensor, sigma: float) -> torch.Tensor:
     """Cross-entropy of softmax(``logits`` [B,M,G]) against ``softmax(-|c_t - y_m|^2 / (2 sigma^2))``.
 
     ``centres`` [B,G,3], ``target`` [B,M,3], ``sigma`` in normalised units. Returns the mean over B x M.
     """
-    d2 = torch.cdist(target, centres).square()  # [B,M,G]
-    p = torch.softmax(-d2 / (2.0 * sigma * sigma), dim=-1)
+    p = heat_target(centres, target, sigma)
     return -(p * torch.log_softmax(logits, dim=-1)).sum(-1).mean()
 
 

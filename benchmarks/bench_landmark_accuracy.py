@@ -1,0 +1,127 @@
+"""Accuracy of a landmark checkpoint on the pinned held-out synthetic splits, against the scan baseline.
+
+Acceptance (landmark-predictor issue), measured here in one run:
+- after fitting, V2V median <= 3.0 cm (synth-cape-v1) and <= 4.0 cm (synth-4ddress-v1) on full clouds;
+  MPJPE and All / Hands / Head / Body beside it; partial clouds within 1.5x of full;
+- >= 2x better than ``fit_to_points`` on the same samples; no sample worse than 15 cm;
+- predicted spread against actual error, per region; confidence-weighted against uniform fitting.
+
+    python benchmarks/bench_landmark_accuracy.py [--checkpoint PATH] [--samples N] [--icp-samples K]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from common import machine, machine_line, write_result
+from omnifit_data.body import load_body_model
+from omnifit_data.body.regions import REGION_NAMES
+from omnifit_eval.datasets import load_split, prepare_split
+from omnifit_eval.metrics import score_batch
+from omnifit_model.fitting import fit_to_landmarks, fit_to_points
+from omnifit_model.infer import OmniFitPipeline
+
+SPLITS = [("synth-cape-v1", 3.0), ("synth-4ddress-v1", 4.0)]
+
+
+def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
+    split = load_split(name)
+    n = min(n, len(split))
+    rows = {"v2v": [], "v2v_uniform": [], "mpjpe": [], "regions": {r: [] for r in REGION_NAMES}, "spread": [], "lmerr": [],
+            "ids": [], "secs": 0.0}
+    region = np.asarray(pipe.landmarks.region)
+    for s in range(0, n, batch):
+        samples = [split[i] for i in range(s, min(n, s + batch))]
+        t0 = time.perf_counter()
+        res = pipe([x.points for x in samples])
+        rows["secs"] += time.perf_counter() - t0
+        gv = np.stack([x.vertices for x in samples])
+        gj = np.stack([x.joints for x in samples])
+        sc = score_batch(res.vertices.numpy(), gv, res.joints.numpy(), gj, model.regions)
+        uni = fit_to_landmarks(model, res.landmarks, pipe.ids)
+        scu = score_batch(uni.vertices.numpy(), gv, uni.joints.numpy(), gj, model.regions)
+        rows["v2v"] += list(sc["v2v_all_cm"])
+        rows["v2v_uniform"] += list(scu["v2v_all_cm"])
+        rows["mpjpe"] += list(sc["mpjpe_all_cm"])
+        for r in REGION_NAMES:
+            rows["regions"][r] += list(sc[f"v2v_{r}_cm"])
+        gl = np.stack([x.vertices[pipe.landmarks.indices] for x in samples])
+        rows["lmerr"].append(np.linalg.norm(res.landmarks.numpy() - gl, axis=-1) * 100)
+        rows["spread"].append(res.spread.numpy() * 100)
+        rows["ids"] += [x.id for x in samples]
+    le, sp = np.concatenate(rows["lmerr"]), np.concatenate(rows["spread"])
+    corr = {r: float(np.corrcoef(sp[:, region == c].ravel(), le[:, region == c].ravel())[0, 1])
+            for c, r in enumerate(REGION_NAMES)}
+    corr["all"] = float(np.corrcoef(sp.ravel(), le.ravel())[0, 1])
+    v = np.asarray(rows["v2v"])
+    return {"n": n, "v2v_median": float(np.median(v)), "v2v_mean": float(v.mean()), "v2v_max": float(v.max()),
+            "worst_id": rows["ids"][int(v.argmax())], "v2v_uniform_median": float(np.median(rows["v2v_uniform"])),
+            "mpjpe_median": float(np.median(rows["mpjpe"])),
+            "regions_median": {r: float(np.median(x)) for r, x in rows["regions"].items()},
+            "landmark_error_mean": float(le.mean()), "spread_error_corr": corr, "ms_per_scan": 1e3 * rows["secs"] / n,
+            "per_sample_v2v": [float(x) for x in v]}
+
+
+def icp_split(model, name: str, k: int) -> dict:
+    split = load_split(name)
+    v2v = []
+    for i in range(min(k, len(split))):
+        x = split[i]
+        fit = fit_to_points(model, x.points)
+        v2v.append(float(np.linalg.norm(fit.vertices[0].numpy() - x.vertices, axis=-1).mean() * 100))
+    return {"n": len(v2v), "v2v_median": float(np.median(v2v)), "per_sample_v2v": v2v}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--checkpoint", default="default")
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--icp-samples", type=int, default=16, help="fit_to_points costs ~10 s a sample: the first K samples")
+    args = ap.parse_args()
+    m = machine()
+    model = load_body_model("open")
+    pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model)
+    data = {"machine": m, "checkpoint": args.checkpoint, "meta": {k: v for k, v in pipe.meta.items() if k != "landmarks"}, "splits": {}}
+    lines = []
+    for base, target in SPLITS:
+        for variant in ("", "-partial"):
+            name = base + variant
+            prepare_split(name, progress=False)
+            r = run_split(pipe, model, name, args.samples)
+            data["splits"][name] = r
+            reg = r["regions_median"]
+            lines.append(f"| {name} | {r['n']} | **{r['v2v_median']:.2f}** | {r['v2v_mean']:.2f} | {r['v2v_max']:.1f} | "
+                         f"{r['mpjpe_median']:.2f} | {reg['body']:.2f} | {reg['head']:.2f} | {reg['hands']:.2f} | "
+                         f"{r['v2v_uniform_median']:.2f} | {r['landmark_error_mean']:.2f} | "
+                         f"{r['spread_error_corr']['all']:.2f} | {r['ms_per_scan']:.0f} |")
+        icp = icp_split(model, base, args.icp_samples)
+        net_same = float(np.median(data["splits"][base]["per_sample_v2v"][: icp["n"]]))
+        data["splits"][base]["icp"] = {**icp, "omnifit_v2v_median_same_samples": net_same}
+        data["splits"][base]["target_v2v_median"] = target
+    md = ["## Landmark model accuracy (`bench_landmark_accuracy.py`)", "",
+          f"Machine: {machine_line(m)}. Checkpoint `{args.checkpoint}` (step {pipe.meta.get('step')}, trained on data manifest "
+          f"sha256 {str(pipe.meta.get('data_manifest_sha256'))[:12]}...). Held-out pinned splits (seeds disjoint from training), "
+          "alignment none, V2V and MPJPE in cm, medians over samples unless named.", "",
+          "| split | samples | V2V median [cm] | V2V mean [cm] | V2V max [cm] | MPJPE [cm] | body [cm] | head [cm] | hands [cm] | "
+          "V2V uniform weights [cm] | landmark error mean [cm] | corr(spread, error) | ms per scan |",
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines, ""]
+    for base, target in SPLITS:
+        s = data["splits"][base]
+        md.append(f"- {base}: target V2V median <= {target} cm: **{'pass' if s['v2v_median'] <= target else 'fail'}** "
+                  f"({s['v2v_median']:.2f}); partial / full = {data['splits'][base + '-partial']['v2v_median'] / s['v2v_median']:.2f} "
+                  f"(target <= 1.5); against `fit_to_points` on its first {s['icp']['n']} samples: "
+                  f"{s['icp']['v2v_median']:.2f} cm vs {s['icp']['omnifit_v2v_median_same_samples']:.2f} cm "
+                  f"(ratio {s['icp']['v2v_median'] / s['icp']['omnifit_v2v_median_same_samples']:.2f}, target >= 2); "
+                  f"worst sample {s['v2v_max']:.1f} cm (target <= 15).")
+    md.append("")
+    md.append("Spread-error correlation per region (Pearson, landmark level): " + "; ".join(
+        f"{n}: " + ", ".join(f"{r} {v:.2f}" for r, v in data['splits'][n]['spread_error_corr'].items()) for n in data["splits"]))
+    write_result("bench_landmark_accuracy", data, "\n".join(md))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""OmniFitPipeline: input handling, frames and units, batching, confidence weights, refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from omnifit_model.infer import OmniFitPipeline, checkpoint_path, confidence_from_spread
+from omnifit_model.net.build import build_landmark_net, provenance
+from omnifit_model.net.landmark_net import LandmarkNetConfig
+from omnifit_model.train.checkpoint import save_weights
+
+TINY = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, decoder_depth=1,
+                         tokenizer_hidden=16)
+
+
+@pytest.fixture(scope="module")
+def tiny_pipe(open_model, tmp_path_factory):
+    lset = open_model.landmarks(600)
+    torch.manual_seed(0)
+    net = build_landmark_net(TINY, open_model, lset)
+    path = save_weights(tmp_path_factory.mktemp("ck") / "tiny.safetensors", net.state_dict(), provenance(TINY, lset), half=False)
+    return OmniFitPipeline.from_checkpoint(path, open_model, num_points=400), path
+
+
+def _cloud(open_model, n=600, seed=0):
+    v = open_model(open_model.zero_params(1)).vertices[0].numpy()
+    return v[np.random.default_rng(seed).choice(len(v), n, replace=False)]
+
+
+def test_landmarks_follow_the_input_frame(tiny_pipe, open_model):
+    """The network sees the normalised cloud: translating and scaling the input moves its landmarks the same way."""
+    pipe, _ = tiny_pipe
+    pts = _cloud(open_model)
+    lm, spread = pipe.predict_landmarks(pts)
+    lm2, spread2 = pipe.predict_landmarks(pts * 1.5 + np.array([1.0, -2.0, 0.5]))
+    assert lm.shape == (1, 600, 3) and spread.shape == (1, 600)
+    assert torch.allclose(lm2, lm * 1.5 + torch.tensor([1.0, -2.0, 0.5]), atol=1e-4)
+    assert torch.allclose(spread2, spread * 1.5, rtol=1e-4)
+
+
+def test_call_batches_and_fits(tiny_pipe, open_model):
+    pipe, _ = tiny_pipe
+    a, b = _cloud(open_model, seed=1), _cloud(open_model, seed=2)
+    res = pipe(np.stack([a, b]))
+    assert res.vertices.shape == (2, open_model.num_vertices, 3) and res.joints.shape == (2, 55, 3)
+    assert res.landmarks.shape == (2, 600, 3) and res.confidence.shape == (2, 600)
+    assert float(res.confidence.max()) <= 1.0 and float(res.confidence.min()) > 0
+    single = pipe(a)
+    assert torch.allclose(single.landmarks[0], res.landmarks[0], atol=1e-5)
+    # a list of clouds of different sizes is one batch too
+    lst = pipe.predict_landmarks([a, b[:500]])[0]
+    assert lst.shape == (2, 600, 3)
+    assert set(res.timings) == {"prepare", "network", "fit"}
+
+
+def test_subsampling_is_seeded(tiny_pipe, open_model):
+    pipe, _ = tiny_pipe
+    pts = _cloud(open_model, n=2000)
+    assert torch.equal(pipe.predict_landmarks(pts)[0], pipe.predict_landmarks(pts)[0])
+
+
+def test_confidence_from_spread():
+    s = torch.tensor([0.005, 0.02, 0.04, 0.2])
+    assert torch.allclose(confidence_from_spread(s), torch.tensor([1.0, 1.0, 0.25, 0.01]))
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda p: p[:0], "empty"),
+    (lambda p: np.where(np.arange(len(p))[:, None] == 3, np.nan, p), "NaN"),
+    (lambda p: p[:10], "fewer than the model needs"),
+    (lambda p: p[:, :2], r"\[N, 3\]")])
+def test_bad_input(tiny_pipe, open_model, make, match):
+    pipe, _ = tiny_pipe
+    with pytest.raises(ValueError, match=match):
+        pipe(make(_cloud(open_model)))
+
+
+def test_checkpoint_refusals(tiny_pipe, tiny_npz, tmp_path):
+    _, path = tiny_pipe
+    with pytest.raises(ValueError, match="another body model"):
+        OmniFitPipeline.from_checkpoint(path, str(tiny_npz))
+    trunc = tmp_path / "t.safetensors"
+    trunc.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match="truncated"):
+        OmniFitPipeline.from_checkpoint(trunc)
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        checkpoint_path(tmp_path / "nope.safetensors")
