@@ -15,7 +15,6 @@ import argparse
 import time
 
 import numpy as np
-import torch
 
 from common import machine, machine_line, write_result
 from omnifit_data.body import load_body_model
