@@ -122,8 +122,11 @@ def test_ddp_two_processes_match_one_with_double_batch(tiny_shards, tmp_path):
                        capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     a, b = _weights(tmp_path / "one"), _weights(tmp_path / "two")
-    for k in a:
-        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6), (k, float((a[k] - b[k]).abs().max()))
+    # Tolerance: the gradients agree to float32 summation order (gloo all-reduce), but Adam divides by
+    # sqrt(v), so an element with a near-zero gradient may move by a fraction of one lr step (lr 1e-3):
+    # every weight within 1e-4 (a tenth of a step) and the mean difference within 1e-6.
+    diff = torch.cat([(a[k] - b[k]).abs().flatten() for k in a])
+    assert float(diff.max()) < 1e-4 and float(diff.mean()) < 1e-6, (float(diff.max()), float(diff.mean()))
     # and the runs did train: the weights moved away from the seeded initialisation
     from omnifit_data.body import load_body_model
     from omnifit_model.net.build import build_landmark_net
