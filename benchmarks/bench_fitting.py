@@ -1,9 +1,17 @@
-"""SMPL-X fitting benchmark (issue 5): accuracy, robustness, speed and memory of the
-landmark fitters, and the scan-fitting baseline.
+"""SMPL-X fitting benchmark (issues 5 and 16): accuracy, robustness, speed and memory of the
+landmark fitters on exact and on predicted-like (noisy, outlier) landmarks, thread settings,
+and the scan-fitting baseline.
 
-    .venv/bin/python benchmarks/bench_fitting.py [--bodies 200] [--threads 1] [--scan-bodies 8]
+    .venv/bin/python benchmarks/bench_fitting.py [--bodies 200] [--threads N] [--scan-bodies 4]
 
 Writes results/bench_fitting.{json,md}. Every figure comes from this one run on this machine.
+By default the process runs as a user's does, with no thread variables set (the fitter scopes
+its own threads); ``--threads N`` pins torch and every BLAS of the main process to N threads.
+The predicted-landmark and thread tables run in two worker processes started by this one: one
+with the environment as given (a default process) and one pinned to a single thread
+(``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1``, the setting of the issue-5 figures).
+"Before" is the issue-5 solver, measured in the same run through options: least squares
+(``robust="none"``), the old stopping tolerance ``tol=1e-6``, no priors, the process's threads.
 Test bodies: betas ~ N(0, I), expression ~ N(0, I), every joint a uniform random axis with an
 angle uniform in [0, 45 deg] (the synthesis pose prior is not used yet), eyes at rest (no
 landmark lies on an eyeball, so eye rotations are unobservable), random yaw, random translation.
@@ -12,18 +20,22 @@ landmark lies on an eyeball, so eye rotations are unobservable), random yaw, ran
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import math
 import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 # the thread count holds for every BLAS in the process, not only torch's: fast also calls LAPACK
 # through numpy / scipy (OpenBLAS), whose pools are sized when they load
-_THREADS = sys.argv[sys.argv.index("--threads") + 1] if "--threads" in sys.argv[:-1] else "1"
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = _THREADS
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+if "--threads" in sys.argv[:-1]:
+    for _var in THREAD_VARS:
+        os.environ[_var] = sys.argv[sys.argv.index("--threads") + 1]
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -31,8 +43,17 @@ import torch  # noqa: E402
 from common import machine, machine_line, write_result  # noqa: E402
 from omnifit_data.body import load_body_model  # noqa: E402
 from omnifit_data.body.geometry import vertex_normals  # noqa: E402
-from omnifit_model.fitting import fit_to_landmarks, fit_to_points, mean_body_at_centroid, mpjpe, v2v  # noqa: E402
-from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies  # noqa: E402
+from omnifit_model.fitting import (  # noqa: E402
+    LMOptions,
+    Priors,
+    ScanOptions,
+    fit_to_landmarks,
+    fit_to_points,
+    mean_body_at_centroid,
+    mpjpe,
+    v2v,
+)
+from omnifit_model.fitting.testbodies import offset_surface_points, perturb_landmarks, random_bodies  # noqa: E402
 
 CM = 100.0
 
@@ -85,11 +106,12 @@ class _Run:
                     sum((r.cpus for r in runs), []), sum((r.iterations for r in runs), []))
 
 
-def peak_memory_subprocess(batch: int, threads: int) -> dict:
+def peak_memory_subprocess(batch: int, threads: int | None) -> dict:
     """Peak RSS of a fresh process that fits ``batch`` bodies with ``fast`` (and of one that only loads)."""
     code = f"""
 import resource, torch, sys
-torch.set_num_threads({threads})
+if {threads!r} is not None:
+    torch.set_num_threads({threads!r})
 sys.path.insert(0, 'src')
 from omnifit_data.body import load_body_model
 from omnifit_model.fitting import fit_to_landmarks
@@ -114,15 +136,196 @@ print(base, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
     return res
 
 
+NO_PRIORS = Priors(noise_shape=0.0, noise_expression=0.0, noise_body=0.0, noise_face=0.0, noise_hands=0.0)
+# "before": the issue-5 solver (least squares, tol 1e-6, no priors, the process's threads); "after": the defaults
+CONFIGS = {"before": {"options": LMOptions(robust="none", tol=1e-6, threads=None), "priors": NO_PRIORS}, "after": {}}
+CASES = [  # name, noise sigma per coordinate [m], fraction of landmarks moved 15 cm in a random direction
+    ("exact", 0.0, 0.0), ("sigma 0.5 cm", 0.005, 0.0), ("sigma 1 cm", 0.01, 0.0), ("sigma 2 cm", 0.02, 0.0),
+    ("sigma 1 cm + 5% outliers", 0.01, 0.05), ("sigma 1 cm + 20% outliers", 0.01, 0.2),
+]
+PRED_BODIES = 32
+SPEED_BATCHES = (1, 8, 64)
+SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 2 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 20% outliers")
+# the sweep that chose the defaults: one setting changed at a time from the defaults (first row)
+SWEEP = [
+    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 1e-3)", {}, {}),
+    ("robust none (least squares)", {"robust": "none"}, {}),
+    ("Cauchy 2 cm", {"robust": "cauchy", "robust_scale": 0.02}, {}),
+    ("Cauchy 5 cm", {"robust": "cauchy"}, {}),
+    ("Geman-McClure 2 cm", {"robust_scale": 0.02}, {}),
+    ("Geman-McClure 3 cm", {"robust_scale": 0.03}, {}),
+    ("Geman-McClure 8 cm", {"robust_scale": 0.08}, {}),
+    ("no priors", {}, {f.name: 0.0 for f in dataclasses.fields(Priors) if f.name.startswith("noise_")}),
+    ("pose precisions 1 / rad^2", {}, {"noise_body": 1.0, "noise_face": 1.0, "noise_hands": 1.0}),
+    ("pose precisions 16 / rad^2", {}, {"noise_body": 16.0, "noise_face": 16.0, "noise_hands": 16.0}),
+    ("shape and expression precisions 4", {}, {"noise_shape": 4.0, "noise_expression": 4.0}),
+    ("tol 1e-2", {"tol": 1e-2}, {}),
+    ("tol 1e-4", {"tol": 1e-4}, {}),
+    ("tol 1e-6 (the old value)", {"tol": 1e-6}, {}),
+]
+
+
+def predicted_inputs(model, ids, n: int):
+    """n test bodies (seed 0) and, per case of CASES, their perturbed landmarks (a fixed seed per case)."""
+    params = random_bodies(model, n, torch.Generator().manual_seed(0), max_angle=math.pi / 4, eye_max_angle=0.0)
+    with torch.no_grad():
+        gt = model(params)
+    lm = gt.vertices[:, ids].double()
+    inputs = {name: perturb_landmarks(lm, torch.Generator().manual_seed(100 + k), sig, frac, 0.15) for k, (name, sig, frac) in enumerate(CASES)}
+    return gt, inputs
+
+
+def worker(out_path: str, reps: int) -> int:
+    """The predicted-landmark table (32 bodies, batch 32) and the batch-size table (batches 1, 8, 64),
+    before and after, in this process's thread environment; writes a JSON file."""
+    model = load_body_model("open")
+    ids = model.landmarks(600).indices
+    gt, inputs = predicted_inputs(model, ids, max(PRED_BODIES, *SPEED_BATCHES, 16))
+    for cfg in CONFIGS.values():  # warm-up: the solver's per-model caches
+        fit_to_landmarks(model, inputs["exact"][:1], ids, **cfg)
+    out = {"env": {v: os.environ.get(v) for v in THREAD_VARS}, "torch_threads": torch.get_num_threads(), "pred": {}, "batches": {}}
+    n = PRED_BODIES
+    for name, *_ in CASES:
+        x, row, times = inputs[name][:n], {}, {c: [] for c in CONFIGS}
+        for r in range(reps):  # before and after alternate, so that both see the same drift of the machine
+            for c, cfg in CONFIGS.items():
+                t = time.perf_counter()
+                fit = fit_to_landmarks(model, x, ids, **cfg)
+                times[c].append((time.perf_counter() - t) / n)
+                if r == 0:
+                    row[c] = {**errors(fit, _Sub(gt, n)), "iterations": fit.iterations, "converged": float(fit.converged.double().mean())}
+        for c in CONFIGS:
+            row[c]["ms_per_body"] = 1000 * float(np.median(times[c]))
+        out["pred"][name] = row
+        print(f"  {name}: " + ", ".join(f"{c} {row[c]['v2v']['mean_cm']:.3f} cm {row[c]['iterations']} it {row[c]['ms_per_body']:.1f} ms" for c in CONFIGS), flush=True)
+    for b in SPEED_BATCHES:
+        count = max(b, 16)
+        for name in ("exact", "sigma 1 cm"):
+            x, times = inputs[name][:count], {c: [] for c in CONFIGS}
+            for _ in range(reps):
+                for c, cfg in CONFIGS.items():
+                    t = time.perf_counter()
+                    for s in range(0, count, b):
+                        fit_to_landmarks(model, x[s : s + b], ids, **cfg)
+                    times[c].append((time.perf_counter() - t) / count)
+            out["batches"][f"{b}|{name}"] = {c: 1000 * float(np.median(times[c])) for c in CONFIGS}
+    from omnifit_data.body.fileio import write_json
+
+    write_json(out_path, out)
+    return 0
+
+
+class _Sub:
+    """The first n bodies of a body-model output (vertices and joints only)."""
+
+    def __init__(self, out, n: int):
+        self.vertices, self.joints = out.vertices[:n], out.joints[:n]
+
+
+def run_workers(reps: int) -> dict:
+    """The worker in a default process (no thread variables) and in one pinned to one thread."""
+    base = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    res = {}
+    for label, env in (("default", base), ("pinned", {**base, **dict.fromkeys(THREAD_VARS, "1")})):
+        print(f"predicted landmarks and batch sizes, {label} process ...", flush=True)
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "worker.json")
+            subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", path, "--reps", str(reps)], env=env, check=True)
+            with open(path) as f:
+                res[label] = json.load(f)
+    return res
+
+
+def run_sweep(model, ids) -> dict:
+    """SWEEP on the predicted-landmark bodies (batch 32, this process)."""
+    gt, inputs = predicted_inputs(model, ids, PRED_BODIES)
+    out = {}
+    for label, okw, pkw in SWEEP:
+        cfg = {"options": LMOptions(**okw), "priors": Priors(**pkw)}
+        row = {}
+        for name in SWEEP_CASES:
+            t = time.perf_counter()
+            fit = fit_to_landmarks(model, inputs[name], ids, **cfg)
+            e = v2v(fit.vertices.double(), gt.vertices.double()) * CM
+            row[name] = {"v2v_mean_cm": float(e.mean()), "v2v_median_cm": float(e.median()), "iterations": fit.iterations,
+                         "ms_per_body": 1000 * (time.perf_counter() - t) / PRED_BODIES}
+        out[label] = {"options": okw, "priors": pkw, "cases": row}
+        print(f"  {label}: " + ", ".join(f"{row[c]['v2v_mean_cm']:.3f}/{row[c]['iterations']}" for c in SWEEP_CASES), flush=True)
+    return out
+
+
+def predicted_markdown(data: dict) -> tuple[str, dict]:
+    """The issue-16 sections (predicted-landmark table, batch sizes and threads, sweep) and the acceptance checks."""
+    wd, wp = data["workers"]["default"], data["workers"]["pinned"]
+    lines = ["### Predicted landmarks: before against after (issue 16)", "",
+             f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
+             "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
+             "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors); "
+             "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 1e-3, one thread "
+             "scoped inside the call). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
+             "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
+             "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions, before and after alternating.", "",
+             "| input | V2V mean [cm] before | after | MPJPE mean [cm] before | after | iterations before | after | "
+             "ms per body, pinned, before | after | ms per body, default process, before | after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, *_ in CASES:
+        b, a = wp["pred"][name]["before"], wp["pred"][name]["after"]
+        bd, ad = wd["pred"][name]["before"], wd["pred"][name]["after"]
+        lines.append(f"| {name} | {b['v2v']['mean_cm']:.3f} | **{a['v2v']['mean_cm']:.3f}** | {b['mpjpe']['mean_cm']:.3f} | {a['mpjpe']['mean_cm']:.3f} | "
+                     f"{b['iterations']} | {a['iterations']} | {b['ms_per_body']:.1f} | {a['ms_per_body']:.1f} | {bd['ms_per_body']:.1f} | **{ad['ms_per_body']:.1f}** |")
+    ex = wp["pred"]["exact"]
+    lines += ["", f"Exact landmarks, V2V median [cm]: before {ex['before']['v2v']['median_cm']:.4f}, after {ex['after']['v2v']['median_cm']:.4f}.", "",
+              "### Batch size and thread settings (issue 16)", "",
+              "ms per body; batch 1 and 8: 16 bodies in calls of that size; batch 64: one call. The same bodies as above.", "",
+              "| batch | input | before, default process | before, pinned | after, default process | after, pinned |", "|---|---|---|---|---|---|"]
+    for key in wd["batches"]:
+        b, name = key.split("|")
+        d, p = wd["batches"][key], wp["batches"][key]
+        lines.append(f"| {b} | {name} | {d['before']:.1f} | {p['before']:.1f} | **{d['after']:.1f}** | {p['after']:.1f} |")
+    lines += ["", "### How the defaults were chosen (issue 16)", "",
+              f"The sweep: one setting changed at a time from the defaults (first row), the {PRED_BODIES} bodies above, batch {PRED_BODIES}, "
+              "main process. Each cell: V2V mean [cm] / iterations (exact: V2V median).", "",
+              "| setting | " + " | ".join(SWEEP_CASES) + " | ms per body, sigma 1 cm |", "|---|" + "---|" * (len(SWEEP_CASES) + 1)]
+    for label, r in data["sweep"].items():
+        c = r["cases"]
+        cells = [f"{c['exact']['v2v_median_cm']:.4f} / {c['exact']['iterations']}"] + [
+            f"{c[k]['v2v_mean_cm']:.3f} / {c[k]['iterations']}" for k in SWEEP_CASES[1:]]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {c['sigma 1 cm']['ms_per_body']:.1f} |")
+    pa = lambda k: wp["pred"][k]["after"]["v2v"]  # noqa: E731
+    b64, b1 = wd["batches"]["64|sigma 1 cm"]["after"], wd["batches"]["1|sigma 1 cm"]["after"]
+    checks = {
+        "sigma 1 cm: V2V mean <= 0.62 cm": (pa("sigma 1 cm")["mean_cm"], 0.62),
+        "sigma 1 cm + 5% outliers: V2V mean <= 0.75 cm": (pa("sigma 1 cm + 5% outliers")["mean_cm"], 0.75),
+        "sigma 1 cm + 20% outliers: V2V mean <= 1.2 cm": (pa("sigma 1 cm + 20% outliers")["mean_cm"], 1.2),
+        "exact: V2V median <= 0.02 cm": (pa("exact")["median_cm"], 0.02),
+        "sigma 1 cm, default process, batch 64: <= 15 ms per body": (b64, 15.0),
+        "sigma 1 cm, default process, batch 1: <= 25 ms per body": (b1, 25.0),
+    }
+    for b in (1, 64):
+        ref = wp["batches"][f"{b}|exact"]["before"]
+        checks[f"exact, default process, batch {b}: <= 1.2 x the pinned before figure ({ref:.1f} ms)"] = (wd["batches"][f"{b}|exact"]["after"], 1.2 * ref)
+    accept = {k: {"value": v, "limit": lim, "pass": bool(v <= lim)} for k, (v, lim) in checks.items()}
+    lines += ["", "Acceptance of issue 16 in this run:", ""]
+    lines += [f"- {k}: {a['value']:.4g} ({'pass' if a['pass'] else 'FAIL'})" for k, a in accept.items()]
+    return "\n".join(lines), accept
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bodies", type=int, default=200)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--scan-bodies", type=int, default=8)
-    ap.add_argument("--paper-b1", type=int, default=12, help="bodies timed one by one with both methods (batch-1 pairs)")
-    ap.add_argument("--reps", type=int, default=3, help="paper runs per batch-1 body (fast runs 2 + 2 per paper run; medians taken)")
+    ap.add_argument("--threads", type=int, default=None, help="pin the main process to this many threads (default: as a user's process)")
+    ap.add_argument("--scan-bodies", type=int, default=4)
+    ap.add_argument("--paper-bodies", type=int, default=64, help="bodies of the oracle set also fitted with paper (whole batches of 64)")
+    ap.add_argument("--paper-b1", type=int, default=8, help="bodies timed one by one with both methods (batch-1 pairs)")
+    ap.add_argument("--reps", type=int, default=2, help="paper runs per batch-1 body (fast runs 2 + 2 per paper run; medians taken)")
+    ap.add_argument("--worker-reps", type=int, default=3, help="timed repetitions in the predicted-landmark workers (medians taken)")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    if args.worker:
+        return worker(args.worker, args.reps)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    t_start, load_start = time.perf_counter(), os.getloadavg()
     mach = machine()
     model = load_body_model("open")
     ids = model.landmarks(600).indices
@@ -132,7 +335,14 @@ def main() -> int:
     with torch.no_grad():
         gt = model(params)
     lm = gt.vertices[:, ids].double()
-    data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads, "model": "open", "model_checksum": model.checksum}
+    data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads or "default",
+                  "thread_env": {v: os.environ.get(v) for v in THREAD_VARS}, "model": "open", "model_checksum": model.checksum}
+
+    # -- predicted landmarks (issue 16): before / after in a default and in a pinned process (first, while the
+    # machine state is fresh), then the sweep that chose the defaults
+    data["workers"] = run_workers(args.worker_reps)
+    print("defaults sweep ...", flush=True)
+    data["sweep"] = run_sweep(model, ids)
 
     # -- accuracy on exact landmarks: fast and paper, batches of 64, the two methods alternating batch by
     # batch (each full batch is also a paired batch-64 speed sample: this VM's speed drifts by 20-50 %
@@ -145,13 +355,16 @@ def main() -> int:
     fast_parts, paper_parts, fast_after = [], [], []
     for s in range(0, n, 64):
         fast_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="fast"))
+        if s >= max(1, args.paper_bodies):
+            continue
         paper_parts.append(fit_batched(model, lm[s : s + 64], ids, 64, method="paper"))
         # fast takes well under a second, paper tens of seconds: fast is timed again right after paper,
         # so that its pair time (median of before / after / after) brackets the paper run
         fast_after.append([fit_batched(model, lm[s : s + 64], ids, 64, method="fast") for _ in range(2)])
     fast, paper = _Run.cat(fast_parts), _Run.cat(paper_parts)
-    full = [i for i, s in enumerate(range(0, n, 64)) if min(64, n - s) == 64] or [0]
-    data["oracle"] = {"fast": errors(fast, gt), "paper": errors(paper, gt),
+    n_paper = paper.vertices.shape[0]
+    full = [i for i, s in enumerate(range(0, n_paper, 64)) if min(64, n_paper - s) == 64] or [0]
+    data["oracle"] = {"fast": errors(fast, gt), "paper": errors(paper, _Sub(gt, n_paper)), "paper_bodies": n_paper,
                       "fast_residual": stats(fast.residuals), "paper_residual": stats(paper.residuals),
                       "fast_iterations_max_per_batch": fast.iterations}
 
@@ -236,13 +449,24 @@ def main() -> int:
     scan_auto = fit_to_points(model, pts)
     with torch.no_grad():
         base = model(mean_body_at_centroid(model, pts))
+    # stray points: 5 % of each cloud moved 15 cm in a random direction, the robust kernel against least squares
+    print("scan baseline, 5% outlier points ...", flush=True)
+    pts_out = perturb_landmarks(pts, torch.Generator().manual_seed(3), 0.0, 0.05, 0.15).to(pts.dtype)
+    scan_out = {k: fit_to_points(model, pts_out, options=ScanOptions(robust=k), up=(0.0, 1.0, 0.0)) for k in ("geman_mcclure", "none")}
+    scan_clean_ls = fit_to_points(model, pts, options=ScanOptions(robust="none"), up=(0.0, 1.0, 0.0))
+    sv = lambda r: stats(v2v(r.vertices.double(), sgt.vertices.double()))  # noqa: E731
     data["scan"] = {
         "bodies": ns, "points": 20000, "offset_cm": [1, 3], "wall_s_per_body": scan_t,
-        "fit_to_points": stats(v2v(scan.vertices.double(), sgt.vertices.double())),
-        "fit_to_points_auto_up": stats(v2v(scan_auto.vertices.double(), sgt.vertices.double())),
+        "fit_to_points": sv(scan),
+        "fit_to_points_auto_up": sv(scan_auto),
         "mean_body_at_centroid": stats(v2v(base.vertices.double(), sgt.vertices.double())),
         "fit_to_points_mpjpe": stats(mpjpe(scan.joints.double(), sgt.joints.double())),
+        "least_squares_clean": sv(scan_clean_ls),
+        "outliers_5pct_15cm": {k: sv(r) for k, r in scan_out.items()},
     }
+
+    data["wall_s"] = time.perf_counter() - t_start
+    data["loadavg_start_end"] = [load_start, os.getloadavg()]
 
     o, sp_, sc = data["oracle"], data["speed"], data["scan"]
 
@@ -251,9 +475,15 @@ def main() -> int:
                 f"{e['mpjpe']['median_cm']:.4f} | {e['mpjpe']['mean_cm']:.4f} | {e['mpjpe']['p99_cm']:.4f} |")
 
     mem = data["memory_batch64"]
-    md = f"""## SMPL-X fitting (issue 5)
+    pred_md, accept = predicted_markdown(data)
+    md = f"""## SMPL-X fitting (issues 5 and 16)
 
-Machine: {machine_line(mach)}; threads for both methods: {args.threads} (torch, and numpy / scipy BLAS).
+Machine: {machine_line(mach)}; main process: {"pinned to " + str(args.threads) + " thread(s)" if args.threads else "a default process (no thread variables set; `fast` scopes its own threads)"};
+load average at the start / end of the run: {data["loadavg_start_end"][0][0]:.1f} / {data["loadavg_start_end"][1][0]:.1f}; the whole run took {data["wall_s"] / 60:.1f} min.
+
+{pred_md}
+
+### Exact landmarks, and the issue-5 figures (main process)
 Model: open SMPL-X-layout model, 600 landmarks (`model.landmarks(600)`). {n} test bodies: betas ~ N(0, I),
 expression ~ N(0, I), every joint a random axis with angle uniform in [0, 45 deg], eyes at rest (no landmark on an eyeball),
 random yaw and translation. Errors are per body (mean over vertices / joints, no alignment), then median / mean / p99 over bodies.
@@ -293,12 +523,18 @@ Peak memory, `fast` at batch 64 (fresh process, `ru_maxrss`): {mem['fit']['peak_
 |---|---|---|---|
 | fit_to_points, up axis given (+Y) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
 | fit_to_points, up axis guessed from the principal axes | {sc['fit_to_points_auto_up']['median_cm']:.2f} | {sc['fit_to_points_auto_up']['mean_cm']:.2f} | {sc['fit_to_points_auto_up']['max_cm']:.2f} |
+| fit_to_points, up given, least squares (`ScanOptions(robust="none")`) | {sc['least_squares_clean']['median_cm']:.2f} | {sc['least_squares_clean']['mean_cm']:.2f} | {sc['least_squares_clean']['max_cm']:.2f} |
+| 5% of the points moved 15 cm: Geman-McClure (default) | {sc['outliers_5pct_15cm']['geman_mcclure']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['max_cm']:.2f} |
+| 5% of the points moved 15 cm: least squares | {sc['outliers_5pct_15cm']['none']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['max_cm']:.2f} |
 | mean body at the centroid | {sc['mean_body_at_centroid']['median_cm']:.2f} | {sc['mean_body_at_centroid']['mean_cm']:.2f} | {sc['mean_body_at_centroid']['max_cm']:.2f} |
 
 fit_to_points: {sc['wall_s_per_body']:.1f} s per body. The up-given row is the baseline figure (synthetic data and SMPL-X are Y-up;
 `omnifit fit scan --up 0,1,0`); guessing up from the cloud alone sometimes keeps an upside-down candidate.
 The mean body is placed at the centroid without rotation, so it is also wrong in facing (random yaw).
+The scan fit's Chamfer terms use the landmark fitter's kernel (`omnifit_model.fitting.robust`, Geman-McClure at 5 cm);
+the least-squares rows switch it off on the same clouds.
 """
+    data["acceptance_issue16"] = accept
     data["summary"] = {
         "fast_v2v_median_cm": o["fast"]["v2v"]["median_cm"], "fast_v2v_mean_cm": o["fast"]["v2v"]["mean_cm"],
         "fast_v2v_p99_cm": o["fast"]["v2v"]["p99_cm"], "fast_mpjpe_median_cm": o["fast"]["mpjpe"]["median_cm"],

@@ -85,6 +85,11 @@ def test_bad_robust_options_are_clear_errors(kw, field):
             ScanOptions(**kw)
 
 
+def test_empty_batch_is_a_clear_error(model, ids):
+    with pytest.raises(ValueError, match="batch is empty"):
+        fit_to_landmarks(model, np.zeros((0, len(ids), 3)), ids)
+
+
 def test_bad_noise_prior_is_a_clear_error():
     with pytest.raises(ValueError, match="Priors.noise_hands"):
         Priors(noise_hands=-1.0)

@@ -32,6 +32,8 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
         lm = lm[None]
     if lm.ndim != 3 or lm.shape[-1] != 3:
         raise ValueError(f"landmarks must have shape [B, M, 3] (or [M, 3]), got {list(lm.shape)}")
+    if lm.shape[0] == 0:
+        raise ValueError("landmarks: the batch is empty (B = 0); give at least one body")
     if not (np.issubdtype(lm.dtype, np.floating) or lm.dtype in (np.int32, np.int64)):
         raise ValueError(f"landmarks must be numeric, got dtype {lm.dtype}")
     lm = lm.astype(np.float64)
