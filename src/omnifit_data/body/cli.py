@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-__all__ = ["register", "export_mesh"]
+__all__ = ["register", "export_mesh", "load_model", "model_info"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,14 +68,24 @@ def model_info(spec: str) -> dict:
             return info
     except (OSError, ValueError):
         pass
-    from omnifit_data.body.registry import load_body_model
-
-    info = load_body_model(spec).info()
+    info = load_model(spec).info()
     try:
         write_json(cached, info)
     except OSError:
         pass
     return info
+
+
+def load_model(spec: str):
+    """``load_body_model(spec)``, with a truncated or damaged archive reported against its file."""
+    import zipfile
+
+    from omnifit_data.body.registry import load_body_model, resolve_model_path
+
+    try:
+        return load_body_model(spec)
+    except (zipfile.BadZipFile, EOFError) as e:
+        raise ValueError(f"{resolve_model_path(spec)}: not a readable model file (truncated or damaged: {e})") from e
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -112,9 +122,8 @@ def _export(args: argparse.Namespace) -> int:
     import torch
 
     from omnifit_data.body.params import BodyParams
-    from omnifit_data.body.registry import load_body_model
 
-    model = load_body_model(args.spec)
+    model = load_model(args.spec)
     params = BodyParams.load_npz(args.params, num_betas=model.num_betas, num_expression=model.num_expression)
     with torch.no_grad():
         out = model(params)
@@ -132,11 +141,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _landmarks(args: argparse.Namespace) -> int:
-    from omnifit_data.body.registry import load_body_model
-
     if args.count < 1:
         raise ValueError(f"--count must be >= 1, got {args.count}")
-    model = load_body_model(args.spec)
+    model = load_model(args.spec)
     allocation = None
     if args.allocation:
         try:

@@ -62,7 +62,7 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
 def _cmd_sample(args: argparse.Namespace) -> int:
     import yaml
 
-    from omnifit_data.body import load_body_model
+    from omnifit_data.body.cli import load_model
     from omnifit_data.paths import output_folder
     from omnifit_data.synth.sample import SynthConfig, make_sample
 
@@ -84,7 +84,7 @@ def _cmd_sample(args: argparse.Namespace) -> int:
     d["return_mesh"] = True
     source = " with ".join(x for x in (args.config, "--set overrides" if args.set else "") if x) or "command line"
     cfg = SynthConfig.from_dict(d, source=source)
-    model = load_body_model(args.model)
+    model = load_model(args.model)
     sample = make_sample(args.seed, cfg, model)
     files = write_sample(args.out, sample, model.faces, cfg.to_dict())
     print(f"wrote {len(files)} files to {args.out}: {', '.join(sorted(p.name for p in files))}")

@@ -12,6 +12,7 @@ written, flagged, and the command exits with 3 so that a script notices.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -72,8 +73,12 @@ def register(subparsers) -> None:
         description="Fit SMPL-X to a scan mesh or a point cloud.",
         epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
     sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply or .obj)")
-    sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=default_scan_method(),
-                    help="icp (default): the optimisation baseline (Chamfer, coarse to fine)")
+    sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
+                    help="omnifit (default when the shipped checkpoint is installed): the landmark network, then the "
+                         "fast fit with its confidences; icp: the optimisation baseline (Chamfer, coarse to fine)")
+    sc.add_argument("--checkpoint", default="default", metavar="PATH",
+                    help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
+                         "name (default: compact-v1)")
     sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
     sc.add_argument("--points", type=int, default=20000, help="points sampled from a mesh surface (default 20000)")
     _common(sc, "scan")
@@ -288,10 +293,10 @@ def _run_landmarks(args: argparse.Namespace) -> int:
 
     import torch
 
-    from omnifit_data.body import load_body_model
+    from omnifit_data.body.cli import load_model
     from omnifit_model.fitting.api import fit_to_landmarks
 
-    model = load_body_model(args.model)
+    model = load_model(args.model)
     if args.ids:
         ids, ids_from = read_ids(args.ids, model), f"--ids {args.ids}"
     elif file_ids is not None:
@@ -327,13 +332,25 @@ def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
     return fit_to_points(model, points, up=up, on_stage=on_stage)
 
 
+def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default"):
+    from omnifit_model.infer import OmniFitPipeline
+
+    on_stage(f"landmark network: {checkpoint}")
+    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model)
+    on_stage("predicting landmarks, fitting SMPL-X with their confidences")
+    return pipe(points, up=up).fit
+
+
 #: scan fitting methods: name -> fit(model, points [N,3] metres, up or None, on_stage) -> FitResult
-SCAN_METHODS: dict[str, Callable[..., Any]] = {"icp": _fit_icp}
+SCAN_METHODS: dict[str, Callable[..., Any]] = {"omnifit": _fit_omnifit, "icp": _fit_icp}
 
 
 def default_scan_method() -> str:
-    """The method ``fit scan`` uses without ``--method``."""
-    return "icp"
+    """The method ``fit scan`` uses without ``--method``: the landmark network when its shipped checkpoint is installed."""
+    from importlib.resources import files
+
+    shipped = files("omnifit_model") / "checkpoints" / "compact-v1.safetensors"
+    return "omnifit" if shipped.is_file() else "icp"
 
 
 def _parse_up(text: str | None) -> list[float] | None:
@@ -352,6 +369,8 @@ def _run_scan(args: argparse.Namespace) -> int:
     from omnifit_data.paths import output_folder
 
     output_folder(args.out)
+    if args.method is None:
+        args.method = "omnifit" if args.checkpoint != "default" else default_scan_method()
     up = _parse_up(args.up)
     if args.points < MIN_SCAN_POINTS:
         raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
@@ -367,15 +386,18 @@ def _run_scan(args: argparse.Namespace) -> int:
     _say(f"[2/4] {len(pts)} points ({'sampled from the mesh' if kind == 'mesh' else 'the cloud as is'}), "
          f"extent {diag:.3f} m ({args.units} -> m)")
 
-    from omnifit_data.body import load_body_model
+    from omnifit_data.body.cli import load_model
 
-    model = load_body_model(args.model)
+    model = load_model(args.model)
     _say(f"[3/4] fitting ({args.method})")
 
     def on_stage(text: str) -> None:
         _say(f"  {text} ({time.perf_counter() - t0:.1f} s)")
 
-    res = SCAN_METHODS[args.method](model, pts, up, on_stage)
+    fit = SCAN_METHODS[args.method]
+    if args.method == "omnifit":
+        fit = functools.partial(fit, checkpoint=args.checkpoint)
+    res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up}
     return _finish(args, "scan", res, model, summary)
