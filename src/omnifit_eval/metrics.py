@@ -95,7 +95,7 @@ def procrustes_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.nda
     """
     mu_s, mu_t = source.mean(1, keepdims=True), target.mean(1, keepdims=True)
     xs, xt = source - mu_s, target - mu_t
-    cov = np.einsum("bni,bnj->bij", xt, xs) / source.shape[1]
+    cov = np.matmul(xt.transpose(0, 2, 1), xs) / source.shape[1]  # BLAS, not einsum
     U, S, Vt = np.linalg.svd(cov)
     d = np.sign(np.linalg.det(U @ Vt))
     D = np.ones_like(S)
@@ -103,7 +103,7 @@ def procrustes_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.nda
     R = (U * D[:, None, :]) @ Vt
     var_s = (xs * xs).sum((1, 2)) / source.shape[1]
     scale = (S * D).sum(1) / np.maximum(var_s, 1e-30)
-    t = mu_t[:, 0] - scale[:, None] * np.einsum("bij,bj->bi", R, mu_s[:, 0])
+    t = mu_t[:, 0] - scale[:, None] * np.matmul(R, mu_s[:, 0, :, None])[..., 0]
     return scale, R, t
 
 
@@ -167,7 +167,7 @@ def align(alignment: str, pred_vertices, gt_vertices, pred_joints, gt_joints, re
         s, R, t = procrustes_transform(pred_joints[:, :n], gt_joints[:, :n])
 
     def apply(x):
-        return None if x is None else s[:, None, None] * np.einsum("bij,bnj->bni", R, x) + t[:, None]
+        return None if x is None else s[:, None, None] * np.matmul(x, R.transpose(0, 2, 1)) + t[:, None]
 
     return apply(pred_vertices), apply(pred_joints)
 
@@ -179,11 +179,11 @@ def per_vertex_errors(pred_vertices, gt_vertices, pred_joints=None, gt_joints=No
     pj = None if pred_joints is None else _batch(pred_joints, "pred_joints")
     gj = None if gt_joints is None else _batch(gt_joints, "gt_joints")
     pv, _ = align(alignment, pv, gv, pj, gj, regions)
-    return np.linalg.norm(pv - gv, axis=-1)
+    return _dist(pv, gv)
 
 
 def score_batch(pred_vertices, gt_vertices, pred_joints, gt_joints, regions, alignment: str = "none",
-                joints_kind: str = "smplx55") -> dict[str, np.ndarray]:
+                joints_kind: str = "smplx55", per_vertex: bool = False):
     """Per-sample metrics of a batch, centimetres (see the module docstring).
 
     Args:
@@ -192,9 +192,10 @@ def score_batch(pred_vertices, gt_vertices, pred_joints, gt_joints, regions, ali
         pred_joints: Bx55x3 metres or None; gt_joints: Bx55x3 (``smplx55``) or Bx24x3 (``smpl24``).
         regions: the body model's Regions (vertex and joint region codes).
         alignment: ``none`` | ``root`` | ``procrustes``.
+        per_vertex: also return the BxV per-vertex distances (metres; None without vertices).
     Returns:
         {key: [B] float64} for every key of :data:`METRICS` except ``outside_share``; NaN where not
-        defined.
+        defined. With ``per_vertex``: (that dict, BxV errors or None).
     """
     if joints_kind not in ("smplx55", "smpl24"):
         raise ValueError(f"joints_kind must be 'smplx55' or 'smpl24', got {joints_kind!r}")
@@ -214,23 +215,40 @@ def score_batch(pred_vertices, gt_vertices, pred_joints, gt_joints, regions, ali
     pv, pj = align(alignment, pv, gv if gv is not None else None, pj, gj, regions)
     nan = np.full(B, np.nan)
     out = {k: nan.copy() for k in METRICS if k != "outside_share"}
+    e_m = None
     if pv is not None and gv is not None:
-        e = np.linalg.norm(pv - gv, axis=-1) * 100.0
-        out["v2v_all_cm"] = e.mean(1)
-        for r, code in _CODES.items():
-            m = regions.vertex == code
-            if m.any():
-                out[f"v2v_{r}_cm"] = e[:, m].mean(1)
+        e_m = _dist(pv, gv)
+        out["v2v_all_cm"] = e_m.mean(1) * 100.0
+        means = (e_m @ _region_weights(regions.vertex)) * 100.0  # B x 3 region means in one GEMM
+        for k, (r, code) in enumerate(_CODES.items()):
+            if (regions.vertex == code).any():
+                out[f"v2v_{r}_cm"] = means[:, k]
     if pj is not None and gj is not None:
         if joints_kind == "smplx55":
-            e = np.linalg.norm(pj - gj, axis=-1) * 100.0
+            e = _dist(pj, gj) * 100.0
             out["mpjpe_all_cm"] = e.mean(1)
             for r, code in _CODES.items():
                 out[f"mpjpe_{r}_cm"] = e[:, regions.joint == code].mean(1)
             out["mpjpe22_cm"] = e[:, :22].mean(1)
         else:
-            out["mpjpe22_cm"] = np.linalg.norm(pj[:, :22] - gj[:, :22], axis=-1).mean(1) * 100.0
-    return out
+            out["mpjpe22_cm"] = _dist(pj[:, :22], gj[:, :22]).mean(1) * 100.0
+    return (out, e_m) if per_vertex else out
+
+
+def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """...xN Euclidean distances of ...xNx3 arrays (einsum: several times faster than a norm over the last axis of 3)."""
+    d = a - b
+    return np.sqrt(np.einsum("...i,...i->...", d, d))
+
+
+def _region_weights(codes: np.ndarray) -> np.ndarray:
+    """Vx3 columns averaging over each region of ``_CODES`` (zero columns for empty regions)."""
+    w = np.zeros((len(codes), len(_CODES)))
+    for k, code in enumerate(_CODES.values()):
+        m = codes == code
+        if m.any():
+            w[m, k] = 1.0 / m.sum()
+    return w
 
 
 def outside_share(body_vertices, surface_vertices, surface_faces, tolerance: float = OUTSIDE_TOLERANCE_M,

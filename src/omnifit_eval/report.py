@@ -174,6 +174,7 @@ def region_bars(split: str, runs: list[dict]) -> bytes:
         ax.set_xticks(x, [s.capitalize() for s in _REGION_KEYS])
         ax.set_ylabel(f"{metric.upper()} [cm]")
         ax.set_yscale("log")
+        ax.set_ylim(bottom=0.01)  # 0.1 mm: below that, a bar is the fitting floor's rounding
         ax.grid(axis="y", alpha=0.3, which="both")
     axs[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.suptitle(f"{split}: per-region error (log scale)", fontsize=10)
@@ -184,8 +185,8 @@ def region_bars(split: str, runs: list[dict]) -> bytes:
 def _colors(err_cm: np.ndarray, vmax: float) -> np.ndarray:
     import matplotlib
 
-    cmap = matplotlib.colormaps["inferno"]
-    return (cmap(np.clip(err_cm / max(vmax, 1e-9), 0, 1) * 0.9)[:, :3] * 255).astype(np.uint8)
+    cmap = matplotlib.colormaps["YlOrRd"]  # pale yellow (no error) to dark red (vmax and beyond)
+    return (cmap(0.05 + 0.95 * np.clip(err_cm / max(vmax, 1e-9), 0, 1))[:, :3] * 255).astype(np.uint8)
 
 
 def heat_map(model, vertex_error_m: np.ndarray, title: str, size: int = 200) -> bytes:

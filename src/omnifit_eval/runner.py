@@ -295,9 +295,8 @@ def score_run(split, model, cache: str | os.PathLike, indices: list[int], alignm
 
         pv, pj = stack(preds, "vertices"), stack(preds, "joints")
         gv, gj = stack(gts, "vertices"), stack(gts, "joints")
-        res = M.score_batch(pv, gv, pj, gj, regions, alignment=alignment, joints_kind=kinds.pop())
-        if pv is not None and gv is not None:
-            e = M.per_vertex_errors(pv, gv, pj, gj, regions, alignment)
+        res, e = M.score_batch(pv, gv, pj, gj, regions, alignment=alignment, joints_kind=kinds.pop(), per_vertex=True)
+        if e is not None:
             verr_sum = e.sum(0) if verr_sum is None else verr_sum + e.sum(0)
             verr_n += len(e)
         for b, (p, g) in enumerate(zip(preds, gts)):
