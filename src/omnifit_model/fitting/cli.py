@@ -33,7 +33,7 @@ from omnifit_model.fitting.plausibility import (
     rms_m,
 )
 
-__all__ = ["register", "read_landmarks", "read_ids", "read_points", "write_outputs", "SCAN_METHODS", "EXIT_IMPLAUSIBLE"]
+__all__ = ["register", "read_landmarks", "read_ids", "write_outputs", "SCAN_METHODS", "EXIT_IMPLAUSIBLE"]
 
 EXIT_IMPLAUSIBLE = 3
 PAPER_NOTE = ("'paper' is the reference, not a fitter to use: the paper's stated Adam schedule from a zero start, "
@@ -69,10 +69,10 @@ def register(subparsers) -> None:
     lm.set_defaults(func=_run_landmarks)
 
     sc = subparsers.add_parser(
-        "scan", help="fit SMPL-X to a (clothed) scan or point cloud (.ply or .obj)",
+        "scan", help="fit SMPL-X to a (clothed) scan or point cloud",
         description="Fit SMPL-X to a scan mesh or a point cloud.",
         epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
-    sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply or .obj)")
+    sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply, .obj, .glb, .off, .stl, .npz, .npy, .pkl)")
     sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
                     help="omnifit (default when the shipped checkpoint is installed): the landmark network, then the "
                          "fast fit with its confidences; icp: the optimisation baseline (Chamfer, coarse to fine)")
@@ -80,7 +80,8 @@ def register(subparsers) -> None:
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
                          "name (default: compact-v1)")
     sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
-    sc.add_argument("--points", type=int, default=20000, help="points sampled from a mesh surface (default 20000)")
+    sc.add_argument("--points", type=int, default=20000,
+                    help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
     sc.set_defaults(func=_run_scan)
 
@@ -177,30 +178,6 @@ def read_ids(path: str | Path, model) -> np.ndarray:
         if d is None:
             raise ValueError(f"{path}: missing field 'ids' (a list of vertex ids)")
     return _int_ids(d, path, "ids")
-
-
-def read_points(path: str | Path, n_points: int = 20000, seed: int = 0) -> tuple[np.ndarray, str]:
-    """Nx3 float64 points of a scan (input units), and what they are: a mesh is sampled uniformly by area
-    (``"mesh"``), a cloud is used as is (``"cloud"``)."""
-    import trimesh
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"scan file not found: {path}")
-    if path.suffix.lower() not in (".ply", ".obj"):
-        raise ValueError(f"{path}: unsupported scan format '{path.suffix}' (use .ply or .obj)")
-    try:
-        geom = trimesh.load(path, process=False, force=None)
-    except Exception as e:
-        raise ValueError(f"{path}: cannot read the scan ({e})") from e
-    if isinstance(geom, trimesh.Scene):
-        geom = geom.dump(concatenate=True) if len(geom.geometry) else None
-    if geom is None or not hasattr(geom, "vertices") or len(geom.vertices) == 0:
-        raise ValueError(f"{path}: the scan holds no points")
-    if isinstance(geom, trimesh.Trimesh) and len(geom.faces) and geom.area > 0:
-        pts, _ = trimesh.sample.sample_surface(geom, n_points, seed=seed)
-        return np.asarray(pts, dtype=np.float64), "mesh"
-    return np.asarray(geom.vertices, dtype=np.float64), "cloud"
 
 
 # ----------------------------------------------------------------------------- writing
@@ -377,13 +354,16 @@ def _run_scan(args: argparse.Namespace) -> int:
     src = str(args.scan_file)
     t0 = time.perf_counter()
     _say(f"[1/4] loading {src}")
-    pts, kind = read_points(args.scan_file, args.points)
-    pts = pts * UNIT_SCALE[args.units]
+    from omnifit_data.scan import prepare_scan
+
+    scan = prepare_scan(args.scan_file, num_points=args.points, seed=0, units=args.units, sampling="area")
+    pts = scan.points.astype(np.float64)
+    kind = "mesh" if scan.mesh is not None else "cloud"
     check_count(len(pts), MIN_SCAN_POINTS, src, "points")
     if not np.all(np.isfinite(pts)):
         raise ValueError(f"{src}: the scan holds NaN or infinite coordinates")
     diag = extent_m(pts) if args.skip_extent_check else check_extent(pts, src, args.units, "scan's points")
-    _say(f"[2/4] {len(pts)} points ({'sampled from the mesh' if kind == 'mesh' else 'the cloud as is'}), "
+    _say(f"[2/4] {len(pts)} points ({'sampled from the cleaned mesh' if kind == 'mesh' else 'of the cloud'}), "
          f"extent {diag:.3f} m ({args.units} -> m)")
 
     from omnifit_data.body.cli import load_model
@@ -399,5 +379,5 @@ def _run_scan(args: argparse.Namespace) -> int:
         fit = functools.partial(fit, checkpoint=args.checkpoint)
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
-               "points_from": kind, "model": args.model, "up": up}
+               "points_from": kind, "model": args.model, "up": up, "preparation": scan.report}
     return _finish(args, "scan", res, model, summary)

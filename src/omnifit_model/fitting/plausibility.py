@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from omnifit_data.scan import UNIT_SCALE  # metres per unit of the input coordinates (``--units``)
+
 __all__ = ["UNIT_SCALE", "EXTENT_RANGE_M", "MIN_LANDMARKS", "MIN_SCAN_POINTS", "RMS_LIMIT_M",
            "extent_m", "guess_units", "check_extent", "check_count", "rms_m"]
 
-#: metres per unit of the input coordinates (``--units``)
-UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 #: plausible bounding-box diagonal of one human, metres
 EXTENT_RANGE_M: tuple[float, float] = (0.3, 4.0)
 #: fewer landmarks than this do not constrain pose and shape (1 landmark "fits" any body exactly)
