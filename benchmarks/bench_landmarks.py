@@ -100,12 +100,13 @@ def main() -> None:
     size_rows = []
     for name, over in sizes:
         c = load_config(ROOT / "configs/model/paper.yaml") if over is None else load_config(ROOT / "configs/model/compact.yaml", over)
-        c = load_config(None, [f"{k}={v}" for k, v in _flat({"model": c.model.to_dict(), "data": {"num_points": list(c.data.num_points)
-                             if not isinstance(c.data.num_points, int) else c.data.num_points}, "optim": {"batch_size": 16}})])
+        bs = 4 if name == "paper" else 16  # the paper's 40 blocks at 384-d: one batch of 16 takes minutes here
+        c = load_config(None, [f"{k}={v}" for k, v in _flat({"model": c.model.to_dict(), "data": {"num_points": 5000},
+                                                              "optim": {"batch_size": bs}})])
         t, params = train_step_time(c, model, steps=2 if name == "paper" else 3)
-        data["sizes"][name] = {"step_s": t, "params": params, "samples_per_s": 16 / t, "model": c.model.to_dict()}
+        data["sizes"][name] = {"step_s": t, "batch": bs, "params": params, "samples_per_s": bs / t, "model": c.model.to_dict()}
         size_rows.append(f"| {name} | {params / 1e6:.2f} M | {c.model.num_tokens} | {c.model.dim} | {c.model.encoder_depth} + "
-                         f"{c.model.decoder_depth} | {t:.2f} | {16 / t:.1f} |")
+                         f"{c.model.decoder_depth} | {bs} | {t:.2f} | {bs / t:.2f} |")
     md = [
         "## Landmark network (`bench_landmarks.py`)", "",
         f"Machine: {machine_line(m)}. A default process (no thread variables set). The compact config "
@@ -113,8 +114,9 @@ def main() -> None:
         f"- **End to end** (5,000 points, batch 1: subsample + normalise + network + fast fit): **{data['end_to_end_5k_ms']:.0f} ms** per scan (target <= 300 ms).",
         "", "Per stage, ms per scan (the paper's Table 10 layout):", "",
         "| points | batch | encoder [ms] | decoder [ms] | fitting [ms] | total [ms] |", "|---:|---:|---:|---:|---:|---:|", *rows, "",
-        "Training step (forward, backward, AdamW) at batch 16, by model size:", "",
-        "| model | parameters | tokens | width | blocks (enc + dec) | step [s] | samples/s |", "|---|---:|---:|---:|---|---:|---:|", *size_rows,
+        "Training step (forward, backward, AdamW; 5,000 points) by model size:", "",
+        "| model | parameters | tokens | width | blocks (enc + dec) | batch | step [s] | samples/s |",
+        "|---|---:|---:|---:|---|---:|---:|---:|", *size_rows,
     ]
     write_result("bench_landmarks", data, "\n".join(md))
 

@@ -40,6 +40,18 @@ def test_landmarks_follow_the_input_frame(tiny_pipe, open_model):
     assert torch.allclose(spread2, spread * 1.5, rtol=1e-4)
 
 
+def test_up_direction(tiny_pipe, open_model):
+    """A Z-up copy of a Y-up cloud gives the same landmarks, rotated: the network always sees it upright."""
+    pipe, _ = tiny_pipe
+    pts = _cloud(open_model)
+    R = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # +Y -> +Z
+    lm, _ = pipe.predict_landmarks(pts)
+    lm_z, _ = pipe.predict_landmarks(pts @ R.T, up=(0, 0, 1))
+    assert torch.allclose(lm_z, lm @ torch.tensor(R.T, dtype=torch.float32), atol=1e-4)
+    with pytest.raises(ValueError, match="up must be"):
+        pipe.predict_landmarks(pts, up=(0, 0, 0))
+
+
 def test_call_batches_and_fits(tiny_pipe, open_model):
     pipe, _ = tiny_pipe
     a, b = _cloud(open_model, seed=1), _cloud(open_model, seed=2)

@@ -107,6 +107,10 @@ def test_resume_refuses_another_config(tiny_shards, tmp_path):
     train(_cfg("schedule.steps=3"), tiny_shards, tmp_path / "r", stop_after=1, progress=False)
     with pytest.raises(ValueError, match="another config"):
         train(_cfg("schedule.steps=3", "optim.lr=0.01"), tiny_shards, tmp_path / "r", progress=False)
+    # schedule.steps alone may change (extend or shorten a run); the change is recorded
+    res = train(_cfg("schedule.steps=4"), tiny_shards, tmp_path / "r", progress=False)
+    assert res.step == 4
+    assert load_state(tmp_path / "r" / "ckpt-last.pt")["meta"]["schedule_changes"] == [{"at_step": 1, "from": 3, "to": 4}]
 
 
 def test_ddp_two_processes_match_one_with_double_batch(tiny_shards, tmp_path):
@@ -146,3 +150,23 @@ def test_overfits_eight_samples(tiny_shards, tmp_path):
                "schedule.val_every=250", "schedule.checkpoint_every=500", "schedule.log_every=50")
     res = train(cfg, tiny_shards, tmp_path / "fit", val=tiny_shards, progress=False)
     assert res.val_cm["all"] < 0.5, res.val_cm
+
+
+def test_cli_train_export_curve(tiny_shards, tmp_path):
+    from omnifit.cli import main
+    from omnifit_model.infer import OmniFitPipeline
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(_cfg("schedule.steps=3").to_dict()))
+    run = tmp_path / "run"
+    assert main(["train", "landmarks", "--config", str(cfg), "--data", str(tiny_shards), "--val", str(tiny_shards),
+                 "--out", str(run)]) == 0
+    assert main(["train", "export", str(run), "--out", str(tmp_path / "w.safetensors")]) == 0
+    pipe = OmniFitPipeline.from_checkpoint(tmp_path / "w.safetensors")
+    assert pipe.meta["step"] == 3 and pipe.meta["data_manifest_sha256"]
+    assert main(["train", "curve", str(run), "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    # bad input: one line, exit 2
+    assert main(["train", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.safetensors")]) == 2
+    assert main(["train", "landmarks", "--config", str(cfg), "--data", str(tiny_shards), "--out", str(run),
+                 "--set", "optim.lr"]) == 2

@@ -1,4 +1,5 @@
-# The paper's sizes (PointBERT-style encoder, deep Perceiver decoder); for GPU users.
+# The paper's sizes: a 16-block PointBERT encoder (384-d, 6 heads) and a 24-block Perceiver decoder,
+# AdamW at 5e-5, batch 20 per GPU, [5k, 20k] points, 50 % partial clouds; for GPU users.
 #   torchrun --nproc_per_node 8 -m omnifit_model.train landmarks --config configs/model/paper.yaml --data DATA --val VAL --out runs/paper
 name: paper
 body_model: open
@@ -8,8 +9,8 @@ model:
   group_size: 32
   dim: 384
   heads: 6
-  encoder_depth: 12
-  decoder_depth: 12
+  encoder_depth: 16
+  decoder_depth: 24
   mlp_ratio: 4.0
   tokenizer_hidden: 128
   head: vote
@@ -22,8 +23,8 @@ data:
   val_samples: 512
   val_points: 5000
 optim:
-  batch_size: 32
-  lr: 5.0e-4
+  batch_size: 20
+  lr: 5.0e-5
   weight_decay: 0.05
   warmup_steps: 2000
   min_lr_ratio: 0.01

@@ -114,6 +114,22 @@ def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) ->
     return torch.stack(out)
 
 
+def _to_y_up(up) -> torch.Tensor | None:
+    """The rotation [3,3] float64 taking ``up`` to +Y (None when ``up`` is None or already +Y)."""
+    if up is None:
+        return None
+    u = np.asarray(up, dtype=np.float64).reshape(-1)
+    if u.shape != (3,) or not np.isfinite(u).all() or not np.linalg.norm(u) > 0:
+        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
+    u = u / np.linalg.norm(u)
+    if np.allclose(u, [0.0, 1.0, 0.0]):
+        return None
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.align_vectors([[0.0, 1.0, 0.0]], [u])[0].as_matrix()
+    return torch.from_numpy(R)
+
+
 class OmniFitPipeline:
     """Cloud -> landmarks (+ spread) -> SMPL-X. See the module docstring."""
 
@@ -137,23 +153,30 @@ class OmniFitPipeline:
         return cls(net, lset, body, meta, **kwargs)
 
     @torch.no_grad()
-    def predict_landmarks(self, points) -> tuple[torch.Tensor, torch.Tensor]:
-        """(landmarks [B,M,3], spread [B,M]) in the input frame, metres."""
+    def predict_landmarks(self, points, up=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(landmarks [B,M,3], spread [B,M]) in the input frame, metres. ``up``: see :meth:`__call__`."""
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
-        return self._predict(x)
+        return self._predict(x, up)
 
-    def _predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        xn, c, s = normalize_cloud(x.double())
+    def _predict(self, x: torch.Tensor, up=None) -> tuple[torch.Tensor, torch.Tensor]:
+        R = _to_y_up(up)  # the network was trained on upright (+Y) bodies under any yaw
+        xd = x.double() if R is None else x.double() @ R.T
+        xn, c, s = normalize_cloud(xd)
         out = self.net(xn.float())
-        lm = denormalize(out.landmarks.double(), c, s).float()
-        return lm, (out.log_spread.double().exp() * s[:, None]).float()
+        lm = denormalize(out.landmarks.double(), c, s)
+        if R is not None:
+            lm = lm @ R
+        return lm.float(), (out.log_spread.double().exp() * s[:, None]).float()
 
     @torch.no_grad()
-    def __call__(self, points, weights=None) -> PipelineResult:
+    def __call__(self, points, weights=None, up=None) -> PipelineResult:
+        """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
+        input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
+        landmarks and the fit come back in the input frame)."""
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
         t1 = time.perf_counter()
-        lm, spread = self._predict(x)
+        lm, spread = self._predict(x, up)
         t2 = time.perf_counter()
         conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
         if weights is not None:

@@ -26,6 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--out", required=True, help="output .safetensors file")
     e.add_argument("--fp32", action="store_true", help="keep float32 weights (default: fp16, half the size)")
     e.set_defaults(func=_export)
+    c = sub.add_parser("curve", help="plot validation landmark error per region against samples seen (PNG)",
+                       description="Plot the learning curves (val.csv) of one or more runs into one PNG.")
+    c.add_argument("runs", nargs="+", help="run folders, optionally LABEL=FOLDER")
+    c.add_argument("--out", required=True, help="output .png")
+    c.set_defaults(func=_curve)
 
 
 def _landmarks(args: argparse.Namespace) -> int:
@@ -51,4 +56,12 @@ def _export(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out}: must end in .safetensors")
     save_weights(out, st["model"], {**st["meta"], "step": st["step"], "samples_seen": st["samples_seen"]}, half=not args.fp32)
     print(f"{out}: weights of {run} at step {st['step']} ({st['samples_seen']} samples seen)")
+    return 0
+
+
+def _curve(args: argparse.Namespace) -> int:
+    from omnifit_model.train.curves import plot_curves
+
+    runs = dict(r.split("=", 1) if "=" in r else (r.rstrip("/").split("/")[-1], r) for r in args.runs)
+    print(plot_curves(runs, args.out))
     return 0

@@ -202,6 +202,11 @@ def _truncate_log(path: Path, step: int) -> None:
         csv.writer(f).writerows(keep)
 
 
+def _without_steps(d: dict[str, Any]) -> dict[str, Any]:
+    """A config dict without ``schedule.steps`` (the one field a resumed run may change)."""
+    return {**d, "schedule": {k: v for k, v in d["schedule"].items() if k != "steps"}}
+
+
 def _manifest_sha(root: Path) -> str:
     return sha256_file(root / "manifest.json")
 
@@ -262,10 +267,21 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
     if last.exists():
         st = load_state(last)
         if st["config_hash"] != cfg.hash():
-            raise ValueError(f"{last}: was written by another config (hash {st['config_hash'][:12]}... vs {cfg.hash()[:12]}...); "
-                             "use a new --out or the same config")
+            if _without_steps(st["config"]) != _without_steps(cfg.to_dict()):
+                raise ValueError(f"{last}: was written by another config (hash {st['config_hash'][:12]}... vs {cfg.hash()[:12]}...); "
+                                 "use a new --out or the same config (only schedule.steps may change on resume)")
+            old_steps = st["config"]["schedule"]["steps"]
+            if cfg.schedule.steps < st["step"]:
+                raise ValueError(f"{last}: is at step {st['step']}, past the new schedule.steps={cfg.schedule.steps}")
+            meta["schedule_changes"] = [*st["meta"].get("schedule_changes", []), {"at_step": st["step"], "from": old_steps,
+                                                                                  "to": cfg.schedule.steps}]
+            if main_proc:
+                print(f"schedule.steps changed from {old_steps} to {cfg.schedule.steps} at step {st['step']}: the cosine "
+                      "decay continues over the new total (recorded in the checkpoint)", flush=True)
         if st["meta"]["data_manifest_sha256"] != meta["data_manifest_sha256"]:
             raise ValueError(f"{last}: was trained on other data (manifest sha256 differs from {data / 'manifest.json'})")
+        if "schedule_changes" in st["meta"] and "schedule_changes" not in meta:
+            meta["schedule_changes"] = st["meta"]["schedule_changes"]
         net.load_state_dict(st["model"])
         opt.load_state_dict(st["optimizer"])
         sched.load_state_dict(st["scheduler"])
