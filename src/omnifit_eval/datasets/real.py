@@ -66,7 +66,12 @@ def load_real(spec: SplitSpec, root: str | os.PathLike | None = None, **options:
 
 
 def prepare_real(spec: SplitSpec, root: str | os.PathLike | None = None, progress: bool = True, **options: Any) -> Path:
-    """Check a real split's download (every selected frame present, selection pin); returns its root."""
+    """Check a real split's download (every selected frame present, selection pin); returns its root.
+
+    The ground-truth body model is not needed for that: 4D-DRESS is checked with ``body_model=None``
+    unless one is given."""
+    if spec.source == "4ddress":
+        options.setdefault("body_model", None)
     split = load_real(spec, root, **options)
     if progress:
         print(f"{spec.name}: {len(split)} frames at {split.root}, selection sha256 {split.sha256}")

@@ -47,9 +47,7 @@ import contextlib
 import dataclasses
 import json
 import os
-import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -230,41 +228,6 @@ def _single_threaded() -> Iterator[None]:
 
 
 # ---------------------------------------------------------------------------------------------
-# progress: a bar on a terminal, plain lines otherwise
-# ---------------------------------------------------------------------------------------------
-@contextlib.contextmanager
-def progress_bar(show: bool, total: int, done: int, label: str) -> Iterator[Callable[[int], None]]:
-    if not show or total == 0:
-        yield lambda n: None
-        return
-    if sys.stdout.isatty():
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                      TextColumn("ETA"), TimeRemainingColumn()) as prog:
-            task = prog.add_task(label, total=total, completed=done)
-            yield lambda n: prog.advance(task, n)
-        return
-    t0, state = time.perf_counter(), {"n": done, "last": -1.0}
-
-    def advance(n: int) -> None:
-        state["n"] += n
-        now = time.perf_counter() - t0
-        if state["n"] >= total or now - state["last"] >= 5.0:
-            state["last"] = now
-            print(f"{label}: {state['n']}/{total} samples ({now:.1f} s)", flush=True)
-
-    yield advance
-
-
-# ---------------------------------------------------------------------------------------------
 # prepare / open a family (driver side)
 # ---------------------------------------------------------------------------------------------
 def _manifest(family: SynthFamily, entries: list[dict[str, Any]]) -> dict[str, Any]:
@@ -311,6 +274,10 @@ def _kept(family: SynthFamily, root: Path, trusted: dict[str, str]) -> dict[int,
 
 
 def _generate(family: SynthFamily, root: Path, todo: list[int], workers: int, advance) -> dict[int, dict[str, Any]]:
+    """Write the samples ``todo``: in this process (``workers <= 1``) or on a
+    :func:`omnifit_data.workers.run_pool` whose fork server warms imports, body model and clothing
+    caches once (:mod:`omnifit_data.pool_preload`). Every process runs single-threaded, so both give
+    the same bytes."""
     out: dict[int, dict[str, Any]] = {}
     if not todo:
         return out
@@ -320,33 +287,14 @@ def _generate(family: SynthFamily, root: Path, todo: list[int], workers: int, ad
                 out[i] = _write_one(family, str(root), i)[1]
                 advance(1)
         return out
-    import concurrent.futures as cf
-    import multiprocessing as mp
+    from omnifit_data.workers import run_pool
 
-    saved = os.environ.get("OMNIFIT_POOL_PRELOAD")
-    os.environ["OMNIFIT_POOL_PRELOAD"] = "1"  # the fork server warms imports, body model and clothing caches once
-    try:
-        try:
-            ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(["omnifit_data.pool_preload"])
-        except ValueError:
-            ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker) as pool:
-            futs = [pool.submit(_write_one, family, str(root), i) for i in todo]
-            try:
-                for fut in cf.as_completed(futs):
-                    i, entry = fut.result()
-                    out[i] = entry
-                    advance(1)
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
-    finally:
-        if saved is None:
-            os.environ.pop("OMNIFIT_POOL_PRELOAD", None)
-        else:
-            os.environ["OMNIFIT_POOL_PRELOAD"] = saved
+    def done(_: int, result: tuple[int, dict[str, Any]]) -> None:
+        out[result[0]] = result[1]
+        advance(1)
+
+    run_pool(_write_one, [(family, str(root), i) for i in todo], workers, on_result=done, initializer=_init_worker,
+             preload=["omnifit_data.pool_preload"], env={"OMNIFIT_POOL_PRELOAD": "1"})
     return out
 
 
@@ -370,8 +318,9 @@ def prepare_family(family: SynthFamily, root: str | os.PathLike, pinned: str | N
     (folder / store.SAMPLES_DIR).mkdir(parents=True, exist_ok=True)
     keep = _kept(family, folder, _trusted_hashes(folder, pinned))
     todo = [i for i in range(family.num_samples) if i not in keep]
-    label = f"prepare {name} -> {folder}"
-    with progress_bar(progress, family.num_samples, len(keep), label) as advance:
+    from omnifit_data.progress import progress as progress_bar
+
+    with progress_bar(family.num_samples, len(keep), f"prepare {name} -> {folder}", enabled=progress) as advance:
         entries = {**keep, **_generate(family, folder, todo, workers, advance)}
     sha = store.write_manifest(folder, _manifest(family, [entries[i] for i in range(family.num_samples)]))
     if pinned is not None and sha != pinned:
