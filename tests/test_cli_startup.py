@@ -85,3 +85,14 @@ def test_start_up_time(tmp_path):
     for argv in (["--help"], ["body", "info"]):
         cpu, wall = min(_cpu_seconds(argv, env) for _ in range(3))
         assert cpu < CPU_BOUND_S and wall < WALL_HANG_S, (argv, cpu, wall)
+
+
+def test_a_group_whose_module_is_absent_does_not_appear(monkeypatch, capsys):
+    import omnifit.cli as cli
+
+    monkeypatch.setitem(cli.GROUPS, "later", ("a part not built yet", ("omnifit_model.not_built_yet.cli",)))
+    assert "later" not in cli.available_groups() and "body" in cli.available_groups()
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    assert "later" not in out and "body" in out
