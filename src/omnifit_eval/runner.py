@@ -19,7 +19,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -153,49 +152,14 @@ def _run_local(task: RunTask, chunks: list[list[int]], advance: Callable[[int], 
 
 
 def _run_pool(task: RunTask, chunks: list[list[int]], workers: int, advance: Callable[[int], None]) -> None:
-    """The chunks on ``workers`` local processes (single-threaded); Ctrl-C / SIGTERM stop them, finished files stay."""
+    """The chunks on ``workers`` local processes of :func:`omnifit_data.workers.run_pool` (single-threaded).
+
+    Ctrl-C / SIGTERM stop the workers (finished sample files stay); a worker never outlives the driver."""
     from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+    from omnifit_data.workers import run_pool
 
-    try:
-        from omnifit_data.workers import run_pool
-    except ImportError:  # pragma: no cover - the project's pool is part of the package
-        run_pool = None
-    if run_pool is not None:
-        run_pool(run_chunk, [(task, c) for c in chunks], workers, lambda i, res: advance(len(chunks[i])),
-                 preload=["omnifit_eval.runner"], env=_SINGLE_THREAD_ENV)
-        return
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
-    saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
-    os.environ.update(_SINGLE_THREAD_ENV)  # inherited by the workers before they import numpy / torch
-    try:
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["omnifit_eval.runner"])
-    except ValueError:
-        ctx = mp.get_context("spawn")
-    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx)
-    try:
-        pending = {pool.submit(run_chunk, task, c): c for c in chunks}
-        while pending:
-            done, _ = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
-            for fut in done:
-                fut.result()
-                advance(len(pending.pop(fut)))
-        pool.shutdown(wait=True)
-    except BaseException:  # Ctrl-C, SIGTERM, a failed chunk: stop the workers, keep finished files
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.terminate()
-        raise
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    run_pool(run_chunk, [(task, c) for c in chunks], workers, lambda i, _res: advance(len(chunks[i])),
+             preload=["omnifit_eval.runner"], env=_SINGLE_THREAD_ENV)
 
 
 def _ray_chunk(task: RunTask, indices: list[int]) -> list[int]:
@@ -238,40 +202,6 @@ def _run_ray(task: RunTask, chunks: list[list[int]], workers: int, address: str 
     finally:
         if started:
             ray.shutdown()
-
-
-@contextlib.contextmanager
-def _progress(show: bool, total: int, done: int, label: str) -> Iterator[Callable[[int], None]]:
-    """A rich bar on a terminal, plain lines (about every 10 %) otherwise."""
-    if not show:
-        yield lambda n: None
-        return
-    if not sys.stdout.isatty():
-        state = {"n": done, "last": -1, "t0": time.time()}
-        print(f"{label}: {done}/{total} samples cached", flush=True)
-
-        def plain(n: int) -> None:
-            state["n"] += n
-            step = int(10 * state["n"] / max(total, 1))
-            if step != state["last"]:
-                state["last"] = step
-                print(f"{label}: {state['n']}/{total} samples ({time.time() - state['t0']:.0f} s)", flush=True)
-
-        yield plain
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("ETA"), TimeRemainingColumn(), transient=True) as prog:
-        t = prog.add_task(label, total=total, completed=done)
-        yield lambda n: prog.advance(t, n)
 
 
 # -- scoring -------------------------------------------------------------------------------------
@@ -358,7 +288,9 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     cached = n - sum(len(c) for c in todo)
     task = RunTask(method, options, sp.name, None if root is None else str(root), str(cache), plausibility)
     t0 = time.time()
-    with _progress(progress, n, cached, f"{m.name} on {sp.name}") as advance:
+    from omnifit_data.progress import progress as progress_bar
+
+    with progress_bar(n, cached, f"{m.name} on {sp.name}", unit="samples", enabled=progress) as advance:
         if todo:
             if executor == "ray":
                 _run_ray(task, todo, workers, address, advance)

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from omnifit_eval.methods.base import Method, Prediction, metric_points, sample_seed, subsample
+from omnifit_eval.methods.base import Method, Prediction, metric_points
 
 __all__ = ["OmniFitCompact", "VARIANTS"]
 
@@ -22,7 +22,7 @@ VARIANTS = ("scale", "adapter", "multiview")
 
 
 class OmniFitCompact(Method):
-    """Options: ``checkpoint`` (default "default"), ``batch_size``."""
+    """Options: ``checkpoint`` (default "default"), ``batch_size``, ``up`` (the input's up axis when not +Y)."""
 
     name = "omnifit-compact"
     version = "1"
@@ -76,9 +76,11 @@ class OmniFitCompact(Method):
     def config(self):
         cfg = super().config()
         cfg["name"] = self.name
-        pipe = self._pipeline()
-        cfg["checkpoint"] = getattr(pipe, "checkpoint_sha256", None) or getattr(pipe, "checkpoint", None)
-        cfg["checkpoint"] = None if cfg["checkpoint"] is None else str(cfg["checkpoint"])
+        if self._pipeline() is not None:  # the weights' hash: a new checkpoint is a new prediction cache
+            from omnifit_data.body.fileio import sha256_file
+            from omnifit_model.infer import checkpoint_path
+
+            cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(self.options.get("checkpoint", "default")))
         return cfg
 
     def predict(self, samples, split):
@@ -91,10 +93,10 @@ class OmniFitCompact(Method):
             kwargs["predict_scale" if "predict_scale" in inspect.signature(pipe.__call__).parameters else "scale"] = True
         else:
             clouds = [metric_points(s) for s in samples]
-        n = min(len(c) for c in clouds)  # one batch, one point count (a seeded subset per sample)
-        pts = np.stack([subsample(c, n, sample_seed(s.id)) for c, s in zip(clouds, samples)])
+        if self.options.get("up") is not None:
+            kwargs["up"] = self.options["up"]
         t0 = time.perf_counter()
-        res = pipe(pts, **kwargs)
+        res = pipe(clouds, **kwargs)  # a list: the pipeline reduces each cloud to its own point count
         dt = time.perf_counter() - t0
         verts = np.asarray(res.vertices.detach().cpu().float() if hasattr(res.vertices, "detach") else res.vertices, np.float32)
         joints = np.asarray(res.joints.detach().cpu().float() if hasattr(res.joints, "detach") else res.joints, np.float32)
