@@ -53,9 +53,15 @@ def test_help_imports_nothing_heavy():
     assert d["rc"] == 0 and d["heavy"] == [] and "GROUP" in d["out"]
 
 
-def test_body_info_imports_nothing_heavy_once_cached(tmp_path):
-    env = {"OMNIFIT_CACHE_DIR": str(tmp_path)}
-    first = _probe(["body", "info", "--json"], env)  # fills the cache (loads the model: torch)
+@pytest.fixture(scope="module")
+def info_cache(tmp_path_factory):
+    """A body-info cache folder and the first (cold, cache-filling) run's result in it."""
+    env = {"OMNIFIT_CACHE_DIR": str(tmp_path_factory.mktemp("info_cache"))}
+    return env, _probe(["body", "info", "--json"], env)  # loads the model (torch) and fills the cache
+
+
+def test_body_info_imports_nothing_heavy_once_cached(info_cache):
+    env, first = info_cache
     second = _probe(["body", "info", "--json"], env)
     assert first["rc"] == second["rc"] == 0
     assert second["heavy"] == [] and json.loads(second["out"]) == json.loads(first["out"])
@@ -78,12 +84,11 @@ def _cpu_seconds(argv: list[str], env: dict) -> tuple[float, float]:
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), wall
 
 
-def test_start_up_time(tmp_path):
+def test_start_up_time(info_cache):
     """CPU time is what a busy machine cannot inflate much; wall time only catches a hang here."""
-    env = {**os.environ, "OMNIFIT_CACHE_DIR": str(tmp_path)}
-    subprocess.run([sys.executable, "-m", "omnifit.cli", "body", "info"], env=env, capture_output=True, timeout=300, check=True)
+    env = {**os.environ, **info_cache[0]}
     for argv in (["--help"], ["body", "info"]):
-        cpu, wall = min(_cpu_seconds(argv, env) for _ in range(3))
+        cpu, wall = min(_cpu_seconds(argv, env) for _ in range(2))
         assert cpu < CPU_BOUND_S and wall < WALL_HANG_S, (argv, cpu, wall)
 
 
