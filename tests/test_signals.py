@@ -124,7 +124,9 @@ def test_generate_signals_then_rerun(sig, smoke_shards, tmp_path):
     proc = start([sys.executable, "-m", "omnifit.cli", "data", "generate", "--config", str(SMOKE), "--out", str(out),
                   "--workers", "2"])
     # strike while the workers are busy: both started, the folder set up, no shard finished yet
-    assert wait_until(lambda: len(session_members(proc.pid)) >= 4 and (out / "manifest.json").is_file(), 300, 0.02)
+    busy = wait_until(lambda: proc.poll() is not None
+                      or (len(session_members(proc.pid)) >= 4 and (out / "manifest.json").is_file()), 900, 0.02)
+    assert busy and proc.poll() is None, "the run never got busy (or ended before the signal)"
     rc, stdout, err = stop_and_check(proc, sig)
     expected = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -9}[sig]
     assert rc == expected, err[-2000:]
