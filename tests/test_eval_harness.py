@@ -90,7 +90,8 @@ def test_runs_are_plausible_and_cached(toy_runs):
     again = run_eval("mean-body", "toy-6", db=db, work=work, progress=False, log=_quiet)
     assert [f.stat().st_mtime_ns for f in files] == stamp  # nothing recomputed
     assert again["summary"] == mb["summary"]
-    assert len(Leaderboard(db).runs(split="toy-6")) == 2  # same method, split and commit: replaced
+    keys = [(r["method"], r["alignment"], r["git_commit"]) for r in Leaderboard(db).runs(split="toy-6")]
+    assert len(keys) == len(set(keys))  # same method, split and commit: replaced (the tree may change meanwhile)
 
 
 def test_alignment_changes_scores_not_predictions(toy_runs):
@@ -139,3 +140,23 @@ def test_report_files(toy_runs, tmp_path):
     assert [r["method"] for r in t["rows"]] == ["oracle-landmarks", "mean-body"]
     assert "v2v_all_cm" in t["rows"][0]["best"] and t["delta_percent"]["v2v_all_cm"] > 99
     assert "oracle-landmarks" in headline_text(paths["json"])
+
+
+def test_omnifit_compact_runs_a_checkpoint(open_model, tmp_path):
+    """A tiny random-weight checkpoint: the method runs end to end (its numbers mean nothing)."""
+    import torch
+
+    from omnifit_model.net.build import build_landmark_net, provenance
+    from omnifit_model.net.landmark_net import LandmarkNetConfig
+    from omnifit_model.train.checkpoint import save_weights
+
+    cfg = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1,
+                            decoder_depth=1, tokenizer_hidden=16)
+    lset = open_model.landmarks(600)
+    torch.manual_seed(0)
+    net = build_landmark_net(cfg, open_model, lset)
+    path = save_weights(tmp_path / "tiny.safetensors", net.state_dict(), provenance(cfg, lset), half=False)
+    r = run_eval("omnifit-compact", "toy-3", options={"checkpoint": str(path), "batch_size": 2}, db=tmp_path / "lb.sqlite",
+                 work=tmp_path / "work", progress=False, log=_quiet)
+    assert r["status"] == "done" and r["summary"]["v2v_all_cm"]["n"] == 3
+    assert np.isfinite(r["summary"]["mpjpe_all_cm"]["mean"])

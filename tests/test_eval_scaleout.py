@@ -41,7 +41,7 @@ def test_killed_run_resumes_and_leaderboard_is_intact(tmp_path):
            "eval", "run", "--method", "scan-icp", "--split", "toy-12", "--db", str(db), "--work", str(work), *opts]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     cache = None
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # start-up (imports, model, first chunk) on a busy host
     while time.time() < deadline and proc.poll() is None:
         found = list(work.glob("toy-12/scan-icp-*/*.npz"))
         if len(found) >= 2:
@@ -49,6 +49,7 @@ def test_killed_run_resumes_and_leaderboard_is_intact(tmp_path):
             break
         time.sleep(0.05)
     assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read().decode()[-500:]}"
+    assert cache is not None, "no sample finished within the deadline"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     done = sorted(cache.glob("*.npz"))

@@ -93,7 +93,8 @@ def procrustes_transform(source: np.ndarray, target: np.ndarray) -> tuple[np.nda
         scale [B], rotation [B,3,3] (proper, det +1), translation [B,3] with
         ``target ≈ scale * source @ R.T + t``.
     """
-    mu_s, mu_t = source.mean(1, keepdims=True), target.mean(1, keepdims=True)
+    w = np.full(source.shape[1], 1.0 / source.shape[1])
+    mu_s, mu_t = np.matmul(w, source)[:, None], np.matmul(w, target)[:, None]  # GEMV: faster than a strided mean
     xs, xt = source - mu_s, target - mu_t
     cov = np.matmul(xt.transpose(0, 2, 1), xs) / source.shape[1]  # BLAS, not einsum
     U, S, Vt = np.linalg.svd(cov)
@@ -167,7 +168,7 @@ def align(alignment: str, pred_vertices, gt_vertices, pred_joints, gt_joints, re
         s, R, t = procrustes_transform(pred_joints[:, :n], gt_joints[:, :n])
 
     def apply(x):
-        return None if x is None else s[:, None, None] * np.matmul(x, R.transpose(0, 2, 1)) + t[:, None]
+        return None if x is None else s[:, None, None] * np.einsum("bvj,bij->bvi", x, R, optimize=True) + t[:, None]
 
     return apply(pred_vertices), apply(pred_joints)
 
