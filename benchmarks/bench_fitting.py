@@ -145,23 +145,20 @@ CASES = [  # name, noise sigma per coordinate [m], fraction of landmarks moved 1
 ]
 PRED_BODIES = 32
 SPEED_BATCHES = (1, 8, 64)
-SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 2 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 20% outliers")
+SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 20% outliers")
+INPUT_BODIES = 64  # every table draws its bodies from the first of these 64
 # the sweep that chose the defaults: one setting changed at a time from the defaults (first row)
 SWEEP = [
     ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 1e-3)", {}, {}),
     ("robust none (least squares)", {"robust": "none"}, {}),
-    ("Cauchy 2 cm", {"robust": "cauchy", "robust_scale": 0.02}, {}),
     ("Cauchy 5 cm", {"robust": "cauchy"}, {}),
-    ("Geman-McClure 2 cm", {"robust_scale": 0.02}, {}),
     ("Geman-McClure 3 cm", {"robust_scale": 0.03}, {}),
     ("Geman-McClure 8 cm", {"robust_scale": 0.08}, {}),
     ("no priors", {}, {f.name: 0.0 for f in dataclasses.fields(Priors) if f.name.startswith("noise_")}),
     ("pose precisions 1 / rad^2", {}, {"noise_body": 1.0, "noise_face": 1.0, "noise_hands": 1.0}),
     ("pose precisions 16 / rad^2", {}, {"noise_body": 16.0, "noise_face": 16.0, "noise_hands": 16.0}),
-    ("shape and expression precisions 4", {}, {"noise_shape": 4.0, "noise_expression": 4.0}),
     ("tol 1e-2", {"tol": 1e-2}, {}),
     ("tol 1e-4", {"tol": 1e-4}, {}),
-    ("tol 1e-6 (the old value)", {"tol": 1e-6}, {}),
 ]
 
 
@@ -180,35 +177,38 @@ def worker(out_path: str, reps: int) -> int:
     before and after, in this process's thread environment; writes a JSON file."""
     model = load_body_model("open")
     ids = model.landmarks(600).indices
-    gt, inputs = predicted_inputs(model, ids, max(PRED_BODIES, *SPEED_BATCHES, 16))
+    gt, inputs = predicted_inputs(model, ids, INPUT_BODIES)
+    pinned = os.environ.get("OMP_NUM_THREADS") == "1"
     for cfg in CONFIGS.values():  # warm-up: the solver's per-model caches
         fit_to_landmarks(model, inputs["exact"][:1], ids, **cfg)
     out = {"env": {v: os.environ.get(v) for v in THREAD_VARS}, "torch_threads": torch.get_num_threads(), "pred": {}, "batches": {}}
     n = PRED_BODIES
     for name, *_ in CASES:
-        x, row, times = inputs[name][:n], {}, {c: [] for c in CONFIGS}
+        cfgs = CONFIGS if pinned else {"after": CONFIGS["after"]}  # the issue's table was pinned: before there only
+        x, row, times = inputs[name][:n], {}, {c: [] for c in cfgs}
         for r in range(reps):  # before and after alternate, so that both see the same drift of the machine
-            for c, cfg in CONFIGS.items():
+            for c, cfg in cfgs.items():
                 t = time.perf_counter()
                 fit = fit_to_landmarks(model, x, ids, **cfg)
                 times[c].append((time.perf_counter() - t) / n)
                 if r == 0:
                     row[c] = {**errors(fit, _Sub(gt, n)), "iterations": fit.iterations, "converged": float(fit.converged.double().mean())}
-        for c in CONFIGS:
+        for c in cfgs:
             row[c]["ms_per_body"] = 1000 * float(np.median(times[c]))
         out["pred"][name] = row
-        print(f"  {name}: " + ", ".join(f"{c} {row[c]['v2v']['mean_cm']:.3f} cm {row[c]['iterations']} it {row[c]['ms_per_body']:.1f} ms" for c in CONFIGS), flush=True)
+        print(f"  {name}: " + ", ".join(f"{c} {row[c]['v2v']['mean_cm']:.3f} cm {row[c]['iterations']} it {row[c]['ms_per_body']:.1f} ms" for c in cfgs), flush=True)
     for b in SPEED_BATCHES:
-        count = max(b, 16)
+        count = max(b, 8)
         for name in ("exact", "sigma 1 cm"):
-            x, times = inputs[name][:count], {c: [] for c in CONFIGS}
+            cfgs = CONFIGS if name == "exact" else {"after": CONFIGS["after"]}  # the issue's thread table: exact input
+            x, times = inputs[name][:count], {c: [] for c in cfgs}
             for _ in range(reps):
-                for c, cfg in CONFIGS.items():
+                for c, cfg in cfgs.items():
                     t = time.perf_counter()
                     for s in range(0, count, b):
                         fit_to_landmarks(model, x[s : s + b], ids, **cfg)
                     times[c].append((time.perf_counter() - t) / count)
-            out["batches"][f"{b}|{name}"] = {c: 1000 * float(np.median(times[c])) for c in CONFIGS}
+            out["batches"][f"{b}|{name}"] = {c: 1000 * float(np.median(times[c])) for c in cfgs}
     from omnifit_data.body.fileio import write_json
 
     write_json(out_path, out)
@@ -238,7 +238,8 @@ def run_workers(reps: int) -> dict:
 
 def run_sweep(model, ids) -> dict:
     """SWEEP on the predicted-landmark bodies (batch 32, this process)."""
-    gt, inputs = predicted_inputs(model, ids, PRED_BODIES)
+    gt, inputs = predicted_inputs(model, ids, INPUT_BODIES)
+    gt, inputs = _Sub(gt, PRED_BODIES), {k: v[:PRED_BODIES] for k, v in inputs.items()}
     out = {}
     for label, okw, pkw in SWEEP:
         cfg = {"options": LMOptions(**okw), "priors": Priors(**pkw)}
@@ -266,22 +267,24 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
              "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions, before and after alternating.", "",
              "| input | V2V mean [cm] before | after | MPJPE mean [cm] before | after | iterations before | after | "
-             "ms per body, pinned, before | after | ms per body, default process, before | after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ms per body, pinned, before | after | ms per body, default process, after |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, *_ in CASES:
         b, a = wp["pred"][name]["before"], wp["pred"][name]["after"]
-        bd, ad = wd["pred"][name]["before"], wd["pred"][name]["after"]
+        ad = wd["pred"][name]["after"]
         lines.append(f"| {name} | {b['v2v']['mean_cm']:.3f} | **{a['v2v']['mean_cm']:.3f}** | {b['mpjpe']['mean_cm']:.3f} | {a['mpjpe']['mean_cm']:.3f} | "
-                     f"{b['iterations']} | {a['iterations']} | {b['ms_per_body']:.1f} | {a['ms_per_body']:.1f} | {bd['ms_per_body']:.1f} | **{ad['ms_per_body']:.1f}** |")
+                     f"{b['iterations']} | {a['iterations']} | {b['ms_per_body']:.1f} | {a['ms_per_body']:.1f} | **{ad['ms_per_body']:.1f}** |")
     ex = wp["pred"]["exact"]
     lines += ["", f"Exact landmarks, V2V median [cm]: before {ex['before']['v2v']['median_cm']:.4f}, after {ex['after']['v2v']['median_cm']:.4f}.", "",
               "### Batch size and thread settings (issue 16)", "",
-              "ms per body; batch 1 and 8: 16 bodies in calls of that size; batch 64: one call. The same bodies as above.", "",
+              "ms per body; batch 1: 8 bodies one at a time; batch 8 and 64: one call. The first bodies of the same set "
+              "(before: exact input only, as in the issue).", "",
               "| batch | input | before, default process | before, pinned | after, default process | after, pinned |", "|---|---|---|---|---|---|"]
     for key in wd["batches"]:
         b, name = key.split("|")
         d, p = wd["batches"][key], wp["batches"][key]
-        lines.append(f"| {b} | {name} | {d['before']:.1f} | {p['before']:.1f} | **{d['after']:.1f}** | {p['after']:.1f} |")
+        bf = lambda r: f"{r['before']:.1f}" if "before" in r else "-"  # noqa: E731
+        lines.append(f"| {b} | {name} | {bf(d)} | {bf(p)} | **{d['after']:.1f}** | {p['after']:.1f} |")
     lines += ["", "### How the defaults were chosen (issue 16)", "",
               f"The sweep: one setting changed at a time from the defaults (first row), the {PRED_BODIES} bodies above, batch {PRED_BODIES}, "
               "main process. Each cell: V2V mean [cm] / iterations (exact: V2V median).", "",
@@ -310,15 +313,44 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
     return "\n".join(lines), accept
 
 
+def scan_section(model, ns: int) -> dict:
+    """The scan baseline on ``ns`` offset ("clothed") bodies: clean clouds, and clouds with 5 % stray points."""
+    print("scan baseline ...", flush=True)
+    gs = torch.Generator().manual_seed(2)
+    sp = random_bodies(model, ns, gs, max_angle=math.pi / 4, eye_max_angle=0.0)
+    with torch.no_grad():
+        sgt = model(sp)
+    pts = offset_surface_points(model, sp, 20000, gs)
+    t = time.perf_counter()
+    scan = fit_to_points(model, pts, up=(0.0, 1.0, 0.0))
+    scan_t = (time.perf_counter() - t) / ns
+    scan_auto = fit_to_points(model, pts)
+    with torch.no_grad():
+        base = model(mean_body_at_centroid(model, pts))
+    # stray points: 5 % of each cloud moved 15 cm in a random direction, the robust kernel against least squares
+    print("scan baseline, 5% outlier points ...", flush=True)
+    pts_out = perturb_landmarks(pts, torch.Generator().manual_seed(3), 0.0, 0.05, 0.15).to(pts.dtype)
+    scan_out = {k: fit_to_points(model, pts_out, options=ScanOptions(robust=k), up=(0.0, 1.0, 0.0)) for k in ("geman_mcclure", "none")}
+    sv = lambda r: stats(v2v(r.vertices.double(), sgt.vertices.double()))  # noqa: E731
+    return {
+        "bodies": ns, "points": 20000, "offset_cm": [1, 3], "wall_s_per_body": scan_t,
+        "fit_to_points": sv(scan),
+        "fit_to_points_auto_up": sv(scan_auto),
+        "mean_body_at_centroid": stats(v2v(base.vertices.double(), sgt.vertices.double())),
+        "fit_to_points_mpjpe": stats(mpjpe(scan.joints.double(), sgt.joints.double())),
+        "outliers_5pct_15cm": {k: sv(r) for k, r in scan_out.items()},
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bodies", type=int, default=200)
     ap.add_argument("--threads", type=int, default=None, help="pin the main process to this many threads (default: as a user's process)")
-    ap.add_argument("--scan-bodies", type=int, default=4)
+    ap.add_argument("--scan-bodies", type=int, default=2, help="0 skips the scan baseline")
     ap.add_argument("--paper-bodies", type=int, default=64, help="bodies of the oracle set also fitted with paper (whole batches of 64)")
-    ap.add_argument("--paper-b1", type=int, default=8, help="bodies timed one by one with both methods (batch-1 pairs)")
+    ap.add_argument("--paper-b1", type=int, default=4, help="bodies timed one by one with both methods (batch-1 pairs)")
     ap.add_argument("--reps", type=int, default=2, help="paper runs per batch-1 body (fast runs 2 + 2 per paper run; medians taken)")
-    ap.add_argument("--worker-reps", type=int, default=3, help="timed repetitions in the predicted-landmark workers (medians taken)")
+    ap.add_argument("--worker-reps", type=int, default=2, help="timed repetitions in the predicted-landmark workers (medians taken)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -436,35 +468,8 @@ def main() -> int:
     data["memory_batch64"]["ru_maxrss_self_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     # -- scan baseline on offset ("clothed") bodies
-    print("scan baseline ...", flush=True)
     ns = args.scan_bodies
-    gs = torch.Generator().manual_seed(2)
-    sp = random_bodies(model, ns, gs, max_angle=math.pi / 4, eye_max_angle=0.0)
-    with torch.no_grad():
-        sgt = model(sp)
-    pts = offset_surface_points(model, sp, 20000, gs)
-    t = time.perf_counter()
-    scan = fit_to_points(model, pts, up=(0.0, 1.0, 0.0))
-    scan_t = (time.perf_counter() - t) / ns
-    scan_auto = fit_to_points(model, pts)
-    with torch.no_grad():
-        base = model(mean_body_at_centroid(model, pts))
-    # stray points: 5 % of each cloud moved 15 cm in a random direction, the robust kernel against least squares
-    print("scan baseline, 5% outlier points ...", flush=True)
-    pts_out = perturb_landmarks(pts, torch.Generator().manual_seed(3), 0.0, 0.05, 0.15).to(pts.dtype)
-    scan_out = {k: fit_to_points(model, pts_out, options=ScanOptions(robust=k), up=(0.0, 1.0, 0.0)) for k in ("geman_mcclure", "none")}
-    scan_clean_ls = fit_to_points(model, pts, options=ScanOptions(robust="none"), up=(0.0, 1.0, 0.0))
-    sv = lambda r: stats(v2v(r.vertices.double(), sgt.vertices.double()))  # noqa: E731
-    data["scan"] = {
-        "bodies": ns, "points": 20000, "offset_cm": [1, 3], "wall_s_per_body": scan_t,
-        "fit_to_points": sv(scan),
-        "fit_to_points_auto_up": sv(scan_auto),
-        "mean_body_at_centroid": stats(v2v(base.vertices.double(), sgt.vertices.double())),
-        "fit_to_points_mpjpe": stats(mpjpe(scan.joints.double(), sgt.joints.double())),
-        "least_squares_clean": sv(scan_clean_ls),
-        "outliers_5pct_15cm": {k: sv(r) for k, r in scan_out.items()},
-    }
-
+    data["scan"] = None if ns == 0 else scan_section(model, ns)
     data["wall_s"] = time.perf_counter() - t_start
     data["loadavg_start_end"] = [load_start, os.getloadavg()]
 
@@ -476,6 +481,26 @@ def main() -> int:
 
     mem = data["memory_batch64"]
     pred_md, accept = predicted_markdown(data)
+    if sc is None:
+        scan_md = ("### Scan baseline\n\nNot run in this run (`--scan-bodies 0`); see the previous run's figures in the git history of "
+                   "`benchmarks/results/bench_fitting.md`.\n")
+    else:
+        scan_md = f"""### Scan baseline (`fit_to_points`, {sc['bodies']} bodies, 20,000 points on the body pushed out 1-3 cm along its normals)
+
+| method | V2V median [cm] | V2V mean [cm] | V2V max [cm] |
+|---|---|---|---|
+| fit_to_points, up axis given (+Y) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
+| fit_to_points, up axis guessed from the principal axes | {sc['fit_to_points_auto_up']['median_cm']:.2f} | {sc['fit_to_points_auto_up']['mean_cm']:.2f} | {sc['fit_to_points_auto_up']['max_cm']:.2f} |
+| 5% of the points moved 15 cm: Geman-McClure (default) | {sc['outliers_5pct_15cm']['geman_mcclure']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['max_cm']:.2f} |
+| 5% of the points moved 15 cm: least squares (`ScanOptions(robust="none")`) | {sc['outliers_5pct_15cm']['none']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['max_cm']:.2f} |
+| mean body at the centroid | {sc['mean_body_at_centroid']['median_cm']:.2f} | {sc['mean_body_at_centroid']['mean_cm']:.2f} | {sc['mean_body_at_centroid']['max_cm']:.2f} |
+
+fit_to_points: {sc['wall_s_per_body']:.1f} s per body. The up-given row is the baseline figure (synthetic data and SMPL-X are Y-up;
+`omnifit fit scan --up 0,1,0`); guessing up from the cloud alone sometimes keeps an upside-down candidate.
+The mean body is placed at the centroid without rotation, so it is also wrong in facing (random yaw).
+The scan fit's Chamfer terms use the landmark fitter's kernel (`omnifit_model.fitting.robust`, Geman-McClure at 5 cm);
+the least-squares row switches it off on the same clouds.
+"""
     md = f"""## SMPL-X fitting (issues 5 and 16)
 
 Machine: {machine_line(mach)}; main process: {"pinned to " + str(args.threads) + " thread(s)" if args.threads else "a default process (no thread variables set; `fast` scopes its own threads)"};
@@ -517,22 +542,7 @@ Times are medians over the pairs; the speed-up is the median of the paired ratio
 Peak memory, `fast` at batch 64 (fresh process, `ru_maxrss`): {mem['fit']['peak_mb']:.0f} MB in all,
 {mem['fit_increase_mb']:.0f} MB above a process that only loads the model and makes the inputs.
 
-### Scan baseline (`fit_to_points`, {sc['bodies']} bodies, 20,000 points on the body pushed out 1-3 cm along its normals)
-
-| method | V2V median [cm] | V2V mean [cm] | V2V max [cm] |
-|---|---|---|---|
-| fit_to_points, up axis given (+Y) | {sc['fit_to_points']['median_cm']:.2f} | {sc['fit_to_points']['mean_cm']:.2f} | {sc['fit_to_points']['max_cm']:.2f} |
-| fit_to_points, up axis guessed from the principal axes | {sc['fit_to_points_auto_up']['median_cm']:.2f} | {sc['fit_to_points_auto_up']['mean_cm']:.2f} | {sc['fit_to_points_auto_up']['max_cm']:.2f} |
-| fit_to_points, up given, least squares (`ScanOptions(robust="none")`) | {sc['least_squares_clean']['median_cm']:.2f} | {sc['least_squares_clean']['mean_cm']:.2f} | {sc['least_squares_clean']['max_cm']:.2f} |
-| 5% of the points moved 15 cm: Geman-McClure (default) | {sc['outliers_5pct_15cm']['geman_mcclure']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['geman_mcclure']['max_cm']:.2f} |
-| 5% of the points moved 15 cm: least squares | {sc['outliers_5pct_15cm']['none']['median_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['mean_cm']:.2f} | {sc['outliers_5pct_15cm']['none']['max_cm']:.2f} |
-| mean body at the centroid | {sc['mean_body_at_centroid']['median_cm']:.2f} | {sc['mean_body_at_centroid']['mean_cm']:.2f} | {sc['mean_body_at_centroid']['max_cm']:.2f} |
-
-fit_to_points: {sc['wall_s_per_body']:.1f} s per body. The up-given row is the baseline figure (synthetic data and SMPL-X are Y-up;
-`omnifit fit scan --up 0,1,0`); guessing up from the cloud alone sometimes keeps an upside-down candidate.
-The mean body is placed at the centroid without rotation, so it is also wrong in facing (random yaw).
-The scan fit's Chamfer terms use the landmark fitter's kernel (`omnifit_model.fitting.robust`, Geman-McClure at 5 cm);
-the least-squares rows switch it off on the same clouds.
+{scan_md}
 """
     data["acceptance_issue16"] = accept
     data["summary"] = {
@@ -544,8 +554,9 @@ the least-squares rows switch it off on the same clouds.
         "one_side_v2v_mean_cm": one_err["v2v"]["mean_cm"],
         "speedup_batch1_wall": sp_["batch1"]["speedup_wall"], "speedup_batch64_wall": sp_["batch64"]["speedup_wall"],
         "peak_memory_batch64_gb": mem["fit_peak_gb"],
-        "scan_v2v_mean_cm": sc["fit_to_points"]["mean_cm"], "scan_auto_up_v2v_mean_cm": sc["fit_to_points_auto_up"]["mean_cm"],
-        "centroid_baseline_v2v_mean_cm": sc["mean_body_at_centroid"]["mean_cm"],
+        **({} if sc is None else {
+            "scan_v2v_mean_cm": sc["fit_to_points"]["mean_cm"], "scan_auto_up_v2v_mean_cm": sc["fit_to_points_auto_up"]["mean_cm"],
+            "centroid_baseline_v2v_mean_cm": sc["mean_body_at_centroid"]["mean_cm"]}),
     }
     write_result("bench_fitting", data, md)
     return 0
