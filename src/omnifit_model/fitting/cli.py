@@ -227,7 +227,7 @@ def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, 
     _say(f"[{stage}] writing {args.out}")
     written = write_outputs(args.out, res, model.faces)
     summary.update({
-        "method": res.method,
+        "method": args.method,
         "bodies": res.batch_size,
         "iterations": res.iterations,
         "seconds": round(res.wall_time, 3),
@@ -238,7 +238,7 @@ def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, 
         "outputs": [p.name for p in written] + ["summary.json"],
     })
     written.append(write_json(Path(args.out) / "summary.json", summary))
-    _say(f"fit {kind} ({res.method}): {res.batch_size} body(ies), {res.iterations} iterations, {res.wall_time:.2f} s")
+    _say(f"fit {kind} ({args.method}): {res.batch_size} body(ies), {res.iterations} iterations, {res.wall_time:.2f} s")
     _say(f"  residual [cm]: rms {rms * 100:.4f}  mean {stats['mean_cm']:.4f}  median {stats['median_cm']:.4f}  "
          f"max {stats['max_cm']:.4f}")
     for w in warnings:
