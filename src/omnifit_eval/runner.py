@@ -287,6 +287,10 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     todo = [c for c in chunks if not all(_cache_file(cache, i).is_file() for i in c)]
     cached = n - sum(len(c) for c in todo)
     task = RunTask(method, options, sp.name, None if root is None else str(root), str(cache), plausibility)
+    if not (cache / "config.json").is_file():  # the resolved method config beside its predictions
+        from omnifit_data.body.fileio import write_json
+
+        write_json(cache / "config.json", {"method": mcfg, "split": sp.name, "split_sha256": sp.sha256})
     t0 = time.time()
     from omnifit_data.progress import progress as progress_bar
 
