@@ -222,8 +222,9 @@ def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, 
     warnings = list(summary.pop("warnings", []))
     implausible = not (rms <= limit)
     if implausible:
-        warnings.append(f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; "
-                        "check the input's units, ids and coverage")
+        hint = ("check the input's units, ids and coverage" if kind == "landmarks"
+                else "check the units and the orientation (pass --up when the world's up axis is known)")
+        warnings.append(f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; {hint}")
     _say(f"[{stage}] writing {args.out}")
     written = write_outputs(args.out, res, model.faces)
     summary.update({

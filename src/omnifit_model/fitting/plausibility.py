@@ -21,7 +21,7 @@ MIN_LANDMARKS = 20
 #: fewer scan points than this give a small residual on a wrong body (20 points: 2.5 cm residual, 20 cm V2V)
 MIN_SCAN_POINTS = 500
 #: root-mean-square residual above which a fit is flagged implausible, metres
-RMS_LIMIT_M: dict[str, float] = {"landmarks": 0.05, "scan": 0.08}
+RMS_LIMIT_M: dict[str, float] = {"landmarks": 0.05, "scan": 0.06}  # scan: a cape_like fit upside down gave 7.9 cm, the right way up 2.6 cm
 
 
 def extent_m(points: np.ndarray) -> float:
