@@ -49,7 +49,13 @@ def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
         for r in REGION_NAMES:
             rows["regions"][r] += list(sc[f"v2v_{r}_cm"])
         gl = np.stack([x.vertices[pipe.landmarks.indices] for x in samples])
-        rows["lmerr"].append(np.linalg.norm(res.landmarks.numpy() - gl, axis=-1) * 100)
+        pl = res.landmarks.numpy()
+        rows["lmerr"].append(np.linalg.norm(pl - gl, axis=-1) * 100)
+        # front/back diagnosis: the prediction turned 180 degrees about the vertical axis through its centre
+        c = pl.mean(1, keepdims=True)
+        flipped = (pl - c) * np.array([-1.0, 1.0, -1.0]) + c
+        rows.setdefault("flip_better", []).extend(
+            list(np.linalg.norm(flipped - gl, axis=-1).mean(1) < np.linalg.norm(pl - gl, axis=-1).mean(1)))
         rows["spread"].append(res.spread.numpy() * 100)
         rows["ids"] += [x.id for x in samples]
     le, sp = np.concatenate(rows["lmerr"]), np.concatenate(rows["spread"])
@@ -61,7 +67,7 @@ def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
             "worst_id": rows["ids"][int(v.argmax())], "v2v_uniform_median": float(np.median(rows["v2v_uniform"])),
             "mpjpe_median": float(np.median(rows["mpjpe"])),
             "regions_median": {r: float(np.median(x)) for r, x in rows["regions"].items()},
-            "landmark_error_mean": float(le.mean()), "spread_error_corr": corr, "ms_per_scan": 1e3 * rows["secs"] / n,
+            "landmark_error_mean": float(le.mean()), "share_better_turned_180": float(np.mean(rows["flip_better"])), "spread_error_corr": corr, "ms_per_scan": 1e3 * rows["secs"] / n,
             "per_sample_v2v": [float(x) for x in v]}
 
 
@@ -89,15 +95,19 @@ def main() -> None:
     for base, target in SPLITS:
         for variant in ("", "-partial"):
             name = base + variant
+            t0 = time.perf_counter()
             prepare_split(name, progress=False)
             r = run_split(pipe, model, name, args.samples)
+            print(f"{name}: {r['n']} samples, V2V median {r['v2v_median']:.2f} cm ({time.perf_counter() - t0:.0f} s)", flush=True)
             data["splits"][name] = r
             reg = r["regions_median"]
             lines.append(f"| {name} | {r['n']} | **{r['v2v_median']:.2f}** | {r['v2v_mean']:.2f} | {r['v2v_max']:.1f} | "
                          f"{r['mpjpe_median']:.2f} | {reg['body']:.2f} | {reg['head']:.2f} | {reg['hands']:.2f} | "
                          f"{r['v2v_uniform_median']:.2f} | {r['landmark_error_mean']:.2f} | "
                          f"{r['spread_error_corr']['all']:.2f} | {r['ms_per_scan']:.0f} |")
+        t0 = time.perf_counter()
         icp = icp_split(model, base, args.icp_samples)
+        print(f"{base}: fit_to_points on {icp['n']} samples, V2V median {icp['v2v_median']:.2f} cm ({time.perf_counter() - t0:.0f} s)", flush=True)
         net_same = float(np.median(data["splits"][base]["per_sample_v2v"][: icp["n"]]))
         data["splits"][base]["icp"] = {**icp, "omnifit_v2v_median_same_samples": net_same}
         data["splits"][base]["target_v2v_median"] = target
@@ -116,6 +126,9 @@ def main() -> None:
                   f"{s['icp']['v2v_median']:.2f} cm vs {s['icp']['omnifit_v2v_median_same_samples']:.2f} cm "
                   f"(ratio {s['icp']['v2v_median'] / s['icp']['omnifit_v2v_median_same_samples']:.2f}, target >= 2); "
                   f"worst sample {s['v2v_max']:.1f} cm (target <= 15).")
+    md.append("")
+    md.append("Front/back check: share of samples whose predicted landmarks fit the ground truth better after a 180-degree "
+              "turn about the vertical axis: " + ", ".join(f"{n} {r['share_better_turned_180']:.2f}" for n, r in data["splits"].items()))
     md.append("")
     md.append("Spread-error correlation per region (Pearson, landmark level): " + "; ".join(
         f"{n}: " + ", ".join(f"{r} {v:.2f}" for r, v in data['splits'][n]['spread_error_corr'].items()) for n in data["splits"]))

@@ -74,8 +74,8 @@ def register(subparsers) -> None:
         epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
     sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply, .obj, .glb, .off, .stl, .npz, .npy, .pkl)")
     sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
-                    help="omnifit (default when the shipped checkpoint is installed): the landmark network, then the "
-                         "fast fit with its confidences; icp: the optimisation baseline (Chamfer, coarse to fine)")
+                    help="icp (default): the optimisation baseline (Chamfer, coarse to fine); omnifit (the default "
+                         "with --checkpoint): the landmark network, then the fast fit with its confidences")
     sc.add_argument("--checkpoint", default="default", metavar="PATH",
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
                          "name (default: compact-v1)")
@@ -323,12 +323,14 @@ def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None],
 SCAN_METHODS: dict[str, Callable[..., Any]] = {"omnifit": _fit_omnifit, "icp": _fit_icp}
 
 
-def default_scan_method() -> str:
-    """The method ``fit scan`` uses without ``--method``: the landmark network when its shipped checkpoint is installed."""
-    from importlib.resources import files
+#: The default of ``fit scan``: the optimisation baseline until a shipped landmark checkpoint beats it on the
+#: pinned splits (compact-v1 does not yet: see docs/model_card.md); ``--method omnifit`` selects the network.
+DEFAULT_SCAN_METHOD = "icp"
 
-    shipped = files("omnifit_model") / "checkpoints" / "compact-v1.safetensors"
-    return "omnifit" if shipped.is_file() else "icp"
+
+def default_scan_method() -> str:
+    """The method ``fit scan`` uses without ``--method`` or ``--checkpoint``."""
+    return DEFAULT_SCAN_METHOD
 
 
 def _parse_up(text: str | None) -> list[float] | None:
