@@ -36,7 +36,7 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 1400               # compact-v1 ran its first 290 steps under steps: 2400 (recorded in its metadata)
+  steps: 1200               # compact-v1: steps 2400 until step 290, 1400 until step 761 (recorded in its metadata)
   log_every: 10
   checkpoint_every: 100
   val_every: 250
