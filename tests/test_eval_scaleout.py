@@ -66,18 +66,24 @@ def test_killed_run_resumes_and_leaderboard_is_intact(tmp_path):
     assert len(list(cache.glob("*.npz"))) == 12
 
 
+@pytest.fixture(scope="module")
+def one_process_rows(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("one")
+    run_eval("scan-icp", "toy-6", options={**TINY_ICP, "batch_size": 2}, db=tmp / "lb.sqlite", work=tmp / "work",
+             progress=False, log=_quiet, workers=1)
+    rows = _rows(tmp / "lb.sqlite", "scan-icp", "toy-6")
+    assert len(rows) == 6
+    return rows
+
+
 @pytest.mark.slow
-def test_pool_and_ray_give_the_same_rows_as_one_process(tmp_path):
-    pytest.importorskip("ray")
-    opts = {**TINY_ICP, "batch_size": 2}
-    rows = {}
-    for tag, kw in (("one", {"workers": 1}), ("pool", {"workers": 2}), ("ray", {"workers": 2, "executor": "ray"})):
-        db = tmp_path / f"{tag}.sqlite"
-        run_eval("scan-icp", "toy-6", options=opts, db=db, work=tmp_path / f"work-{tag}", progress=False, log=_quiet, **kw)
-        rows[tag] = _rows(db, "scan-icp", "toy-6")
-    assert len(rows["one"]) == 6
-    assert rows["pool"] == rows["one"]
-    assert rows["ray"] == rows["one"]
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_pool_and_ray_give_the_same_rows_as_one_process(executor, one_process_rows, tmp_path):
+    if executor == "ray":
+        pytest.importorskip("ray")
+    run_eval("scan-icp", "toy-6", options={**TINY_ICP, "batch_size": 2}, db=tmp_path / "lb.sqlite", work=tmp_path / "work",
+             progress=False, log=_quiet, workers=2, executor=executor)
+    assert _rows(tmp_path / "lb.sqlite", "scan-icp", "toy-6") == one_process_rows
 
 
 def _chromium() -> str | None:
