@@ -160,6 +160,7 @@ def levenberg_marquardt(
     prec = noise_precision(priors, kin.num_betas, kin.num_expression).to(x.dtype) if priors.noise_active else None
     observed = (w > 0).sum(1).to(torch.float64).numpy()
     use_priors = priors.active or prec is not None
+    data = np.zeros(B)  # the data part of each body's cost at its linearisation (abs_tol applies to it alone)
 
     def data_cost(state, idx, everyone):
         """B robust data costs and the BxL squared residuals of a pose state."""
@@ -170,12 +171,15 @@ def levenberg_marquardt(
         everyone = idx.numel() == B
         c, r2 = data_cost(state, idx, everyone)
         swl = _take(sw, idx, everyone)
-        if kernel != "none":  # IRLS: each landmark weighed by rho'(r^2) at this linearisation
+        # IRLS: each landmark weighed by rho'(r^2) at this linearisation; the first step (from the start, whose
+        # misfit is not noise) takes the least-squares weights, the accept test the robust cost all the same
+        if kernel != "none" and not first:
             swl = torch.from_numpy(np.sqrt(wn[idx.numpy()] * rk.irls_weight(kernel, r2, scale))).to(kin.dtype)
         _, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), swl, state)
         c = torch.from_numpy(c)
-        # the start's misfit is not noise: the noise-scaled priors join from the first relinearisation on
-        D = None if prec is None else torch.from_numpy(noise_level(c.numpy(), observed[idx.numpy()]))[:, None].to(x.dtype) * (prec * 0.0 if first else prec)
+        data[idx.numpy()] = c.numpy()
+        # the start's misfit is not noise either: the noise-scaled priors join from the first relinearisation on
+        D = None if prec is None else torch.from_numpy(noise_level(c.numpy(), observed[idx.numpy()], priors.noise_floor))[:, None].to(x.dtype) * (prec * 0.0 if first else prec)
         if use_priors:
             c = c + add_priors(xs, priors, H, g, Minv, D)
         return c, H, g, Minv, D
@@ -188,7 +192,7 @@ def levenberg_marquardt(
     # which costs a fraction of the same logic in small torch ops
     cost = cost_t.detach().double().cpu().numpy().copy()
     mu = np.full(B, options.mu0)
-    done = cost < options.abs_tol
+    done = data < options.abs_tol
     it = 0
     for it in range(1, options.max_iters + 1):
         act_np = np.flatnonzero(~done)
@@ -206,7 +210,8 @@ def levenberg_marquardt(
             step = step / big.clamp_min(1.0)[:, None]
         x_new = _take(x, act, everyone) + step
         st_new = kin.pose_state(x_new)
-        c_new = torch.from_numpy(data_cost(st_new, act, everyone)[0]).to(x.dtype)
+        dn = data_cost(st_new, act, everyone)[0]
+        c_new = torch.from_numpy(dn).to(x.dtype)
         if use_priors:
             c_new = c_new + add_priors(x_new, priors, diag=None if D is None else _take(D, act, everyone))
         cn, smax = torch.stack([c_new, step.abs().amax(1)]).double().cpu().numpy()
@@ -214,7 +219,7 @@ def levenberg_marquardt(
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(cn) & (cn < ca)
         rel = (ca - np.where(ok, cn, ca)) / np.maximum(ca, 1e-300)
-        fin = ok & ((rel < options.tol) | (cn < options.abs_tol) | (smax < options.step_tol))
+        fin = ok & ((rel < options.tol) | (dn < options.abs_tol) | (smax < options.step_tol))
         # a rejected step whose promised decrease is already below tol: nothing left to gain (the
         # noise floor of noisy landmarks, where a float32 step cannot improve the float64 cost)
         flat = np.zeros_like(ok)

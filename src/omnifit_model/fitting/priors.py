@@ -64,6 +64,8 @@ class Priors:
         noise_body: noise-scaled precision (1 / rad^2) of the 21 body joints' axis-angles.
         noise_face: the same for the jaw and the eyes.
         noise_hands: the same for the 30 finger joints.
+        noise_floor: rms landmark distance (metres) below which the noise-scaled priors are off
+            (1 mm: on exact landmarks the fit is already there after one step).
     """
 
     betas: float = 0.0
@@ -75,6 +77,7 @@ class Priors:
     noise_body: float = 4.0
     noise_face: float = 4.0
     noise_hands: float = 4.0
+    noise_floor: float = 1e-3
 
     @property
     def active(self) -> bool:
@@ -87,7 +90,7 @@ class Priors:
         return any(getattr(self, f) > 0 for f in NOISE_FIELDS)
 
     def __post_init__(self) -> None:
-        for f in ("betas", "pose", "joint_limit", "max_angle", *NOISE_FIELDS):
+        for f in ("betas", "pose", "joint_limit", "max_angle", "noise_floor", *NOISE_FIELDS):
             v = getattr(self, f)
             if not (v >= 0 and v < float("inf")):
                 raise ValueError(f"Priors.{f} must be a finite non-negative number, got {v}")
@@ -104,10 +107,11 @@ def noise_precision(priors: Priors, num_betas: int, num_expression: int) -> torc
     return torch.from_numpy(p)
 
 
-def noise_level(data_cost: np.ndarray, observed: np.ndarray) -> np.ndarray:
+def noise_level(data_cost: np.ndarray, observed: np.ndarray, floor: float = 0.0) -> np.ndarray:
     """B weights ``C / (3 n)`` of the noise-scaled priors (numpy): ``data_cost`` B (weighted mean
-    squared distance, m^2), ``observed`` B landmark counts with positive weight."""
-    return data_cost / (3.0 * np.maximum(observed, 1))
+    squared distance, m^2), ``observed`` B landmark counts with positive weight; 0 where the rms
+    distance ``sqrt(C)`` is below ``floor`` metres (a fit that close is not fitting noise)."""
+    return np.where(data_cost < floor * floor, 0.0, data_cost) / (3.0 * np.maximum(observed, 1))
 
 
 def add_priors(
