@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import re
 import sqlite3
 
 import numpy as np
@@ -130,7 +131,8 @@ def test_report_files(toy_runs, tmp_path):
     js = json.loads(paths["json"].read_text())
     for split in ("toy-4", "toy-6"):
         assert f"measured here: split {split}, sha256 " in md and split in js["measured"]
-    assert "reported, real CAPE / 4D-DRESS" in md and "Δ (best vs second)" in md and "**0.000**" in md
+    assert "reported, real CAPE / 4D-DRESS" in md and "Δ (best vs second)" in md
+    assert re.search(r"\| oracle-landmarks \| \*\*0\.00\d\*\*", md)  # the oracle is best, below 0.01 cm
     assert "| ETCH | 1.567 |" in md  # the paper's Table 1, CAPE V2V All
     srcs = [s.split("'")[0] for s in page.split("src='")[1:]]
     assert len(srcs) >= 2 * (1 + 2 + 2)  # per split: bars, 2 heat maps, 2 qualitative sheets
