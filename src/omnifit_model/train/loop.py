@@ -211,6 +211,16 @@ def _manifest_sha(root: Path) -> str:
     return sha256_file(root / "manifest.json")
 
 
+def data_id(manifest: dict[str, Any]) -> str:
+    """Content identity of a shard folder: sha256 of its config hash and its shards' sha256s (a
+    regenerated folder has the same id; its manifest file differs in timings and worker names)."""
+    import hashlib
+    import json
+
+    body = {"config_hash": manifest.get("config_hash"), "shards": [s["sha256"] for s in manifest["shards"]]}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
           stop_after: int | None = None, progress: bool = True) -> TrainResult:
     """Train (or resume, when ``out/ckpt-last.pt`` exists) the landmark network.
@@ -260,7 +270,8 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=cfg.optim.lr, betas=cfg.optim.betas)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, cfg))
-    meta = provenance(cfg.model, lset, data_manifest_sha256=_manifest_sha(data), data_config_hash=ds.manifest.get("config_hash"),
+    meta = provenance(cfg.model, lset, data_manifest_sha256=_manifest_sha(data), data_id=data_id(ds.manifest),
+                      data_config_hash=ds.manifest.get("config_hash"),
                       train_config_hash=cfg.hash(), name=cfg.name)
     step, epoch, batch_in_epoch, best, seen = 0, 0, 0, float("inf"), 0
     last = out / "ckpt-last.pt"
@@ -278,8 +289,9 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
             if main_proc:
                 print(f"schedule.steps changed from {old_steps} to {cfg.schedule.steps} at step {st['step']}: the cosine "
                       "decay continues over the new total (recorded in the checkpoint)", flush=True)
-        if st["meta"]["data_manifest_sha256"] != meta["data_manifest_sha256"]:
-            raise ValueError(f"{last}: was trained on other data (manifest sha256 differs from {data / 'manifest.json'})")
+        key = "data_id" if "data_id" in st["meta"] else "data_manifest_sha256"
+        if st["meta"][key] != meta[key]:
+            raise ValueError(f"{last}: was trained on other data (its shards' sha256s differ from {data / 'manifest.json'}'s)")
         if "schedule_changes" in st["meta"] and "schedule_changes" not in meta:
             meta["schedule_changes"] = st["meta"]["schedule_changes"]
         net.load_state_dict(st["model"])
