@@ -20,7 +20,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -91,19 +91,6 @@ def _context(task: RunTask):
     return ctx
 
 
-@contextlib.contextmanager
-def _single_thread() -> Iterator[None]:
-    """torch and BLAS on one thread (results independent of the machine's thread count)."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with threadpool_limits(1):
-            yield
-    finally:
-        torch.set_num_threads(n)
 
 
 def _plausibility_ids(num_vertices: int) -> np.ndarray:
@@ -117,7 +104,9 @@ def run_chunk(task: RunTask, indices: list[int]) -> list[int]:
     todo = [i for i in indices if not _cache_file(task.cache, i).is_file()]
     if not todo:
         return list(indices)
-    with _single_thread():
+    from omnifit_model.fitting.threads import scoped_threads
+
+    with scoped_threads(1):  # one thread, like the pool workers (same floating-point order)
         split, model, method = _context(task)
         samples = [split[i] for i in todo]
         preds = method.predict(samples, split)

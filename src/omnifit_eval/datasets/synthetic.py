@@ -47,7 +47,6 @@ import contextlib
 import dataclasses
 import json
 import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -212,19 +211,6 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-@contextlib.contextmanager
-def _single_threaded() -> Iterator[None]:
-    """In-process generation runs single-threaded, like the pool workers (same floating-point order)."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with threadpool_limits(1):
-            yield
-    finally:
-        torch.set_num_threads(n)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -282,7 +268,9 @@ def _generate(family: SynthFamily, root: Path, todo: list[int], workers: int, ad
     if not todo:
         return out
     if workers <= 1 or len(todo) == 1:
-        with _single_threaded():
+        from omnifit_model.fitting.threads import scoped_threads
+
+        with scoped_threads(1):  # one thread, like the pool workers (same floating-point order)
             for i in todo:
                 out[i] = _write_one(family, str(root), i)[1]
                 advance(1)
