@@ -102,7 +102,7 @@ def main() -> None:
         c = load_config(ROOT / "configs/model/paper.yaml") if over is None else load_config(ROOT / "configs/model/compact.yaml", over)
         bs = 4 if name == "paper" else 16  # the paper's 40 blocks at 384-d: one batch of 16 takes minutes here
         c = load_config(None, [f"{k}={v}" for k, v in _flat({"model": c.model.to_dict(), "data": {"num_points": 5000},
-                                                              "optim": {"batch_size": bs}})])
+                                                              "optim": {"batch_size": bs}}).items()])
         t, params = train_step_time(c, model, steps=2 if name == "paper" else 3)
         data["sizes"][name] = {"step_s": t, "batch": bs, "params": params, "samples_per_s": bs / t, "model": c.model.to_dict()}
         size_rows.append(f"| {name} | {params / 1e6:.2f} M | {c.model.num_tokens} | {c.model.dim} | {c.model.encoder_depth} + "
