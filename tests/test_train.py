@@ -68,7 +68,7 @@ def test_overrides_and_bad_yaml(tmp_path):
         apply_overrides({}, ["optim.lr"])
     bad = tmp_path / "bad.yaml"
     bad.write_text("model: [unclosed\n")
-    with pytest.raises(ValueError, match="not valid YAML"):
+    with pytest.raises(ValueError, match="invalid YAML"):
         load_config(bad)
     with pytest.raises(FileNotFoundError):
         load_config(tmp_path / "missing.yaml")
@@ -170,3 +170,23 @@ def test_cli_train_export_curve(tiny_shards, tmp_path):
     assert main(["train", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.safetensors")]) == 2
     assert main(["train", "landmarks", "--config", str(cfg), "--data", str(tiny_shards), "--out", str(run),
                  "--set", "optim.lr"]) == 2
+
+
+def test_init_from_weights(tiny_shards, tmp_path):
+    """A new run can start from exported weights (fresh optimizer); another architecture is refused."""
+    from omnifit_model.train.checkpoint import save_weights
+
+    cfg = _cfg("schedule.steps=3", "optim.lr=1e-6", "optim.warmup_steps=0")
+    train(cfg, tiny_shards, tmp_path / "a", progress=False)
+    a = _weights(tmp_path / "a")
+    st = load_state(tmp_path / "a" / "ckpt-last.pt")
+    w = save_weights(tmp_path / "a.safetensors", a, {**st["meta"], "step": 3}, half=False)
+    other = _cfg("schedule.steps=1", "optim.lr=1e-6", "optim.warmup_steps=0", "schedule.seed=1")  # another initialisation seed
+    train(other, tiny_shards, tmp_path / "b", progress=False, init=w)
+    train(other, tiny_shards, tmp_path / "b0", progress=False)
+    b, b0 = _weights(tmp_path / "b"), _weights(tmp_path / "b0")
+    assert max(float((a[k] - b[k]).abs().max()) for k in a) < 1e-4  # one tiny step away from the init
+    assert max(float((a[k] - b0[k]).abs().max()) for k in a) > 1e-2  # without --init: another start
+    assert load_state(tmp_path / "b" / "ckpt-last.pt")["meta"]["init_from"]["step"] == 3
+    with pytest.raises(ValueError, match="architecture"):
+        train(_cfg("schedule.steps=1", "model.dim=64"), tiny_shards, tmp_path / "c", progress=False, init=w)

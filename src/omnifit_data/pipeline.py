@@ -48,6 +48,7 @@ import numpy as np
 import yaml
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
+from omnifit_data.configio import read_yaml_mapping, set_dotted
 from omnifit_data.shards.manifest import (
     FORMAT,
     MANIFEST,
@@ -83,16 +84,6 @@ _SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_
 
 # ----------------------------------------------------------------------------- config
 
-def _set_dotted(cfg: dict[str, Any], key: str, value: Any) -> None:
-    parts = key.split(".")
-    d = cfg
-    for p in parts[:-1]:
-        d = d.setdefault(p, {})
-        if not isinstance(d, dict):
-            raise ValueError(f"override '{key}': '{p}' is not a section")
-    d[parts[-1]] = value
-
-
 def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), source: str = "config") -> dict[str, Any]:
     """Defaults + ``raw`` + ``key.sub=value`` overrides (values parsed as YAML), checked."""
     if not isinstance(raw, dict):
@@ -108,7 +99,7 @@ def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] =
         k, v = ov.split("=", 1)
         if k.split(".")[0] not in DEFAULTS:
             raise ValueError(f"override '{ov}': unknown field '{k.split('.')[0]}'")
-        _set_dotted(cfg, k.strip(), yaml.safe_load(v))
+        set_dotted(cfg, k, yaml.safe_load(v))
     for key in ("num_samples", "samples_per_shard", "seed"):
         v = cfg[key]
         if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key == "seed" else 1):
@@ -139,14 +130,7 @@ def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] =
 
 def load_config(path: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
     """Read a data-config YAML file and resolve it (see :func:`resolve_config`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"data config not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: invalid YAML ({e})") from None
-    return resolve_config(raw, overrides, source=str(path))
+    return resolve_config(read_yaml_mapping(path, "data config"), overrides, source=str(path))
 
 
 def component_of(root_seed: int, index: int, weights: list[float]) -> int:

@@ -60,7 +60,6 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def _cmd_sample(args: argparse.Namespace) -> int:
-    import yaml
 
     from omnifit_data.body.cli import load_model
     from omnifit_data.paths import output_folder
@@ -69,15 +68,9 @@ def _cmd_sample(args: argparse.Namespace) -> int:
     output_folder(args.out)
     d: dict[str, Any] = {}
     if args.config:
-        path = Path(args.config)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such config file")
-        try:
-            d = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ValueError(f"{path}: invalid YAML ({' '.join(str(e).split())})") from None
-        if not isinstance(d, dict):
-            raise ValueError(f"{path}: a synth config must be a mapping")
+        from omnifit_data.configio import read_yaml_mapping
+
+        d = read_yaml_mapping(args.config, "synth config")
     d.update(_parse_overrides(args.set))
     if args.preset is not None:
         d["preset"] = args.preset

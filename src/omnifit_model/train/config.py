@@ -175,52 +175,28 @@ class TrainConfig:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
-def _parse_value(text: str) -> Any:
-    import yaml
-
-    v = yaml.safe_load(text)
-    if isinstance(v, str):  # YAML 1.1 reads "3e-4" as a string
-        try:
-            return float(v)
-        except ValueError:
-            pass
-    return v
-
-
 def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """``["model.dim=192", "optim.lr=3e-4"]`` applied to a nested dict (a copy); values parsed as YAML."""
+    from omnifit_data.configio import parse_value, set_dotted
+
     out = json.loads(json.dumps(d))
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. model.dim=192")
         key, text = item.split("=", 1)
-        parts = key.strip().split(".")
-        node = out
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {item!r}: {p!r} is not a section")
-        node[parts[-1]] = _parse_value(text)
+        set_dotted(out, key, parse_value(text))
     return out
 
 
 def load_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
     """A :class:`TrainConfig` from a YAML file (None: the defaults) and dotted overrides."""
-    import yaml
+    from omnifit_data.configio import read_yaml_mapping
 
     d: dict[str, Any] = {}
     source = "config"
     if path is not None:
-        path = Path(path)
         source = str(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        try:
-            d = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ValueError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(d, dict):
-            raise ValueError(f"{path}: the top level must be a mapping")
+        d = read_yaml_mapping(path, "config file")
     if overrides:
         d = apply_overrides(d, overrides)
     return TrainConfig.from_dict(d, source)
