@@ -16,6 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run folder: config copy, checkpoints, log.csv, val.csv, *.safetensors")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set model.dim=192 --set optim.lr=3e-4 (repeatable)")
+    p.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help="start a new run from these weights (.safetensors of the same architecture, e.g. "
+                        "src/omnifit_model/checkpoints/compact-v1.safetensors); the optimizer starts fresh")
     p.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
                    help="stop with a checkpoint after this many steps of this call (resumable chunks)")
     p.set_defaults(func=_landmarks)
@@ -40,7 +43,7 @@ def _landmarks(args: argparse.Namespace) -> int:
     if args.stop_after is not None and args.stop_after < 1:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
     cfg = load_config(args.config, args.overrides)
-    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after)
+    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init)
     return 130 if res.interrupted else 0
 
 

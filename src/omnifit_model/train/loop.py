@@ -222,7 +222,7 @@ def data_id(manifest: dict[str, Any]) -> str:
 
 
 def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
-          stop_after: int | None = None, progress: bool = True) -> TrainResult:
+          stop_after: int | None = None, progress: bool = True, init: str | Path | None = None) -> TrainResult:
     """Train (or resume, when ``out/ckpt-last.pt`` exists) the landmark network.
 
     Args:
@@ -231,6 +231,8 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
         out: run folder.
         stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
             would, for resumable chunks of a long run.
+        init: a ``.safetensors`` file of the same architecture to start a new run from (e.g. the shipped
+            ``compact-v1`` weights); the optimizer starts fresh. Ignored when the run resumes.
     """
     import yaml
 
@@ -301,6 +303,14 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
         torch.set_rng_state(st["rng"])
         if main_proc:
             print(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})", flush=True)
+    if init is not None and not last.exists():
+        from omnifit_model.net.build import load_landmark_net
+
+        start, _, init_meta = load_landmark_net(init, body)
+        if start.config != cfg.model or not np.array_equal(np.asarray(init_meta["landmarks"]["indices"]), lset.indices):
+            raise ValueError(f"--init {init}: its architecture or landmark set differs from the config's model section")
+        net.load_state_dict(start.state_dict())
+        meta["init_from"] = {"file": str(init), "sha256": sha256_file(Path(init)), "step": init_meta.get("step")}
     ddp = net
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
