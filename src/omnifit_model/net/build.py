@@ -13,7 +13,7 @@ from omnifit_data.body.model import BodyModel
 from omnifit_model.net.landmark_net import LandmarkNet, LandmarkNetConfig
 from omnifit_model.net.normalize import normalize_cloud
 
-__all__ = ["landmark_template", "build_landmark_net", "load_landmark_net", "provenance"]
+__all__ = ["landmark_template", "build_landmark_net", "load_landmark_net", "load_matching", "provenance"]
 
 
 def landmark_template(body_model: BodyModel, ids: np.ndarray) -> torch.Tensor:
@@ -58,6 +58,12 @@ def load_landmark_net(path: str | Path, body_model: BodyModel) -> tuple[Landmark
         raise ValueError(f"{path}: field 'landmarks.indices' differs from the body model's {expected.count}-landmark set "
                          "(the checkpoint belongs to another landmark set)")
     net = build_landmark_net(cfg, body_model, expected)
+    load_matching(net, tensors, path)
+    return net.eval(), expected, meta
+
+
+def load_matching(net: torch.nn.Module, tensors: dict[str, torch.Tensor], path: str | Path) -> None:
+    """Load ``tensors`` into ``net``; a one-line error naming ``path`` when keys or shapes differ."""
     own = net.state_dict()
     missing = [k for k in own if k not in tensors]
     unexpected = [k for k in tensors if k not in own]
@@ -66,4 +72,3 @@ def load_landmark_net(path: str | Path, body_model: BodyModel) -> tuple[Landmark
         raise ValueError(f"{path}: the weights do not match the architecture in its metadata "
                          f"(missing {missing[:3]}, unexpected {unexpected[:3]}, shape mismatch {bad_shapes[:3]})")
     net.load_state_dict(tensors)
-    return net.eval(), expected, meta

@@ -38,8 +38,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from omnifit_model.net.blocks import DecoderBlock, EncoderBlock
-from omnifit_model.net.tokenizer import PointTokenizer
+from omnifit_model.net.blocks import DecoderBlock
+from omnifit_model.net.encoder import PointEncoderNet
 
 __all__ = ["LandmarkNetConfig", "LandmarkNet", "LandmarkOutput"]
 
@@ -116,7 +116,7 @@ class LandmarkOutput:
     votes: torch.Tensor | None = None
 
 
-class LandmarkNet(nn.Module):
+class LandmarkNet(PointEncoderNet):
     """Cloud (normalised frame) -> dense landmarks and their spreads."""
 
     def __init__(self, config: LandmarkNetConfig, template: torch.Tensor | None = None) -> None:
@@ -127,9 +127,7 @@ class LandmarkNet(nn.Module):
         if tuple(template.shape) != (c.num_landmarks, 3):
             raise ValueError(f"template must be [{c.num_landmarks}, 3], got {list(template.shape)}")
         self.register_buffer("template", template.float().clone())
-        self.tokenizer = PointTokenizer(c.num_tokens, c.group_size, c.dim, c.tokenizer_hidden)
-        self.encoder = nn.ModuleList(EncoderBlock(c.dim, c.heads, c.mlp_ratio) for _ in range(c.encoder_depth))
-        self.enc_norm = nn.LayerNorm(c.dim)
+        self._init_encoder(c.num_tokens, c.group_size, c.dim, c.heads, c.encoder_depth, c.mlp_ratio, c.tokenizer_hidden)
         self.query = nn.Parameter(torch.randn(c.num_landmarks, c.dim) * 0.02)
         self.query_pos = nn.Sequential(nn.Linear(3, c.dim), nn.GELU(), nn.Linear(c.dim, c.dim))
         self.decoder = nn.ModuleList(DecoderBlock(c.dim, c.heads, c.mlp_ratio) for _ in range(c.decoder_depth))
@@ -152,23 +150,15 @@ class LandmarkNet(nn.Module):
         nn.init.zeros_(self.spread.weight)
         nn.init.constant_(self.spread.bias, math.log(0.05))
 
-    def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Tokens [B,G,D] (encoded, normalised) and centres [B,G,3] of ``points`` [B,N,3]."""
-        if points.ndim != 3 or points.shape[-1] != 3:
-            raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
-        if points.shape[1] < self.config.num_tokens:
-            raise ValueError(f"the cloud has {points.shape[1]} points, fewer than the model's "
-                             f"{self.config.num_tokens} tokens; give at least {max(self.config.num_tokens, self.config.group_size)} points")
-        x, centres = self.tokenizer(points)
-        for blk in self.encoder:
-            x = blk(x)
-        return self.enc_norm(x), centres
-
-    def decode(self, tokens: torch.Tensor, centres: torch.Tensor) -> LandmarkOutput:
+    def decode(self, tokens: torch.Tensor, centres: torch.Tensor, branches=None) -> LandmarkOutput:
+        """Landmarks of encoded ``tokens`` [B,G,D] and ``centres`` [B,G,3]; ``branches``: optional, one
+        callable per decoder block added in parallel to its cross-attention (the image adapter)."""
         B = tokens.shape[0]
         q = (self.query + self.query_pos(self.template)).expand(B, -1, -1)
-        for blk in self.decoder:
-            q = blk(q, tokens)
+        if branches is not None and len(branches) != len(self.decoder):
+            raise ValueError(f"decode: {len(branches)} branches for {len(self.decoder)} decoder blocks")
+        for i, blk in enumerate(self.decoder):
+            q = blk(q, tokens) if branches is None else blk(q, tokens, branches[i])
         q = self.dec_norm(q)
         votes = None
         if self.config.head == "direct":

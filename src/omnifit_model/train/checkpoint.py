@@ -20,9 +20,12 @@ import torch
 
 from omnifit_data.body.fileio import atomic_write
 
-__all__ = ["save_state", "load_state", "save_weights", "read_weights", "FORMAT"]
+__all__ = ["save_state", "load_state", "save_weights", "read_weights", "FORMAT", "SCALE_FORMAT", "FORMATS"]
 
 FORMAT = "omnifit-landmark-net/1"
+SCALE_FORMAT = "omnifit-scale-net/1"
+#: every format the trainer writes (landmark network, scale predictor)
+FORMATS = (FORMAT, SCALE_FORMAT)
 
 
 def save_state(path: str | Path, state: dict[str, Any]) -> Path:
@@ -44,28 +47,30 @@ def load_state(path: str | Path) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # truncated zip, pickle errors, ...
         raise ValueError(f"{path}: not a readable training checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ValueError(f"{path}: field 'format' must be {FORMAT!r} (not an OmniFit training checkpoint)")
+    if not isinstance(state, dict) or state.get("format") not in FORMATS:
+        raise ValueError(f"{path}: field 'format' must be one of {list(FORMATS)} (not an OmniFit training checkpoint)")
     return state
 
 
-def save_weights(path: str | Path, model_state: dict[str, torch.Tensor], meta: dict[str, Any], half: bool = True) -> Path:
-    """Write ``model_state`` (fp16 when ``half``) and ``meta`` (JSON) as one safetensors file, atomically."""
+def save_weights(path: str | Path, model_state: dict[str, torch.Tensor], meta: dict[str, Any], half: bool = True,
+                 format: str = FORMAT) -> Path:
+    """Write ``model_state`` (fp16 when ``half``) and ``meta`` (JSON) as one safetensors file, atomically;
+    ``format`` names the network (:data:`FORMAT`: landmarks, :data:`SCALE_FORMAT`: scale)."""
     from safetensors.torch import save
 
     tensors = {}
     for k, v in model_state.items():
         v = v.detach().cpu().contiguous()
         tensors[k] = v.half() if half and v.is_floating_point() else v
-    blob = save(tensors, metadata={"omnifit": json.dumps({"format": FORMAT, **meta}, sort_keys=True)})
+    blob = save(tensors, metadata={"omnifit": json.dumps({**meta, "format": format}, sort_keys=True)})
     path = Path(path)
     with atomic_write(path, "wb") as f:
         f.write(blob)
     return path
 
 
-def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """(float32 tensors, provenance) of a safetensors file written by :func:`save_weights`."""
+def read_weights(path: str | Path, format: str = FORMAT) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """(float32 tensors, provenance) of a safetensors file written by :func:`save_weights` for ``format``."""
     from safetensors import SafetensorError
     from safetensors.torch import load
 
@@ -82,6 +87,6 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, A
     if meta_raw is None:
         raise ValueError(f"{path}: metadata field 'omnifit' is missing (not an OmniFit checkpoint)")
     meta = json.loads(meta_raw)
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: metadata field 'format' is {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("format") != format:
+        raise ValueError(f"{path}: metadata field 'format' is {meta.get('format')!r}, expected {format!r}")
     return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}, meta

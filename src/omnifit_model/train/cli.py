@@ -1,4 +1,5 @@
-"""``omnifit train landmarks``: train or resume the landmark network (also under ``torchrun``)."""
+"""``omnifit train landmarks`` / ``omnifit train scale``: train or resume the landmark network or the scale
+predictor (also under ``torchrun``); ``export`` and ``curve`` for either."""
 
 from __future__ import annotations
 
@@ -6,22 +7,10 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("landmarks", help="train (or resume) the landmark network on shards",
-                       description="Train the landmark network on HDF5 shards. Rerunning the same command with the same "
-                                   "--out resumes exactly from its last checkpoint. Runs under torchrun for DDP "
-                                   "(`torchrun --nproc_per_node N -m omnifit_model.train landmarks ...`).")
-    p.add_argument("--config", default="configs/model/compact.yaml", help="model/training YAML (default: configs/model/compact.yaml)")
-    p.add_argument("--data", required=True, help="training shard folder (from `omnifit data generate`)")
-    p.add_argument("--val", default=None, help="validation shard folder (optional; enables per-region validation and best.safetensors)")
-    p.add_argument("--out", required=True, help="run folder: config copy, checkpoints, log.csv, val.csv, *.safetensors")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config field, e.g. --set model.dim=192 --set optim.lr=3e-4 (repeatable)")
-    p.add_argument("--init", default=None, metavar="WEIGHTS",
-                   help="start a new run from these weights (.safetensors of the same architecture, e.g. "
-                        "src/omnifit_model/checkpoints/compact-v1.safetensors); the optimizer starts fresh")
-    p.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
-                   help="stop with a checkpoint after this many steps of this call (resumable chunks)")
-    p.set_defaults(func=_landmarks)
+    _train_parser(sub, "landmarks", "the landmark network", "configs/model/compact.yaml", "per-region validation",
+                  "src/omnifit_model/checkpoints/compact-v1.safetensors").set_defaults(func=_landmarks)
+    _train_parser(sub, "scale", "the scale predictor", "configs/model/scale.yaml", "validation in %% scale error",
+                  "src/omnifit_model/checkpoints/scale-v1.safetensors").set_defaults(func=_scale)
     e = sub.add_parser("export", help="write a run's weights as one .safetensors file (fp16, with provenance)",
                        description="Export the weights of a training run (its last or best state) as a self-contained "
                                    ".safetensors file that OmniFitPipeline.from_checkpoint and `fit scan --checkpoint` read.")
@@ -36,15 +25,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=_curve)
 
 
-def _landmarks(args: argparse.Namespace) -> int:
-    from omnifit_model.train.config import load_config
+def _train_parser(sub: argparse._SubParsersAction, name: str, what: str, config: str, val_what: str, init_example: str):
+    p = sub.add_parser(name, help=f"train (or resume) {what} on shards",
+                       description=f"Train {what} on HDF5 shards. Rerunning the same command with the same "
+                                   "--out resumes exactly from its last checkpoint. Runs under torchrun for DDP "
+                                   f"(`torchrun --nproc_per_node N -m omnifit_model.train {name} ...`).")
+    p.add_argument("--config", default=config, help=f"model/training YAML (default: {config})")
+    p.add_argument("--data", required=True, help="training shard folder (from `omnifit data generate`)")
+    p.add_argument("--val", default=None, help=f"validation shard folder (optional; enables {val_what} and best.safetensors)")
+    p.add_argument("--out", required=True, help="run folder: config copy, checkpoints, log.csv, val.csv, *.safetensors")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set model.dim=192 --set optim.lr=3e-4 (repeatable)")
+    p.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help=f"start a new run from these weights (.safetensors of the same architecture, e.g. "
+                        f"{init_example}); the optimizer starts fresh")
+    p.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
+                   help="stop with a checkpoint after this many steps of this call (resumable chunks)")
+    return p
+
+
+def _run(args: argparse.Namespace, cfg) -> int:
     from omnifit_model.train.loop import train
 
     if args.stop_after is not None and args.stop_after < 1:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
-    cfg = load_config(args.config, args.overrides)
     res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init)
     return 130 if res.interrupted else 0
+
+
+def _landmarks(args: argparse.Namespace) -> int:
+    from omnifit_model.train.config import load_config
+
+    return _run(args, load_config(args.config, args.overrides))
+
+
+def _scale(args: argparse.Namespace) -> int:
+    from omnifit_model.train.config import load_scale_config
+
+    return _run(args, load_scale_config(args.config, args.overrides))
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -57,7 +75,8 @@ def _export(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".safetensors":
         raise ValueError(f"--out {out}: must end in .safetensors")
-    save_weights(out, st["model"], {**st["meta"], "step": st["step"], "samples_seen": st["samples_seen"]}, half=not args.fp32)
+    save_weights(out, st["model"], {**st["meta"], "step": st["step"], "samples_seen": st["samples_seen"]}, half=not args.fp32,
+                 format=st["format"])
     print(f"{out}: weights of {run} at step {st['step']} ({st['samples_seen']} samples seen)")
     return 0
 

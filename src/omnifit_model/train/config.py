@@ -4,6 +4,10 @@ from the command line with dotted keys (``--set model.dim=192 optim.lr=3e-4``).
 Sections: ``model`` (:class:`~omnifit_model.net.landmark_net.LandmarkNetConfig`), ``landmarks``
 (count, allocation, seed of the body model's dense set), ``data`` (reader settings), ``optim``,
 ``loss``, ``schedule`` (steps, logging, checkpoint and validation intervals).
+
+The scale predictor (``omnifit train scale``) has its own :class:`ScaleTrainConfig`: ``model``
+(:class:`~omnifit_model.net.scale_net.ScaleNetConfig`), the same ``data``, ``optim`` and ``schedule``
+sections, ``loss`` (:class:`ScaleLossConfig`) and ``augment`` (:class:`ScaleAugmentConfig`).
 """
 
 from __future__ import annotations
@@ -11,13 +15,16 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from omnifit_model.net.landmark_net import LandmarkNetConfig
+from omnifit_model.net.scale_net import ScaleNetConfig
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
-           "load_config", "apply_overrides"]
+           "ScaleTrainConfig", "ScaleLossConfig", "ScaleAugmentConfig", "load_config", "load_scale_config",
+           "apply_overrides"]
 
 
 def _check_fields(cls, d: Any, source: str) -> dict:
@@ -103,6 +110,57 @@ class ScheduleConfig:
     seed: int = 0
 
 
+def _check_data(s: str, data: DataConfig, num_tokens: int, group_size: int) -> None:
+    np_ = data.num_points
+    lo, hi = (np_, np_) if isinstance(np_, int) else tuple(np_)
+    if not (isinstance(lo, int) and isinstance(hi, int) and 0 < lo <= hi):
+        raise ValueError(f"{s}.data.num_points must be an int or [lo, hi] with 0 < lo <= hi, got {np_!r}")
+    if lo < num_tokens or lo < group_size:
+        raise ValueError(f"{s}.data.num_points: {lo} points is fewer than model.num_tokens ({num_tokens}) "
+                         f"or model.group_size ({group_size})")
+    if data.partial_ratio is not None and not 0 <= data.partial_ratio <= 1:
+        raise ValueError(f"{s}.data.partial_ratio must be in [0, 1] or null, got {data.partial_ratio!r}")
+    if data.rotate not in ("yaw", "so3", None):
+        raise ValueError(f"{s}.data.rotate must be 'yaw', 'so3' or null, got {data.rotate!r}")
+    _positive(f"{s}.data", "num_workers", data.num_workers, zero=True)
+    _positive(f"{s}.data", "val_samples", data.val_samples, zero=True)
+    _positive(f"{s}.data", "val_points", data.val_points)
+
+
+def _check_optim(s: str, o: OptimConfig) -> None:
+    _positive(f"{s}.optim", "batch_size", o.batch_size)
+    _positive(f"{s}.optim", "lr", o.lr, integer=False)
+    _positive(f"{s}.optim", "weight_decay", o.weight_decay, integer=False, zero=True)
+    _positive(f"{s}.optim", "warmup_steps", o.warmup_steps, zero=True)
+    _positive(f"{s}.optim", "grad_clip", o.grad_clip, integer=False, zero=True)
+    if not 0 <= o.min_lr_ratio <= 1:
+        raise ValueError(f"{s}.optim.min_lr_ratio must be in [0, 1], got {o.min_lr_ratio!r}")
+    if o.amp not in ("auto", "bf16", "fp16", "off"):
+        raise ValueError(f"{s}.optim.amp must be auto, bf16, fp16 or off, got {o.amp!r}")
+
+
+def _check_schedule(s: str, sc: ScheduleConfig) -> None:
+    for k in ("steps", "log_every", "checkpoint_every", "val_every"):
+        _positive(f"{s}.schedule", k, getattr(sc, k))
+
+
+def _from_sections(cls, d: dict[str, Any], source: str, sections: dict[str, type]):
+    """``cls(**kw)`` from a nested dict: scalar fields as they are, each section through its dataclass."""
+    d = _check_fields(cls, d, source)
+    kw: dict[str, Any] = {k: d[k] for k in ("name", "body_model") if k in d}
+    for key, sub in sections.items():
+        vals = dict(_check_fields(sub, d.get(key), f"{source}: {key}"))
+        if key == "data" and isinstance(vals.get("num_points"), list):
+            vals["num_points"] = tuple(vals["num_points"])
+        if key == "optim" and isinstance(vals.get("betas"), list):
+            vals["betas"] = tuple(vals["betas"])
+        try:
+            kw[key] = sub(**vals)
+        except TypeError as e:
+            raise ValueError(f"{source}: {key}: {e}") from None
+    return cls(**kw)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     name: str = "compact"
@@ -118,54 +176,82 @@ class TrainConfig:
         s = "config"
         if self.model.num_landmarks != self.landmarks.count:
             raise ValueError(f"{s}: model.num_landmarks ({self.model.num_landmarks}) must equal landmarks.count ({self.landmarks.count})")
-        np_ = self.data.num_points
-        lo, hi = (np_, np_) if isinstance(np_, int) else tuple(np_)
-        if not (isinstance(lo, int) and isinstance(hi, int) and 0 < lo <= hi):
-            raise ValueError(f"{s}.data.num_points must be an int or [lo, hi] with 0 < lo <= hi, got {np_!r}")
-        if lo < self.model.num_tokens or lo < self.model.group_size:
-            raise ValueError(f"{s}.data.num_points: {lo} points is fewer than model.num_tokens ({self.model.num_tokens}) "
-                             f"or model.group_size ({self.model.group_size})")
-        if self.data.partial_ratio is not None and not 0 <= self.data.partial_ratio <= 1:
-            raise ValueError(f"{s}.data.partial_ratio must be in [0, 1] or null, got {self.data.partial_ratio!r}")
-        if self.data.rotate not in ("yaw", "so3", None):
-            raise ValueError(f"{s}.data.rotate must be 'yaw', 'so3' or null, got {self.data.rotate!r}")
-        _positive(f"{s}.data", "num_workers", self.data.num_workers, zero=True)
-        _positive(f"{s}.data", "val_samples", self.data.val_samples, zero=True)
-        _positive(f"{s}.data", "val_points", self.data.val_points)
-        _positive(f"{s}.optim", "batch_size", self.optim.batch_size)
-        _positive(f"{s}.optim", "lr", self.optim.lr, integer=False)
-        _positive(f"{s}.optim", "weight_decay", self.optim.weight_decay, integer=False, zero=True)
-        _positive(f"{s}.optim", "warmup_steps", self.optim.warmup_steps, zero=True)
-        _positive(f"{s}.optim", "grad_clip", self.optim.grad_clip, integer=False, zero=True)
-        if not 0 <= self.optim.min_lr_ratio <= 1:
-            raise ValueError(f"{s}.optim.min_lr_ratio must be in [0, 1], got {self.optim.min_lr_ratio!r}")
-        if self.optim.amp not in ("auto", "bf16", "fp16", "off"):
-            raise ValueError(f"{s}.optim.amp must be auto, bf16, fp16 or off, got {self.optim.amp!r}")
+        _check_data(s, self.data, self.model.num_tokens, self.model.group_size)
+        _check_optim(s, self.optim)
         for k in ("l1", "anchor", "vote", "spread"):
             _positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
         _positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
-        for k in ("steps", "log_every", "checkpoint_every", "val_every"):
-            _positive(f"{s}.schedule", k, getattr(self.schedule, k))
+        _check_schedule(s, self.schedule)
         if self.model.head == "direct" and (self.loss.anchor > 0 or self.loss.vote > 0):
             raise ValueError(f"{s}.loss.anchor and loss.vote must be 0 for model.head='direct' (they supervise the attention and the votes)")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
-        d = _check_fields(cls, d, source)
-        kw: dict[str, Any] = {k: d[k] for k in ("name", "body_model") if k in d}
-        sections = {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig, "optim": OptimConfig,
-                    "loss": LossConfig, "schedule": ScheduleConfig}
-        for key, sub in sections.items():
-            vals = dict(_check_fields(sub, d.get(key), f"{source}: {key}"))
-            if key == "data" and isinstance(vals.get("num_points"), list):
-                vals["num_points"] = tuple(vals["num_points"])
-            if key == "optim" and isinstance(vals.get("betas"), list):
-                vals["betas"] = tuple(vals["betas"])
-            try:
-                kw[key] = sub(**vals)
-            except TypeError as e:
-                raise ValueError(f"{source}: {key}: {e}") from None
-        return cls(**kw)
+        return _from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
+                                               "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of the config."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class ScaleLossConfig:
+    """The scale predictor's loss on ``log S``: smooth L1 (Huber) with transition ``huber_delta`` (in log units;
+    0 gives plain L1)."""
+
+    huber_delta: float = 0.02
+
+
+@dataclasses.dataclass(frozen=True)
+class ScaleAugmentConfig:
+    """Augmentation of the scale targets.
+
+    Attributes:
+        metric_scale: None, or [lo, hi]: each training body is taken as isotropically resized by a factor
+            drawn from U(lo, hi) (its target S times the factor). The normalised input does not change
+            under an isotropic resize, so this only adds target noise the network cannot explain; it is
+            here to measure that, and off in the shipped config.
+    """
+
+    metric_scale: tuple[float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ScaleTrainConfig:
+    """``omnifit train scale``: the scale predictor (sections model, data, optim, loss, augment, schedule)."""
+
+    name: str = "scale"
+    model: ScaleNetConfig = ScaleNetConfig()
+    data: DataConfig = DataConfig()
+    optim: OptimConfig = OptimConfig()
+    loss: ScaleLossConfig = ScaleLossConfig()
+    augment: ScaleAugmentConfig = ScaleAugmentConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+
+    def __post_init__(self) -> None:
+        s = "config"
+        _check_data(s, self.data, self.model.num_tokens, self.model.group_size)
+        _check_optim(s, self.optim)
+        _positive(f"{s}.loss", "huber_delta", self.loss.huber_delta, integer=False, zero=True)
+        ms = self.augment.metric_scale
+        if ms is not None and not (len(ms) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in ms)
+                                   and 0 < ms[0] <= ms[1] and math.isfinite(ms[1])):
+            raise ValueError(f"{s}.augment.metric_scale must be null or [lo, hi] with 0 < lo <= hi, got {ms!r}")
+        _check_schedule(s, self.schedule)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "config") -> ScaleTrainConfig:
+        d = dict(d or {})
+        aug = d.get("augment")
+        if isinstance(aug, dict) and isinstance(aug.get("metric_scale"), list):
+            d["augment"] = {**aug, "metric_scale": tuple(aug["metric_scale"])}
+        return _from_sections(cls, d, source, {"model": ScaleNetConfig, "data": DataConfig, "optim": OptimConfig,
+                                               "loss": ScaleLossConfig, "augment": ScaleAugmentConfig,
+                                               "schedule": ScheduleConfig})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -188,8 +274,9 @@ def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     return out
 
 
-def load_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
-    """A :class:`TrainConfig` from a YAML file (None: the defaults) and dotted overrides."""
+def load_config(path: str | Path | None, overrides: list[str] | None = None, cls: type = TrainConfig):
+    """A :class:`TrainConfig` (or ``cls``, e.g. :class:`ScaleTrainConfig`) from a YAML file (None: the defaults)
+    and dotted overrides."""
     from omnifit_data.configio import read_yaml_mapping
 
     d: dict[str, Any] = {}
@@ -199,4 +286,9 @@ def load_config(path: str | Path | None, overrides: list[str] | None = None) -> 
         d = read_yaml_mapping(path, "config file")
     if overrides:
         d = apply_overrides(d, overrides)
-    return TrainConfig.from_dict(d, source)
+    return cls.from_dict(d, source)
+
+
+def load_scale_config(path: str | Path | None, overrides: list[str] | None = None) -> ScaleTrainConfig:
+    """A :class:`ScaleTrainConfig` from a YAML file (None: the defaults) and dotted overrides."""
+    return load_config(path, overrides, ScaleTrainConfig)

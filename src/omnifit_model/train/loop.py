@@ -1,9 +1,14 @@
-"""The landmark trainer: a plain PyTorch loop (nanoGPT-style), one process or many under ``torchrun``.
+"""The trainer: a plain PyTorch loop (nanoGPT-style), one process or many under ``torchrun``.
 
 ```bash
 omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact --out runs/compact
+omnifit train scale --config configs/model/scale.yaml --data data/train_compact --val data/val_compact --out runs/scale
 torchrun --nproc_per_node 8 -m omnifit_model.train landmarks --config configs/model/paper.yaml --data ... --out ...
 ```
+
+One loop serves every task (:mod:`omnifit_model.train.tasks`: the landmark network, the scale
+predictor); the config's type picks the task, which supplies the fields, network, targets, loss and
+validation metrics. Everything below holds for both.
 
 * Data: :class:`~omnifit_data.shards.reader.ShardDataset` (point counts per batch from
   ``data.num_points``, partial clouds by the manifest's ratio, yaw or SO(3) rotations); each cloud
@@ -31,16 +36,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
-from omnifit_data.body.regions import REGION_NAMES
-from omnifit_model.net.build import build_landmark_net, provenance
-from omnifit_model.net.normalize import normalize_cloud
-from omnifit_model.train import losses
-from omnifit_model.train.checkpoint import FORMAT, load_state, save_state, save_weights
-from omnifit_model.train.config import TrainConfig
+from omnifit_model.train.checkpoint import load_state, save_state, save_weights
+from omnifit_model.train.config import ScaleTrainConfig, TrainConfig
+from omnifit_model.train.tasks import evaluate_landmarks as evaluate
+from omnifit_model.train.tasks import task_for
 
 __all__ = ["train", "TrainResult", "evaluate", "lr_at"]
 
@@ -48,7 +50,7 @@ __all__ = ["train", "TrainResult", "evaluate", "lr_at"]
 @dataclasses.dataclass
 class TrainResult:
     """What a run ended with: ``step`` reached, ``stopped`` (before ``schedule.steps``), ``interrupted`` (by a signal),
-    the last validation errors [cm] per region and the paths written."""
+    the last validation metrics (landmarks: errors [cm] per region; scale: relative errors [%]) and the run folder."""
 
     step: int
     stopped: bool
@@ -57,7 +59,7 @@ class TrainResult:
     out: Path
 
 
-def lr_at(step: int, cfg: TrainConfig) -> float:
+def lr_at(step: int, cfg: TrainConfig | ScaleTrainConfig) -> float:
     """Learning-rate factor at ``step``: linear warm-up, then cosine to ``min_lr_ratio``."""
     o, total = cfg.optim, cfg.schedule.steps
     if o.warmup_steps and step < o.warmup_steps:
@@ -99,61 +101,13 @@ def _dist() -> tuple[int, int, torch.device]:
     return rank, world, dev
 
 
-def _amp(cfg: TrainConfig, device: torch.device):
+def _amp(cfg: TrainConfig | ScaleTrainConfig, device: torch.device):
     mode = cfg.optim.amp
     if mode == "auto":
         mode = "bf16" if device.type == "cuda" else "off"
     if mode == "off":
         return torch.autocast(device.type, enabled=False)
     return torch.autocast(device.type, dtype=torch.bfloat16 if mode == "bf16" else torch.float16)
-
-
-def _batch_targets(batch: dict[str, Any], ids: torch.Tensor | None, device: torch.device):
-    pts = batch["points"].to(device, torch.float32)
-    tgt = batch["landmarks"] if ids is None else batch["vertices"].index_select(1, ids)
-    x, c, s = normalize_cloud(pts)
-    return x, (tgt.to(device, torch.float32) - c[:, None]) / s[:, None, None], c, s
-
-
-def _loss(net, cfg: TrainConfig, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-    out = net(x)
-    l1 = losses.landmark_l1(out.landmarks, y)
-    total = cfg.loss.l1 * l1
-    parts = {"l1": float(l1.detach())}
-    if cfg.loss.anchor > 0 and out.anchor_logits is not None:
-        a = losses.anchor_heatmap_loss(out.anchor_logits.float(), out.centres, y, cfg.loss.anchor_sigma)
-        total = total + cfg.loss.anchor * a
-        parts["anchor"] = float(a.detach())
-    if cfg.loss.vote > 0 and out.votes is not None:
-        v = losses.vote_loss(out.votes.float(), y, losses.heat_target(out.centres, y, cfg.loss.anchor_sigma))
-        total = total + cfg.loss.vote * v
-        parts["vote"] = float(v.detach())
-    if cfg.loss.spread > 0:
-        sp = losses.spread_nll(out.log_spread.float(), out.landmarks, y)
-        total = total + cfg.loss.spread * sp
-        parts["spread"] = float(sp.detach())
-    parts["loss"] = float(total.detach())
-    return total, parts
-
-
-@torch.no_grad()
-def evaluate(net, loader, ids, region: np.ndarray, device: torch.device) -> dict[str, float]:
-    """Mean landmark error [cm] over All and per region (metres after undoing the normalisation)."""
-    was = net.training
-    net.eval()
-    errs = []
-    for batch in loader:
-        x, y, c, s = _batch_targets(batch, ids, device)
-        pred = net(x).landmarks
-        errs.append(((pred - y).norm(dim=-1) * s[:, None]).cpu())
-    net.train(was)
-    e = torch.cat(errs).numpy() * 100.0  # [n, M] cm
-    out = {"all": float(e.mean())}
-    for code, name in enumerate(REGION_NAMES):
-        m = region == code
-        if m.any():
-            out[name] = float(e[:, m].mean())
-    return out
 
 
 class _Log:
@@ -221,12 +175,13 @@ def data_id(manifest: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
-def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
+def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
           stop_after: int | None = None, progress: bool = True, init: str | Path | None = None) -> TrainResult:
-    """Train (or resume, when ``out/ckpt-last.pt`` exists) the landmark network.
+    """Train (or resume, when ``out/ckpt-last.pt`` exists) the network of ``cfg``'s task.
 
     Args:
-        cfg: the resolved config (its copy goes to ``out/config.yaml``).
+        cfg: the resolved config (its copy goes to ``out/config.yaml``): a :class:`TrainConfig` trains the
+            landmark network, a :class:`ScaleTrainConfig` the scale predictor.
         data, val: shard folders (``val`` optional).
         out: run folder.
         stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
@@ -236,8 +191,9 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
     """
     import yaml
 
-    from omnifit_data.body import load_body_model
-    from omnifit_data.shards.reader import ShardBatchSampler, ShardDataset, collate
+    from omnifit_data.shards.reader import ShardBatchSampler, collate
+
+    task = task_for(cfg)
 
     rank, world, device = _dist()
     main_proc = rank == 0
@@ -247,38 +203,26 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
         raise ValueError(f"--out {out}: exists and is not a folder")
     if cfg.optim.batch_size % 1:
         raise ValueError("optim.batch_size must be an integer")
-    body = load_body_model(cfg.body_model)
-    lset = body.landmarks(cfg.landmarks.count, cfg.landmarks.allocation, cfg.landmarks.seed)
-    ds = ShardDataset(data, fields=("points", "landmarks"), num_points=cfg.data.num_points,
-                      partial_ratio=cfg.data.partial_ratio, rotate=cfg.data.rotate, seed=cfg.schedule.seed)
-    man_body = (ds.manifest.get("body_model") or {}).get("checksum")
-    if man_body is not None and man_body != body.checksum:
-        raise ValueError(f"{data / 'manifest.json'}: field 'body_model.checksum' {man_body[:12]}... differs from the "
-                         f"training body model's {body.checksum[:12]}...")
-    stored = int((ds.manifest.get("config", {}).get("synth") or {}).get("num_landmarks", 600))
-    same_set = stored == lset.count and np.array_equal(lset.indices, body.landmarks(stored).indices)
-    ids = None
-    if not same_set:  # another landmark set: read the ground-truth vertices and take its ids
-        ds = ShardDataset(data, fields=("points", "vertices"), num_points=cfg.data.num_points,
-                          partial_ratio=cfg.data.partial_ratio, rotate=cfg.data.rotate, seed=cfg.schedule.seed)
-        ids = torch.as_tensor(lset.indices, dtype=torch.long)
+    ds = task.dataset(data)
     gbatch = cfg.optim.batch_size * world
     if len(ds) < gbatch:
         raise ValueError(f"{data}: {len(ds)} samples, fewer than one global batch of {gbatch}")
     torch.manual_seed(cfg.schedule.seed)
-    net = build_landmark_net(cfg.model, body, lset).to(device)
-    decay = [p for n, p in net.named_parameters() if p.ndim >= 2 and n != "query"]
-    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2 or n == "query"]
+    net = task.build().to(device)
+    decay = [p for n, p in net.named_parameters() if p.ndim >= 2 and n not in task.no_decay_names]
+    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2 or n in task.no_decay_names]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=cfg.optim.lr, betas=cfg.optim.betas)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, cfg))
-    meta = provenance(cfg.model, lset, data_manifest_sha256=_manifest_sha(data), data_id=data_id(ds.manifest),
+    meta = task.provenance(data_manifest_sha256=_manifest_sha(data), data_id=data_id(ds.manifest),
                       data_config_hash=ds.manifest.get("config_hash"),
                       train_config_hash=cfg.hash(), name=cfg.name)
     step, epoch, batch_in_epoch, best, seen = 0, 0, 0, float("inf"), 0
     last = out / "ckpt-last.pt"
     if last.exists():
         st = load_state(last)
+        if st["format"] != task.format:
+            raise ValueError(f"{last}: field 'format' is {st['format']!r}: a run of another task, not {task.name!r}; use a new --out")
         if st["config_hash"] != cfg.hash():
             if _without_steps(st["config"]) != _without_steps(cfg.to_dict()):
                 raise ValueError(f"{last}: was written by another config (hash {st['config_hash'][:12]}... vs {cfg.hash()[:12]}...); "
@@ -304,22 +248,16 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
         if main_proc:
             print(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})", flush=True)
     if init is not None and not last.exists():
-        from omnifit_model.net.build import load_landmark_net
-
-        start, _, init_meta = load_landmark_net(init, body)
-        if start.config != cfg.model or not np.array_equal(np.asarray(init_meta["landmarks"]["indices"]), lset.indices):
-            raise ValueError(f"--init {init}: its architecture or landmark set differs from the config's model section")
-        net.load_state_dict(start.state_dict())
+        init_meta = task.load_init(init, net)
         meta["init_from"] = {"file": str(init), "sha256": sha256_file(Path(init)), "step": init_meta.get("step")}
     ddp = net
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         ddp = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-    val_loader, region = None, np.asarray(lset.region)
+    val_loader = None
     if val is not None and cfg.data.val_samples > 0:
-        vds = ShardDataset(val, fields=("points", "landmarks") if ids is None else ("points", "vertices"),
-                           num_points=cfg.data.val_points, rotate=cfg.data.rotate, seed=12345)
+        vds = task.val_dataset(val)
         sub = torch.utils.data.Subset(vds, range(min(cfg.data.val_samples, len(vds))))
         val_loader = torch.utils.data.DataLoader(sub, batch_size=cfg.optim.batch_size, shuffle=False, collate_fn=collate)
     if main_proc:
@@ -328,9 +266,9 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
             yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
         _truncate_log(out / "log.csv", step)
         _truncate_log(out / "val.csv", step)
-        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", "loss", "l1", "anchor", "vote", "spread", "samples_per_s", "elapsed_s"],
+        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", *task.loss_fields, "samples_per_s", "elapsed_s"],
                    out / "tb")
-        vlog = _Log(out / "val.csv", ["step", "samples_seen", "all", *REGION_NAMES], None)
+        vlog = _Log(out / "val.csv", ["step", "samples_seen", *task.val_fields], None)
     stop = {"flag": False}
 
     def _on_signal(signum, frame):  # finish the step, checkpoint, exit
@@ -342,7 +280,7 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
         if not main_proc:
             return
         save_state(out / f"ckpt-{tag}.pt", {
-            "format": FORMAT, "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "format": task.format, "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
             "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "best": best, "samples_seen": seen,
             "rng": torch.get_rng_state(), "config": cfg.to_dict(), "config_hash": cfg.hash(), "meta": meta})
 
@@ -360,9 +298,9 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
                                                  persistent_workers=False)
             for batch in loader:
                 t0 = time.perf_counter()
-                x, y, _, _ = _batch_targets(batch, ids, device)
+                x, y = task.batch(batch, device)
                 with amp:
-                    loss, parts = _loss(ddp, cfg, x, y)
+                    loss, parts = task.loss(ddp, x, y)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.optim.grad_clip > 0:
@@ -382,20 +320,21 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
                     now = time.perf_counter()
                     if progress and (tty or now - t_last_print >= 10.0 or step == cfg.schedule.steps):
                         eta = (cfg.schedule.steps - step) * gbatch / max(rate, 1e-9)
-                        line = (f"step {step}/{cfg.schedule.steps}  loss {parts['loss']:.4f}  l1 {parts['l1']:.4f}  "
+                        line = (f"step {step}/{cfg.schedule.steps}  {task.progress(parts)}  "
                                 f"{rate:.1f} samples/s  ETA {eta / 60:.1f} min")
                         print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
                         t_last_print = now
                 if val_loader is not None and (step % cfg.schedule.val_every == 0 or step == cfg.schedule.steps):
                     if main_proc:
-                        val_cm = evaluate(net, val_loader, ids, region, device)
+                        val_cm = task.evaluate(net, val_loader, device)
                         vlog.row(step, {"samples_seen": seen, **{k: round(v, 3) for k, v in val_cm.items()}}, "val")
                         if tty:
                             print()
-                        print(f"val step {step}: landmark error [cm] " + "  ".join(f"{k} {v:.2f}" for k, v in val_cm.items()), flush=True)
-                        if val_cm["all"] < best:
-                            best = val_cm["all"]
-                            save_weights(out / "best.safetensors", net.state_dict(), {**meta, "step": step, "val_cm": val_cm})
+                        print(f"val step {step}: {task.describe(val_cm)}", flush=True)
+                        if val_cm[task.best_key] < best:
+                            best = val_cm[task.best_key]
+                            save_weights(out / "best.safetensors", net.state_dict(), {**meta, "step": step, task.val_meta_key: val_cm},
+                                         format=task.format)
                 if step % cfg.schedule.checkpoint_every == 0:
                     checkpoint()
                 if step >= cfg.schedule.steps or stop["flag"] or (stop_after is not None and ran >= stop_after):
@@ -407,7 +346,8 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, val: str | Path |
                 break
         checkpoint()
         if main_proc and step >= cfg.schedule.steps:
-            save_weights(out / "final.safetensors", net.state_dict(), {**meta, "step": step, "val_cm": val_cm})
+            save_weights(out / "final.safetensors", net.state_dict(), {**meta, "step": step, task.val_meta_key: val_cm},
+                         format=task.format)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
