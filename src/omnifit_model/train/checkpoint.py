@@ -20,12 +20,13 @@ import torch
 
 from omnifit_data.body.fileio import atomic_write
 
-__all__ = ["save_state", "load_state", "save_weights", "read_weights", "FORMAT", "SCALE_FORMAT", "FORMATS"]
+__all__ = ["save_state", "load_state", "save_weights", "read_weights", "FORMAT", "SCALE_FORMAT", "ADAPTER_FORMAT", "FORMATS"]
 
 FORMAT = "omnifit-landmark-net/1"
 SCALE_FORMAT = "omnifit-scale-net/1"
-#: every format the trainer writes (landmark network, scale predictor)
-FORMATS = (FORMAT, SCALE_FORMAT)
+ADAPTER_FORMAT = "omnifit-image-adapter/1"
+#: every format the trainer writes (landmark network, scale predictor, image adapter)
+FORMATS = (FORMAT, SCALE_FORMAT, ADAPTER_FORMAT)
 
 
 def save_state(path: str | Path, state: dict[str, Any]) -> Path:

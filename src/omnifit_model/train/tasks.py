@@ -255,9 +255,14 @@ class ScaleTask:
 
 
 def task_for(cfg):
-    """The task of a resolved config: :class:`TrainConfig` -> landmarks, :class:`ScaleTrainConfig` -> scale."""
+    """The task of a resolved config: :class:`TrainConfig` -> landmarks, :class:`ScaleTrainConfig` -> scale,
+    ``AdapterTrainConfig`` -> the image adapter (:mod:`omnifit_model.train.adapter_task`)."""
     if isinstance(cfg, ScaleTrainConfig):
         return ScaleTask(cfg)
     if isinstance(cfg, TrainConfig):
         return LandmarkTask(cfg)
+    from omnifit_model.train.adapter_task import AdapterTask, AdapterTrainConfig
+
+    if isinstance(cfg, AdapterTrainConfig):
+        return AdapterTask(cfg)
     raise TypeError(f"no training task for a {type(cfg).__name__}")
