@@ -106,7 +106,7 @@ def load_sample(root: str | Path, index: int):
     from omnifit_data.shards.reader import READER_FIELDS, ShardDataset
     from omnifit_data.synth.sample import Sample
 
-    fields = [f for f in READER_FIELDS if f not in ("points", "normals", "colors")]
+    fields = [f for f in READER_FIELDS if f not in ("points", "normals", "colors", "views")]
     ds = ShardDataset(root, fields=fields, num_points=1, partial_ratio=0.0, rotate=None, allow_incomplete=True)
     if not 0 <= index < len(ds):
         raise ValueError(f"{root}: --index {index} is outside 0..{len(ds) - 1}")

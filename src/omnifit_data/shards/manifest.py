@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from omnifit_data.body.fileio import write_json
-from omnifit_data.shards.schema import SCHEMA_VERSION, SchemaError, encode_json
+from omnifit_data.shards.schema import SUPPORTED_VERSIONS, SchemaError, encode_json
 
 __all__ = ["MANIFEST", "FORMAT", "SEED_RULE", "sample_seed", "config_hash", "load_manifest", "write_manifest"]
 
@@ -57,9 +57,9 @@ def load_manifest(root: str | os.PathLike) -> dict[str, Any]:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(man, dict) or man.get("format") != FORMAT:
         raise ValueError(f"{path}: field 'format' must be '{FORMAT}'")
-    if man.get("schema_version") != SCHEMA_VERSION:
+    if man.get("schema_version") not in SUPPORTED_VERSIONS:
         raise SchemaError(f"{path}: schema_version {man.get('schema_version')} is not supported "
-                          f"(this OmniFit reads {SCHEMA_VERSION}); regenerate or use the matching version")
+                          f"(this OmniFit reads {list(SUPPORTED_VERSIONS)}); regenerate or use the matching version")
     lack = [k for k in _REQUIRED if k not in man]
     if lack:
         raise ValueError(f"{path}: missing field(s) {lack}")

@@ -16,7 +16,7 @@ and hands it to the dataset inside each key) with :func:`collate`, or :meth:`Sha
 A rotation (``rotate="yaw"`` about +Y, or ``"so3"``, uniform) about the world origin is applied
 to points, normals, view_dir, landmarks, joints, vertices and norm_center, and to the SMPL-X
 ``global_orient`` and ``transl`` so that the parameters still produce the rotated body
-(see :func:`rotate_params`); the image, mask and camera stay in
+(see :func:`rotate_params`); the image, mask and camera (and the optional extra views and their cameras) stay in
 the unrotated frame, and ``rotation`` [3,3] is returned.
 """
 
@@ -56,6 +56,7 @@ READER_FIELDS: dict[str, tuple[str, ...]] = {
     "norm_scale": ("norm_scale",),
     "camera": ("camera",),
     "meta": ("meta",),
+    "views": ("views", "view_masks", "view_cameras"),  # schema 2, optional: returns views, view_masks, view_cameras
 }
 DEFAULT_FIELDS = ("points", "landmarks", "joints", "params")
 _POINT_FIELDS = ("points", "normals", "colors")
@@ -304,6 +305,10 @@ class ShardDataset(Dataset):
         for name in ("camera", "meta"):
             if name in self.fields:
                 out[name] = json.loads(self._read(h, name, j).decode("utf-8"))
+        if "views" in self.fields:
+            out["views"] = torch.from_numpy(self._read(h, "views", j))
+            out["view_masks"] = torch.from_numpy(self._read(h, "view_masks", j))
+            out["view_cameras"] = json.loads(self._read(h, "view_cameras", j).decode("utf-8"))["views"]
         out["rotation"] = torch.from_numpy(Rf)
         return out
 
@@ -371,7 +376,7 @@ def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
     m = min((len(s["points"]) for s in batch if "points" in s), default=None)
     for key in batch[0]:
         vals = [s[key] for s in batch]
-        if key in ("camera", "meta"):
+        if key in ("camera", "meta", "view_cameras"):
             out[key] = vals
         elif key == "params":
             out[key] = {k: _stack([v[k] for v in vals]) for k in vals[0]}

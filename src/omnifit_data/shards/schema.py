@@ -10,6 +10,12 @@ Symbolic sizes:
     M   landmarks                                 V   body-model vertices
     H   image height (pixels)                     W   image width (pixels)
     S   shape coefficients (betas)                E   expression coefficients
+    R   extra views (``render_views``)
+
+Versions: 2 (written now) adds the optional extra views ``views``, ``view_masks`` and
+``view_cameras`` (all three or none; a shard of a config without ``render_views`` has none); a
+version-1 shard (no optional fields) is read as it is. :data:`SUPPORTED_VERSIONS` lists what this
+OmniFit reads.
 
 Field kinds: ``array`` (numeric, one chunk per sample) and ``json`` (a dict stored as UTF-8
 JSON in a fixed-length byte string, so that it is chunked and checksummed like the arrays).
@@ -39,14 +45,18 @@ __all__ = [
     "FIELD_BY_NAME",
     "PARAM_KEYS",
     "CAMERA_KEYS",
+    "SUPPORTED_VERSIONS",
+    "OPTIONAL_GROUPS",
+    "present_fields",
     "sample_to_record",
     "validate_record",
     "check_shard_schema",
     "SchemaError",
 ]
 
-SCHEMA_VERSION = 1
-DIMS = ("N", "Np", "M", "V", "H", "W", "S", "E")
+SCHEMA_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
+DIMS = ("N", "Np", "M", "V", "H", "W", "S", "E", "R")
 PARAM_KEYS = ("betas", "global_orient", "body_pose", "left_hand_pose", "right_hand_pose",
               "jaw_pose", "leye_pose", "reye_pose", "expression", "transl")
 CAMERA_KEYS = ("center", "half_extent", "direction", "up", "resolution")
@@ -71,6 +81,8 @@ class Field:
         check: value check used by ``verify``: ``None``, ``"unit"`` (rows have unit norm),
             ``("range", lo, hi)`` (all values inside), or ``"positive"``.
         doc: meaning and unit.
+        optional: the field may be absent from a record and a shard (since schema version 2); the
+            fields of one :data:`OPTIONAL_GROUPS` entry are present together or not at all.
     """
 
     name: str
@@ -78,6 +90,7 @@ class Field:
     shape: tuple[int | str, ...]
     check: Any = None
     doc: str = ""
+    optional: bool = False
 
     @property
     def is_json(self) -> bool:
@@ -120,8 +133,29 @@ FIELDS: tuple[Field, ...] = (
     Field("params/transl", "float32", (3,), _POS, "translation, metres"),
     Field("camera", "json", (), None, "orthographic camera: center [3], half_extent (m), direction [3], up [3], resolution [2]"),
     Field("meta", "json", (), None, "id, seed, preset, garments, generator version, ..."),
+    Field("views", "uint8", ("R", "H", "W", 3), None, "R yaw-spaced orthographic renders, RGB (views[0] is the front view)",
+          optional=True),
+    Field("view_masks", "bool", ("R", "H", "W"), None, "foreground masks of views", optional=True),
+    Field("view_cameras", "json", (), None, "{'views': [R cameras, each like 'camera']}", optional=True),
 )
 FIELD_BY_NAME: dict[str, Field] = {f.name: f for f in FIELDS}
+#: optional fields that come together (a record or shard has all of a group's fields or none)
+OPTIONAL_GROUPS: tuple[tuple[str, ...], ...] = (("views", "view_masks", "view_cameras"),)
+
+
+def present_fields(names: Any) -> list[Field]:
+    """The declared fields among ``names`` (a record's keys or a shard's datasets): every required
+    field plus the optional ones that are there."""
+    have = set(names)
+    return [f for f in FIELDS if not f.optional or f.name in have]
+
+
+def _check_camera(cam: Any, where: str, field: str) -> None:
+    if not isinstance(cam, Mapping):
+        raise SchemaError(f"{where}: field '{field}' must hold camera dicts, got {type(cam).__name__}")
+    lack = [k for k in CAMERA_KEYS if k not in cam]
+    if lack:
+        raise SchemaError(f"{where}: field '{field}' lacks key(s) {lack}")
 
 
 def _to_jsonable(obj: Any) -> Any:
@@ -151,6 +185,8 @@ def sample_to_record(sample: Any, index: int, seed: int) -> dict[str, Any]:
     rec: dict[str, Any] = {"index": np.int64(index), "seed": np.uint64(seed)}
     for f in FIELDS:
         if f.name in ("index", "seed"):
+            continue
+        if f.optional and getattr(sample, f.name, None) is None:
             continue
         if f.name.startswith("params/"):
             key = f.name.split("/", 1)[1]
@@ -189,27 +225,36 @@ def validate_record(rec: Mapping[str, Any], dims: Mapping[str, int] | None = Non
     (all samples of a shard share their sizes); floats must be finite; JSON fields must be
     dicts (``camera`` with :data:`CAMERA_KEYS`). Raises :class:`SchemaError` naming the field.
     """
-    missing = [f.name for f in FIELDS if f.name not in rec]
+    missing = [f.name for f in FIELDS if f.name not in rec and not f.optional]
     if missing:
         raise SchemaError(f"{where}: missing field(s) {missing}")
     extra = sorted(set(rec) - set(FIELD_BY_NAME))
     if extra:
         raise SchemaError(f"{where}: undeclared field(s) {extra}")
+    for group in OPTIONAL_GROUPS:
+        have = [g for g in group if g in rec]
+        if have and len(have) != len(group):
+            raise SchemaError(f"{where}: field(s) {[g for g in group if g not in rec]} missing beside {have} (they come together)")
     got = _infer_dims(rec, where)
     if dims is not None:
         for k, v in got.items():
             if k in dims and dims[k] != v:
                 raise SchemaError(f"{where}: size {k}={v} differs from the shard's {k}={dims[k]} "
                                   f"(fields {[f.name for f in FIELDS if k in f.shape]}); all samples of a shard must share sizes")
-    for f in FIELDS:
+    for f in present_fields(rec):
         v = rec[f.name]
         if f.is_json:
             if not isinstance(v, Mapping):
                 raise SchemaError(f"{where}: field '{f.name}' must be a dict, got {type(v).__name__}")
             if f.name == "camera":
-                lack = [k for k in CAMERA_KEYS if k not in v]
-                if lack:
-                    raise SchemaError(f"{where}: field 'camera' lacks key(s) {lack}")
+                _check_camera(v, where, "camera")
+            if f.name == "view_cameras":
+                cams = v.get("views")
+                if not isinstance(cams, list) or len(cams) != got.get("R", -1):
+                    raise SchemaError(f"{where}: field 'view_cameras' must hold {got.get('R')} cameras in 'views', "
+                                      f"got {len(cams) if isinstance(cams, list) else type(cams).__name__}")
+                for c in cams:
+                    _check_camera(c, where, "view_cameras")
             continue
         a = np.asarray(v)
         if a.dtype != np.dtype(f.dtype):
@@ -222,26 +267,28 @@ def validate_record(rec: Mapping[str, Any], dims: Mapping[str, int] | None = Non
 def check_shard_schema(h5: Any, path: Any, fields: list[str] | tuple[str, ...] | None = None) -> tuple[int, dict[str, int]]:
     """Check an open shard's version, sizes and datasets; return ``(n, dims)``.
 
-    ``fields`` restricts the check to the fields a reader needs (default: all).
+    ``fields`` restricts the check to the fields a reader needs (default: every required field and
+    the optional ones the shard has). Versions :data:`SUPPORTED_VERSIONS` are read.
     """
     ver = h5.attrs.get("schema_version")
     if ver is None:
         raise SchemaError(f"{path}: not an OmniFit shard (no 'schema_version' attribute)")
-    if int(ver) != SCHEMA_VERSION:
-        raise SchemaError(f"{path}: schema_version {int(ver)} is not supported by this OmniFit (expects {SCHEMA_VERSION}); "
+    if int(ver) not in SUPPORTED_VERSIONS:
+        raise SchemaError(f"{path}: schema_version {int(ver)} is not supported by this OmniFit (reads {list(SUPPORTED_VERSIONS)}); "
                           "regenerate the shards or use the matching OmniFit version")
     try:
         n = int(h5.attrs["num_samples"])
         dims = json.loads(h5.attrs["dims"])
     except KeyError as e:
         raise SchemaError(f"{path}: attribute {e} is missing") from None
-    names = list(fields) if fields is not None else [f.name for f in FIELDS]
+    names = list(fields) if fields is not None else [f.name for f in present_fields(h5.keys())]
     for name in names:
         f = FIELD_BY_NAME.get(name)
         if f is None:
             raise SchemaError(f"{path}: '{name}' is not a declared field (known: {list(FIELD_BY_NAME)})")
         if name not in h5:
-            raise SchemaError(f"{path}: field '{name}' is missing", field=name)
+            hint = " (an optional field: the shards were generated without it, e.g. without synth.render_views)" if f.optional else ""
+            raise SchemaError(f"{path}: field '{name}' is missing{hint}", field=name)
         ds = h5[name]
         if f.is_json:
             if ds.dtype.kind != "S" or ds.shape != (n,):

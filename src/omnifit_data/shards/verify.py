@@ -20,7 +20,7 @@ import numpy as np
 
 from omnifit_data.body.fileio import sha256_file
 from omnifit_data.shards.manifest import MANIFEST, load_manifest, sample_seed
-from omnifit_data.shards.schema import FIELDS, check_shard_schema
+from omnifit_data.shards.schema import check_shard_schema, present_fields
 
 __all__ = ["Problem", "verify_shard", "verify_dir", "open_shard"]
 
@@ -107,7 +107,7 @@ def verify_shard(path: str | os.PathLike, entry: dict[str, Any] | None = None, r
                 probs.append(Problem(name, None, f"holds {n} samples, manifest says {entry['count']}"))
             if start != entry["start"]:
                 probs.append(Problem(name, None, f"starts at sample {start}, manifest says {entry['start']}"))
-        for f in FIELDS:
+        for f in present_fields(h5.keys()):
             try:
                 a = h5[f.name][()]
             except (OSError, RuntimeError) as e:

@@ -31,6 +31,7 @@ from omnifit_data.shards.schema import (
     SCHEMA_VERSION,
     SchemaError,
     encode_json,
+    present_fields,
     validate_record,
 )
 
@@ -106,7 +107,8 @@ class ShardWriter:
         self._file = self._stack.enter_context(atomic_write(self.path, "w+b"))
         self._h5 = h5py.File(self._file, "w", libver="earliest")
         self._dims: dict[str, int] | None = None
-        self._json: dict[str, list[bytes]] = {f.name: [] for f in FIELDS if f.is_json}
+        self._fields = FIELDS  # the first record's fields (the optional ones it has); every record must match
+        self._json: dict[str, list[bytes]] = {}
         self._count = 0
         self.info: ShardInfo | None = None
 
@@ -122,7 +124,7 @@ class ShardWriter:
 
     def _create(self, dims: dict[str, int]) -> None:
         n = self.num_samples
-        for f in FIELDS:
+        for f in self._fields:
             if f.is_json:
                 continue
             shape = f.concrete_shape(dims)
@@ -141,10 +143,15 @@ class ShardWriter:
         dims = validate_record(record, self._dims, where=where)
         if int(record["index"]) != self.start + i:
             raise SchemaError(f"{where}: field 'index' is {int(record['index'])}, expected {self.start + i}")
+        fields = present_fields(record)
         if self._dims is None:
-            self._dims = dims
+            self._dims, self._fields = dims, fields
+            self._json = {f.name: [] for f in fields if f.is_json}
             self._create(dims)
-        for f in FIELDS:
+        elif fields != self._fields:
+            names = sorted({f.name for f in fields} ^ {f.name for f in self._fields})
+            raise SchemaError(f"{where}: optional field(s) {names} present in some samples of the shard only")
+        for f in self._fields:
             if f.is_json:
                 self._json[f.name].append(encode_json(record[f.name]))
             else:

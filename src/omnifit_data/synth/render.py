@@ -34,7 +34,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 import numpy as np  # noqa: E402
 
 __all__ = ["front_direction", "front_camera", "camera_basis", "project", "point_silhouette", "mask_iou", "shade",
-           "render_mesh", "render_front"]
+           "render_mesh", "render_front", "yaw_directions", "view_cameras"]
 
 UP = np.array([0.0, 1.0, 0.0])
 MARGIN = 1.04
@@ -225,3 +225,20 @@ def render_front(vertices, faces, vertex_colors, global_orient, resolution=256, 
     cam = front_camera(vertices, front_direction(global_orient), resolution)
     image, mask = render_mesh(vertices, faces, vertex_colors, cam, vertex_normals=vertex_normals)
     return image, mask, cam
+
+
+def yaw_directions(front: np.ndarray, count: int) -> np.ndarray:
+    """``count`` x 3 unit directions: ``front`` turned about +Y by ``j * 360 / count`` degrees,
+    j = 0..count-1 (so row 0 is ``front``; with 4: front, left side, back, right side)."""
+    f = np.asarray(front, dtype=np.float64).reshape(3)
+    out = []
+    for j in range(int(count)):
+        a = 2.0 * math.pi * j / count
+        c, s = math.cos(a), math.sin(a)
+        out.append(np.array([c * f[0] + s * f[2], f[1], -s * f[0] + c * f[2]]))
+    return np.stack(out) if out else np.zeros((0, 3))
+
+
+def view_cameras(vertices: np.ndarray, front: np.ndarray, count: int, resolution: int | tuple[int, int] = 256) -> list[dict]:
+    """The orthographic cameras of ``count`` yaw-spaced views (:func:`yaw_directions`), each framing ``vertices``."""
+    return [front_camera(vertices, d, resolution) for d in yaw_directions(front, count)]

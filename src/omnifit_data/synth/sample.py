@@ -64,6 +64,10 @@ class Sample:
         norm_scale: float32 factor S that restores metric size, ``X = X_norm * S + norm_center``.
         meta: JSON-serialisable dict: id, seed, preset, garments, generator version, ...
         clothed_mesh: optional ``(vertices [Vc,3] f32, faces [Fc,3] i64, colors [Vc,3] u8)``, on request only.
+        views: optional Rx HxWx3 uint8 renders of ``render_views`` yaw-spaced orthographic cameras
+            (``views[0]`` is the front view), None without ``render_views``.
+        view_masks: optional RxHxW bool masks of ``views``; view_cameras: ``{"views": [R cameras]}``
+            (each camera like ``camera``).
 
     Camera, points and scale distortion: see :mod:`omnifit_data.synth.render` and
     :mod:`omnifit_data.synth.normalize`; with ``scale_distortion`` the observations
@@ -87,6 +91,9 @@ class Sample:
     norm_scale: np.float32
     meta: dict[str, Any]
     clothed_mesh: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    views: np.ndarray | None = None
+    view_masks: np.ndarray | None = None
+    view_cameras: dict[str, Any] | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -101,6 +108,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "depth_distance": (0.5, 50.0),
     "depth_noise": (0.0, 0.05),
     "num_landmarks": (0, 100_000),
+    "render_views": (0, 16),
 }
 NORMAL_MODES = ("smooth", "face")
 
@@ -125,6 +133,9 @@ class SynthConfig:
         scale_distortion: None, or (lo, hi) factor range (e.g. (0.3, 3.0)), see :mod:`~omnifit_data.synth.normalize`.
         num_landmarks: M landmarks (the body model's dense landmark set of that size).
         return_mesh: keep the clothed mesh in ``Sample.clothed_mesh``.
+        render_views: R extra orthographic renders at yaw ``j * 360 / R`` from the front
+            (``Sample.views``; 0, the default, renders none). Left out of :meth:`to_dict` while 0, so
+            the configs (and config hashes) written before it existed stay the same.
     """
 
     preset: str = "cape_like"
@@ -142,6 +153,7 @@ class SynthConfig:
     scale_distortion: tuple[float, float] | None = None
     num_landmarks: int = 600
     return_mesh: bool = False
+    render_views: int = 0
 
     def __post_init__(self) -> None:
         from omnifit_data.synth.normalize import DISTORTION_LIMITS
@@ -224,6 +236,8 @@ class SynthConfig:
         for k in ("garments", "scale_distortion"):
             if out[k] is not None:
                 out[k] = list(out[k])
+        if out["render_views"] == 0:
+            del out["render_views"]
         return out
 
     def replace(self, **changes: Any) -> SynthConfig:
@@ -380,6 +394,12 @@ def sample_clothed(
         image, mask = rd.render_mesh(V, F, clothed.vertex_colors, camera, vertex_normals=vn)
     else:
         image, mask = np.zeros((res, res, 3), np.uint8), np.zeros((res, res), bool)
+    extra = None
+    if config.render_views:
+        cams = rd.view_cameras(V, rd.front_direction(global_orient), config.render_views, res)
+        shots = [rd.render_mesh(V, F, clothed.vertex_colors, c, vertex_normals=vn) if config.render else
+                 (np.zeros((res, res, 3), np.uint8), np.zeros((res, res), bool)) for c in cams]
+        extra = (np.stack([im for im, _ in shots]), np.stack([m for _, m in shots]), cams)
     timer.lap("render")
 
     center, S = nz.normalization(V)
@@ -389,9 +409,11 @@ def sample_clothed(
         points_full = nz.distort(points_full, center, k)
         points_partial = nz.distort(points_partial, center, k)
         mesh_v = nz.distort(V, center, k)
-        camera["center"] = nz.distort(np.asarray(camera["center"]), center, k).tolist()
-        camera["half_extent"] = float(camera["half_extent"]) * k
+        for cam in [camera, *(extra[2] if extra else [])]:
+            cam["center"] = nz.distort(np.asarray(cam["center"]), center, k).tolist()
+            cam["half_extent"] = float(cam["half_extent"]) * k
     timer.lap("normalize")
+    views = {} if extra is None else {"views": extra[0], "view_masks": extra[1], "view_cameras": {"views": extra[2]}}
 
     return {
         "points_full": points_full.astype(np.float32),
@@ -406,6 +428,7 @@ def sample_clothed(
         "norm_scale": np.float32(S),
         "clothed_mesh": (mesh_v.astype(np.float32), F.copy(), np.asarray(clothed.vertex_colors, np.uint8)[:, :3].copy())
         if config.return_mesh else None,
+        **views,
         "info": {
             "visible_share": part.visible_share,
             "view_azimuth_deg": math.degrees(az),

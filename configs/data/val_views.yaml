@@ -1,0 +1,24 @@
+# Validation set of the multi-view image adapter: the train_compact mix plus 4 yaw-spaced
+# orthographic renders per sample (front, left, back, right; views[0] is the front view). Its own
+# root seed (train_compact: 10, val_compact: 11). 128 samples (checkpoint selection only).
+#   omnifit data generate --config configs/data/val_views.yaml --out data/val_views --workers 2
+name: val_views
+num_samples: 128
+samples_per_shard: 128
+seed: 31
+body_model: open
+generator: omnifit_data.synth.sample:make_sample
+filter: auto
+synth:                     # shared base of every component (omnifit_data.synth.sample.SynthConfig)
+  num_points: 10000
+  num_partial: 5000
+  image_size: 128
+  num_landmarks: 600
+  render_views: 4
+mix:
+  - {name: cape_daily, weight: 0.5, synth: {preset: cape_like}}
+  - {name: dress_diverse, weight: 0.5, synth: {preset: 4ddress_like}}
+reader:
+  partial_ratio: 0.5
+  num_points: [5000, 10000]
+  rotate: yaw
