@@ -49,7 +49,12 @@ class EncoderBlock(nn.Module):
 
 
 class DecoderBlock(nn.Module):
-    """Perceiver-style landmark block: self-attention over the queries, cross-attention to the tokens, MLP."""
+    """Perceiver-style landmark block: self-attention over the queries, cross-attention to the tokens, MLP.
+
+    ``branch`` (optional): a callable of the normalised queries [B,Q,D] -> [B,Q,D] added in parallel
+    to the cross-attention (the image adapter's branch, :mod:`omnifit_model.net.adapter`); without it
+    the block computes exactly what it computed before the hook existed.
+    """
 
     def __init__(self, dim: int, heads: int, mlp_ratio: float = 4.0) -> None:
         super().__init__()
@@ -57,7 +62,11 @@ class DecoderBlock(nn.Module):
         self.n2, self.nc, self.cross = nn.LayerNorm(dim), nn.LayerNorm(dim), Attention(dim, heads)
         self.n3, self.mlp = nn.LayerNorm(dim), mlp(dim, mlp_ratio)
 
-    def forward(self, q: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+    def forward(self, q: torch.Tensor, tokens: torch.Tensor, branch=None) -> torch.Tensor:
         q = q + self.self_attn(self.n1(q))
-        q = q + self.cross(self.n2(q), self.nc(tokens))
+        if branch is None:
+            q = q + self.cross(self.n2(q), self.nc(tokens))
+        else:
+            h = self.n2(q)
+            q = q + (self.cross(h, self.nc(tokens)) + branch(h))
         return q + self.mlp(self.n3(q))

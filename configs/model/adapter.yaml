@@ -1,0 +1,45 @@
+# adapter-v1: the multi-view image adapter on the frozen compact-v1 landmark network (see docs/model_card.md).
+#   omnifit train adapter --base src/omnifit_model/checkpoints/compact-v1.safetensors --config configs/model/adapter.yaml \
+#       --data data/train_views --val data/val_views --out runs/adapter-v1
+name: adapter
+body_model: open
+base: src/omnifit_model/checkpoints/compact-v1.safetensors
+encoder_weights: null        # a local DINOv2 .pth for adapter.encoder: dinov2
+adapter:
+  encoder: cnn               # cnn (from scratch) or dinov2 (adapter.dinov2: vits14 | vitb14 | vitl14 | {fields})
+  cnn_widths: [32, 64, 96, 128]
+  dinov2: null
+  freeze_encoder: null       # null: frozen for dinov2, trained for cnn
+  image_size: 128
+  heads: 4
+  max_views: 8
+views:
+  min_views: 1
+  max_views: 4
+data:
+  num_points: [5000, 8000]
+  partial_ratio: null        # the manifest's reader default (0.5)
+  rotate: yaw
+  num_workers: 0
+  val_samples: 64
+  val_points: 5000
+optim:
+  batch_size: 16
+  lr: 1.0e-3
+  weight_decay: 0.05
+  warmup_steps: 50
+  min_lr_ratio: 0.05
+  grad_clip: 1.0
+  amp: auto
+loss:
+  l1: 1.0
+  anchor: 0.05
+  anchor_sigma: 0.05
+  vote: 1.0
+  spread: 0.05
+schedule:
+  steps: 600
+  log_every: 10
+  checkpoint_every: 50
+  val_every: 100
+  seed: 0
