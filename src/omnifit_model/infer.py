@@ -6,13 +6,26 @@ pipe = OmniFitPipeline.from_checkpoint("default")       # the shipped compact-v1
 res = pipe(points)                                       # [N,3] or [B,N,3] metres (numpy or torch), or a list of clouds
 res.params, res.vertices [B,V,3], res.joints [B,55,3]    # SMPL-X in the input's frame and units (metres)
 res.landmarks [B,M,3], res.spread [B,M] (metres), res.confidence [B,M] (the fitter's weights, in (0, 1])
+
+pipe = OmniFitPipeline.from_checkpoint("default", scale="predict")   # input of unknown size / units
+res = pipe(points_any_units)
+res.scale [B]                                            # the factor applied: metric = input * res.scale
+res.vertices                                             # in the metric frame (input * scale)
 ```
+
+Scale (``scale=``, on the pipeline or per call): ``"metric"`` (default: the input is in metres,
+factor 1), a positive float (the input times this factor is metric, e.g. 0.01 for centimetres) or
+``"predict"``: the shipped scale predictor (``scale-v1``, :mod:`omnifit_model.net.scale_net`) reads
+the cloud normalised to [-0.9, 0.9] by its own box and predicts the box's metric size S; the factor
+is ``S / s_box`` (``s_box``: the box size in the input's units), so ``X_metric = X_norm * S``. Every
+output (landmarks, spread, vertices, joints) is in the metric frame; divide by ``res.scale`` for the
+input's frame.
 
 Steps: each cloud is reduced to ``num_points`` (a seeded uniform subset, the training
 distribution; fewer points are kept as they are), normalised to [-0.9, 0.9] by its own box,
 the network predicts landmarks and spreads, they are mapped back to the input frame, and
 :func:`~omnifit_model.fitting.fit_to_landmarks` fits SMPL-X with the confidences as
-per-landmark weights. Without a scale predictor the input is taken as metric.
+per-landmark weights. Before that, the ``scale`` step brings the cloud to metres (see above).
 """
 
 from __future__ import annotations
@@ -30,24 +43,52 @@ from omnifit_data.body.params import BodyParams
 from omnifit_model.fitting import FitResult, fit_to_landmarks
 from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
+from omnifit_model.net.scale_net import ScaleNet
 
-__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "checkpoint_path", "confidence_from_spread"]
+__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "checkpoint_path", "scale_checkpoint_path",
+           "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 CHECKPOINTS = {"default": "compact-v1", "compact-v1": "compact-v1"}
+SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
+SCALE_MODES = ("metric", "predict")
 
 
-def checkpoint_path(name: str | Path) -> Path:
-    """A shipped checkpoint's file (``"default"``, ``"compact-v1"``) or the given path."""
-    if str(name) in CHECKPOINTS:
-        p = CHECKPOINT_DIR / f"{CHECKPOINTS[str(name)]}.safetensors"
+def checkpoint_path(name: str | Path, shipped: dict[str, str] = CHECKPOINTS) -> Path:
+    """A shipped checkpoint's file (``"default"``, ``"compact-v1"``; the names of ``shipped``) or the given path."""
+    if str(name) in shipped:
+        p = CHECKPOINT_DIR / f"{shipped[str(name)]}.safetensors"
         if not p.is_file():
             raise FileNotFoundError(f"the shipped checkpoint {name!r} is not installed ({p} is missing)")
         return p
     p = Path(name)
     if not p.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {p} (shipped names: {sorted(CHECKPOINTS)})")
+        raise FileNotFoundError(f"checkpoint not found: {p} (shipped names: {sorted(shipped)})")
     return p
+
+
+def scale_checkpoint_path(name: str | Path) -> Path:
+    """A shipped scale predictor's file (``"default"``, ``"scale-v1"``) or the given path."""
+    return checkpoint_path(name, SCALE_CHECKPOINTS)
+
+
+def parse_scale(value, option: str = "scale") -> str | float:
+    """``"metric"``, ``"predict"`` or a positive finite factor (a number or its text); a one-line error naming
+    ``option`` otherwise."""
+    if isinstance(value, str):
+        text = value.strip().lower()
+        if text in SCALE_MODES:
+            return text
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{option} must be 'predict', 'metric' or a positive factor, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise ValueError(f"{option} must be 'predict', 'metric' or a positive factor, got {value!r}")
+    f = float(value)
+    if not (np.isfinite(f) and f > 0):
+        raise ValueError(f"{option} must be a finite factor > 0 (input units -> metres), got {value!r}")
+    return f
 
 
 def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.02) -> torch.Tensor:
@@ -68,7 +109,9 @@ class PipelineResult:
         landmarks: [B,M,3] predicted landmarks; spread: [B,M] their predicted error scale (metres);
         confidence: [B,M] the weights the fitter used.
         fit: the full :class:`FitResult` (residuals, iterations, ...).
-        timings: seconds per stage: prepare, network, fit.
+        timings: seconds per stage: prepare, scale, network, fit.
+        scale: [B] float64, the factor applied to the input: everything above is in the frame input * scale
+            (metres); 1 for ``scale="metric"``.
     """
 
     params: BodyParams
@@ -79,6 +122,7 @@ class PipelineResult:
     confidence: torch.Tensor
     fit: FitResult
     timings: dict[str, float]
+    scale: torch.Tensor | None = None
 
 
 def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) -> torch.Tensor:
@@ -114,6 +158,24 @@ def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) ->
     return torch.stack(out)
 
 
+@torch.no_grad()
+def predict_scale_factor(scale_net: ScaleNet, x: torch.Tensor, up=None, max_points: int = 2048, seed: int = 1) -> torch.Tensor:
+    """[B] float64 factors ``f`` such that ``x * f`` is metric, for a batch ``x`` [B,N,3] in any units.
+
+    The clouds are reduced to ``max_points`` (a seeded subset: the predictor's training point count),
+    turned upright when ``up`` is given, normalised to [-0.9, 0.9] by their box (size ``s_box`` in the
+    input's units); the predictor gives the box's metric size ``S`` and ``f = S / s_box``.
+    """
+    x = torch.as_tensor(x)
+    n = x.shape[1]
+    if n > max_points:
+        x = x[:, torch.randperm(n, generator=torch.Generator().manual_seed(seed))[:max_points]]
+    R = _to_y_up(up)  # the predictor saw upright (+Y) bodies under any yaw
+    xd = x.double() if R is None else x.double() @ R.T
+    xn, _, s_box = normalize_cloud(xd)
+    return scale_net.eval()(xn.float()).scale.double() / s_box
+
+
 def _to_y_up(up) -> torch.Tensor | None:
     """The rotation [3,3] float64 taking ``up`` to +Y (None when ``up`` is None or already +Y)."""
     if up is None:
@@ -134,23 +196,65 @@ class OmniFitPipeline:
     """Cloud -> landmarks (+ spread) -> SMPL-X. See the module docstring."""
 
     def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
-                 num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None) -> None:
+                 num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
+                 scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048) -> None:
         self.net, self.landmarks, self.body_model = net.eval(), landmarks, body_model
         self.meta = meta or {}
         self.num_points, self.seed, self.use_confidence, self.fit_options = int(num_points), int(seed), use_confidence, fit_options
         self.ids = torch.as_tensor(landmarks.indices, dtype=torch.long)
         self.min_points = max(net.config.num_tokens, net.config.group_size)
+        self.scale_net = None if scale_net is None else scale_net.eval()
+        self.scale_points = int(scale_points)
+        self.scale = self._check_scale(scale, "scale")
+
+    def _check_scale(self, value, option: str) -> str | float:
+        mode = parse_scale(value, option)
+        if mode == "predict" and self.scale_net is None:
+            raise ValueError(f"{option}='predict' needs a scale predictor: build the pipeline with "
+                             "OmniFitPipeline.from_checkpoint(..., scale='predict') or pass scale_net=")
+        return mode
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: str | Path = "default", body_model: BodyModel | str | None = None, **kwargs) -> OmniFitPipeline:
-        """A pipeline of a shipped checkpoint name or a ``.safetensors`` path, for ``body_model`` (default: the open model)."""
+    def from_checkpoint(cls, checkpoint: str | Path = "default", body_model: BodyModel | str | None = None,
+                        scale: str | float = "metric", scale_checkpoint: str | Path = "default", **kwargs) -> OmniFitPipeline:
+        """A pipeline of a shipped checkpoint name or a ``.safetensors`` path, for ``body_model`` (default: the open model).
+
+        ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
+        predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
+        """
         from omnifit_data.body import load_body_model
         from omnifit_model.net.build import load_landmark_net
 
+        mode = parse_scale(scale, "scale")
         path = checkpoint_path(checkpoint)
         body = load_body_model(body_model or "open") if not isinstance(body_model, BodyModel) else body_model
         net, lset, meta = load_landmark_net(path, body)
-        return cls(net, lset, body, meta, **kwargs)
+        if mode == "predict":
+            from omnifit_model.net.scale_build import load_scale_net
+
+            snet, smeta = load_scale_net(scale_checkpoint_path(scale_checkpoint))
+            kwargs.setdefault("scale_points", int(smeta.get("input_points", 2048)))
+            kwargs["scale_net"] = snet
+            meta = {**meta, "scale_predictor": {k: smeta.get(k) for k in ("name", "step", "train_config_hash", "val_pct")}}
+        return cls(net, lset, body, meta, scale=mode, **kwargs)
+
+    @torch.no_grad()
+    def predict_scale(self, points, up=None) -> torch.Tensor:
+        """[B] float64 factors ``f`` with ``points * f`` metric, from the scale predictor (``up``: as :meth:`__call__`)."""
+        if self.scale_net is None:
+            raise ValueError("predict_scale needs a scale predictor (from_checkpoint(..., scale='predict') or scale_net=)")
+        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        return self._predict_scale(x, up)
+
+    def _predict_scale(self, x: torch.Tensor, up=None) -> torch.Tensor:
+        return predict_scale_factor(self.scale_net, x, up, self.scale_points, self.seed + 1)
+
+    def _factor(self, x: torch.Tensor, scale, up) -> torch.Tensor:
+        """[B] float64 factor taking the batch ``x`` to metres, for the mode ``scale`` (None: the pipeline's)."""
+        mode = self.scale if scale is None else self._check_scale(scale, "scale")
+        if mode == "predict":
+            return self._predict_scale(x, up)
+        return torch.full((x.shape[0],), 1.0 if mode == "metric" else float(mode), dtype=torch.float64)
 
     @torch.no_grad()
     def predict_landmarks(self, points, up=None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -169,13 +273,18 @@ class OmniFitPipeline:
         return lm.float(), (out.log_spread.double().exp() * s[:, None]).float()
 
     @torch.no_grad()
-    def __call__(self, points, weights=None, up=None) -> PipelineResult:
+    def __call__(self, points, weights=None, up=None, scale=None) -> PipelineResult:
         """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
         input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
-        landmarks and the fit come back in the input frame)."""
+        landmarks and the fit come back in the input frame, times the scale); ``scale``: this call's
+        scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's)."""
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
         t1 = time.perf_counter()
+        factor = self._factor(x, scale, up)
+        if not bool((factor == 1.0).all()):
+            x = x.double() * factor[:, None, None]
+        ts = time.perf_counter()
         lm, spread = self._predict(x, up)
         t2 = time.perf_counter()
         conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
@@ -184,4 +293,4 @@ class OmniFitPipeline:
         fit = fit_to_landmarks(self.body_model, lm, self.ids, weights=conf, options=self.fit_options)
         t3 = time.perf_counter()
         return PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
-                              {"prepare": t1 - t0, "network": t2 - t1, "fit": t3 - t2})
+                              {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2}, factor)

@@ -1,7 +1,8 @@
 """``omnifit-compact``: the landmark predictor's pipeline (:mod:`omnifit_model.infer`).
 
 Variants by name suffix: ``+scale`` (the input is the normalised cloud and the pipeline's scale
-predictor restores metres), ``+adapter`` (the image adapter, with the sample's front render) and
+predictor restores metres: ``scale="predict"``; the prediction, in the frame ``X_norm * factor``, is
+placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render) and
 ``+multiview``. A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
 or a missing / mismatched checkpoint makes the method *unavailable* with a one-line note: the run
 skips it and never fails.
@@ -22,7 +23,8 @@ VARIANTS = ("scale", "adapter", "multiview")
 
 
 class OmniFitCompact(Method):
-    """Options: ``checkpoint`` (default "default"), ``batch_size``, ``up`` (the input's up axis when not +Y)."""
+    """Options: ``checkpoint`` (default "default"), ``scale_checkpoint`` (``+scale``; default "default"), ``batch_size``,
+    ``up`` (the input's up axis when not +Y)."""
 
     name = "omnifit-compact"
     version = "1"
@@ -46,7 +48,10 @@ class OmniFitCompact(Method):
                 self._why = f"omnifit_model.infer is not available ({e})"
                 return None
             try:
-                self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model)
+                extra = ({"scale": "predict", "scale_checkpoint": self.options.get("scale_checkpoint", "default")}
+                         if "scale" in self.variants else {})
+                self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model,
+                                                             **extra)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
                 self._why = f"no usable checkpoint: {e}"
                 return None
@@ -81,6 +86,10 @@ class OmniFitCompact(Method):
             from omnifit_model.infer import checkpoint_path
 
             cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(self.options.get("checkpoint", "default")))
+            if "scale" in self.variants:
+                from omnifit_model.infer import scale_checkpoint_path
+
+                cfg["scale_checkpoint_sha256"] = sha256_file(scale_checkpoint_path(self.options.get("scale_checkpoint", "default")))
         return cfg
 
     def predict(self, samples, split):
@@ -88,9 +97,11 @@ class OmniFitCompact(Method):
         if pipe is None:
             raise ValueError(f"{self.name}: {self._why}")
         kwargs = {}
+        offset = np.zeros((len(samples), 1, 3), np.float32)
         if "scale" in self.variants:
             clouds = [np.asarray(s.points, np.float32) for s in samples]
-            kwargs["predict_scale" if "predict_scale" in inspect.signature(pipe.__call__).parameters else "scale"] = True
+            kwargs["scale"] = "predict"
+            offset = np.stack([np.asarray(s.center, np.float32) for s in samples])[:, None]
         else:
             clouds = [metric_points(s) for s in samples]
         if self.options.get("up") is not None:
@@ -98,8 +109,10 @@ class OmniFitCompact(Method):
         t0 = time.perf_counter()
         res = pipe(clouds, **kwargs)  # a list: the pipeline reduces each cloud to its own point count
         dt = time.perf_counter() - t0
-        verts = np.asarray(res.vertices.detach().cpu().float() if hasattr(res.vertices, "detach") else res.vertices, np.float32)
-        joints = np.asarray(res.joints.detach().cpu().float() if hasattr(res.joints, "detach") else res.joints, np.float32)
+        verts = np.asarray(res.vertices.detach().cpu().float() if hasattr(res.vertices, "detach") else res.vertices, np.float32) + offset
+        joints = np.asarray(res.joints.detach().cpu().float() if hasattr(res.joints, "detach") else res.joints, np.float32) + offset
         params = res.params.to_numpy() if hasattr(res.params, "to_numpy") else None
+        if params is not None and "transl" in params:  # the same shift as the vertices (transl is a pure translation)
+            params["transl"] = params["transl"] + offset[:, 0]
         return [Prediction(verts[b], joints[b], None if params is None else {k: v[b] for k, v in params.items()}, dt / len(samples))
                 for b in range(len(samples))]

@@ -129,6 +129,7 @@ def fit_to_landmarks(
     priors: Priors | None = None,
     options: LMOptions | None = None,
     init: str = "segments",
+    solve_scale: bool = False,
 ) -> FitResult:
     """Fit SMPL-X parameters to landmark positions.
 
@@ -148,9 +149,17 @@ def fit_to_landmarks(
         init: ``fast`` start: ``"segments"`` (default: per body, the better of a per-segment
             Kabsch start and a rigid one) or ``"rigid"`` (one Kabsch of the whole rest-pose
             landmark set).
+        solve_scale: also solve one global scale ``s`` per body, ``landmarks ~ s * body(params)``
+            (landmarks of unknown units or size; see :mod:`~omnifit_model.fitting.global_scale`):
+            the result's ``scale`` [B] is ``s`` and its body is the metric one (``landmarks / s``).
     Returns:
         FitResult with residuals = landmark distances [B,M] in metres.
     """
+    if solve_scale:
+        from omnifit_model.fitting.global_scale import fit_with_global_scale
+
+        return fit_with_global_scale(body_model, landmarks, landmark_ids, weights, method=method, priors=priors,
+                                     options=options, init=init)
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
     if init not in ("segments", "rigid"):

@@ -30,6 +30,7 @@ from omnifit_model.fitting.plausibility import (
     check_count,
     check_extent,
     extent_m,
+    metric_size_warning,
     rms_m,
 )
 
@@ -80,6 +81,13 @@ def register(subparsers) -> None:
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
                          "name (default: compact-v1)")
     sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
+    sc.add_argument("--scale", default="metric", metavar="predict|metric|FACTOR",
+                    help="size of the input: metric (default: metres after --units), predict (the shipped scale "
+                         "predictor scale-v1 estimates the metric size: for clouds of unknown size or units, e.g. "
+                         "normalised or generated ones) or FACTOR > 0 (input x FACTOR is metres, after --units); "
+                         "the outputs are metric")
+    sc.add_argument("--scale-checkpoint", default="default", metavar="PATH",
+                    help="scale predictor for --scale predict: a .safetensors file or a shipped name (default: scale-v1)")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
@@ -345,10 +353,35 @@ def _parse_up(text: str | None) -> list[float] | None:
     return up
 
 
+def _scan_scale(args, pts: np.ndarray, up, src: str) -> tuple[np.ndarray, str | float, float, list[str]]:
+    """(points in metres, the scale mode, its factor, warnings) for ``--scale``."""
+    from omnifit_model.infer import parse_scale
+
+    mode = parse_scale(args.scale, "--scale")
+    if mode == "metric":
+        w = metric_size_warning(pts, src)
+        return pts, mode, 1.0, [w] if w else []
+    if mode == "predict":
+        import torch
+
+        from omnifit_model.infer import predict_scale_factor, scale_checkpoint_path
+        from omnifit_model.net.scale_build import load_scale_net
+
+        net, meta = load_scale_net(scale_checkpoint_path(args.scale_checkpoint))
+        factor = float(predict_scale_factor(net, torch.from_numpy(pts)[None], up, int(meta.get("input_points", 2048)))[0])
+    else:
+        factor = float(mode)
+    pts = pts * factor
+    w = metric_size_warning(pts, f"{src} (x {factor:.4g} by --scale {args.scale})")
+    return pts, mode, factor, [w] if w else []
+
+
 def _run_scan(args: argparse.Namespace) -> int:
     from omnifit_data.paths import output_folder
+    from omnifit_model.infer import parse_scale
 
     output_folder(args.out)
+    parse_scale(args.scale, "--scale")  # a bad value fails before anything is read
     if args.method is None:
         args.method = "omnifit" if args.checkpoint != "default" else default_scan_method()
     up = _parse_up(args.up)
@@ -365,9 +398,12 @@ def _run_scan(args: argparse.Namespace) -> int:
     check_count(len(pts), MIN_SCAN_POINTS, src, "points")
     if not np.all(np.isfinite(pts)):
         raise ValueError(f"{src}: the scan holds NaN or infinite coordinates")
-    diag = extent_m(pts) if args.skip_extent_check else check_extent(pts, src, args.units, "scan's points")
+    pts, scale_mode, factor, warnings = _scan_scale(args, pts, up, src)
+    diag = extent_m(pts) if args.skip_extent_check or scale_mode == "predict" else check_extent(
+        pts, src, args.units, "scan's points", hint="; if its size is unknown, `--scale predict`")
+    how = f"{args.units} -> m" + ("" if scale_mode == "metric" else f", x {factor:.4g} by --scale {args.scale}")
     _say(f"[2/4] {len(pts)} points ({'sampled from the cleaned mesh' if kind == 'mesh' else 'of the cloud'}), "
-         f"extent {diag:.3f} m ({args.units} -> m)")
+         f"extent {diag:.3f} m ({how})")
 
     from omnifit_data.body.cli import load_model
 
@@ -382,5 +418,8 @@ def _run_scan(args: argparse.Namespace) -> int:
         fit = functools.partial(fit, checkpoint=args.checkpoint)
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
-               "points_from": kind, "model": args.model, "up": up, "preparation": scan.report}
+               "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
+               "scale": {"mode": scale_mode if isinstance(scale_mode, str) else "factor", "factor": round(factor, 6),
+                         "note": "outputs are metric: input (after --units) x factor"},
+               "warnings": warnings}
     return _finish(args, "scan", res, model, summary)

@@ -26,6 +26,8 @@ class FitResult:
         wall_time: seconds spent in the fit.
         method: which fitter produced it ("fast", "paper", "scan").
         converged: B bools (all True for fixed schedules).
+        scale: B floats, the global scale ``s`` of a fit with ``solve_scale=True``
+            (``landmarks ~ s * vertices``); None for the other fits (s = 1).
     """
 
     params: BodyParams
@@ -36,6 +38,7 @@ class FitResult:
     wall_time: float
     method: str = ""
     converged: torch.Tensor | None = None
+    scale: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:

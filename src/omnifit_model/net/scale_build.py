@@ -10,9 +10,10 @@ from omnifit_model.net.scale_net import ScaleNet, ScaleNetConfig
 __all__ = ["scale_provenance", "load_scale_net"]
 
 
-def scale_provenance(config: ScaleNetConfig, **extra: Any) -> dict[str, Any]:
-    """What a scale checkpoint records: its architecture and the training data's identity (``extra``)."""
-    return {"task": "scale", "model": config.to_dict(), **extra}
+def scale_provenance(config: ScaleNetConfig, input_points: int = 2048, **extra: Any) -> dict[str, Any]:
+    """What a scale checkpoint records: its architecture, the point count it reads at inference
+    (``input_points``, its validation count) and the training data's identity (``extra``)."""
+    return {"task": "scale", "model": config.to_dict(), "input_points": int(input_points), **extra}
 
 
 def load_scale_net(path: str | Path) -> tuple[ScaleNet, dict[str, Any]]:

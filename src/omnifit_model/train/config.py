@@ -238,7 +238,7 @@ class ScaleTrainConfig:
         _check_optim(s, self.optim)
         _positive(f"{s}.loss", "huber_delta", self.loss.huber_delta, integer=False, zero=True)
         ms = self.augment.metric_scale
-        if ms is not None and not (len(ms) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in ms)
+        if ms is not None and not (isinstance(ms, tuple | list) and len(ms) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in ms)
                                    and 0 < ms[0] <= ms[1] and math.isfinite(ms[1])):
             raise ValueError(f"{s}.augment.metric_scale must be null or [lo, hi] with 0 < lo <= hi, got {ms!r}")
         _check_schedule(s, self.schedule)

@@ -216,7 +216,7 @@ class ScaleTask:
     def provenance(self, **extra: Any) -> dict[str, Any]:
         from omnifit_model.net.scale_build import scale_provenance
 
-        return scale_provenance(self.cfg.model, **extra)
+        return scale_provenance(self.cfg.model, input_points=self.cfg.data.val_points, **extra)
 
     def load_init(self, init, net) -> dict[str, Any]:
         from omnifit_model.net.scale_build import load_scale_net
