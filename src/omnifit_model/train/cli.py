@@ -1,5 +1,5 @@
-"""``omnifit train landmarks`` / ``omnifit train scale``: train or resume the landmark network or the scale
-predictor (also under ``torchrun``); ``export`` and ``curve`` for either."""
+"""``omnifit train landmarks`` / ``scale`` / ``adapter``: train or resume the landmark network, the scale
+predictor or the image adapter (also under ``torchrun``); ``export`` and ``curve`` for any of them."""
 
 from __future__ import annotations
 
@@ -11,6 +11,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                   "src/omnifit_model/checkpoints/compact-v1.safetensors").set_defaults(func=_landmarks)
     _train_parser(sub, "scale", "the scale predictor", "configs/model/scale.yaml", "validation in %% scale error",
                   "src/omnifit_model/checkpoints/scale-v1.safetensors").set_defaults(func=_scale)
+    a = _train_parser(sub, "adapter", "the image adapter on a frozen landmark network", "configs/model/adapter.yaml",
+                      "validation with and without images", "src/omnifit_model/checkpoints/adapter-v1.safetensors")
+    a.add_argument("--base", default=None, metavar="CKPT",
+                   help="the frozen base landmark network (.safetensors; default: the config's 'base', the shipped "
+                        "compact-v1); the adapter records its checksum and refuses any other base")
+    a.set_defaults(func=_adapter)
     e = sub.add_parser("export", help="write a run's weights as one .safetensors file (fp16, with provenance)",
                        description="Export the weights of a training run (its last or best state) as a self-contained "
                                    ".safetensors file that OmniFitPipeline.from_checkpoint and `fit scan --checkpoint` read.")
@@ -63,6 +69,19 @@ def _scale(args: argparse.Namespace) -> int:
     from omnifit_model.train.config import load_scale_config
 
     return _run(args, load_scale_config(args.config, args.overrides))
+
+
+def _adapter(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from omnifit_model.train.adapter_task import load_adapter_config
+
+    over = list(args.overrides)
+    if args.base is not None:
+        if not Path(args.base).is_file():
+            raise FileNotFoundError(f"--base {args.base}: base checkpoint not found")
+        over.append(f"base={args.base}")
+    return _run(args, load_adapter_config(args.config, over))
 
 
 def _export(args: argparse.Namespace) -> int:
