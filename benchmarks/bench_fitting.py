@@ -149,7 +149,7 @@ SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 
 INPUT_BODIES = 64  # every table draws its bodies from the first of these 64
 # the sweep that chose the defaults: one setting changed at a time from the defaults (first row)
 SWEEP = [
-    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 1e-3)", {}, {}),
+    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 1e-2)", {}, {}),
     ("robust none (least squares)", {"robust": "none"}, {}),
     ("Cauchy 5 cm", {"robust": "cauchy"}, {}),
     ("Geman-McClure 3 cm", {"robust_scale": 0.03}, {}),
@@ -157,7 +157,8 @@ SWEEP = [
     ("no priors", {}, {f.name: 0.0 for f in dataclasses.fields(Priors) if f.name.startswith("noise_")}),
     ("pose precisions 1 / rad^2", {}, {"noise_body": 1.0, "noise_face": 1.0, "noise_hands": 1.0}),
     ("pose precisions 16 / rad^2", {}, {"noise_body": 16.0, "noise_face": 16.0, "noise_hands": 16.0}),
-    ("tol 1e-2", {"tol": 1e-2}, {}),
+    ("tol 3e-2", {"tol": 3e-2}, {}),
+    ("tol 1e-3", {"tol": 1e-3}, {}),
     ("tol 1e-4", {"tol": 1e-4}, {}),
 ]
 

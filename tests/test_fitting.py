@@ -365,7 +365,9 @@ def test_priors_pull_towards_zero_and_keep_the_fit(open_model, open_ids, open_bo
     assert float(weak.params.betas.norm()) < float(free.params.betas.norm())
     assert float(weak.params.body_pose.norm()) < float(free.params.body_pose.norm())
     assert float(v2v(weak.vertices.double(), verts).mean()) < 0.01  # metres
-    capped = fit_to_landmarks(open_model, lm, open_ids, priors=Priors(joint_limit=10.0, max_angle=0.3))
+    # the hinge trades slowly against the data (a few per cent per step): run it to a tighter tolerance than
+    # the default, which is tuned for the noise floor of predicted landmarks
+    capped = fit_to_landmarks(open_model, lm, open_ids, priors=Priors(joint_limit=10.0, max_angle=0.3), options=LMOptions(tol=1e-3))
     ang = lambda r: r.params.body_pose.reshape(3, -1, 3).norm(dim=-1)  # noqa: E731
     assert float(ang(capped).max()) < 0.6 < float(ang(free).max())  # the hinge trades against the data: no hard cap
 

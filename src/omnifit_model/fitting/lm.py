@@ -49,7 +49,10 @@ class LMOptions:
         max_iters: iteration cap.
         tol: stop a body when an accepted step lowers its cost by less than this fraction of the
             cost, or when a step is rejected although the quadratic model promised less than
-            that (1e-3, measured: on noisy landmarks the later steps only fit the noise).
+            that. 1e-2, measured in ``benchmarks/bench_fitting.py``: on noisy landmarks the later
+            steps only fit the noise, and against 1e-3 it halves the iterations at sigma = 1 cm
+            (9 -> 5) for the same V2V; exact landmarks end at the same 0.006 cm (the ill-posed
+            one-side-visible fits end slightly earlier: see BENCHMARKS.md).
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
             this (1e-8: 0.1 mm rms; on exact landmarks the last step then typically lands at
             10-60 micrometres rms, a V2V of about 0.006 cm).
@@ -80,7 +83,7 @@ class LMOptions:
     """
 
     max_iters: int = 30
-    tol: float = 1e-3
+    tol: float = 1e-2
     abs_tol: float = 1e-8
     step_tol: float = 1e-7
     mu0: float = 1e-6

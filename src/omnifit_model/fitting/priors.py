@@ -128,47 +128,56 @@ def add_priors(
     :meth:`SubsetKinematics.normal_equations_slots`), the pose terms are mapped into that frame
     (``Minv^T H Minv``, ``Minv^T g`` per joint). ``diag`` [B,P]: per-body weights ``d`` of extra L2 terms
     ``sum_p d_p x_p^2`` (the noise-scaled priors: ``noise_level(...)[:, None] * noise_precision(...)``;
-    the root's six entries must be 0)."""
-    B, P = x.shape
-    cost = x.new_zeros(B)
-    dc = None if diag is None else diag[:, COEF0:].to(x.dtype)
-    if priors.betas > 0 or dc is not None:
-        c = x[:, COEF0:]
-        lam = (dc + priors.betas) if dc is not None else priors.betas
-        cost = cost + (lam * c * c).sum(1)
-        if H is not None:
-            H.diagonal(dim1=1, dim2=2)[:, COEF0:] += lam
-        if g is not None:
-            g[:, COEF0:] += lam * c
-    if priors.pose <= 0 and priors.joint_limit <= 0 and diag is None:
-        return cost
-    th = x[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
-    if H is None and g is None and priors.joint_limit <= 0:  # the cost alone (a trial step): no blocks
-        lam = priors.pose + (0.0 if diag is None else diag[:, POSE0 + 3 : COEF0].to(x.dtype).reshape(B, NUM_JOINTS - 1, 3))
-        return cost + (lam * th * th).sum((1, 2))
-    hb = x.new_zeros(B, NUM_JOINTS - 1, 3, 3)  # d2 / dtheta_j^2 of the pose terms (block diagonal)
-    gb = x.new_zeros(B, NUM_JOINTS - 1, 3)
-    if priors.pose > 0 or diag is not None:
-        lam = priors.pose + (0.0 if diag is None else diag[:, POSE0 + 3 : COEF0].to(x.dtype).reshape(B, NUM_JOINTS - 1, 3))
-        cost = cost + (lam * th * th).sum((1, 2))
-        hb.diagonal(dim1=-2, dim2=-1).add_(lam)
-        gb = gb + lam * th
+    the root's six entries must be 0). All tensors live on the host (the solver's); the arithmetic runs
+    in numpy on views of them, which costs a fraction of the same small torch ops per solver iteration."""
+    xn = x.detach().cpu().numpy()
+    B, P = xn.shape
+    Hn = None if H is None else H.numpy()
+    gn = None if g is None else g.numpy()
+    dn = None if diag is None else diag.detach().cpu().numpy()
+    cost = np.zeros(B, dtype=xn.dtype)
+    if priors.betas > 0 or dn is not None:
+        c = xn[:, COEF0:]
+        lam = priors.betas + (0.0 if dn is None else dn[:, COEF0:])
+        cost += (lam * c * c).sum(1)
+        if Hn is not None:
+            k = np.arange(COEF0, P)
+            Hn[:, k, k] += lam
+        if gn is not None:
+            gn[:, COEF0:] += lam * c
+    if priors.pose <= 0 and priors.joint_limit <= 0 and dn is None:
+        return torch.from_numpy(cost)
+    th = xn[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3)
+    lam = priors.pose + (0.0 if dn is None else dn[:, POSE0 + 3 : COEF0].reshape(B, NUM_JOINTS - 1, 3))
+    if Hn is None and gn is None and priors.joint_limit <= 0:  # the cost alone (a trial step): no blocks
+        return torch.from_numpy(cost + (lam * th * th).sum((1, 2)))
+    hb = np.zeros((B, NUM_JOINTS - 1, 3, 3))  # d2 / dtheta_j^2 of the pose terms (block diagonal)
+    gb = np.zeros((B, NUM_JOINTS - 1, 3))
+    if priors.pose > 0 or dn is not None:
+        cost += (lam * th * th).sum((1, 2))
+        hb[..., [0, 1, 2], [0, 1, 2]] += lam
+        gb += lam * th
     if priors.joint_limit > 0:
-        ang = th.norm(dim=-1)
-        excess = (ang - priors.max_angle).clamp_min(0.0)
+        ang = np.linalg.norm(th, axis=-1)
+        excess = np.maximum(ang - priors.max_angle, 0.0)
         lam = priors.joint_limit
-        cost = cost + lam * (excess * excess).sum(1)
-        n = th / ang.clamp_min(1e-12).unsqueeze(-1)  # d|theta|/dtheta
-        active = (excess > 0).to(x.dtype).unsqueeze(-1)
-        hb = hb + lam * active.unsqueeze(-1) * n.unsqueeze(-1) * n.unsqueeze(-2)
-        gb = gb + lam * active * excess.unsqueeze(-1) * n
+        cost += lam * (excess * excess).sum(1)
+        n = th / np.maximum(ang, 1e-12)[..., None]  # d|theta|/dtheta
+        active = (excess > 0)[..., None]
+        hb += lam * active[..., None] * n[..., :, None] * n[..., None, :]
+        gb += lam * active * excess[..., None] * n
     if Minv is not None:
-        M1 = Minv[:, 1:].to(x.dtype)
-        hb = M1.transpose(-1, -2) @ hb @ M1
-        gb = (M1.transpose(-1, -2) @ gb.unsqueeze(-1)).squeeze(-1)
-    if H is not None:
-        Hv = H[:, POSE0 + 3 : COEF0, POSE0 + 3 : COEF0].view(B, NUM_JOINTS - 1, 3, NUM_JOINTS - 1, 3)
-        Hv.diagonal(dim1=1, dim2=3).add_(hb.permute(0, 2, 3, 1).to(H.dtype))
-    if g is not None:
-        g[:, POSE0 + 3 : COEF0] += gb.reshape(B, -1).to(g.dtype)
-    return cost
+        M1 = Minv.numpy()[:, 1:]
+        M1t = M1.swapaxes(-1, -2)
+        hb = M1t @ hb @ M1
+        gb = (M1t @ gb[..., None])[..., 0]
+    if Hn is not None:
+        Hn[:, _POSE_ROWS, _POSE_COLS] += hb.reshape(B, -1)
+    if gn is not None:
+        gn[:, POSE0 + 3 : COEF0] += gb.reshape(B, -1)
+    return torch.from_numpy(cost)
+
+
+# flat (row, column) indices of the 3x3 pose blocks of joints 1..54 in H, in (joint, row, column) order
+_POSE_ROWS = (POSE0 + 3 + 3 * np.arange(NUM_JOINTS - 1)[:, None, None] + np.arange(3)[None, :, None] + np.zeros(3, int)).reshape(-1)
+_POSE_COLS = (POSE0 + 3 + 3 * np.arange(NUM_JOINTS - 1)[:, None, None] + np.zeros(3, int)[None, :, None] + np.arange(3)).reshape(-1)
