@@ -173,19 +173,21 @@ def predicted_inputs(model, ids, n: int):
     return gt, inputs
 
 
-def worker(out_path: str, reps: int) -> int:
+def worker(out_path: str, reps: int, only: str | None = None) -> int:
     """The predicted-landmark table (32 bodies, batch 32) and the batch-size table (batches 1, 8, 64),
-    before and after, in this process's thread environment; writes a JSON file."""
+    before and after (or only the configuration ``only``), in this process's thread environment;
+    writes a JSON file."""
     model = load_body_model("open")
     ids = model.landmarks(600).indices
     gt, inputs = predicted_inputs(model, ids, INPUT_BODIES)
     pinned = os.environ.get("OMP_NUM_THREADS") == "1"
-    for cfg in CONFIGS.values():  # warm-up: the solver's per-model caches
+    configs = CONFIGS if only is None else {only: CONFIGS[only]}
+    for cfg in configs.values():  # warm-up: the solver's per-model caches
         fit_to_landmarks(model, inputs["exact"][:1], ids, **cfg)
     out = {"env": {v: os.environ.get(v) for v in THREAD_VARS}, "torch_threads": torch.get_num_threads(), "pred": {}, "batches": {}}
     n = PRED_BODIES
     for name, *_ in CASES:
-        cfgs = CONFIGS if pinned else {"after": CONFIGS["after"]}  # the issue's table was pinned: before there only
+        cfgs = {c: v for c, v in (CONFIGS if pinned else {"after": CONFIGS["after"]}).items() if c in configs}  # the issue's table was pinned: before there only
         x, row, times = inputs[name][:n], {}, {c: [] for c in cfgs}
         for r in range(reps):  # before and after alternate, so that both see the same drift of the machine
             for c, cfg in cfgs.items():
@@ -201,7 +203,7 @@ def worker(out_path: str, reps: int) -> int:
     for b in SPEED_BATCHES:
         count = max(b, 8)
         for name in ("exact", "sigma 1 cm"):
-            cfgs = CONFIGS if name == "exact" else {"after": CONFIGS["after"]}  # the issue's thread table: exact input
+            cfgs = {c: v for c, v in (CONFIGS if name == "exact" else {"after": CONFIGS["after"]}).items() if c in configs}  # the issue's thread table: exact input
             x, times = inputs[name][:count], {c: [] for c in cfgs}
             for _ in range(reps):
                 for c, cfg in cfgs.items():
@@ -224,16 +226,28 @@ class _Sub:
 
 
 def run_workers(reps: int) -> dict:
-    """The worker in a default process (no thread variables) and in one pinned to one thread."""
+    """The worker in a default process (no thread variables) and in one pinned to one thread; before
+    and after each in a process of its own, so that neither sees the other's thread pools (a BLAS pool
+    that another configuration left spinning, say)."""
     base = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     res = {}
     for label, env in (("default", base), ("pinned", {**base, **dict.fromkeys(THREAD_VARS, "1")})):
-        print(f"predicted landmarks and batch sizes, {label} process ...", flush=True)
-        with tempfile.TemporaryDirectory() as d:
-            path = os.path.join(d, "worker.json")
-            subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", path, "--reps", str(reps)], env=env, check=True)
-            with open(path) as f:
-                res[label] = json.load(f)
+        merged: dict = {}
+        for only in CONFIGS:
+            print(f"predicted landmarks and batch sizes, {label} process, {only} ...", flush=True)
+            with tempfile.TemporaryDirectory() as d:
+                path = os.path.join(d, "worker.json")
+                subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", path, "--reps", str(reps), "--only", only],
+                               env=env, check=True)
+                with open(path) as f:
+                    part = json.load(f)
+            if not merged:
+                merged = part
+                continue
+            for table in ("pred", "batches"):
+                for key, row in part[table].items():
+                    merged[table].setdefault(key, {}).update(row)
+        res[label] = merged
     return res
 
 
@@ -263,10 +277,10 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
              f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
              "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
              "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors); "
-             "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 1e-3, one thread "
+             "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 1e-2, one thread "
              "scoped inside the call). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
-             "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions, before and after alternating.", "",
+             "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions; before and after each in a process of its own (neither sees the thread pools the other left).", "",
              "| input | V2V mean [cm] before | after | MPJPE mean [cm] before | after | iterations before | after | "
              "ms per body, pinned, before | after | ms per body, default process, after |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -351,11 +365,12 @@ def main() -> int:
     ap.add_argument("--paper-bodies", type=int, default=64, help="bodies of the oracle set also fitted with paper (whole batches of 64)")
     ap.add_argument("--paper-b1", type=int, default=4, help="bodies timed one by one with both methods (batch-1 pairs)")
     ap.add_argument("--reps", type=int, default=2, help="paper runs per batch-1 body (fast runs 2 + 2 per paper run; medians taken)")
-    ap.add_argument("--worker-reps", type=int, default=2, help="timed repetitions in the predicted-landmark workers (medians taken)")
+    ap.add_argument("--worker-reps", type=int, default=5, help="timed repetitions in the predicted-landmark workers (medians taken)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--only", choices=list(CONFIGS), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        return worker(args.worker, args.reps)
+        return worker(args.worker, args.reps, args.only)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     t_start, load_start = time.perf_counter(), os.getloadavg()
