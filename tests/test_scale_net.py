@@ -165,9 +165,11 @@ def test_augment_scales_the_targets(tiny_shards):
 def test_cli_train_scale_and_export(tiny_shards, tmp_path, capsys):
     from omnifit.cli import main
 
-    args = ["train", "scale", "--config", str(ROOT / "configs/model/scale.yaml"), "--data", str(tiny_shards),
-            "--out", str(tmp_path / "run"), *sum((["--set", o] for o in [*TINY, "schedule.steps=2"]), [])]
+    args = ["train", "scale", "--config", str(ROOT / "configs/model/scale.yaml"), "--data", str(tiny_shards), "--val",
+            str(tiny_shards), "--out", str(tmp_path / "run"), *sum((["--set", o] for o in [*TINY, "schedule.steps=2"]), [])]
     assert main(args) == 0
+    assert main(["train", "curve", str(tmp_path / "run"), "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 1000
     assert main(["train", "export", str(tmp_path / "run"), "--out", str(tmp_path / "s.safetensors")]) == 0
     net, meta = load_scale_net(tmp_path / "s.safetensors")
     assert meta["step"] == 2 and net.config.dim == 32

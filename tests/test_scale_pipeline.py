@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -50,14 +51,31 @@ def test_global_scale_fit_recovers_a_scaled_body(open_model):
 
     v = _body(open_model, 1)
     ids = torch.as_tensor(open_model.landmarks(600).indices)
-    res = fit_to_landmarks(open_model, v[ids][None] * 1.1, ids, solve_scale=True)
-    assert abs(float(res.scale[0]) / 1.1 - 1) < 0.005
+    k = torch.tensor([1.1], dtype=torch.float64)
+    res = fit_to_landmarks(open_model, v[ids][None] * k[:, None, None], ids, solve_scale=True)
+    assert abs(float(res.scale[0]) / 1.1 - 1) < 0.005, res.scale
     v2v_cm = float((res.vertices[0].double() - v).norm(dim=-1).mean()) * 100
     assert v2v_cm < 0.3, v2v_cm
-    # without the scale the same landmarks give a body about 10 % off in size: the fit is far worse
-    plain = fit_to_landmarks(open_model, v[ids][None] * 1.1, ids)
+    plain = fit_to_landmarks(open_model, v[ids][None] * k[:1, None, None], ids)
     assert plain.scale is None
     assert float((plain.vertices[0].double() - v).norm(dim=-1).mean()) * 100 > 5 * v2v_cm
+
+
+def test_global_scale_grid_moves_to_a_far_minimum(open_model, monkeypatch):
+    """A start 30 % off (as for a crouching body, whose spread is small for its size) and a grid of +-4 %:
+    the grid is re-centred on its best edge point until it holds the minimum."""
+    from omnifit_model.fitting import global_scale
+
+    true_start = global_scale.spread_scale
+    monkeypatch.setattr(global_scale, "spread_scale", lambda *a: true_start(*a) * 1.3)
+    v = _body(open_model, 2)
+    ids = torch.as_tensor(open_model.landmarks(600).indices)
+    opt = global_scale.GlobalScaleOptions(coarse_step=0.04, coarse_points=3, fine_step=0.01, fine_points=3, max_shifts=12)
+    res = global_scale.fit_with_global_scale(open_model, v[ids][None] * 0.75, ids, options=opt)
+    assert abs(float(res.scale[0]) / 0.75 - 1) < 0.005, res.scale
+    no_shift = global_scale.fit_with_global_scale(open_model, v[ids][None] * 0.75, ids,
+                                                  options=dataclasses.replace(opt, max_shifts=0))
+    assert abs(float(no_shift.scale[0]) / 0.75 - 1) > 0.1  # the test needs the moves
 
 
 def test_parabola_vertex_and_options():

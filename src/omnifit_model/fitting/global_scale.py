@@ -10,10 +10,11 @@ returns the scale it was given. What does separate the scales is the *profile* o
 which is smooth with one minimum at the true scale (on exact landmarks of a body scaled by 1.1:
 J = 3.6e-6 m^2 at s = 1.05 and 1.15, 5.8e-7 at 1.08 and 1.12, 1e-10 at 1.1, i.e. quadratic in
 log s). :func:`fit_with_global_scale` minimises it over ``u = log s`` with batched fits: a
-coarse grid around a start from the landmarks' spread, a parabola through the best three points,
-then a fine grid around that vertex and a second parabola. Every stage is one batched call of
-:func:`~omnifit_model.fitting.api.fit_to_landmarks` (B bodies x grid points), so it costs about
-three plain fits of a batch ``grid`` times larger.
+coarse grid around a start from the landmarks' spread (which assumes the template's T-pose: a
+crouching body starts too small), moved along while a body's best point is on the grid's edge,
+a parabola through the best three points, then a fine grid around that vertex and a second
+parabola. Every stage is one batched call of :func:`~omnifit_model.fitting.api.fit_to_landmarks`
+(bodies x grid points), so it costs about three plain fits of a batch ``grid`` times larger.
 """
 
 from __future__ import annotations
@@ -39,12 +40,15 @@ class GlobalScaleOptions:
         coarse_points: points of the first grid (odd; 7 spans about +-25 % around the start).
         fine_step: spacing of the second grid, around the first parabola's vertex.
         fine_points: points of the second grid (odd).
+        max_shifts: how often the coarse grid is re-centred on a body's best point while that point is on
+            the grid's edge.
     """
 
     coarse_step: float = 0.08
     coarse_points: int = 7
     fine_step: float = 0.015
     fine_points: int = 5
+    max_shifts: int = 4
 
     def __post_init__(self) -> None:
         for f in ("coarse_step", "fine_step"):
@@ -129,9 +133,20 @@ def fit_with_global_scale(body_model: BodyModel, landmarks, landmark_ids, weight
     targets, w = targets.cpu(), w.cpu()
     u_start = spread_scale(body_model, targets, ids, w).log().numpy()  # [B]
     iters = 0
-    u = u_start[:, None] + opt.coarse_step * (np.arange(opt.coarse_points) - opt.coarse_points // 2)[None]
+    K = opt.coarse_points
+    grid = opt.coarse_step * (np.arange(K) - K // 2)[None]
+    u = u_start[:, None] + grid
     j, fit = _profile(body_model, targets, ids, w, u, fit_kwargs)
     iters += fit.iterations
+    for _ in range(opt.max_shifts):  # a best point on the edge: the minimum may lie beyond it
+        k = j.argmin(1)
+        edge = np.flatnonzero((k == 0) | (k == K - 1))
+        if edge.size == 0:
+            break
+        u_new = u[edge, k[edge]][:, None] + grid  # re-centred on that edge point
+        j_new, fit = _profile(body_model, targets[edge], ids, w[edge], u_new, fit_kwargs)
+        iters += fit.iterations
+        u[edge], j[edge] = u_new, j_new
     centre = parabola_vertex(u, j)
     u = centre[:, None] + opt.fine_step * (np.arange(opt.fine_points) - opt.fine_points // 2)[None]
     j, fit = _profile(body_model, targets, ids, w, u, fit_kwargs)

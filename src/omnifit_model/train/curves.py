@@ -1,4 +1,5 @@
-"""Learning curves of a run: validation landmark error [cm] per region against samples seen (PNG)."""
+"""Learning curves of a run: validation landmark error [cm] per region (landmark runs) or relative scale
+error [%] median / mean / p95 (scale runs) against samples seen (PNG)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ __all__ = ["read_curve", "plot_curves"]
 
 
 def read_curve(run: str | Path) -> list[dict[str, float]]:
-    """Rows of ``run/val.csv`` as floats (step, samples_seen, all, body, head, hands)."""
+    """Rows of ``run/val.csv`` as floats (step, samples_seen, then all, body, head, hands or median_pct, mean_pct, p95_pct)."""
     path = Path(run) / "val.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no validation log (train with --val)")
@@ -28,17 +29,20 @@ def plot_curves(runs: dict[str, str | Path], out: str | Path, title: str = "vali
 
     from omnifit_data.body.fileio import atomic_write
 
-    regions = ("all", "body", "head", "hands")
-    fig, axes = plt.subplots(1, 4, figsize=(14, 3.2), sharey=False)
-    for label, run in runs.items():
-        rows = read_curve(run)
+    curves = {label: read_curve(run) for label, run in runs.items()}
+    scale = any("median_pct" in r for rows in curves.values() for r in rows)
+    regions = ("median_pct", "mean_pct", "p95_pct") if scale else ("all", "body", "head", "hands")
+    if scale and title == "validation landmark error":
+        title = "validation scale error"
+    fig, axes = plt.subplots(1, len(regions), figsize=(3.5 * len(regions), 3.2), sharey=False)
+    for label, rows in curves.items():
         for ax, r in zip(axes, regions):
             ax.plot([x["samples_seen"] / 1000 for x in rows], [x[r] for x in rows], marker="o", ms=3, label=label)
     for ax, r in zip(axes, regions):
         ax.set_title(r)
         ax.set_xlabel("samples seen [k]")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("landmark error [cm]")
+    axes[0].set_ylabel("relative scale error [%]" if scale else "landmark error [cm]")
     axes[-1].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
