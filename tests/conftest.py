@@ -64,3 +64,17 @@ def synth_cape_mini(tmp_path_factory) -> Path:
             "prepare_split('synth-cape-v1-mini', root=sys.argv[1], progress=False)")
     subprocess.run([sys.executable, "-c", code, str(root)], check=True, timeout=600)
     return root
+
+
+@pytest.fixture(scope="session")
+def view_shards(tmp_path_factory):
+    """2 real samples with 4 extra 32-pixel views each (render_views; schema-2 shards; views and adapter tests)."""
+    from omnifit_data.pipeline import generate, resolve_config
+
+    cfg = {"name": "views4", "num_samples": 2, "samples_per_shard": 2, "seed": 5, "body_model": "open",
+           "generator": "omnifit_data.synth.sample:make_sample",
+           "synth": {"preset": "cape_like", "num_points": 1024, "num_partial": 512, "image_size": 32,
+                     "render_views": 4, "num_landmarks": 600}}
+    out = tmp_path_factory.mktemp("views") / "views4"
+    generate(resolve_config(cfg), out, workers=0, progress=False)
+    return out

@@ -17,20 +17,10 @@ from omnifit_data.shards.schema import (
     validate_record,
 )
 
-VIEWS_CFG = {"name": "views4", "num_samples": 2, "samples_per_shard": 2, "seed": 5, "body_model": "open",
+VIEWS_CFG = {"name": "views4", "num_samples": 2, "samples_per_shard": 2, "seed": 5, "body_model": "open",  # as conftest's view_shards
              "generator": "omnifit_data.synth.sample:make_sample",
              "synth": {"preset": "cape_like", "num_points": 1024, "num_partial": 512, "image_size": 32,
                        "render_views": 4, "num_landmarks": 600}}
-
-
-@pytest.fixture(scope="session")
-def view_shards(tmp_path_factory):
-    """2 real samples with 4 extra 32-pixel views each (shared with tests/test_adapter.py)."""
-    from omnifit_data.pipeline import generate, resolve_config
-
-    out = tmp_path_factory.mktemp("views") / "views4"
-    generate(resolve_config(VIEWS_CFG), out, workers=0, progress=False)
-    return out
 
 
 def test_schema_versions():

@@ -10,8 +10,8 @@ weights and signals; this task gives the rest:
 
 * **Data**: the shards' ``points`` and ``landmarks`` with the front render (``image``, ``camera``), or,
   when the shards carry extra views (schema 2, ``render_views``), K views per batch: K drawn from
-  ``views.min_views..views.max_views`` (torch RNG, so a resumed run draws the same), each sample's
-  K views a random subset of its R views. The reader's training rotation is applied to the cameras
+  ``views.min_views..views.max_views``, each sample's K views a random subset of its R views (from the
+  run seed and the reader's draws for the batch, so a resumed run draws the same). The reader's training rotation is applied to the cameras
   too (the cloud is rotated, the images are not), see :func:`~omnifit_model.net.camera.patch_rays`.
 * **Network**: :class:`~omnifit_model.net.adapter.AdapterNet` on the base checkpoint ``base`` (frozen;
   its landmark set is the task's). The weights files hold the adapter's tensors only and record the
@@ -241,18 +241,23 @@ class AdapterTask(LandmarkTask):
         net.load_state_dict(start.state_dict())
         return meta
 
-    def _k(self) -> int | None:
-        if not getattr(self, "train_views", False):
-            return None
-        v = self.cfg.views
-        return int(torch.randint(v.min_views, v.max_views + 1, ()).item())
+    def _generator(self, batch: dict[str, Any]) -> torch.Generator:
+        """The batch's own random stream: from the run seed and what the reader drew for these samples
+        (indices, rotations, full/partial), so a resumed run draws the same views. (Not the global torch
+        RNG: every DataLoader iterator draws from it, and a resumed run makes one more.)"""
+        h = hashlib.sha256(str(self.cfg.schedule.seed).encode())
+        for k in ("index", "rotation", "is_partial"):
+            if k in batch:
+                h.update(batch[k].numpy().tobytes())
+        return torch.Generator().manual_seed(int.from_bytes(h.digest()[:7], "little"))
 
     def batch(self, batch: dict[str, Any], device: torch.device):
         x, y, c, s = _landmark_targets(batch, None, device)
-        k = self._k()
-        if k is not None:
-            k = min(k, batch["views"].shape[1])
-        gen = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ()).item())) if k is not None else None
+        if not getattr(self, "train_views", False):
+            return (x, batch_views(batch, c, s, None)), y
+        gen = self._generator(batch)
+        v = self.cfg.views
+        k = min(int(torch.randint(v.min_views, v.max_views + 1, (), generator=gen)), batch["views"].shape[1])
         return (x, batch_views(batch, c, s, k, gen)), y
 
     def loss(self, net, x, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
