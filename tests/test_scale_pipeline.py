@@ -197,3 +197,29 @@ def test_cli_mm_scan_error_suggests_scale_predict(tmp_path, open_model, capsys):
     assert main(["fit", "scan", str(f), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "--units mm" in err and "--scale predict" in err
+
+
+def test_eval_method_compact_plus_scale(ckpts, open_model):
+    """``omnifit-compact+scale`` reads the normalised cloud, predicts the scale and places the fit at the sample's centre."""
+    from omnifit_eval.datasets.types import EvalSample
+    from omnifit_eval.methods.compact import OmniFitCompact
+
+    lm, sc = ckpts
+    v = _body(open_model).numpy().astype(np.float32)
+    pts = v[np.random.default_rng(0).choice(len(v), 500, replace=False)]
+    centre = np.array([0.5, 1.0, -2.0], np.float32)
+    xs = EvalSample("s0", (pts - centre) / 0.9, v, None, "smplx55", None, None, None, scale=0.9, center=centre)
+    m = OmniFitCompact(open_model, variants=("scale",), checkpoint=str(lm), scale_checkpoint=str(sc), batch_size=1)
+    assert m.unavailable() is None and m.name == "omnifit-compact+scale"
+    assert "scale_checkpoint_sha256" in m.config()
+    pred = m.predict([xs], None)[0]
+    pipe = m._pipeline()
+    res = pipe([xs.points], scale="predict")
+    np.testing.assert_allclose(pred.vertices, res.vertices[0].numpy() + centre, atol=1e-5)
+    # the vertices of the predicted params are the predicted vertices (transl carries the centre too)
+    from omnifit_data.body import BodyParams
+
+    p = BodyParams(**{k: torch.as_tensor(np.asarray(a))[None].to(open_model.dtype) for k, a in pred.params.items()})
+    with torch.no_grad():
+        again = open_model(p).vertices[0].numpy()
+    np.testing.assert_allclose(again, pred.vertices, atol=1e-4)
