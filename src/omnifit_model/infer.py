@@ -21,6 +21,12 @@ is ``S / s_box`` (``s_box``: the box size in the input's units), so ``X_metric =
 output (landmarks, spread, vertices, joints) is in the metric frame; divide by ``res.scale`` for the
 input's frame.
 
+Images (optional, with an image adapter, :mod:`omnifit_model.net.adapter`): ``pipe(points,
+images=[front_rgb, side_rgb], cameras=[front_cam, side_cam])`` for one cloud (K >= 1 views, each an
+[H,W,3] uint8 array and its camera dict, orthographic or pinhole, in the input's frame and units), or a
+list of such lists for B clouds; the pipeline needs ``from_checkpoint(..., adapter="default" | PATH)``.
+The cameras follow the cloud through the ``up`` rotation and the scale factor.
+
 Steps: each cloud is reduced to ``num_points`` (a seeded uniform subset, the training
 distribution; fewer points are kept as they are), normalised to [-0.9, 0.9] by its own box,
 the network predicts landmarks and spreads, they are mapped back to the input frame, and
@@ -45,11 +51,13 @@ from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
 
-__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "checkpoint_path", "scale_checkpoint_path",
+__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
+           "scale_checkpoint_path",
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 CHECKPOINTS = {"default": "compact-v1", "compact-v1": "compact-v1"}
+ADAPTER_CHECKPOINTS = {"default": "adapter-v1", "adapter-v1": "adapter-v1"}
 SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
 SCALE_MODES = ("metric", "predict")
 
@@ -197,7 +205,11 @@ class OmniFitPipeline:
 
     def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
-                 scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048) -> None:
+                 scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
+                 adapter=None) -> None:
+        if adapter is not None and adapter.base is not net:
+            raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
+        self.adapter = None if adapter is None else adapter.eval()
         self.net, self.landmarks, self.body_model = net.eval(), landmarks, body_model
         self.meta = meta or {}
         self.num_points, self.seed, self.use_confidence, self.fit_options = int(num_points), int(seed), use_confidence, fit_options
@@ -216,11 +228,14 @@ class OmniFitPipeline:
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path = "default", body_model: BodyModel | str | None = None,
-                        scale: str | float = "metric", scale_checkpoint: str | Path = "default", **kwargs) -> OmniFitPipeline:
+                        scale: str | float = "metric", scale_checkpoint: str | Path = "default", adapter: str | Path | None = None,
+                        **kwargs) -> OmniFitPipeline:
         """A pipeline of a shipped checkpoint name or a ``.safetensors`` path, for ``body_model`` (default: the open model).
 
         ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
         predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
+        ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v1``,
+        or a path; None: no images); it refuses a landmark network other than its base.
         """
         from omnifit_data.body import load_body_model
         from omnifit_model.net.build import load_landmark_net
@@ -236,6 +251,11 @@ class OmniFitPipeline:
             kwargs.setdefault("scale_points", int(smeta.get("input_points", 2048)))
             kwargs["scale_net"] = snet
             meta = {**meta, "scale_predictor": {k: smeta.get(k) for k in ("name", "step", "train_config_hash", "val_pct")}}
+        if adapter is not None:
+            from omnifit_model.net.adapter import load_adapter
+
+            kwargs["adapter"], ameta = load_adapter(checkpoint_path(adapter, ADAPTER_CHECKPOINTS), net)
+            meta = {**meta, "adapter": {k: ameta.get(k) for k in ("name", "step", "train_config_hash", "val_cm", "base_checksum")}}
         return cls(net, lset, body, meta, scale=mode, **kwargs)
 
     @torch.no_grad()
@@ -262,22 +282,49 @@ class OmniFitPipeline:
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
         return self._predict(x, up)
 
-    def _predict(self, x: torch.Tensor, up=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _views(self, images, cameras, c, s, R, factor):
+        """The adapter's :class:`~omnifit_model.net.adapter.ViewBatch` of a call's images and cameras (None: none)."""
+        if images is None and cameras is None:
+            return None
+        if self.adapter is None:
+            raise ValueError("images need an image adapter: OmniFitPipeline.from_checkpoint(..., adapter='default' or PATH)")
+        if images is None or cameras is None:
+            raise ValueError(f"give images and cameras together (got {'cameras' if images is None else 'images'} only)")
+        from omnifit_model.net.adapter import prepare_views
+        from omnifit_model.net.camera import check_camera, scaled_camera
+
+        nested = len(images) > 0 and isinstance(images[0], list | tuple)
+        imgs, cams = (images, cameras) if nested else ([images], [cameras])
+        if len(imgs) != len(c) or len(cams) != len(c):
+            raise ValueError(f"{len(c)} cloud(s) but images for {len(imgs)} and cameras for {len(cams)}")
+        if not nested and len(cameras) and isinstance(cameras[0], list | tuple):
+            raise ValueError("cameras are nested per cloud but images are not")
+        cams = [[scaled_camera(check_camera(cam, f"camera {k}"), float(f)) if float(f) != 1.0 else cam
+                 for k, cam in enumerate(row)] if isinstance(row, list | tuple) else row for row, f in zip(cams, factor)]
+        rot = None if R is None else R[None].expand(len(c), 3, 3)
+        return prepare_views(imgs if nested else imgs[0], cams if nested else cams[0], c, s, rot,
+                             image_size=self.adapter.config.image_size)
+
+    def _predict(self, x: torch.Tensor, up=None, images=None, cameras=None,
+                 factor: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         R = _to_y_up(up)  # the network was trained on upright (+Y) bodies under any yaw
         xd = x.double() if R is None else x.double() @ R.T
         xn, c, s = normalize_cloud(xd)
-        out = self.net(xn.float())
+        f = torch.ones(len(x), dtype=torch.float64) if factor is None else factor
+        views = self._views(images, cameras, c, s, R, f)
+        out = self.net(xn.float()) if views is None else self.adapter(xn.float(), views)
         lm = denormalize(out.landmarks.double(), c, s)
         if R is not None:
             lm = lm @ R
         return lm.float(), (out.log_spread.double().exp() * s[:, None]).float()
 
     @torch.no_grad()
-    def __call__(self, points, weights=None, up=None, scale=None) -> PipelineResult:
+    def __call__(self, points, weights=None, up=None, scale=None, images=None, cameras=None) -> PipelineResult:
         """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
         input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
         landmarks and the fit come back in the input frame, times the scale); ``scale``: this call's
-        scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's)."""
+        scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's); ``images``, ``cameras``: K views
+        of the cloud (or B lists of them) for the image adapter (see the module docstring)."""
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
         t1 = time.perf_counter()
@@ -285,7 +332,7 @@ class OmniFitPipeline:
         if not bool((factor == 1.0).all()):
             x = x.double() * factor[:, None, None]
         ts = time.perf_counter()
-        lm, spread = self._predict(x, up)
+        lm, spread = self._predict(x, up, images, cameras, factor)
         t2 = time.perf_counter()
         conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
         if weights is not None:

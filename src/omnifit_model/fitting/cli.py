@@ -88,6 +88,15 @@ def register(subparsers) -> None:
                          "the outputs are metric")
     sc.add_argument("--scale-checkpoint", default="default", metavar="PATH",
                     help="scale predictor for --scale predict: a .safetensors file or a shipped name (default: scale-v1)")
+    sc.add_argument("--image", dest="images", action="append", default=[], metavar="PNG",
+                    help="an RGB view of the scan for the image adapter (repeatable: K views, e.g. --image front.png "
+                         "--image side.png); implies --method omnifit")
+    sc.add_argument("--camera", dest="cameras", action="append", default=[], metavar="JSON",
+                    help="the camera of each --image, in order (orthographic or pinhole JSON, scan frame and units); "
+                         "without any: one image taken as the front orthographic render (camera on +Z framing the scan, Y up)")
+    sc.add_argument("--adapter", default="default", metavar="PATH",
+                    help="image adapter for --image: a .safetensors file (omnifit train adapter) or a shipped name "
+                         "(default: adapter-v1); it must belong to --checkpoint")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
@@ -318,13 +327,38 @@ def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
     return fit_to_points(model, points, up=up, on_stage=on_stage)
 
 
-def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default"):
+def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
+                 views: tuple[list, list] | None = None, adapter: str = "default"):
     from omnifit_model.infer import OmniFitPipeline
 
-    on_stage(f"landmark network: {checkpoint}")
-    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model)
+    on_stage(f"landmark network: {checkpoint}" + (f", image adapter: {adapter} ({len(views[0])} view(s))" if views else ""))
+    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None)
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
-    return pipe(points, up=up).fit
+    images, cameras = views if views else (None, None)
+    return pipe(points, up=up, images=images, cameras=cameras).fit
+
+
+def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | None:
+    """(images, cameras) of ``--image`` / ``--camera`` (cameras in metres, like the points), or None."""
+    from omnifit_model.net.camera import check_camera, scaled_camera
+    from omnifit_model.viewfiles import default_front_camera, read_camera, read_image
+
+    if not args.images:
+        if args.cameras:
+            raise ValueError(f"--camera given {len(args.cameras)} time(s) without --image")
+        return None
+    if args.cameras and len(args.cameras) != len(args.images):
+        raise ValueError(f"{len(args.images)} --image but {len(args.cameras)} --camera: give one camera per image, in order")
+    if not args.cameras and len(args.images) > 1:
+        raise ValueError(f"{len(args.images)} --image without --camera: only a single front image may go without its camera")
+    images = [read_image(p) for p in args.images]
+    if args.cameras:
+        cameras = [scaled_camera(read_camera(p), units) if units != 1.0 else read_camera(p) for p in args.cameras]
+    else:
+        if up is not None and not np.allclose(np.asarray(up, float) / np.linalg.norm(up), [0.0, 1.0, 0.0]):
+            raise ValueError("--image without --camera assumes a Y-up scan facing +Z; give --camera for --up other than 0,1,0")
+        cameras = [check_camera(default_front_camera(pts, images[0].shape[:2]), "default front camera")]
+    return images, cameras
 
 
 #: scan fitting methods: name -> fit(model, points [N,3] metres, up or None, on_stage) -> FitResult
@@ -383,7 +417,9 @@ def _run_scan(args: argparse.Namespace) -> int:
     output_folder(args.out)
     parse_scale(args.scale, "--scale")  # a bad value fails before anything is read
     if args.method is None:
-        args.method = "omnifit" if args.checkpoint != "default" else default_scan_method()
+        args.method = "omnifit" if args.checkpoint != "default" or args.images else default_scan_method()
+    if args.images and args.method != "omnifit":
+        raise ValueError(f"--image needs --method omnifit (the image adapter), not --method {args.method}")
     up = _parse_up(args.up)
     if args.points < MIN_SCAN_POINTS:
         raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
@@ -407,6 +443,7 @@ def _run_scan(args: argparse.Namespace) -> int:
 
     from omnifit_data.body.cli import load_model
 
+    views = _scan_views(args, pts, up, UNIT_SCALE[args.units] * factor)
     model = load_model(args.model)
     _say(f"[3/4] fitting ({args.method})")
 
@@ -415,11 +452,14 @@ def _run_scan(args: argparse.Namespace) -> int:
 
     fit = SCAN_METHODS[args.method]
     if args.method == "omnifit":
-        fit = functools.partial(fit, checkpoint=args.checkpoint)
+        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter)
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
                "scale": {"mode": scale_mode if isinstance(scale_mode, str) else "factor", "factor": round(factor, 6),
                          "note": "outputs are metric: input (after --units) x factor"},
                "warnings": warnings}
+    if views:
+        summary["images"] = {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
+                             "adapter": args.adapter}
     return _finish(args, "scan", res, model, summary)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ORTHO_KEYS", "PINHOLE_KEYS", "check_camera", "patch_rays", "view_vector", "VIEW_VECTOR_DIM"]
+__all__ = ["ORTHO_KEYS", "PINHOLE_KEYS", "check_camera", "scaled_camera", "patch_rays", "view_vector", "VIEW_VECTOR_DIM"]
 
 ORTHO_KEYS = ("center", "half_extent", "direction", "up", "resolution")
 PINHOLE_KEYS = ("position", "direction", "up", "focal", "principal", "resolution")
@@ -79,6 +79,17 @@ def check_camera(cam: Any, where: str = "camera") -> dict[str, Any]:
             raise ValueError(f"{where}: field 'focal' must be positive [fx, fy] (pixels), got {cam['focal']!r}")
         out["focal"] = f
         out["principal"] = _vec(cam, "principal", 2, where)
+    return out
+
+
+def scaled_camera(cam: Mapping[str, Any], factor: float) -> dict[str, Any]:
+    """A checked camera of a world scaled by ``factor`` about the origin (centre / position and the
+    orthographic half-extent scale; directions and pixel intrinsics do not)."""
+    out = dict(cam)
+    if cam["model"] == "orthographic":
+        out["center"], out["half_extent"] = cam["center"] * factor, cam["half_extent"] * factor
+    else:
+        out["position"] = cam["position"] * factor
     return out
 
 

@@ -1,0 +1,62 @@
+"""Image and camera files of the image adapter (``omnifit fit scan --image ... --camera ...``).
+
+* An image is an 8-bit RGB file (PNG, JPEG, ...; read with Pillow) of the adapter's size; an image with
+  another channel layout (grey, RGBA, palette) is an error naming the file.
+* A camera is a JSON object as :mod:`omnifit_model.net.camera` describes (orthographic: ``center``,
+  ``half_extent``, ``direction``, ``up``, ``resolution``; pinhole: ``model: pinhole``, ``position``,
+  ``direction``, ``up``, ``focal``, ``principal``, ``resolution``), in the scan's frame and units.
+* Without a camera file, :func:`default_front_camera` assumes the renderer's front view: an
+  orthographic camera on +Z (the SMPL-X forward) framing the cloud, Y up.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["read_image", "read_camera", "default_front_camera"]
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """[H,W,3] uint8 RGB pixels of an image file; a one-line error for a missing, unreadable or non-RGB file."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image not found: {path}")
+    try:
+        with Image.open(path) as im:
+            mode = im.mode
+            arr = np.asarray(im)
+    except (UnidentifiedImageError, OSError) as e:
+        raise ValueError(f"{path}: not a readable image ({e})") from None
+    if mode != "RGB":
+        raise ValueError(f"{path}: has {len(mode) if mode in ('L', 'LA', 'RGBA', 'CMYK') else '?'} channel(s) "
+                         f"(mode {mode}); the adapter reads 8-bit RGB images (convert it, e.g. drop the alpha channel)")
+    return np.ascontiguousarray(arr, dtype=np.uint8)
+
+
+def read_camera(path: str | Path) -> dict[str, Any]:
+    """The camera dict of a JSON file, checked (:func:`~omnifit_model.net.camera.check_camera`, errors name the file)."""
+    from omnifit_model.net.camera import check_camera
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"camera file not found: {path}")
+    try:
+        cam = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if isinstance(cam, dict) and isinstance(cam.get("camera"), dict):
+        cam = cam["camera"]  # a sample's or a render's JSON holding a 'camera' object
+    return check_camera(cam, str(path))
+
+
+def default_front_camera(points: np.ndarray, resolution: tuple[int, int]) -> dict[str, Any]:
+    """The synthesis' front camera for a cloud facing +Z with +Y up: orthographic, framing ``points`` [N,3]."""
+    from omnifit_data.synth.render import front_camera
+
+    return front_camera(np.asarray(points, dtype=np.float64), np.array([0.0, 0.0, 1.0]), tuple(resolution))

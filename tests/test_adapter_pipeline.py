@@ -1,0 +1,106 @@
+"""Images through ``OmniFitPipeline(..., images=, cameras=)`` and ``omnifit fit scan --image/--camera``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from omnifit.cli import main
+from omnifit_model.net.adapter import AdapterConfig, AdapterNet, save_adapter
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "src/omnifit_model/checkpoints/compact-v1.safetensors"
+
+
+def _cam(res=128):
+    return {"center": [0.0, 0.9, 0.0], "half_extent": 1.0, "direction": [0.0, 0.0, 1.0], "up": [0.0, 1.0, 0.0],
+            "resolution": [res, res]}
+
+
+@pytest.fixture(scope="module")
+def pipe(open_model):
+    from omnifit_model.infer import OmniFitPipeline
+    from omnifit_model.net.build import load_landmark_net
+
+    base, lset, meta = load_landmark_net(SHIPPED, open_model)
+    ad = AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16)))
+    return OmniFitPipeline(base, lset, open_model, meta, num_points=2000, adapter=ad)
+
+
+@pytest.fixture(scope="module")
+def body_cloud(open_model):
+    v = open_model.v_template.detach().numpy().astype(np.float64)
+    return v[np.random.default_rng(0).choice(len(v), 3000, replace=False)] + np.array([0.0, 1.0, 0.0])
+
+
+def test_zero_adapter_changes_nothing_then_images_count(pipe, body_cloud):
+    img = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    lm0, _ = pipe.predict_landmarks(body_cloud)
+    with torch.no_grad():
+        lm1, _ = pipe._predict(torch.as_tensor(body_cloud[None], dtype=torch.float32)[:, :2000], None, [img], [_cam()])
+        lm0b, _ = pipe._predict(torch.as_tensor(body_cloud[None], dtype=torch.float32)[:, :2000])
+    assert torch.equal(lm1, lm0b) and lm0.shape == lm1.shape
+    with torch.no_grad():
+        for b in pipe.adapter.branches:
+            b.attn.out.weight.normal_(0, 0.05)
+    try:
+        res = pipe(body_cloud, images=[img, img[::-1].copy()], cameras=[_cam(), {**_cam(), "direction": [1.0, 0.0, 0.0]}],
+                   up=[0.0, 1.0, 0.0], scale=1.0)
+        base = pipe(body_cloud)
+        assert res.vertices.shape == base.vertices.shape
+        assert not torch.allclose(res.landmarks, base.landmarks)
+    finally:
+        with torch.no_grad():
+            for b in pipe.adapter.branches:
+                b.attn.out.weight.zero_()
+
+
+def test_pipeline_view_errors(pipe, body_cloud, open_model):
+    from omnifit_model.infer import OmniFitPipeline
+
+    img = np.zeros((128, 128, 3), np.uint8)
+    with pytest.raises(ValueError, match="1 image\\(s\\) but 2 camera\\(s\\)"):
+        pipe(body_cloud, images=[img], cameras=[_cam(), _cam()])
+    with pytest.raises(ValueError, match="give images and cameras together"):
+        pipe(body_cloud, images=[img])
+    with pytest.raises(ValueError, match="image 0: has shape \\[128, 128, 4\\]"):
+        pipe(body_cloud, images=[np.zeros((128, 128, 4), np.uint8)], cameras=[_cam()])
+    plain = OmniFitPipeline(pipe.net, pipe.landmarks, open_model, num_points=2000)
+    with pytest.raises(ValueError, match="images need an image adapter"):
+        plain(body_cloud, images=[img], cameras=[_cam()])
+
+
+def test_fit_scan_image_options(pipe, body_cloud, tmp_path, capsys):
+    from PIL import Image
+
+    np.save(tmp_path / "scan.npy", body_cloud.astype(np.float32))
+    Image.fromarray(np.full((128, 128, 3), 90, np.uint8)).save(tmp_path / "front.png")
+    Image.fromarray(np.full((128, 128), 90, np.uint8)).save(tmp_path / "grey.png")
+    (tmp_path / "cam.json").write_text(json.dumps(_cam()))
+    bad = {k: v for k, v in _cam().items() if k != "direction"}
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    save_adapter(tmp_path / "ad.safetensors", pipe.adapter, {"name": "test"})
+    common = [str(tmp_path / "scan.npy"), "--checkpoint", str(SHIPPED), "--adapter", str(tmp_path / "ad.safetensors"),
+              "--points", "2000"]
+
+    def err(*extra):
+        assert main(["fit", "scan", *common, "--out", str(tmp_path / "o"), *extra]) == 2
+        e = capsys.readouterr().err.strip().splitlines()
+        assert len(e) == 1 and e[0].startswith("omnifit: error: "), e
+        return e[0]
+
+    assert "1 --image but 2 --camera" in err("--image", str(tmp_path / "front.png"), "--camera", str(tmp_path / "cam.json"),
+                                              "--camera", str(tmp_path / "cam.json"))
+    assert "grey.png: has 1 channel(s)" in err("--image", str(tmp_path / "grey.png"))
+    assert "bad.json: field(s) ['direction'] missing" in err("--image", str(tmp_path / "front.png"),
+                                                             "--camera", str(tmp_path / "bad.json"))
+    assert "--image needs --method omnifit" in err("--image", str(tmp_path / "front.png"), "--method", "icp")
+    rc = main(["fit", "scan", *common, "--out", str(tmp_path / "ok"), "--image", str(tmp_path / "front.png"),
+               "--camera", str(tmp_path / "cam.json")])
+    assert rc in (0, 3)
+    summary = json.loads((tmp_path / "ok" / "summary.json").read_text())
+    assert summary["method"] == "omnifit" and summary["images"]["files"] == [str(tmp_path / "front.png")]
