@@ -104,3 +104,21 @@ def test_fit_scan_image_options(pipe, body_cloud, tmp_path, capsys):
     assert rc in (0, 3)
     summary = json.loads((tmp_path / "ok" / "summary.json").read_text())
     assert summary["method"] == "omnifit" and summary["images"]["files"] == [str(tmp_path / "front.png")]
+
+
+@pytest.mark.slow
+def test_views_of_a_pinned_split(synth_cape_mini):
+    from omnifit_data.synth.render import project
+    from omnifit_eval.datasets import load_split
+    from omnifit_eval.datasets.views import load_views, prepare_views
+
+    out = prepare_views("synth-cape-v1-mini", root=synth_cape_mini, count=1, progress=False)
+    images, masks, cams = load_views(out, 0)
+    assert images.shape == (4, 128, 128, 3) and masks.shape == (4, 128, 128) and len(cams) == 4
+    meta = json.loads((out / "views.json").read_text())
+    split = load_split("synth-cape-v1-mini", root=synth_cape_mini)
+    assert meta["family_sha256"] == split.sha256
+    v = split[0].vertices  # the scored body lies on every view's mask
+    for k in range(4):
+        uv = np.floor(project(v, cams[k])).astype(int)
+        assert masks[k][uv[:, 1], uv[:, 0]].mean() > 0.8

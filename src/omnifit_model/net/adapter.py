@@ -350,13 +350,8 @@ def load_adapter(path: str | Path, base: LandmarkNet) -> tuple[AdapterNet, dict[
         cfg = AdapterConfig.from_dict(meta["adapter"], f"{path}: adapter")
     except KeyError:
         raise ValueError(f"{path}: metadata field 'adapter' is missing") from None
+    from omnifit_model.net.build import load_matching
+
     net = AdapterNet(base, cfg)
-    own = net.state_dict()
-    missing = [k for k in own if k not in tensors]
-    unexpected = [k for k in tensors if k not in own]
-    shapes = [k for k, v in tensors.items() if k in own and own[k].shape != v.shape]
-    if missing or unexpected or shapes:
-        raise ValueError(f"{path}: the weights do not match the adapter architecture in its metadata "
-                         f"(missing {missing[:3]}, unexpected {unexpected[:3]}, shape mismatch {shapes[:3]})")
-    net.load_state_dict(tensors)
+    load_matching(net, tensors, path)
     return net.eval(), meta
