@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import torch
 from torch import nn
 
 from omnifit_model.net.blocks import DecoderBlock
+from omnifit_model.net.dictconfig import DictConfig
 from omnifit_model.net.encoder import PointEncoderNet
 
 __all__ = ["LandmarkNetConfig", "LandmarkNet", "LandmarkOutput"]
@@ -47,7 +47,7 @@ HEADS = ("vote", "anchored", "direct")
 
 
 @dataclasses.dataclass(frozen=True)
-class LandmarkNetConfig:
+class LandmarkNetConfig(DictConfig):
     """Sizes of the landmark network (every field settable from YAML or the command line).
 
     Attributes:
@@ -84,17 +84,6 @@ class LandmarkNetConfig:
             raise ValueError(f"model.mlp_ratio must be > 0, got {self.mlp_ratio!r}")
         if self.head not in HEADS:
             raise ValueError(f"model.head must be one of {list(HEADS)}, got {self.head!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "model") -> LandmarkNetConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
-        return cls(**d)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass

@@ -19,18 +19,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import torch
 from torch import nn
 
+from omnifit_model.net.dictconfig import DictConfig
 from omnifit_model.net.encoder import PointEncoderNet
 
 __all__ = ["ScaleNetConfig", "ScaleNet", "ScaleOutput"]
 
 
 @dataclasses.dataclass(frozen=True)
-class ScaleNetConfig:
+class ScaleNetConfig(DictConfig):
     """Sizes of the scale predictor (every field settable from YAML or the command line).
 
     Attributes:
@@ -64,17 +64,6 @@ class ScaleNetConfig:
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not v > 0:
                 raise ValueError(f"model.{f} must be a finite number > 0, got {v!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "model") -> ScaleNetConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
-        return cls(**d)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass

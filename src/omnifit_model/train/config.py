@@ -161,8 +161,19 @@ def _from_sections(cls, d: dict[str, Any], source: str, sections: dict[str, type
     return cls(**kw)
 
 
+class _Hashed:
+    """``to_dict`` and ``hash`` of a training config (a frozen dataclass)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of the config."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(_Hashed):
     name: str = "compact"
     body_model: str = "open"
     model: LandmarkNetConfig = LandmarkNetConfig()
@@ -190,12 +201,6 @@ class TrainConfig:
         return _from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
                                                "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig})
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def hash(self) -> str:
-        """sha256 of the canonical JSON of the config."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,7 +226,7 @@ class ScaleAugmentConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class ScaleTrainConfig:
+class ScaleTrainConfig(_Hashed):
     """``omnifit train scale``: the scale predictor (sections model, data, optim, loss, augment, schedule)."""
 
     name: str = "scale"
@@ -253,12 +258,6 @@ class ScaleTrainConfig:
                                                "loss": ScaleLossConfig, "augment": ScaleAugmentConfig,
                                                "schedule": ScheduleConfig})
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def hash(self) -> str:
-        """sha256 of the canonical JSON of the config."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
 def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
