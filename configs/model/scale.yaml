@@ -30,7 +30,7 @@ loss:
 augment:
   metric_scale: null         # U(lo, hi) isotropic resizing of the targets: measured harmful (docs/model_card.md)
 schedule:
-  steps: 450
+  steps: 300                 # scale-v1: steps 450 until step 251 (recorded in its metadata; the machine was loaded ~7)
   log_every: 10
   checkpoint_every: 50
   val_every: 75
