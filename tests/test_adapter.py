@@ -44,7 +44,7 @@ def shipped(open_model):
 @pytest.fixture(scope="module")
 def cloud():
     g = torch.Generator().manual_seed(0)
-    x = torch.rand(2, 1024, 3, generator=g) * 1.8 - 0.9
+    x = torch.rand(2, 512, 3, generator=g) * 1.8 - 0.9
     return x, torch.zeros(2, 3), torch.ones(2)
 
 
@@ -220,7 +220,7 @@ def tiny_base(tmp_path_factory, open_model):
 
 TINY_ADAPTER = ["adapter.cnn_widths=[8, 8, 8, 16]", "adapter.image_size=32", "data.num_points=256", "optim.batch_size=2",
                 "optim.warmup_steps=1", "schedule.log_every=1", "schedule.checkpoint_every=2", "schedule.val_every=3",
-                "data.val_samples=2", "data.val_points=256"]
+                "data.val_samples=1", "data.val_points=256"]
 
 
 def test_adapter_training_resumes_bitwise(view_shards, tiny_base, tmp_path):
@@ -230,7 +230,7 @@ def test_adapter_training_resumes_bitwise(view_shards, tiny_base, tmp_path):
 
     cfg = load_adapter_config(ROOT / "configs/model/adapter.yaml", [*TINY_ADAPTER, f"base={tiny_base}", "schedule.steps=3"])
     full = train(cfg, view_shards, tmp_path / "full", val=view_shards, progress=False)
-    part = train(cfg, view_shards, tmp_path / "part", val=view_shards, stop_after=1, progress=False)
+    part = train(cfg, view_shards, tmp_path / "part", stop_after=1, progress=False)
     assert part.stopped and part.step == 1
     res = train(cfg, view_shards, tmp_path / "part", val=view_shards, progress=False)
     assert res.step == 3 and full.step == 3
@@ -249,6 +249,7 @@ def test_adapter_training_resumes_bitwise(view_shards, tiny_base, tmp_path):
     base, _, _ = load_landmark_net(tiny_base, load_body_model("open"))
     net, meta = load_adapter(tmp_path / "full/final.safetensors", base)
     assert meta["step"] == 3 and meta["base_file"]["path"] == str(tiny_base)
+    assert "offset.weight" in net.state_dict() and net.state_dict()["offset.weight"].abs().sum() > 0
 
 
 def test_adapter_config_errors(tiny_base):

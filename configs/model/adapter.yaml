@@ -17,17 +17,17 @@ views:
   min_views: 1
   max_views: 4
 data:
-  num_points: [5000, 8000]
+  num_points: 5000           # the benchmark's and the pipeline's point count (the base encoder runs without gradients)
   partial_ratio: null        # the manifest's reader default (0.5)
   rotate: yaw
   num_workers: 0
-  val_samples: 64
+  val_samples: 48
   val_points: 5000
 optim:
-  batch_size: 16
+  batch_size: 8
   lr: 1.0e-3
   weight_decay: 0.05
-  warmup_steps: 50
+  warmup_steps: 20
   min_lr_ratio: 0.05
   grad_clip: 1.0
   amp: auto
@@ -38,8 +38,8 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 600
+  steps: 240                 # sized for <= 20 min wall on the shared 2-core CPU (see docs/model_card.md)
   log_every: 10
-  checkpoint_every: 50
-  val_every: 100
+  checkpoint_every: 20
+  val_every: 120
   seed: 0

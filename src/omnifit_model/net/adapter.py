@@ -17,6 +17,8 @@ out = net(points_norm, views)                           # LandmarkOutput, as the
   patch gets a **camera embedding**: an MLP of its ray (origin and direction in the normalised cloud
   frame, :func:`~omnifit_model.net.camera.patch_rays`) and of its view's summary (direction, up,
   orthographic half-extent or pinhole intrinsics, :func:`~omnifit_model.net.camera.view_vector`).
+* **Offset head** (``offset_head``): a zero-initialised linear map of the decoder's final queries
+  to an xyz correction of each landmark (the base's vote head only mixes the frozen point tokens' votes).
 * **Multi-view**: the K views' tokens are concatenated, so every branch attends to all views at
   once; K may change from call to call (one K per batch).
 * **Provenance**: an adapter file records the checksum of its base's weights
@@ -60,6 +62,9 @@ class AdapterConfig:
         image_size: side of the square input images, pixels (every image must have it).
         heads: attention heads of each branch.
         max_views: the most views one call may give.
+        offset_head: a zero-initialised linear map of the decoder's final queries to an xyz correction
+            added to the landmarks (the base's vote head places landmarks from the frozen point tokens'
+            votes, which the branches can only re-weight; this lets the images move them too).
     """
 
     encoder: str = "cnn"
@@ -69,6 +74,7 @@ class AdapterConfig:
     image_size: int = 128
     heads: int = 4
     max_views: int = 8
+    offset_head: bool = True
 
     def __post_init__(self) -> None:
         if self.encoder not in ("cnn", "dinov2"):
@@ -82,6 +88,8 @@ class AdapterConfig:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"adapter.{k} must be a positive integer, got {v!r}")
+        if not isinstance(self.offset_head, bool):
+            raise ValueError(f"adapter.offset_head must be true or false, got {self.offset_head!r}")
         if self.freeze_encoder is not None and not isinstance(self.freeze_encoder, bool):
             raise ValueError(f"adapter.freeze_encoder must be true, false or null, got {self.freeze_encoder!r}")
         self.vit_config()  # validates
@@ -252,6 +260,10 @@ class AdapterNet(nn.Module):
         self.camera_embed = nn.Sequential(nn.Linear(6 + VIEW_VECTOR_DIM, D), nn.GELU(), nn.Linear(D, D))
         self.token_norm = nn.LayerNorm(D)
         self.branches = nn.ModuleList(_Branch(D, config.heads) for _ in range(base.config.decoder_depth))
+        if config.offset_head:
+            self.offset = nn.Linear(D, 3)
+            nn.init.zeros_(self.offset.weight)
+            nn.init.zeros_(self.offset.bias)
 
     def train(self, mode: bool = True) -> AdapterNet:
         super().train(mode)
@@ -320,7 +332,15 @@ class AdapterNet(nn.Module):
         if views.images.shape[0] != points.shape[0]:
             raise ValueError(f"{points.shape[0]} clouds but views of {views.images.shape[0]}")
         img = self.encode_views(views)
-        return self.base.decode(tokens, centres, [functools.partial(b, img) for b in self.branches])
+        if not self.config.offset_head:
+            return self.base.decode(tokens, centres, [functools.partial(b, img) for b in self.branches])
+        final: dict[str, torch.Tensor] = {}  # the decoder's final queries, read where the base computes them
+        hook = self.base.dec_norm.register_forward_hook(lambda mod, inp, out: final.__setitem__("q", out))
+        try:
+            out = self.base.decode(tokens, centres, [functools.partial(b, img) for b in self.branches])
+        finally:
+            hook.remove()
+        return dataclasses.replace(out, landmarks=out.landmarks + self.offset(final["q"]))
 
 
 def save_adapter(path: str | Path, net: AdapterNet, meta: dict[str, Any], half: bool = True) -> Path:
