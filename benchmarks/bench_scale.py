@@ -52,16 +52,23 @@ def _fits(model, ids, lm_norm: torch.Tensor, true: np.ndarray, pred: np.ndarray,
     return out
 
 
-def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int) -> dict:
+def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int, n_fit: int) -> dict:
+    """Scale errors on the first ``n`` samples; the fits (four treatments x two landmark sources) on the first ``n_fit``."""
     split = load_split(name)
     n = min(n, len(split))
+    n_fit = min(n_fit, n)
+    unfitted = []  # (id, true, predicted): the predictor alone on the samples past the fitted ones
+    for s in range(n_fit, n, 64):
+        more = [split[i] for i in range(s, min(n, s + 64))]
+        p = pipe.predict_scale([x.points for x in more]).numpy()
+        unfitted += list(zip([x.id for x in more], [float(x.scale) for x in more], map(float, p)))
     ids = pipe.ids
     rows: dict[str, list] = {"true": [], "pred": [], "global_factor": [], "ids": []}
     v2v = {src: {t: [] for t in TREATMENTS} for src in ("gt_landmarks", "net_landmarks")}
     secs = {t: 0.0 for t in TREATMENTS}
     secs["predict_scale"] = 0.0
-    for s in range(0, n, batch):
-        samples = [split[i] for i in range(s, min(n, s + batch))]
+    for s in range(0, n_fit, batch):
+        samples = [split[i] for i in range(s, min(n_fit, s + batch))]
         true = np.array([x.scale for x in samples], np.float64)
         centre = np.stack([x.center for x in samples]).astype(np.float64)
         gt = np.stack([x.vertices for x in samples]).astype(np.float64) - centre[:, None]
@@ -84,14 +91,20 @@ def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int) -> di
                 secs[t] += dt
                 if t == "global_fit" and src == "gt_landmarks":
                     rows["global_factor"] += list(extra[0])
-        print(f"  {name}: {len(rows['true'])}/{n}", flush=True)
-    true, pred, gfac = (np.asarray(rows[k]) for k in ("true", "pred", "global_factor"))
+        print(f"  {name}: {len(rows['true'])}/{n_fit} fitted", flush=True)
+    gfac = np.asarray(rows["global_factor"])
+    gerr = np.abs(gfac / np.asarray(rows["true"]) - 1) * 100
+    rows["ids"] += [e[0] for e in unfitted]
+    rows["true"] += [e[1] for e in unfitted]
+    rows["pred"] += [e[2] for e in unfitted]
+    true, pred = np.asarray(rows["true"]), np.asarray(rows["pred"])
     err = np.abs(pred / true - 1) * 100
-    gerr = np.abs(gfac / true - 1) * 100
     med = {src: {t: float(np.median(v)) for t, v in d.items()} for src, d in v2v.items()}
-    return {"n": n, "scale_error_pct": {"median": float(np.median(err)), "p95": float(np.percentile(err, 95)),
+    return {"n": n, "n_fit": n_fit, "scale_error_pct": {"median": float(np.median(err)), "p95": float(np.percentile(err, 95)),
                                          "mean": float(err.mean()), "max": float(err.max())},
-            "global_fit_scale_error_pct": {"median": float(np.median(gerr)), "p95": float(np.percentile(gerr, 95))},
+            "global_fit_scale_error_pct": {"median": float(np.median(gerr)), "p95": float(np.percentile(gerr, 95)),
+                                           "on": "ground-truth landmarks, fitted samples"},
+            "scale_error_pct_fitted_samples": {"median": float(np.median(err[:n_fit])), "p95": float(np.percentile(err[:n_fit], 95))},
             "true_scale_range": [float(true.min()), float(true.max())],
             "v2v_median_cm": med, "v2v_mean_cm": {src: {t: float(np.mean(v)) for t, v in d.items()} for src, d in v2v.items()},
             "ratio_predicted_over_true": {src: med[src]["predicted"] / med[src]["true"] for src in med},
@@ -125,6 +138,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=200, help="samples per split (200: all)")
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--fit-samples", type=int, default=64, help="samples per split that are also fitted (4 treatments x 2 landmark sources)")
     ap.add_argument("--checkpoint", default="default")
     ap.add_argument("--scale-checkpoint", default="default")
     ap.add_argument("--repeats", type=int, default=10)
@@ -140,7 +154,7 @@ def main() -> None:
     for name in SPLITS:
         t0 = time.perf_counter()
         prepare_split(name, progress=False)
-        r = run_split(pipe, model, name, args.samples, args.batch)
+        r = run_split(pipe, model, name, args.samples, args.batch, args.fit_samples)
         e = r["scale_error_pct"]
         print(f"{name}: {r['n']} samples, scale error median {e['median']:.2f} % p95 {e['p95']:.2f} % "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -160,14 +174,18 @@ def main() -> None:
         e, g = r["scale_error_pct"], r["global_fit_scale_error_pct"]
         md.append(f"| {name} | {r['n']} | **{e['median']:.2f}** | **{e['p95']:.2f}** | {e['mean']:.2f} | {e['max']:.1f} | "
                   f"{g['median']:.2f} | {g['p95']:.2f} |")
-    md += ["", "V2V median [cm] after fitting (alignment none, in the cloud's box-centred metric frame), by scale treatment:", "",
-           "| split | landmarks | true scale | predicted scale | no scale handling | global-scale fit | predicted / true |",
-           "|---|---|---:|---:|---:|---:|---:|"]
+    md += ["", "The global-scale fit's scale error is measured on the ground-truth landmarks of the fitted samples (below).", "",
+           "V2V median [cm] after fitting (alignment none, in the cloud's box-centred metric frame), by scale treatment, on the "
+           "first fitted samples of each split (the predictor's scale error on those samples beside it):", "",
+           "| split | fitted samples | landmarks | true scale | predicted scale | no scale handling | global-scale fit | "
+           "predicted / true | scale error median on them [%] |",
+           "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     for name, r in data["splits"].items():
-        for src, label in (("gt_landmarks", "ground truth"), ("net_landmarks", "compact-v1 network")):
+        for src, label in (("gt_landmarks", "ground truth (rescaled)"), ("net_landmarks", "compact-v1 network")):
             v = r["v2v_median_cm"][src]
-            md.append(f"| {name} | {label} | {v['true']:.2f} | **{v['predicted']:.2f}** | {v['none']:.2f} | {v['global_fit']:.2f} | "
-                      f"{r['ratio_predicted_over_true'][src]:.2f} |")
+            md.append(f"| {name} | {r['n_fit']} | {label} | {v['true']:.2f} | **{v['predicted']:.2f}** | {v['none']:.2f} | "
+                      f"{v['global_fit']:.2f} | {r['ratio_predicted_over_true'][src]:.2f} | "
+                      f"{r['scale_error_pct_fitted_samples']['median']:.2f} |")
     st = data["stages_ms"]
     md += ["", f"ms per stage at 5k points, batch 1 (median of {args.repeats}, `scale='predict'`): prepare {st['prepare']:.1f}, "
            f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {pipe.scale_points} points), "

@@ -223,3 +223,20 @@ def test_eval_method_compact_plus_scale(ckpts, open_model):
     with torch.no_grad():
         again = open_model(p).vertices[0].numpy()
     np.testing.assert_allclose(again, pred.vertices, atol=1e-4)
+
+
+def test_shipped_scale_predictor(open_model):
+    """scale-v1 is installed, loads through from_checkpoint(scale="predict") and sizes the metric mean body
+    (a rest-pose cloud of the template vertices, not the clothed training distribution) within 10 %, in any units."""
+    from omnifit_model.infer import SCALE_CHECKPOINTS, scale_checkpoint_path
+    from omnifit_model.net.scale_build import load_scale_net
+
+    assert scale_checkpoint_path("default").name == f"{SCALE_CHECKPOINTS['default']}.safetensors"
+    assert scale_checkpoint_path("default").stat().st_size < 10 * 2**20
+    net, meta = load_scale_net(scale_checkpoint_path("default"))
+    assert meta["task"] == "scale" and meta["input_points"] > 0
+    v = open_model(open_model.zero_params(1)).vertices[0].double()
+    x = v[torch.randperm(len(v), generator=torch.Generator().manual_seed(0))[:3000]][None]
+    f_m, f_cm = predict_scale_factor(net, x), predict_scale_factor(net, x * 100.0)
+    assert abs(float(f_m[0]) - 1.0) < 0.1, f_m
+    assert float(f_cm[0]) == pytest.approx(float(f_m[0]) / 100.0, rel=1e-5)

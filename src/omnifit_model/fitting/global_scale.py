@@ -36,18 +36,18 @@ class GlobalScaleOptions:
     """Search settings, all in ``log s``.
 
     Attributes:
-        coarse_step: spacing of the first grid (0.08: 8 % steps).
-        coarse_points: points of the first grid (odd; 7 spans about +-25 % around the start).
+        coarse_step: spacing of the first grid (0.1: 10 % steps).
+        coarse_points: points of the first grid (odd; 5 spans about +-20 % around the start).
         fine_step: spacing of the second grid, around the first parabola's vertex.
         fine_points: points of the second grid (odd).
         max_shifts: how often the coarse grid is re-centred on a body's best point while that point is on
             the grid's edge.
     """
 
-    coarse_step: float = 0.08
-    coarse_points: int = 7
-    fine_step: float = 0.015
-    fine_points: int = 5
+    coarse_step: float = 0.1
+    coarse_points: int = 5
+    fine_step: float = 0.02
+    fine_points: int = 3
     max_shifts: int = 4
 
     def __post_init__(self) -> None:
