@@ -3,7 +3,7 @@
 Variants by name suffix: ``+scale`` (the input is the normalised cloud and the pipeline's scale
 predictor restores metres: ``scale="predict"``; the prediction, in the frame ``X_norm * factor``, is
 placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render) and
-``+multiview``. A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
+``+multiview`` (all 4 rendered views). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
 or a missing / mismatched checkpoint makes the method *unavailable* with a one-line note: the run
 skips it and never fails.
 """
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import inspect
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,8 +24,10 @@ VARIANTS = ("scale", "adapter", "multiview")
 
 
 class OmniFitCompact(Method):
-    """Options: ``checkpoint`` (default "default"), ``scale_checkpoint`` (``+scale``; default "default"), ``batch_size``,
-    ``up`` (the input's up axis when not +Y)."""
+    """Options: ``checkpoint`` (default "default"), ``scale_checkpoint`` (``+scale``; default "default"), ``adapter``
+    (``+adapter`` / ``+multiview``; default "default" = adapter-v1), ``batch_size``, ``up`` (the input's up axis when
+    not +Y). ``+adapter`` shows the front view, ``+multiview`` all 4 views of each synthetic sample, rendered by
+    :mod:`omnifit_eval.datasets.views` (``python -m omnifit_eval.datasets.views FAMILY``)."""
 
     name = "omnifit-compact"
     version = "1"
@@ -50,6 +53,8 @@ class OmniFitCompact(Method):
             try:
                 extra = ({"scale": "predict", "scale_checkpoint": self.options.get("scale_checkpoint", "default")}
                          if "scale" in self.variants else {})
+                if self._views_wanted():
+                    extra["adapter"] = self.options.get("adapter", "default")
                 self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model,
                                                              **extra)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
@@ -70,12 +75,38 @@ class OmniFitCompact(Method):
             have.add("scale")
         if "images" in params or "image" in params:
             have.add("adapter")
-        if "views" in params or "multiview" in params:
+        if "views" in params or "multiview" in params or "images" in params:
             have.add("multiview")
         return have
 
+    def _views_wanted(self) -> list[int] | None:
+        """Which rendered views the variant shows (None: no images)."""
+        if "multiview" in self.variants:
+            return [0, 1, 2, 3]
+        return [0] if "adapter" in self.variants else None
+
+    def _views_dir(self, split):
+        """The rendered views of a synthetic split's family (None when there are none)."""
+        from omnifit_eval.datasets.synthetic import FAMILIES
+        from omnifit_eval.datasets.views import views_folder
+
+        if split is None or getattr(split, "source", None) != "synthetic":
+            return None
+        fams = sorted((f for f in FAMILIES if split.name == f or split.name.startswith(f + "-")), key=len)
+        for fam in reversed(fams):  # the family's own views, else the full family's (a -mini holds its first samples)
+            for name in (fam, fam.removesuffix("-mini")):
+                d = views_folder(Path(split.root).parent, name, 4, 128)
+                if (d / "views.json").is_file():
+                    return d
+        return None
+
     def unavailable(self, split=None) -> str | None:
         self._pipeline()
+        if self._why is None and self._views_wanted() and "scale" in self.variants:
+            return f"{self.name}: +scale with images is not wired yet (the views' cameras are metric, the +scale input is normalised)"
+        if self._why is None and self._views_wanted() and split is not None and self._views_dir(split) is None:
+            return (f"{self.name}: split {split.name} has no rendered views (synthetic splits only: "
+                    "python -m omnifit_eval.datasets.views FAMILY)")
         return self._why
 
     def config(self):
@@ -86,6 +117,10 @@ class OmniFitCompact(Method):
             from omnifit_model.infer import checkpoint_path
 
             cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(self.options.get("checkpoint", "default")))
+            if self._views_wanted():
+                from omnifit_model.infer import ADAPTER_CHECKPOINTS
+
+                cfg["adapter_sha256"] = sha256_file(checkpoint_path(self.options.get("adapter", "default"), ADAPTER_CHECKPOINTS))
             if "scale" in self.variants:
                 from omnifit_model.infer import scale_checkpoint_path
 
@@ -106,6 +141,16 @@ class OmniFitCompact(Method):
             clouds = [metric_points(s) for s in samples]
         if self.options.get("up") is not None:
             kwargs["up"] = self.options["up"]
+        sel = self._views_wanted()
+        if sel is not None:
+            from omnifit_eval.datasets.views import load_views
+
+            vdir = self._views_dir(split)
+            if vdir is None:
+                raise ValueError(self.unavailable(split))
+            vs = [load_views(vdir, int(s.id)) for s in samples]
+            kwargs["images"] = [[v[0][k] for k in sel] for v in vs]
+            kwargs["cameras"] = [[v[2][k] for k in sel] for v in vs]
         t0 = time.perf_counter()
         res = pipe(clouds, **kwargs)  # a list: the pipeline reduces each cloud to its own point count
         dt = time.perf_counter() - t0
