@@ -99,11 +99,14 @@ def test_fit_scan_image_options(pipe, body_cloud, tmp_path, capsys):
     assert "bad.json: field(s) ['direction'] missing" in err("--image", str(tmp_path / "front.png"),
                                                              "--camera", str(tmp_path / "bad.json"))
     assert "--image needs --method omnifit" in err("--image", str(tmp_path / "front.png"), "--method", "icp")
-    rc = main(["fit", "scan", *common, "--out", str(tmp_path / "ok"), "--image", str(tmp_path / "front.png"),
-               "--camera", str(tmp_path / "cam.json")])
+    assert "--camera given 1 time(s) without --image" in err("--camera", str(tmp_path / "cam.json"))
+    assert "2 --image without --camera" in err("--image", str(tmp_path / "front.png"), "--image", str(tmp_path / "front.png"))
+    # one front image without its camera: the renderer's front camera framing the scan (the camera-file path: above)
+    rc = main(["fit", "scan", *common, "--out", str(tmp_path / "ok"), "--image", str(tmp_path / "front.png")])
     assert rc in (0, 3)
     summary = json.loads((tmp_path / "ok" / "summary.json").read_text())
     assert summary["method"] == "omnifit" and summary["images"]["files"] == [str(tmp_path / "front.png")]
+    assert summary["images"]["cameras"] == ["default front camera"]
 
 
 @pytest.mark.slow
