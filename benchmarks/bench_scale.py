@@ -142,14 +142,23 @@ def main() -> None:
     ap.add_argument("--checkpoint", default="default")
     ap.add_argument("--scale-checkpoint", default="default")
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--render", action="store_true", help="only rewrite results/bench_scale.md from results/bench_scale.json")
     args = ap.parse_args()
+    if args.render:
+        import json
+
+        from common import RESULTS
+
+        data = json.loads((RESULTS / "bench_scale.json").read_text())
+        write_result("bench_scale", data, render(data))
+        return
     torch.set_num_threads(1)
     m = machine()
     load0 = os.getloadavg()
     model = load_body_model("open")
     pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model, scale="predict", scale_checkpoint=args.scale_checkpoint)
     data = {"machine": m, "load_avg_start": load0, "checkpoint": args.checkpoint, "scale_checkpoint": args.scale_checkpoint,
-            "scale_meta": pipe.meta.get("scale_predictor"), "splits": {}}
+            "scale_meta": pipe.meta.get("scale_predictor"), "scale_points": pipe.scale_points, "splits": {}}
     t_all = time.perf_counter()
     for name in SPLITS:
         t0 = time.perf_counter()
@@ -162,10 +171,17 @@ def main() -> None:
     data["stages_ms"] = stage_times(pipe, SPLITS[0], args.repeats)
     data["load_avg_end"] = os.getloadavg()
     data["wall_s"] = time.perf_counter() - t_all
+    data["args"] = vars(args)
+    write_result("bench_scale", data, render(data))
+
+
+def render(data: dict) -> str:
+    """The Markdown section of a result (``--render``: again from ``results/bench_scale.json``)."""
+    m, load0, args = data["machine"], data["load_avg_start"], argparse.Namespace(**data["args"])
     md = ["## Scale handling (`bench_scale.py`)", "",
           f"Machine: {machine_line(m)}; load average {load0[0]:.1f} at the start, {data['load_avg_end'][0]:.1f} at the end "
           "(a training job shared the 2 cores). Scale predictor `" + args.scale_checkpoint + f"` (step "
-          f"{(pipe.meta.get('scale_predictor') or {}).get('step')}), landmark network `{args.checkpoint}`. Pinned held-out "
+          f"{(data.get('scale_meta') or {}).get('step')}), landmark network `{args.checkpoint}`. Pinned held-out "
           "`-scaled` splits (clouds renormalised to [-0.9, 0.9], 5,000 points, seeds disjoint from training); "
           "relative scale error = |predicted factor / true factor - 1|.", "",
           "| split | samples | scale error median [%] | p95 [%] | mean [%] | max [%] | global-fit scale error median [%] | p95 [%] |",
@@ -183,12 +199,13 @@ def main() -> None:
     for name, r in data["splits"].items():
         for src, label in (("gt_landmarks", "ground truth (rescaled)"), ("net_landmarks", "compact-v1 network")):
             v = r["v2v_median_cm"][src]
+            ratio = f"{r['ratio_predicted_over_true'][src]:.2f}" if v["true"] >= 0.05 else "n/a (exact fit)"
             md.append(f"| {name} | {r['n_fit']} | {label} | {v['true']:.2f} | **{v['predicted']:.2f}** | {v['none']:.2f} | "
-                      f"{v['global_fit']:.2f} | {r['ratio_predicted_over_true'][src]:.2f} | "
+                      f"{v['global_fit']:.2f} | {ratio} | "
                       f"{r['scale_error_pct_fitted_samples']['median']:.2f} |")
     st = data["stages_ms"]
     md += ["", f"ms per stage at 5k points, batch 1 (median of {args.repeats}, `scale='predict'`): prepare {st['prepare']:.1f}, "
-           f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {pipe.scale_points} points), "
+           f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {data.get('scale_points', 2048)} points), "
            f"landmark network {st['network']:.1f}, fit {st['fit']:.1f}, total {st['total']:.1f}.", "",
            "Acceptance: median <= 2 %: " + ", ".join(
                f"{n} {'pass' if r['scale_error_pct']['median'] <= 2 else 'fail'}" for n, r in data["splits"].items())
@@ -197,7 +214,7 @@ def main() -> None:
            + "; V2V predicted within 1.2x of true (network landmarks): " + ", ".join(
                f"{n} {'pass' if r['ratio_predicted_over_true']['net_landmarks'] <= 1.2 else 'fail'}"
                for n, r in data["splits"].items()) + "."]
-    write_result("bench_scale", data, "\n".join(md))
+    return "\n".join(md)
 
 
 if __name__ == "__main__":
