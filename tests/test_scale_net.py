@@ -21,14 +21,15 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"
 TINY_NET = ScaleNetConfig(num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, mlp_ratio=2.0, tokenizer_hidden=16)
 TINY = ["model.num_tokens=16", "model.group_size=8", "model.dim=32", "model.heads=2", "model.encoder_depth=1",
-        "model.tokenizer_hidden=16", "data.num_points=[256, 384]", "optim.batch_size=4", "optim.warmup_steps=2",
+        "model.tokenizer_hidden=16", "data.num_points=[96, 128]", "optim.batch_size=4", "optim.warmup_steps=2",
         "schedule.log_every=1", "schedule.checkpoint_every=2", "schedule.val_every=2", "data.val_samples=4",
-        "data.val_points=256"]
+        "data.val_points=128"]
 
 
 @pytest.fixture(scope="module")
 def tiny_shards(tmp_path_factory):
-    """8 real samples (4ddress_like: varied sizes; small clouds, no render), one shard."""
+    """8 real samples (4ddress_like: varied sizes; small clouds, no render), one shard (the slow overfit test;
+    the fast ones train on the light ``fake_shards``: ellipsoids of random size)."""
     from omnifit_data.pipeline import generate, resolve_config
 
     out = tmp_path_factory.mktemp("scaleshards") / "tiny8"
@@ -121,13 +122,13 @@ def _cfg(*extra: str):
     return load_scale_config(ROOT / "configs/model/scale.yaml", [*TINY, *extra])
 
 
-def test_trainer_runs_and_resumes_bitwise(tiny_shards, tmp_path):
+def test_trainer_runs_and_resumes_bitwise(fake_shards, tmp_path):
     cfg = _cfg("schedule.steps=3")
-    full = train(cfg, tiny_shards, tmp_path / "full", val=tiny_shards, progress=False)
+    full = train(cfg, fake_shards, tmp_path / "full", val=fake_shards, progress=False)
     assert full.step == 3 and set(full.val_cm) == {"median_pct", "mean_pct", "p95_pct"}
-    part = train(cfg, tiny_shards, tmp_path / "part", val=tiny_shards, stop_after=1, progress=False)
+    part = train(cfg, fake_shards, tmp_path / "part", val=fake_shards, stop_after=1, progress=False)
     assert part.stopped and part.step == 1
-    train(cfg, tiny_shards, tmp_path / "part", val=tiny_shards, progress=False)
+    train(cfg, fake_shards, tmp_path / "part", val=fake_shards, progress=False)
     a, b = load_state(tmp_path / "full" / "ckpt-last.pt"), load_state(tmp_path / "part" / "ckpt-last.pt")
     assert a["format"] == SCALE_FORMAT and a["model"].keys() == b["model"].keys()
     for k in a["model"]:
@@ -137,22 +138,22 @@ def test_trainer_runs_and_resumes_bitwise(tiny_shards, tmp_path):
     val = list(csv.DictReader(open(tmp_path / "part" / "val.csv")))
     assert [int(r["step"]) for r in val] == [2, 3] and all(float(r["p95_pct"]) >= float(r["median_pct"]) for r in val)
     net, meta = load_scale_net(tmp_path / "full" / "final.safetensors")
-    assert meta["task"] == "scale" and meta["input_points"] == 256 and net.config == cfg.model
+    assert meta["task"] == "scale" and meta["input_points"] == 128 and net.config == cfg.model
     assert (tmp_path / "full" / "best.safetensors").is_file()
-    # a landmark config cannot resume a scale run
-    from omnifit_model.train.config import load_config
+    # a run folder of another task (here: a landmark run's state) is not resumed
+    from omnifit_model.train.checkpoint import FORMAT, save_state
 
-    lm = load_config(ROOT / "configs/model/compact.yaml", ["model.num_tokens=16", "model.group_size=8", "model.dim=32",
-                                                          "model.heads=2", "data.num_points=[256, 384]", "optim.batch_size=4"])
+    (tmp_path / "other").mkdir()
+    save_state(tmp_path / "other" / "ckpt-last.pt", {**a, "format": FORMAT})
     with pytest.raises(ValueError, match="another task"):
-        train(lm, tiny_shards, tmp_path / "full", progress=False)
+        train(cfg, fake_shards, tmp_path / "other", progress=False)
 
 
-def test_augment_scales_the_targets(tiny_shards):
+def test_augment_scales_the_targets(fake_shards):
     from omnifit_data.shards.reader import ShardDataset, collate
     from omnifit_model.train.tasks import ScaleTask
 
-    batch = collate([ShardDataset(tiny_shards, fields=("points",), num_points=256, seed=0)[i] for i in range(4)])
+    batch = collate([ShardDataset(fake_shards, fields=("points",), num_points=128, seed=0)[i] for i in range(4)])
     _, y0 = ScaleTask(_cfg()).batch(batch, torch.device("cpu"))
     torch.manual_seed(0)
     x, y1 = ScaleTask(_cfg("augment.metric_scale=[0.8, 1.2]")).batch(batch, torch.device("cpu"))
@@ -162,18 +163,18 @@ def test_augment_scales_the_targets(tiny_shards):
     assert bool(((d >= 0.8) & (d <= 1.2)).all()) and not torch.allclose(d, torch.ones(4))
 
 
-def test_cli_train_scale_and_export(tiny_shards, tmp_path, capsys):
+def test_cli_train_scale_and_export(fake_shards, tmp_path, capsys):
     from omnifit.cli import main
 
-    args = ["train", "scale", "--config", str(ROOT / "configs/model/scale.yaml"), "--data", str(tiny_shards), "--val",
-            str(tiny_shards), "--out", str(tmp_path / "run"), *sum((["--set", o] for o in [*TINY, "schedule.steps=2"]), [])]
+    args = ["train", "scale", "--config", str(ROOT / "configs/model/scale.yaml"), "--data", str(fake_shards), "--val",
+            str(fake_shards), "--out", str(tmp_path / "run"), *sum((["--set", o] for o in [*TINY, "schedule.steps=2"]), [])]
     assert main(args) == 0
     assert main(["train", "curve", str(tmp_path / "run"), "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").stat().st_size > 1000
     assert main(["train", "export", str(tmp_path / "run"), "--out", str(tmp_path / "s.safetensors")]) == 0
     net, meta = load_scale_net(tmp_path / "s.safetensors")
     assert meta["step"] == 2 and net.config.dim == 32
-    assert main(["train", "scale", "--data", str(tiny_shards), "--out", str(tmp_path / "r2"), "--set", "augment.metric_scale=0"]) == 2
+    assert main(["train", "scale", "--data", str(fake_shards), "--out", str(tmp_path / "r2"), "--set", "augment.metric_scale=0"]) == 2
     assert "augment.metric_scale" in capsys.readouterr().err
 
 
