@@ -180,9 +180,10 @@ def test_cli_train_scale_and_export(fake_shards, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_overfits_eight_samples(tiny_shards, tmp_path):
-    """On 8 clouds (full only, no rotation) the predictor learns each one's size to about 1 %."""
-    cfg = _cfg("schedule.steps=300", "optim.lr=2e-3", "optim.warmup_steps=10", "data.partial_ratio=0", "data.rotate=null",
-               "schedule.val_every=300", "schedule.checkpoint_every=300", "schedule.log_every=50", "data.val_samples=8",
+    """On 8 samples (no rotation; full and partial clouds at the manifest's ratio, as validation reads them) the
+    predictor learns each cloud's size to within 2 % on average."""
+    cfg = _cfg("schedule.steps=600", "optim.lr=2e-3", "optim.warmup_steps=10", "data.rotate=null",
+               "schedule.val_every=600", "schedule.checkpoint_every=600", "schedule.log_every=50", "data.val_samples=8",
                "data.num_points=384", "data.val_points=384", "optim.weight_decay=0", "loss.huber_delta=0")
     res = train(cfg, tiny_shards, tmp_path / "o", val=tiny_shards, progress=False)
     first = float(next(csv.DictReader(open(tmp_path / "o" / "log.csv")))["log_l1"])
