@@ -36,7 +36,7 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 1200               # compact-v1: steps 2400 until step 290, 1400 until step 761 (recorded in its metadata)
+  steps: 2600               # compact-v1 ran 2,600 steps with recorded schedule changes (2400 -> 1400 at step 290, -> 1200 at 761, -> 3200 at 1200, -> 2600 at 1400; docs/model_card.md)
   log_every: 10
   checkpoint_every: 100
   val_every: 250

@@ -75,8 +75,8 @@ def register(subparsers) -> None:
         epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
     sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply, .obj, .glb, .off, .stl, .npz, .npy, .pkl)")
     sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
-                    help="icp (default): the optimisation baseline (Chamfer, coarse to fine); omnifit (the default "
-                         "with --checkpoint): the landmark network, then the fast fit with its confidences")
+                    help="omnifit (default): the landmark network, then the fast fit with its confidences; icp: the "
+                         "optimisation baseline (Chamfer, coarse to fine)")
     sc.add_argument("--checkpoint", default="default", metavar="PATH",
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
                          "name (default: compact-v1)")
@@ -365,9 +365,9 @@ def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | 
 SCAN_METHODS: dict[str, Callable[..., Any]] = {"omnifit": _fit_omnifit, "icp": _fit_icp}
 
 
-#: The default of ``fit scan``: the optimisation baseline until a shipped landmark checkpoint beats it on the
-#: pinned splits (compact-v1 does not yet: see docs/model_card.md); ``--method omnifit`` selects the network.
-DEFAULT_SCAN_METHOD = "icp"
+#: The default of ``fit scan``: the shipped landmark network, which beats the optimisation baseline on both
+#: pinned synthetic splits (docs/model_card.md); ``--method icp`` selects the baseline.
+DEFAULT_SCAN_METHOD = "omnifit"
 
 
 def default_scan_method() -> str:
