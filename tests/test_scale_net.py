@@ -161,6 +161,9 @@ def test_augment_scales_the_targets(fake_shards):
     assert torch.allclose(y0, s.log())
     d = (y1 - y0).exp()
     assert bool(((d >= 0.8) & (d <= 1.2)).all()) and not torch.allclose(d, torch.ones(4))
+    # the draw is the batch's own (resumable), not the global RNG's: the same batch draws the same factors
+    torch.manual_seed(123)
+    assert torch.equal(ScaleTask(_cfg("augment.metric_scale=[0.8, 1.2]")).batch(batch, torch.device("cpu"))[1], y1)
 
 
 def test_cli_train_scale_and_export(fake_shards, tmp_path, capsys):

@@ -242,14 +242,10 @@ class AdapterTask(LandmarkTask):
         return meta
 
     def _generator(self, batch: dict[str, Any]) -> torch.Generator:
-        """The batch's own random stream: from the run seed and what the reader drew for these samples
-        (indices, rotations, full/partial), so a resumed run draws the same views. (Not the global torch
-        RNG: every DataLoader iterator draws from it, and a resumed run makes one more.)"""
-        h = hashlib.sha256(str(self.cfg.schedule.seed).encode())
-        for k in ("index", "rotation", "is_partial"):
-            if k in batch:
-                h.update(batch[k].numpy().tobytes())
-        return torch.Generator().manual_seed(int.from_bytes(h.digest()[:7], "little"))
+        """The batch's own random stream (:func:`~omnifit_model.train.tasks.batch_generator`): a resumed run draws the same views."""
+        from omnifit_model.train.tasks import batch_generator
+
+        return batch_generator(self.cfg.schedule.seed, batch)
 
     def batch(self, batch: dict[str, Any], device: torch.device):
         x, y, c, s = _landmark_targets(batch, None, device)

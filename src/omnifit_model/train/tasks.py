@@ -8,6 +8,7 @@ of a batch, the loss, the validation metrics and which of them picks the best ch
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,17 @@ def _shards(root, fields: tuple[str, ...], cfg, num_points, seed: int, train: bo
 
     return ShardDataset(root, fields=fields, num_points=num_points, partial_ratio=cfg.data.partial_ratio if train else None,
                         rotate=cfg.data.rotate, seed=seed)
+
+
+def batch_generator(seed: int, batch: dict[str, Any]) -> torch.Generator:
+    """A batch's own random stream: from the run seed and what the reader drew for these samples
+    (indices, rotations, full/partial), so that a resumed run draws the same. (Not the global torch
+    RNG: every DataLoader iterator draws from it, and a resumed run makes one more iterator.)"""
+    h = hashlib.sha256(str(seed).encode())
+    for k in ("index", "rotation", "is_partial"):
+        if k in batch:
+            h.update(batch[k].numpy().tobytes())
+    return torch.Generator().manual_seed(int.from_bytes(h.digest()[:7], "little"))
 
 
 # ----------------------------------------------------------------------------- landmarks
@@ -231,9 +243,10 @@ class ScaleTask:
         x, _, s = normalize_cloud(batch["points"].to(device, torch.float32))
         y = s.log()
         ms = self.cfg.augment.metric_scale
-        if ms is not None:  # the body resized by u: the same normalised cloud, target S * u (torch RNG: resumable)
+        if ms is not None:  # the body resized by u: the same normalised cloud, target S * u (the batch's own stream)
             lo, hi = ms
-            y = y + torch.log(lo + (hi - lo) * torch.rand(y.shape[0])).to(device)
+            u = torch.rand(y.shape[0], generator=batch_generator(self.cfg.schedule.seed, batch))
+            y = y + torch.log(lo + (hi - lo) * u).to(device)
         return x, y
 
     def loss(self, net, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
