@@ -143,19 +143,47 @@ def _stop(procs: list, grace: float) -> None:
             p.join(5.0)
 
 
+def _children(pid: int) -> list[int]:
+    """Pids of the live children of ``pid`` (from /proc; empty where there is none)."""
+    kids = []
+    with contextlib.suppress(OSError):
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                with open(f"/proc/{d}/stat", "rb") as f:
+                    fields = f.read().rsplit(b")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != b"Z":
+                kids.append(int(d))
+    return kids
+
+
 def _stop_fork_server() -> None:
-    """Kill multiprocessing's fork server (it restarts on the next pool's first worker).
+    """Kill multiprocessing's fork server and the workers it forked (it restarts on the next pool's first worker).
 
     Used when a pool is aborted: a server still importing its preload modules would otherwise
     finish them, then fork the worker whose start was interrupted, before the driver can exit.
+    A worker forked just before the abort, whose pid the driver never read, would still be
+    unpickling its arguments when the driver exits and removes the queues' semaphores, and print
+    a traceback: the server is stopped first (so it forks no more), then its children left get
+    SIGKILL. Call it after :func:`_stop`: once the server is gone, the workers' exit status can no
+    longer be read (multiprocessing then reports 255 for a live worker).
     """
     from multiprocessing import forkserver
 
     server = getattr(forkserver, "_forkserver", None)
     pid = getattr(server, "_forkserver_pid", None)
-    if pid:
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGKILL)
+    if not pid:
+        return
+    with contextlib.suppress(OSError):
+        os.kill(pid, signal.SIGSTOP)
+        kids = _children(pid)
+        os.kill(pid, signal.SIGKILL)
+        for kid in kids:
+            with contextlib.suppress(OSError):
+                os.kill(kid, signal.SIGKILL)
 
 
 def run_pool(
@@ -235,9 +263,9 @@ def run_pool(
                 p.join(30.0)
             finished = True
         finally:
+            _stop(procs, grace)
             if not finished and ctx.get_start_method() == "forkserver":
                 _stop_fork_server()
-            _stop(procs, grace)
             task_q.cancel_join_thread()  # queued tasks of a stopped pool are dropped, not flushed
             for q in (task_q, out_q):
                 q.close()
