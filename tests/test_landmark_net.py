@@ -38,6 +38,22 @@ def test_fps_is_farthest_and_deterministic():
         farthest_point_sample(pts, 201)
 
 
+def test_fps_matches_the_plain_formula_exactly():
+    """The in-place loop gives the indices of the textbook one, (p - c)^2 summed over xyz (the shipped
+    checkpoint's tokens depend on them)."""
+    g = torch.Generator().manual_seed(1)
+    pts = torch.randn(3, 2000, 3, generator=g)
+    B, N, _ = pts.shape
+    dist = torch.full((B, N), float("inf"))
+    far = (pts - pts.mean(1, keepdim=True)).square().sum(-1).argmax(1)
+    ref = []
+    for _ in range(64):
+        ref.append(far)
+        dist = torch.minimum(dist, (pts - pts[torch.arange(B), far][:, None]).square().sum(-1))
+        far = dist.argmax(1)
+    assert torch.equal(farthest_point_sample(pts, 64), torch.stack(ref, 1))
+
+
 def test_knn_group_returns_nearest():
     pts = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [10, 0, 0]]])
     idx = knn_group(pts, torch.tensor([[[0.9, 0, 0]]]), 2)
