@@ -23,18 +23,21 @@ TINY = ["model.num_tokens=16", "model.group_size=8", "model.dim=32", "model.head
         "data.val_samples=4", "data.val_points=256"]
 
 
-@pytest.fixture(scope="module")
-def tiny_shards(tmp_path_factory):
+def _tiny8(out: Path, **extra) -> Path:
     """8 real samples (cape_like, small clouds, no render), one shard."""
     from omnifit_data.pipeline import generate, resolve_config
 
-    out = tmp_path_factory.mktemp("lmshards") / "tiny8"
     cfg = resolve_config({"name": "tiny8", "num_samples": 8, "samples_per_shard": 8, "seed": 99, "body_model": "open",
                           "generator": "omnifit_data.synth.sample:make_sample",
                           "synth": {"preset": "cape_like", "num_points": 1024, "num_partial": 512, "image_size": 16,
-                                    "render": False, "num_landmarks": 600}})
+                                    "render": False, "num_landmarks": 600}, **extra})
     generate(cfg, out, workers=0, progress=False)
     return out
+
+
+@pytest.fixture(scope="module")
+def tiny_shards(tmp_path_factory):
+    return _tiny8(tmp_path_factory.mktemp("lmshards") / "tiny8")
 
 
 def _cfg(*extra: str) -> TrainConfig:
@@ -142,15 +145,15 @@ def test_ddp_two_processes_match_one_with_double_batch(tiny_shards, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="acceptance gap of the landmark-predictor issue: measured 3.9 cm mean after 1,500 steps "
-                   "(target < 0.5 cm); remove this marker once it passes")
-def test_overfits_eight_samples(tiny_shards, tmp_path):
+def test_overfits_eight_samples(tmp_path):
     """Network, loss and normalisation agree: 8 samples are learnt to < 0.5 cm mean landmark error."""
     cfg = _cfg("schedule.steps=1500", "optim.batch_size=8", "optim.lr=2e-3", "optim.weight_decay=0", "optim.warmup_steps=50",
                "data.partial_ratio=0", "data.rotate=null", "data.num_points=1024", "data.val_points=1024", "data.val_samples=8",
                "model.num_tokens=64", "model.group_size=16", "model.dim=64", "model.encoder_depth=2",
                "schedule.val_every=250", "schedule.checkpoint_every=500", "schedule.log_every=50")
-    res = train(cfg, tiny_shards, tmp_path / "fit", val=tiny_shards, progress=False)
+    # validation reads the manifest's partial ratio: these shards say 0, so it sees the 8 full clouds trained on
+    full = _tiny8(tmp_path / "tiny8-full", reader={"partial_ratio": 0.0})
+    res = train(cfg, full, tmp_path / "fit", val=full, progress=False)
     assert res.val_cm["all"] < 0.5, res.val_cm
 
 
