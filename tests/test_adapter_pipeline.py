@@ -125,3 +125,25 @@ def test_views_of_a_pinned_split(synth_cape_mini):
     for k in range(4):
         uv = np.floor(project(v, cams[k])).astype(int)
         assert masks[k][uv[:, 1], uv[:, 0]].mean() > 0.8
+
+
+def test_shipped_adapter_loads_with_its_own_base(open_model):
+    """``adapter="default"`` with ``checkpoint="default"`` loads the adapter's base network, whichever the default is;
+    a landmark network other than its base is refused, naming the field."""
+    from omnifit_model.infer import (
+        ADAPTER_BASES,
+        ADAPTER_CHECKPOINTS,
+        CHECKPOINTS,
+        OmniFitPipeline,
+        base_checkpoint,
+    )
+
+    name = ADAPTER_CHECKPOINTS["default"]
+    assert base_checkpoint("default", "default") == ADAPTER_BASES[name]
+    assert base_checkpoint("default", None) == "default" and base_checkpoint("x.safetensors", "default") == "x.safetensors"
+    pipe = OmniFitPipeline.from_checkpoint("default", open_model, adapter="default")
+    assert pipe.adapter is not None and pipe.meta["adapter"]["step"] > 0
+    others = sorted({v for v in CHECKPOINTS.values()} - {ADAPTER_BASES[name]})
+    for other in others:
+        with pytest.raises(ValueError, match="base_checksum"):
+            OmniFitPipeline.from_checkpoint(other, open_model, adapter="default")

@@ -52,14 +52,24 @@ from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
 
 __all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
-           "scale_checkpoint_path",
+           "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES",
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 CHECKPOINTS = {"default": "compact-v1", "compact-v1": "compact-v1"}
 ADAPTER_CHECKPOINTS = {"default": "adapter-v1", "adapter-v1": "adapter-v1"}
+#: the landmark network each shipped adapter was trained on (an adapter refuses any other)
+ADAPTER_BASES = {"adapter-v1": "compact-v1"}
 SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
 SCALE_MODES = ("metric", "predict")
+
+
+def base_checkpoint(checkpoint: str | Path = "default", adapter: str | Path | None = None) -> str | Path:
+    """The landmark network to load: ``checkpoint``, except that ``"default"`` with a shipped adapter
+    name means that adapter's own base (:data:`ADAPTER_BASES`), which need not be the default network."""
+    if adapter is not None and str(checkpoint) == "default" and str(adapter) in ADAPTER_CHECKPOINTS:
+        return ADAPTER_BASES[ADAPTER_CHECKPOINTS[str(adapter)]]
+    return checkpoint
 
 
 def checkpoint_path(name: str | Path, shipped: dict[str, str] = CHECKPOINTS) -> Path:
@@ -235,13 +245,14 @@ class OmniFitPipeline:
         ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
         predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
         ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v1``,
-        or a path; None: no images); it refuses a landmark network other than its base.
+        or a path; None: no images); it refuses a landmark network other than its base. With a shipped adapter
+        name, ``checkpoint="default"`` loads that adapter's base (:func:`base_checkpoint`).
         """
         from omnifit_data.body import load_body_model
         from omnifit_model.net.build import load_landmark_net
 
         mode = parse_scale(scale, "scale")
-        path = checkpoint_path(checkpoint)
+        path = checkpoint_path(base_checkpoint(checkpoint, adapter))
         body = load_body_model(body_model or "open") if not isinstance(body_model, BodyModel) else body_model
         net, lset, meta = load_landmark_net(path, body)
         if mode == "predict":

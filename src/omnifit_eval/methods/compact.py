@@ -114,9 +114,10 @@ class OmniFitCompact(Method):
         cfg["name"] = self.name
         if self._pipeline() is not None:  # the weights' hash: a new checkpoint is a new prediction cache
             from omnifit_data.body.fileio import sha256_file
-            from omnifit_model.infer import checkpoint_path
+            from omnifit_model.infer import base_checkpoint, checkpoint_path
 
-            cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(self.options.get("checkpoint", "default")))
+            adapter = self.options.get("adapter", "default") if self._views_wanted() else None
+            cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(base_checkpoint(self.options.get("checkpoint", "default"), adapter)))
             if self._views_wanted():
                 from omnifit_model.infer import ADAPTER_CHECKPOINTS
 
