@@ -1,4 +1,4 @@
-# Training set of the shipped compact landmark model (compact-v1): tight and loose clothing,
+# Training set of the shipped compact landmark model (compact-v1, compact-v2): tight and loose clothing,
 # daily and diverse poses; every sample stores its full and its single-view partial cloud and the
 # trainer reads the partial one for 50 % of the samples. Sized for the 2-core CPU budget:
 # 3,072 samples, about 1.8 GB, about 8 minutes with --workers 2 on an idle machine.

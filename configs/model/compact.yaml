@@ -1,4 +1,4 @@
-# compact-v1: the shipped landmark model, sized for 2 CPU cores (see docs/model_card.md).
+# compact-v2 (and compact-v1, the same run at step 2,600): the shipped landmark model, sized for 2 CPU cores (docs/model_card.md).
 #   omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact --out runs/compact-v1
 name: compact
 body_model: open
@@ -36,7 +36,7 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 2600               # compact-v1 ran 2,600 steps with recorded schedule changes (2400 -> 1400 at step 290, -> 1200 at 761, -> 3200 at 1200, -> 2600 at 1400; docs/model_card.md)
+  steps: 4400               # the shipped run: 4,400 steps with recorded schedule changes (2400 -> 1400 at step 290, -> 1200 at 761, -> 3200 at 1200, -> 2600 at 1400, -> 4400 at 2600; docs/model_card.md); compact-v2 is its best validation step, 4,250
   log_every: 10
   checkpoint_every: 100
   val_every: 250

@@ -2,7 +2,7 @@
 
 ```python
 from omnifit_model.infer import OmniFitPipeline
-pipe = OmniFitPipeline.from_checkpoint("default")       # the shipped compact-v1, or a path to a .safetensors file
+pipe = OmniFitPipeline.from_checkpoint("default")       # the shipped compact-v2, or a path to a .safetensors file
 res = pipe(points)                                       # [N,3] or [B,N,3] metres (numpy or torch), or a list of clouds
 res.params, res.vertices [B,V,3], res.joints [B,55,3]    # SMPL-X in the input's frame and units (metres)
 res.landmarks [B,M,3], res.spread [B,M] (metres), res.confidence [B,M] (the fitter's weights, in (0, 1])
@@ -56,7 +56,7 @@ __all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINT
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-CHECKPOINTS = {"default": "compact-v1", "compact-v1": "compact-v1"}
+CHECKPOINTS = {"default": "compact-v2", "compact-v1": "compact-v1", "compact-v2": "compact-v2"}
 ADAPTER_CHECKPOINTS = {"default": "adapter-v1", "adapter-v1": "adapter-v1"}
 #: the landmark network each shipped adapter was trained on (an adapter refuses any other)
 ADAPTER_BASES = {"adapter-v1": "compact-v1"}
@@ -73,7 +73,7 @@ def base_checkpoint(checkpoint: str | Path = "default", adapter: str | Path | No
 
 
 def checkpoint_path(name: str | Path, shipped: dict[str, str] = CHECKPOINTS) -> Path:
-    """A shipped checkpoint's file (``"default"``, ``"compact-v1"``; the names of ``shipped``) or the given path."""
+    """A shipped checkpoint's file (``"default"``, ``"compact-v2"``; the names of ``shipped``) or the given path."""
     if str(name) in shipped:
         p = CHECKPOINT_DIR / f"{shipped[str(name)]}.safetensors"
         if not p.is_file():

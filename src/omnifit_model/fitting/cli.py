@@ -79,7 +79,7 @@ def register(subparsers) -> None:
                          "optimisation baseline (Chamfer, coarse to fine)")
     sc.add_argument("--checkpoint", default="default", metavar="PATH",
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
-                         "name (default: compact-v1)")
+                         "name (default: compact-v2)")
     sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
     sc.add_argument("--scale", default="metric", metavar="predict|metric|FACTOR",
                     help="size of the input: metric (default: metres after --units), predict (the shipped scale "

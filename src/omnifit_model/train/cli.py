@@ -8,7 +8,7 @@ import argparse
 
 def register(sub: argparse._SubParsersAction) -> None:
     _train_parser(sub, "landmarks", "the landmark network", "configs/model/compact.yaml", "per-region validation",
-                  "src/omnifit_model/checkpoints/compact-v1.safetensors").set_defaults(func=_landmarks)
+                  "src/omnifit_model/checkpoints/compact-v2.safetensors").set_defaults(func=_landmarks)
     _train_parser(sub, "scale", "the scale predictor", "configs/model/scale.yaml", "validation in %% scale error",
                   "src/omnifit_model/checkpoints/scale-v1.safetensors").set_defaults(func=_scale)
     a = _train_parser(sub, "adapter", "the image adapter on a frozen landmark network", "configs/model/adapter.yaml",

@@ -187,7 +187,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
             would, for resumable chunks of a long run.
         init: a ``.safetensors`` file of the same architecture to start a new run from (e.g. the shipped
-            ``compact-v1`` weights); the optimizer starts fresh. Ignored when the run resumes.
+            ``compact-v2`` weights); the optimizer starts fresh. Ignored when the run resumes.
     """
     import yaml
 
