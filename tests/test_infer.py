@@ -99,3 +99,28 @@ def test_checkpoint_refusals(tiny_pipe, tiny_npz, tmp_path):
         OmniFitPipeline.from_checkpoint(trunc)
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         checkpoint_path(tmp_path / "nope.safetensors")
+
+
+def test_low_confidence_flags_a_cloud_that_is_no_body(open_model, tmp_path, capsys):
+    """The shipped network is sure of a body (median spread ~2 cm) and unsure of a sphere (~25 cm): the result flags it,
+    and ``fit scan`` warns and records the spread in summary.json."""
+    import json
+
+    from omnifit.cli import main
+    from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M
+
+    pipe = OmniFitPipeline.from_checkpoint("default", open_model)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(5000, 3))
+    sphere = d / np.linalg.norm(d, axis=1, keepdims=True) * 0.8 + np.array([0.0, 0.9, 0.0])
+    body = _cloud(open_model, 5000) + np.array([0.0, 1.0, 0.0])
+    res = pipe([body, sphere])
+    assert res.low_confidence.tolist() == [False, True], res.median_spread
+    assert float(res.median_spread[0]) < LOW_CONFIDENCE_SPREAD_M / 2 < 2 * LOW_CONFIDENCE_SPREAD_M < float(res.median_spread[1])
+    for name, cloud, warned in (("body", body, False), ("sphere", sphere, True)):
+        np.save(tmp_path / f"{name}.npy", cloud.astype(np.float32))
+        main(["fit", "scan", str(tmp_path / f"{name}.npy"), "--out", str(tmp_path / name)])
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["landmark_spread_cm"]["median"] > 0
+        assert any("low confidence" in w for w in summary["warnings"]) == warned, summary["warnings"]
+        assert ("omnifit: warning: low confidence" in capsys.readouterr().err) == warned

@@ -52,7 +52,7 @@ from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
 
 __all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
-           "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES",
+           "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES", "LOW_CONFIDENCE_SPREAD_M",
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -117,6 +117,13 @@ def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.0
     return (full_weight_spread / spread.clamp_min(1e-6)).square().clamp(max=1.0)
 
 
+#: a cloud whose landmarks' median predicted spread exceeds this (metres) gets ``PipelineResult.low_confidence``.
+#: Measured with compact-v2 on the pinned splits (200 clouds each): a typical cloud's median spread is 2.8-4.7 cm;
+#: above 10 cm lie 0 / 0 / 8 / 24 of the cape / cape-partial / 4ddress / 4ddress-partial clouds, among them
+#: 6 of the 7 that end above 15 cm V2V (the network itself wrong there, landmark errors of 27-60 cm).
+LOW_CONFIDENCE_SPREAD_M = 0.10
+
+
 @dataclasses.dataclass
 class PipelineResult:
     """The fit of a batch of B clouds, in the input's frame and units (metres).
@@ -141,6 +148,17 @@ class PipelineResult:
     fit: FitResult
     timings: dict[str, float]
     scale: torch.Tensor | None = None
+
+    @property
+    def median_spread(self) -> torch.Tensor:
+        """[B] median predicted spread over each cloud's landmarks (metres, the output frame)."""
+        return self.spread.median(1).values
+
+    @property
+    def low_confidence(self) -> torch.Tensor:
+        """[B] bools: the network is unsure of this cloud (median spread above :data:`LOW_CONFIDENCE_SPREAD_M`),
+        a likely failure (an unusual pose, a garment hiding the body): check the fit."""
+        return self.median_spread > LOW_CONFIDENCE_SPREAD_M
 
 
 def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) -> torch.Tensor:

@@ -328,14 +328,25 @@ def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
 
 
 def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
-                 views: tuple[list, list] | None = None, adapter: str = "default"):
-    from omnifit_model.infer import OmniFitPipeline
+                 views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None):
+    """The landmark network's fit; ``report`` (when given) gets ``landmark_spread_cm`` and, for an unsure
+    network, a warning in ``warnings``."""
+    from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
 
     on_stage(f"landmark network: {checkpoint}" + (f", image adapter: {adapter} ({len(views[0])} view(s))" if views else ""))
     pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None)
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
     images, cameras = views if views else (None, None)
-    return pipe(points, up=up, images=images, cameras=cameras).fit
+    res = pipe(points, up=up, images=images, cameras=cameras)
+    med = float(res.median_spread[0])
+    if report is not None:
+        report["landmark_spread_cm"] = {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100}
+        if bool(res.low_confidence[0]):
+            report.setdefault("warnings", []).append(
+                f"low confidence: the landmarks' median predicted spread is {med * 100:.1f} cm (above "
+                f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm, where most of the network's failures lie): check the fit "
+                "(an unusual pose or a loose garment); --method icp is the optimisation baseline")
+    return res.fit
 
 
 def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | None:
@@ -451,14 +462,15 @@ def _run_scan(args: argparse.Namespace) -> int:
         _say(f"  {text} ({time.perf_counter() - t0:.1f} s)")
 
     fit = SCAN_METHODS[args.method]
+    report: dict[str, Any] = {}
     if args.method == "omnifit":
-        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter)
+        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter, report=report)
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
                "scale": {"mode": scale_mode if isinstance(scale_mode, str) else "factor", "factor": round(factor, 6),
                          "note": "outputs are metric: input (after --units) x factor"},
-               "warnings": warnings}
+               "warnings": warnings + report.pop("warnings", []), **report}
     if views:
         summary["images"] = {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
                              "adapter": args.adapter}
