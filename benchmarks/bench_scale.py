@@ -158,7 +158,8 @@ def main() -> None:
     model = load_body_model("open")
     pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model, scale="predict", scale_checkpoint=args.scale_checkpoint)
     data = {"machine": m, "load_avg_start": load0, "checkpoint": args.checkpoint, "scale_checkpoint": args.scale_checkpoint,
-            "scale_meta": pipe.meta.get("scale_predictor"), "scale_points": pipe.scale_points, "splits": {}}
+            "scale_meta": pipe.meta.get("scale_predictor"), "network_step": pipe.meta.get("step"),
+            "scale_points": pipe.scale_points, "splits": {}}
     t_all = time.perf_counter()
     for name in SPLITS:
         t0 = time.perf_counter()
@@ -178,10 +179,12 @@ def main() -> None:
 def render(data: dict) -> str:
     """The Markdown section of a result (``--render``: again from ``results/bench_scale.json``)."""
     m, load0, args = data["machine"], data["load_avg_start"], argparse.Namespace(**data["args"])
+    busy = " (other jobs shared the 2 cores)" if max(load0[0], data["load_avg_end"][0]) > 2.5 else ""
+    net = f"landmark network `{args.checkpoint}`" + (f" (step {data['network_step']})" if data.get("network_step") else "")
     md = ["## Scale handling (`bench_scale.py`)", "",
-          f"Machine: {machine_line(m)}; load average {load0[0]:.1f} at the start, {data['load_avg_end'][0]:.1f} at the end "
-          "(a training job shared the 2 cores). Scale predictor `" + args.scale_checkpoint + f"` (step "
-          f"{(data.get('scale_meta') or {}).get('step')}), landmark network `{args.checkpoint}`. Pinned held-out "
+          f"Machine: {machine_line(m)}; load average {load0[0]:.1f} at the start, {data['load_avg_end'][0]:.1f} at the end"
+          f"{busy}. Scale predictor `" + args.scale_checkpoint + f"` (step "
+          f"{(data.get('scale_meta') or {}).get('step')}), {net}. Pinned held-out "
           "`-scaled` splits (clouds renormalised to [-0.9, 0.9], 5,000 points, seeds disjoint from training); "
           "relative scale error = |predicted factor / true factor - 1|.", "",
           "| split | samples | scale error median [%] | p95 [%] | mean [%] | max [%] | global-fit scale error median [%] | p95 [%] |",
@@ -197,7 +200,7 @@ def render(data: dict) -> str:
            "predicted / true | scale error median on them [%] |",
            "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     for name, r in data["splits"].items():
-        for src, label in (("gt_landmarks", "ground truth (rescaled)"), ("net_landmarks", "compact-v1 network")):
+        for src, label in (("gt_landmarks", "ground truth (rescaled)"), ("net_landmarks", "the landmark network")):
             v = r["v2v_median_cm"][src]
             ratio = f"{r['ratio_predicted_over_true'][src]:.2f}" if v["true"] >= 0.05 else "n/a (exact fit)"
             md.append(f"| {name} | {r['n_fit']} | {label} | {v['true']:.2f} | **{v['predicted']:.2f}** | {v['none']:.2f} | "
