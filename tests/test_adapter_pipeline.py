@@ -143,7 +143,7 @@ def test_shipped_adapter_loads_with_its_own_base(open_model):
     assert base_checkpoint("default", None) == "default" and base_checkpoint("x.safetensors", "default") == "x.safetensors"
     pipe = OmniFitPipeline.from_checkpoint("default", open_model, adapter="default")
     assert pipe.adapter is not None and pipe.meta["adapter"]["step"] > 0
-    others = sorted({v for v in CHECKPOINTS.values()} - {ADAPTER_BASES[name]})
+    others = sorted(set(CHECKPOINTS.values()) - {ADAPTER_BASES[name]})
     for other in others:
         with pytest.raises(ValueError, match="base_checksum"):
             OmniFitPipeline.from_checkpoint(other, open_model, adapter="default")
