@@ -3,6 +3,7 @@
 Acceptance (landmark-predictor issue), measured here in one run:
 - after fitting, V2V median <= 3.0 cm (synth-cape-v1) and <= 4.0 cm (synth-4ddress-v1) on full clouds;
   MPJPE and All / Hands / Head / Body beside it; partial clouds within 1.5x of full;
+  with the pipeline's default yaw retries, and the same clouds without them;
 - >= 2x better than ``fit_to_points`` on the same samples; no sample worse than 15 cm;
 - predicted spread against actual error, per region; confidence-weighted against uniform fitting.
 
@@ -22,7 +23,7 @@ from omnifit_data.body.regions import REGION_NAMES
 from omnifit_eval.datasets import load_split, prepare_split
 from omnifit_eval.metrics import score_batch
 from omnifit_model.fitting import fit_to_landmarks, fit_to_points
-from omnifit_model.infer import OmniFitPipeline
+from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
 
 SPLITS = [("synth-cape-v1", 3.0), ("synth-4ddress-v1", 4.0)]
 
@@ -30,17 +31,23 @@ SPLITS = [("synth-cape-v1", 3.0), ("synth-4ddress-v1", 4.0)]
 def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
     split = load_split(name)
     n = min(n, len(split))
-    rows = {"v2v": [], "v2v_uniform": [], "mpjpe": [], "regions": {r: [] for r in REGION_NAMES}, "spread": [], "lmerr": [],
+    rows = {"v2v": [], "v2v_uniform": [], "v2v_no_retry": [], "retried": [], "mpjpe": [], "regions": {r: [] for r in REGION_NAMES}, "spread": [], "lmerr": [],
             "ids": [], "secs": 0.0}
     region = np.asarray(pipe.landmarks.region)
     for s in range(0, n, batch):
         samples = [split[i] for i in range(s, min(n, s + batch))]
         t0 = time.perf_counter()
-        res = pipe([x.points for x in samples])
+        res = pipe([x.points for x in samples])  # the default: yaw retries for the low-confidence clouds
         rows["secs"] += time.perf_counter() - t0
         gv = np.stack([x.vertices for x in samples])
         gj = np.stack([x.joints for x in samples])
         sc = score_batch(res.vertices.numpy(), gv, res.joints.numpy(), gj, model.regions)
+        rows["retried"] += [bool(b) for b in res.retried]
+        if bool(res.retried.any()):  # the same clouds without retries (the same batch: the same point subsets)
+            off = pipe([x.points for x in samples], yaw_retry="off")
+            rows["v2v_no_retry"] += list(score_batch(off.vertices.numpy(), gv, off.joints.numpy(), gj, model.regions)["v2v_all_cm"])
+        else:
+            rows["v2v_no_retry"] += list(sc["v2v_all_cm"])
         uni = fit_to_landmarks(model, res.landmarks, pipe.ids)
         scu = score_batch(uni.vertices.numpy(), gv, uni.joints.numpy(), gj, model.regions)
         rows["v2v"] += list(sc["v2v_all_cm"])
@@ -62,8 +69,11 @@ def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
     corr = {r: float(np.corrcoef(sp[:, region == c].ravel(), le[:, region == c].ravel())[0, 1])
             for c, r in enumerate(REGION_NAMES)}
     corr["all"] = float(np.corrcoef(sp.ravel(), le.ravel())[0, 1])
-    v = np.asarray(rows["v2v"])
+    v, v0, rt = np.asarray(rows["v2v"]), np.asarray(rows["v2v_no_retry"]), np.asarray(rows["retried"])
     return {"n": n, "v2v_median": float(np.median(v)), "v2v_mean": float(v.mean()), "v2v_max": float(v.max()),
+            "no_retry": {"v2v_median": float(np.median(v0)), "v2v_mean": float(v0.mean()), "v2v_max": float(v0.max()),
+                         "retried": int(rt.sum()), "retried_better": int((v[rt] < v0[rt] - 1e-6).sum()),
+                         "retried_worse": int((v[rt] > v0[rt] + 1e-6).sum()), "per_sample_v2v": [float(x) for x in v0]},
             "worst_id": rows["ids"][int(v.argmax())], "v2v_uniform_median": float(np.median(rows["v2v_uniform"])),
             "mpjpe_median": float(np.median(rows["mpjpe"])),
             "regions_median": {r: float(np.median(x)) for r, x in rows["regions"].items()},
@@ -91,7 +101,7 @@ def main() -> None:
     model = load_body_model("open")
     pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model)
     data = {"machine": m, "checkpoint": args.checkpoint, "meta": {k: v for k, v in pipe.meta.items() if k != "landmarks"}, "splits": {}}
-    lines = []
+    lines, retry_lines = [], []
     for base, target in SPLITS:
         for variant in ("", "-partial"):
             name = base + variant
@@ -105,6 +115,11 @@ def main() -> None:
                          f"{r['mpjpe_median']:.2f} | {reg['body']:.2f} | {reg['head']:.2f} | {reg['hands']:.2f} | "
                          f"{r['v2v_uniform_median']:.2f} | {r['landmark_error_mean']:.2f} | "
                          f"{r['spread_error_corr']['all']:.2f} | {r['ms_per_scan']:.0f} |")
+            nr = r["no_retry"]
+            retry_lines.append(f"| {name} | {nr['retried']} | {nr['retried_better']} / {nr['retried_worse']} | {nr['v2v_median']:.2f} | "
+                               f"{r['v2v_median']:.2f} | {nr['v2v_mean']:.2f} | {r['v2v_mean']:.2f} | {nr['v2v_max']:.1f} | "
+                               f"**{r['v2v_max']:.1f}** | {int((np.asarray(nr['per_sample_v2v']) > 15).sum())} | "
+                               f"{int((np.asarray(r['per_sample_v2v']) > 15).sum())} |")
         t0 = time.perf_counter()
         icp = icp_split(model, base, args.icp_samples)
         print(f"{base}: fit_to_points on {icp['n']} samples, V2V median {icp['v2v_median']:.2f} cm ({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -117,7 +132,14 @@ def main() -> None:
           "alignment none, V2V and MPJPE in cm, medians over samples unless named.", "",
           "| split | samples | V2V median [cm] | V2V mean [cm] | V2V max [cm] | MPJPE [cm] | body [cm] | head [cm] | hands [cm] | "
           "V2V uniform weights [cm] | landmark error mean [cm] | corr(spread, error) | ms per scan |",
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines, ""]
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines, "",
+          f"Yaw retries (the default `yaw_retry=\"auto\"`: a cloud whose median predicted spread exceeds "
+          f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm is predicted and fitted again at {pipe.retry_yaws - 1} further yaw turns, and the fit "
+          "closest to the cloud is kept; `omnifit_model.yaw_retry`), against the same clouds without them "
+          "(`yaw_retry=\"off\"`, the same batches and point subsets). The table above is with them; its ms per scan include them.", "",
+          "| split | clouds retried | better / worse | V2V median, off [cm] | on [cm] | V2V mean, off [cm] | on [cm] | "
+          "V2V max, off [cm] | on [cm] | clouds > 15 cm, off | on |",
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *retry_lines, ""]
     for base, target in SPLITS:
         s = data["splits"][base]
         md.append(f"- {base}: target V2V median <= {target} cm: **{'pass' if s['v2v_median'] <= target else 'fail'}** "

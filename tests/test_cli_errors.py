@@ -128,6 +128,14 @@ def test_too_few_points(tmp_path, capsys, posed):
     assert not (tmp_path / "o").exists()
 
 
+def test_yaw_retry_needs_the_landmark_network(tmp_path, capsys, posed):
+    _, v, _ = posed
+    np.save(tmp_path / "cloud.npy", v)
+    assert main(["fit", "scan", str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "o"), "--method", "icp", "--yaw-retry", "off"]) == 2
+    one_error_line(capsys, "--yaw-retry needs --method omnifit")
+    assert not (tmp_path / "o").exists()
+
+
 def test_an_implausible_fit_is_flagged(tmp_path, capsys, posed):
     """Landmarks no body can match (upside down, half of them shifted): written, flagged, exit 3."""
     lm, _, _ = posed

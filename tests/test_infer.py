@@ -64,7 +64,7 @@ def test_call_batches_and_fits(tiny_pipe, open_model):
     # a list of clouds of different sizes is one batch too
     lst = pipe.predict_landmarks([a, b[:500]])[0]
     assert lst.shape == (2, 600, 3)
-    assert set(res.timings) == {"prepare", "scale", "network", "fit"} and res.scale.tolist() == [1.0, 1.0]
+    assert set(res.timings) == {"prepare", "scale", "network", "fit", "retry"} and res.scale.tolist() == [1.0, 1.0]
 
 
 def test_subsampling_is_seeded(tiny_pipe, open_model):
@@ -123,4 +123,6 @@ def test_low_confidence_flags_a_cloud_that_is_no_body(open_model, tmp_path, caps
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["landmark_spread_cm"]["median"] > 0
         assert any("low confidence" in w for w in summary["warnings"]) == warned, summary["warnings"]
+        assert summary["yaw_retry"]["mode"] == "auto" and summary["yaw_retry"]["retried"] == warned  # auto: the unsure one only
+        assert ("cloud_distance_cm" in summary["yaw_retry"]) == warned
         assert ("omnifit: warning: low confidence" in capsys.readouterr().err) == warned

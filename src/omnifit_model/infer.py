@@ -32,6 +32,11 @@ distribution; fewer points are kept as they are), normalised to [-0.9, 0.9] by i
 the network predicts landmarks and spreads, they are mapped back to the input frame, and
 :func:`~omnifit_model.fitting.fit_to_landmarks` fits SMPL-X with the confidences as
 per-landmark weights. Before that, the ``scale`` step brings the cloud to metres (see above).
+
+Yaw retries (``yaw_retry=``, on the pipeline or per call; :mod:`omnifit_model.yaw_retry`): ``"auto"``
+(default) looks again at every cloud the network is unsure of (``low_confidence``): it predicts and fits
+at ``retry_yaws - 1`` further yaw turns of the cloud and keeps the fit whose body lies closest to the
+cloud (``res.retried``, ``res.yaw``: the turn kept). ``"always"`` retries every cloud, ``"off"`` none.
 """
 
 from __future__ import annotations
@@ -50,6 +55,13 @@ from omnifit_model.fitting import FitResult, fit_to_landmarks
 from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
+from omnifit_model.yaw_retry import (
+    DEFAULT_YAWS,
+    check_mode,
+    cloud_to_body_distance,
+    yaw_angles,
+    yaw_matrices,
+)
 
 __all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
            "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES", "LOW_CONFIDENCE_SPREAD_M",
@@ -134,9 +146,13 @@ class PipelineResult:
         landmarks: [B,M,3] predicted landmarks; spread: [B,M] their predicted error scale (metres);
         confidence: [B,M] the weights the fitter used.
         fit: the full :class:`FitResult` (residuals, iterations, ...).
-        timings: seconds per stage: prepare, scale, network, fit.
+        timings: seconds per stage: prepare, scale, network, fit, retry (the yaw retries' networks and fits).
         scale: [B] float64, the factor applied to the input: everything above is in the frame input * scale
             (metres); 1 for ``scale="metric"``.
+        retried: [B] bools, the clouds that got yaw retries (:mod:`omnifit_model.yaw_retry`).
+        yaw: [B] float64, the yaw turn (radians, about the upright axis) whose prediction was kept (0: the first look).
+        cloud_distance: [B] float64, the kept fit's :func:`~omnifit_model.yaw_retry.cloud_to_body_distance`
+            (metres) where a cloud was retried, NaN elsewhere.
     """
 
     params: BodyParams
@@ -148,6 +164,9 @@ class PipelineResult:
     fit: FitResult
     timings: dict[str, float]
     scale: torch.Tensor | None = None
+    retried: torch.Tensor | None = None
+    yaw: torch.Tensor | None = None
+    cloud_distance: torch.Tensor | None = None
 
     @property
     def median_spread(self) -> torch.Tensor:
@@ -234,7 +253,7 @@ class OmniFitPipeline:
     def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
                  scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
-                 adapter=None) -> None:
+                 adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS) -> None:
         if adapter is not None and adapter.base is not net:
             raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
         self.adapter = None if adapter is None else adapter.eval()
@@ -246,6 +265,7 @@ class OmniFitPipeline:
         self.scale_net = None if scale_net is None else scale_net.eval()
         self.scale_points = int(scale_points)
         self.scale = self._check_scale(scale, "scale")
+        self.yaw_retry, self.retry_yaws = check_mode(yaw_retry, retry_yaws)
 
     def _check_scale(self, value, option: str) -> str | float:
         mode = parse_scale(value, option)
@@ -330,14 +350,18 @@ class OmniFitPipeline:
             raise ValueError("cameras are nested per cloud but images are not")
         cams = [[scaled_camera(check_camera(cam, f"camera {k}"), float(f)) if float(f) != 1.0 else cam
                  for k, cam in enumerate(row)] if isinstance(row, list | tuple) else row for row, f in zip(cams, factor)]
-        rot = None if R is None else R[None].expand(len(c), 3, 3)
+        rot = None if R is None else (R if R.ndim == 3 else R[None].expand(len(c), 3, 3))
         return prepare_views(imgs if nested else imgs[0], cams if nested else cams[0], c, s, rot,
                              image_size=self.adapter.config.image_size)
 
     def _predict(self, x: torch.Tensor, up=None, images=None, cameras=None,
-                 factor: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 factor: torch.Tensor | None = None, yaw: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(landmarks [B,M,3], spread [B,M]) of the batch ``x`` in its own frame; ``yaw`` [B] (radians): turn
+        each upright cloud by this much about the vertical axis before the network (and the landmarks back)."""
         R = _to_y_up(up)  # the network was trained on upright (+Y) bodies under any yaw
-        xd = x.double() if R is None else x.double() @ R.T
+        if yaw is not None:  # per cloud: upright, then turned (about the origin: the normalisation re-centres)
+            R = yaw_matrices(yaw) if R is None else yaw_matrices(yaw) @ R
+        xd = x.double() if R is None else x.double() @ R.transpose(-1, -2)
         xn, c, s = normalize_cloud(xd)
         f = torch.ones(len(x), dtype=torch.float64) if factor is None else factor
         views = self._views(images, cameras, c, s, R, f)
@@ -348,12 +372,15 @@ class OmniFitPipeline:
         return lm.float(), (out.log_spread.double().exp() * s[:, None]).float()
 
     @torch.no_grad()
-    def __call__(self, points, weights=None, up=None, scale=None, images=None, cameras=None) -> PipelineResult:
+    def __call__(self, points, weights=None, up=None, scale=None, images=None, cameras=None,
+                 yaw_retry: str | None = None) -> PipelineResult:
         """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
         input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
         landmarks and the fit come back in the input frame, times the scale); ``scale``: this call's
         scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's); ``images``, ``cameras``: K views
-        of the cloud (or B lists of them) for the image adapter (see the module docstring)."""
+        of the cloud (or B lists of them) for the image adapter (see the module docstring); ``yaw_retry``:
+        this call's retry mode (None: the pipeline's)."""
+        retry = self.yaw_retry if yaw_retry is None else check_mode(yaw_retry, self.retry_yaws)[0]
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
         t1 = time.perf_counter()
@@ -363,10 +390,63 @@ class OmniFitPipeline:
         ts = time.perf_counter()
         lm, spread = self._predict(x, up, images, cameras, factor)
         t2 = time.perf_counter()
+        conf, fit = self._fit(lm, spread, weights)
+        t3 = time.perf_counter()
+        res = PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
+                             {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2, "retry": 0.0}, factor,
+                             torch.zeros(len(x), dtype=torch.bool), torch.zeros(len(x), dtype=torch.float64),
+                             torch.full((len(x),), float("nan"), dtype=torch.float64))
+        todo = {"off": torch.zeros_like(res.retried), "auto": res.low_confidence, "always": torch.ones_like(res.retried)}[retry]
+        if bool(todo.any()):
+            res = self._retry(res, x, torch.nonzero(todo).flatten(), weights, up, images, cameras, factor)
+            res.timings["retry"] = time.perf_counter() - t3
+        return res
+
+    def _fit(self, lm: torch.Tensor, spread: torch.Tensor, weights=None) -> tuple[torch.Tensor, FitResult]:
+        """(confidences [B,M], the fit) of predicted landmarks and spreads."""
         conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
         if weights is not None:
             conf = conf * torch.as_tensor(weights, dtype=conf.dtype)
-        fit = fit_to_landmarks(self.body_model, lm, self.ids, weights=conf, options=self.fit_options)
-        t3 = time.perf_counter()
-        return PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
-                              {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2}, factor)
+        return conf, fit_to_landmarks(self.body_model, lm, self.ids, weights=conf, options=self.fit_options)
+
+    def _retry(self, res: PipelineResult, x: torch.Tensor, idx: torch.Tensor, weights, up, images, cameras,
+               factor: torch.Tensor) -> PipelineResult:
+        """``res`` with the clouds ``idx`` [n] predicted and fitted again at every yaw turn; per cloud the fit
+        closest to the cloud (:func:`~omnifit_model.yaw_retry.cloud_to_body_distance`) is kept."""
+        angles = yaw_angles(self.retry_yaws)  # [K]
+        n, K = len(idx), len(angles)
+        rows = idx.repeat_interleave(K)  # candidate j: cloud rows[j] turned by angles[j % K]
+        yaw = angles.repeat(n)
+        xs = x[rows]
+        imgs = cams = None
+        if images is not None:  # the same views for every turn (the cameras follow the turn)
+            nested = len(images) > 0 and isinstance(images[0], list | tuple)
+            imgs = [(images if nested else [images])[int(r)] for r in rows]
+            cams = [(cameras if nested else [cameras])[int(r)] for r in rows]
+        lm, spread = self._predict(xs, up, imgs, cams, factor[rows], yaw)
+        w = None
+        if weights is not None:
+            w = torch.as_tensor(weights, dtype=spread.dtype)
+            w = w[rows] if w.ndim == 2 else w
+        conf, fit = self._fit(lm, spread, w)
+        # x is already in the fits' frame (metres, the scale factor applied)
+        d0 = cloud_to_body_distance(x[idx], res.vertices[idx], seed=self.seed)  # [n], the first looks
+        d = cloud_to_body_distance(xs, fit.vertices, seed=self.seed).reshape(n, K)
+        best = d.argmin(1)
+        better = d[np.arange(n), best] < d0  # ties keep the first look
+        pick = torch.arange(len(x))  # rows of cat([first looks, candidates])
+        pick[idx[torch.from_numpy(better)]] = len(x) + torch.from_numpy(np.arange(n) * K + best)[torch.from_numpy(better)]
+        cat = lambda a, b: torch.cat([a, b.to(a.dtype)])[pick]  # noqa: E731
+        params = BodyParams.cat([res.params, fit.params.to(dtype=res.params.betas.dtype)])[pick]
+        f0 = res.fit
+        kept = FitResult(params, cat(f0.vertices, fit.vertices), cat(f0.joints, fit.joints), cat(f0.residuals, fit.residuals),
+                         max(f0.iterations, fit.iterations), f0.wall_time + fit.wall_time, f0.method,
+                         None if f0.converged is None else cat(f0.converged, fit.converged))
+        retried = res.retried.clone()
+        retried[idx] = True
+        yaw_kept = res.yaw.clone()
+        yaw_kept[idx[torch.from_numpy(better)]] = angles[torch.from_numpy(best[better])]
+        dist = res.cloud_distance.clone()
+        dist[idx] = torch.from_numpy(np.minimum(d.min(1), d0))
+        return PipelineResult(kept.params, kept.vertices, kept.joints, cat(res.landmarks, lm), cat(res.spread, spread),
+                              cat(res.confidence, conf), kept, res.timings, res.scale, retried, yaw_kept, dist)

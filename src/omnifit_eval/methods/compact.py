@@ -26,7 +26,7 @@ VARIANTS = ("scale", "adapter", "multiview")
 class OmniFitCompact(Method):
     """Options: ``checkpoint`` (default "default"), ``scale_checkpoint`` (``+scale``; default "default"), ``adapter``
     (``+adapter`` / ``+multiview``; default "default" = adapter-v1), ``batch_size``, ``up`` (the input's up axis when
-    not +Y). ``+adapter`` shows the front view, ``+multiview`` all 4 views of each synthetic sample, rendered by
+    not +Y), ``yaw_retry`` (``"auto"``, the default, ``"off"`` or ``"always"``: :mod:`omnifit_model.yaw_retry`). ``+adapter`` shows the front view, ``+multiview`` all 4 views of each synthetic sample, rendered by
     :mod:`omnifit_eval.datasets.views` (``python -m omnifit_eval.datasets.views FAMILY``)."""
 
     name = "omnifit-compact"
@@ -55,6 +55,7 @@ class OmniFitCompact(Method):
                          if "scale" in self.variants else {})
                 if self._views_wanted():
                     extra["adapter"] = self.options.get("adapter", "default")
+                extra["yaw_retry"] = self.options.get("yaw_retry", "auto")
                 self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model,
                                                              **extra)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
@@ -118,6 +119,7 @@ class OmniFitCompact(Method):
 
             adapter = self.options.get("adapter", "default") if self._views_wanted() else None
             cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(base_checkpoint(self.options.get("checkpoint", "default"), adapter)))
+            cfg["yaw_retry"] = {"mode": self._pipe.yaw_retry, "yaws": self._pipe.retry_yaws}  # a new retry rule: new predictions
             if self._views_wanted():
                 from omnifit_model.infer import ADAPTER_CHECKPOINTS
 

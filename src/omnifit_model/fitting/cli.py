@@ -97,6 +97,9 @@ def register(subparsers) -> None:
     sc.add_argument("--adapter", default="default", metavar="PATH",
                     help="image adapter for --image: a .safetensors file (omnifit train adapter) or a shipped name "
                          "(default: adapter-v1); it must belong to --checkpoint")
+    sc.add_argument("--yaw-retry", choices=("auto", "off", "always"), default=None,
+                    help="with --method omnifit: predict again at 7 further yaw turns and keep the fit closest to the "
+                         "cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
@@ -328,24 +331,32 @@ def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
 
 
 def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
-                 views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None):
-    """The landmark network's fit; ``report`` (when given) gets ``landmark_spread_cm`` and, for an unsure
-    network, a warning in ``warnings``."""
+                 views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None,
+                 yaw_retry: str = "auto"):
+    """The landmark network's fit; ``report`` (when given) gets ``landmark_spread_cm``, ``yaw_retry`` and, for an
+    unsure network, a warning in ``warnings``."""
     from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
 
     on_stage(f"landmark network: {checkpoint}" + (f", image adapter: {adapter} ({len(views[0])} view(s))" if views else ""))
     pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None)
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
     images, cameras = views if views else (None, None)
-    res = pipe(points, up=up, images=images, cameras=cameras)
+    res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry)
     med = float(res.median_spread[0])
+    if bool(res.retried[0]):
+        on_stage(f"yaw retries: kept the {np.degrees(float(res.yaw[0])):.0f} degree turn "
+                 f"(the fitted body {float(res.cloud_distance[0]) * 100:.1f} cm from the cloud on average)")
     if report is not None:
         report["landmark_spread_cm"] = {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100}
+        report["yaw_retry"] = {"mode": yaw_retry, "retried": bool(res.retried[0]), "kept_yaw_deg": round(float(np.degrees(float(res.yaw[0]))), 1)}
+        if bool(res.retried[0]):
+            report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[0]) * 100, 3)
         if bool(res.low_confidence[0]):
             report.setdefault("warnings", []).append(
                 f"low confidence: the landmarks' median predicted spread is {med * 100:.1f} cm (above "
                 f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm, where most of the network's failures lie): check the fit "
-                "(an unusual pose or a loose garment); --method icp is the optimisation baseline")
+                "(an unusual pose or a loose garment)" + (" even after the yaw retries" if bool(res.retried[0]) else "")
+                + "; --method icp is the optimisation baseline")
     return res.fit
 
 
@@ -431,6 +442,8 @@ def _run_scan(args: argparse.Namespace) -> int:
         args.method = "omnifit" if args.checkpoint != "default" or args.images else default_scan_method()
     if args.images and args.method != "omnifit":
         raise ValueError(f"--image needs --method omnifit (the image adapter), not --method {args.method}")
+    if args.yaw_retry is not None and args.method != "omnifit":
+        raise ValueError(f"--yaw-retry needs --method omnifit (the landmark network), not --method {args.method}")
     up = _parse_up(args.up)
     if args.points < MIN_SCAN_POINTS:
         raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
@@ -464,7 +477,8 @@ def _run_scan(args: argparse.Namespace) -> int:
     fit = SCAN_METHODS[args.method]
     report: dict[str, Any] = {}
     if args.method == "omnifit":
-        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter, report=report)
+        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter, report=report,
+                                yaw_retry=args.yaw_retry or "auto")
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
