@@ -149,7 +149,7 @@ SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 
 INPUT_BODIES = 64  # every table draws its bodies from the first of these 64
 # the sweep that chose the defaults: one setting changed at a time from the defaults (first row)
 SWEEP = [
-    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 1e-2)", {}, {}),
+    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 3e-2)", {}, {}),
     ("robust none (least squares)", {"robust": "none"}, {}),
     ("Cauchy 5 cm", {"robust": "cauchy"}, {}),
     ("Geman-McClure 3 cm", {"robust_scale": 0.03}, {}),
@@ -157,7 +157,7 @@ SWEEP = [
     ("no priors", {}, {f.name: 0.0 for f in dataclasses.fields(Priors) if f.name.startswith("noise_")}),
     ("pose precisions 1 / rad^2", {}, {"noise_body": 1.0, "noise_face": 1.0, "noise_hands": 1.0}),
     ("pose precisions 16 / rad^2", {}, {"noise_body": 16.0, "noise_face": 16.0, "noise_hands": 16.0}),
-    ("tol 3e-2", {"tol": 3e-2}, {}),
+    ("tol 1e-2", {"tol": 1e-2}, {}),
     ("tol 1e-3", {"tol": 1e-3}, {}),
     ("tol 1e-4", {"tol": 1e-4}, {}),
 ]
@@ -277,7 +277,7 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
              f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
              "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
              "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors); "
-             "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 1e-2, one thread "
+             "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 3e-2, one thread "
              "scoped inside the call). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
              "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions; before and after each in a process of its own (neither sees the thread pools the other left).", "",

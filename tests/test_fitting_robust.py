@@ -144,6 +144,19 @@ def test_a_few_far_outliers_barely_move_the_fit(model, ids, bodies, exact_fit):
     assert float(robust.residuals[:, pick].min()) > 0.25
 
 
+def test_many_outliers_do_not_stop_a_fit_at_its_least_squares_start(model, ids):
+    """20 % of the landmarks 15 cm off: the start's least-squares step is pulled by them and rejected by the robust
+    cost; the solver then linearises with the robust weights instead of creeping on with damped least-squares steps
+    (which gained less than ``tol`` and ended 2 of these 32 bodies at 3.7 and 5.0 cm)."""
+    p = random_bodies(model, 64, torch.Generator().manual_seed(0), max_angle=math.pi / 4, eye_max_angle=0.0)  # bench_fitting's
+    with torch.no_grad():
+        out = model(p)
+    lm = perturb_landmarks(out.vertices[:, ids].double(), torch.Generator().manual_seed(105), 0.01, 0.2, 0.15)[:32]
+    res = fit_to_landmarks(model, lm, ids, options=LMOptions(tol=3e-2))  # the default tol, stated: the rule matters there
+    e = v2v(res.vertices.double(), out.vertices[:32].double()) * 100
+    assert float(e.max()) < 0.8 and float(e.mean()) < 0.6, e
+
+
 def test_noisy_landmarks_stop_early_and_the_priors_help(model, ids, bodies):
     out, lm = bodies
     noisy = perturb_landmarks(lm, torch.Generator().manual_seed(7), sigma=0.01)

@@ -19,11 +19,14 @@ with the pose in world-frame increments (no left Jacobian of the axis-angles), s
 host; ``LMOptions.solve_dtype``, float32 by default: an inexact step only, the cost and the
 acceptance test stay float64) and maps the pose increments back to axis-angle changes.
 A step is kept for a body when it lowers that body's cost (then ``mu`` shrinks),
-otherwise ``mu`` grows and the old linearisation is reused.
-Bodies stop once an accepted step lowers their cost by less than ``tol`` times the cost itself
-(on noisy landmarks the cost levels off at the noise floor, which no absolute tolerance
-reaches), or their cost falls below ``abs_tol`` (exact landmarks); the loop ends when every body
-has stopped or after ``max_iters``.
+otherwise ``mu`` grows and the old linearisation is reused; the exception is the start's
+least-squares linearisation: when its step fails the robust test (outliers pulled it), the body is
+linearised again at the same point with the robust weights (the priors still off), ``mu`` unchanged.
+Bodies stop once an accepted step from a robust linearisation lowers their cost by less than ``tol``
+times the cost itself (on noisy landmarks the cost levels off at the noise floor, which no absolute
+tolerance reaches; a least-squares step can gain little on the robust cost while the robust steps
+still gain much, so it never ends a fit on this test), or their cost falls below ``abs_tol`` (exact
+landmarks); the loop ends when every body has stopped or after ``max_iters``.
 """
 
 from __future__ import annotations
@@ -49,10 +52,11 @@ class LMOptions:
         max_iters: iteration cap.
         tol: stop a body when an accepted step lowers its cost by less than this fraction of the
             cost, or when a step is rejected although the quadratic model promised less than
-            that. 1e-2, measured in ``benchmarks/bench_fitting.py``: on noisy landmarks the later
-            steps only fit the noise, and against 1e-3 it halves the iterations at sigma = 1 cm
-            (9 -> 5) for the same V2V; exact landmarks end at the same 0.006 cm (the ill-posed
-            one-side-visible fits end slightly earlier: see BENCHMARKS.md).
+            that. 3e-2, measured in ``benchmarks/bench_fitting.py`` (the sweep of BENCHMARKS.md): on
+            noisy landmarks the later steps only fit the noise; against 1e-2 it saves about one
+            iteration in five at sigma = 1 cm (batch 1: 4.0 -> 3.25 on average) for a V2V 0.002 cm
+            higher, and 0.005 cm higher with 20 % outliers (the least-squares start no longer stops
+            a fit early: 0.765 cm before that rule); exact landmarks end at the same 0.006 cm.
         abs_tol: stop a body when its cost (weighted mean squared distance, m^2) is below
             this (1e-8: 0.1 mm rms; on exact landmarks the last step then typically lands at
             10-60 micrometres rms, a V2V of about 0.006 cm).
@@ -83,7 +87,7 @@ class LMOptions:
     """
 
     max_iters: int = 30
-    tol: float = 1e-2
+    tol: float = 3e-2
     abs_tol: float = 1e-8
     step_tol: float = 1e-7
     mu0: float = 1e-6
@@ -170,13 +174,15 @@ def levenberg_marquardt(
         r2 = kin.squared_residuals(state, _take(tg, idx, everyone))
         return (wn[idx.numpy()] * rk.rho(kernel, r2, scale)).sum(1), r2
 
-    def linearise(idx, xs, state, first=False):
+    def linearise(idx, xs, state, first=False, robust=None):
+        """The normal equations of bodies ``idx``: ``first``: at the start (no noise-scaled priors yet);
+        ``robust``: with the IRLS weights (default: not at the start)."""
         everyone = idx.numel() == B
         c, r2 = data_cost(state, idx, everyone)
         swl = _take(sw, idx, everyone)
         # IRLS: each landmark weighed by rho'(r^2) at this linearisation; the first step (from the start, whose
         # misfit is not noise) takes the least-squares weights, the accept test the robust cost all the same
-        if kernel != "none" and not first:
+        if kernel != "none" and (not first if robust is None else robust):
             swl = torch.from_numpy(np.sqrt(wn[idx.numpy()] * rk.irls_weight(kernel, r2, scale))).to(kin.dtype)
         _, H, g, Minv = kin.normal_equations_slots(xs, _take(tg, idx, everyone), swl, state)
         c = torch.from_numpy(c)
@@ -196,6 +202,7 @@ def levenberg_marquardt(
     cost = cost_t.detach().double().cpu().numpy().copy()
     mu = np.full(B, options.mu0)
     done = data < options.abs_tol
+    lsq = np.full(B, kernel != "none")  # the body's linearisation is the start's least-squares one (not the robust one)
     it = 0
     for it in range(1, options.max_iters + 1):
         act_np = np.flatnonzero(~done)
@@ -222,12 +229,17 @@ def levenberg_marquardt(
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(cn) & (cn < ca)
         rel = (ca - np.where(ok, cn, ca)) / np.maximum(ca, 1e-300)
-        fin = ok & ((rel < options.tol) | (dn < options.abs_tol) | (smax < options.step_tol))
+        lsa = lsq[act_np]
+        # a small decrease only ends the fit after a robust linearisation: the start's least-squares step
+        # can gain little on the robust cost (outliers pull it) while the robust steps still gain much
+        fin = ok & (((rel < options.tol) & ~lsa) | (dn < options.abs_tol) | (smax < options.step_tol))
+        # a rejected least-squares step: linearise again at the same point with the robust weights
+        redo = ~ok & lsa
         # a rejected step whose promised decrease is already below tol: nothing left to gain (the
         # noise floor of noisy landmarks, where a float32 step cannot improve the float64 cost)
         flat = np.zeros_like(ok)
         if not ok.all():
-            flat = ~ok & (_predicted_decrease(Ha, ga, sw_) < options.tol * ca)
+            flat = ~ok & ~redo & (_predicted_decrease(Ha, ga, sw_) < options.tol * ca)
         full = ok & ~fin
         nok, nfull = int(ok.sum()), int(full.sum())
         if nok == B:  # every body took its step: no scatter
@@ -250,8 +262,18 @@ def levenberg_marquardt(
             H[fi], g[fi], Minv[fi] = H2, g2, M2
             if D is not None:
                 D[fi] = D2
+        if redo.any():
+            rt = torch.from_numpy(redo).to(x.device)
+            ri = act[rt]
+            # still no priors: their weights follow the data cost, and the start's misfit is not noise
+            c2, H2, g2, M2, D2 = linearise(ri, x[ri], kin.pose_state(x[ri], fk[0][ri]), first=True, robust=True)
+            cost[act_np[redo]] = c2.detach().double().cpu().numpy()
+            H[ri], g[ri], Minv[ri] = H2, g2, M2
+            if D is not None:
+                D[ri] = D2
+        lsq[act_np[full | redo]] = False
         cost[act_np[fin]] = cn[fin]
-        mu[act_np] = np.where(full, np.maximum(mua / 3.0, 1e-12), np.where(ok, mua, mua * 4.0))
+        mu[act_np] = np.where(full, np.maximum(mua / 3.0, 1e-12), np.where(ok | redo, mua, mua * 4.0))
         done[act_np] = fin | flat | (mu[act_np] > 1e12)
     return LMOutput(x=x, cost=torch.from_numpy(cost).to(device=x.device, dtype=x.dtype), iterations=it,
                     converged=torch.from_numpy(done).to(x.device), transforms=tuple(fk))
