@@ -1,9 +1,11 @@
-# adapter-v1: the multi-view image adapter on the frozen compact-v1 landmark network (see docs/model_card.md).
-#   omnifit train adapter --base src/omnifit_model/checkpoints/compact-v1.safetensors --config configs/model/adapter.yaml \
-#       --data data/train_views --val data/val_views --out runs/adapter-v1
+# adapter-v2: the multi-view image adapter on the frozen compact-v2 landmark network (see docs/model_card.md).
+#   omnifit train adapter --base src/omnifit_model/checkpoints/compact-v2.safetensors --config configs/model/adapter.yaml \
+#       --data data/train_views --val data/val_views --out runs/adapter-v2
+# (adapter-v1, on compact-v1: --base .../compact-v1.safetensors --set schedule.steps=240 --set optim.warmup_steps=20
+#  --set schedule.val_every=120 --set schedule.checkpoint_every=20; it stopped at step 132)
 name: adapter
 body_model: open
-base: src/omnifit_model/checkpoints/compact-v1.safetensors
+base: src/omnifit_model/checkpoints/compact-v2.safetensors
 encoder_weights: null        # a local DINOv2 .pth for adapter.encoder: dinov2
 adapter:
   encoder: cnn               # cnn (from scratch) or dinov2 (adapter.dinov2: vits14 | vitb14 | vitl14 | {fields})
@@ -27,7 +29,7 @@ optim:
   batch_size: 8
   lr: 1.0e-3
   weight_decay: 0.05
-  warmup_steps: 20
+  warmup_steps: 50
   min_lr_ratio: 0.05
   grad_clip: 1.0
   amp: auto
@@ -38,8 +40,8 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 240                 # sized for <= 20 min wall on the shared 2-core CPU (see docs/model_card.md)
+  steps: 1200                # adapter-v2: 21 min wall on the quiet 2-core CPU (8-10 samples/s)
   log_every: 10
-  checkpoint_every: 20
-  val_every: 120
+  checkpoint_every: 100
+  val_every: 300
   seed: 0

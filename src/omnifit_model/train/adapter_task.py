@@ -1,8 +1,8 @@
 """``omnifit train adapter``: the image adapter on a frozen landmark network, as a task of the shared loop.
 
 ```bash
-omnifit train adapter --base src/omnifit_model/checkpoints/compact-v1.safetensors --config configs/model/adapter.yaml \\
-    --data data/train_views --val data/val_views --out runs/adapter-v1
+omnifit train adapter --base src/omnifit_model/checkpoints/compact-v2.safetensors --config configs/model/adapter.yaml \\
+    --data data/train_views --val data/val_views --out runs/adapter-v2
 ```
 
 The loop (:func:`omnifit_model.train.loop.train`) gives resume, logs, validation, best/final
