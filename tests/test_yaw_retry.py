@@ -108,3 +108,19 @@ def test_bad_options(tiny_pipe):
         OmniFitPipeline(tiny_pipe.net, tiny_pipe.landmarks, tiny_pipe.body_model, retry_yaws=1)
     with pytest.raises(ValueError, match="yaw_retry must be one of"):
         OmniFitPipeline(tiny_pipe.net, tiny_pipe.landmarks, tiny_pipe.body_model, yaw_retry=True)
+
+
+def test_retries_carry_the_images_along(open_model):
+    """A retried cloud with a view: every turned candidate sees the same view (its camera turned with the cloud)."""
+    from omnifit_model.net.camera import check_camera
+    from omnifit_model.viewfiles import default_front_camera
+
+    pipe = OmniFitPipeline.from_checkpoint("default", open_model, adapter="default")
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(5000, 3))
+    sphere = d / np.linalg.norm(d, axis=1, keepdims=True) * 0.8 + np.array([0.0, 0.9, 0.0])  # no body: unsure
+    img = rng.integers(0, 255, size=(128, 128, 3), dtype=np.uint8)
+    cam = check_camera(default_front_camera(sphere, img.shape[:2]), "camera")
+    res = pipe([sphere, sphere], images=[[img], [img]], cameras=[[cam], [cam]])
+    assert res.retried.tolist() == [True, True] and res.vertices.shape == (2, open_model.num_vertices, 3)
+    assert torch.equal(res.landmarks[0], res.landmarks[1])  # the same cloud and view: the same candidates and choice
