@@ -87,10 +87,11 @@ def main() -> None:
             data["stages"][f"{n}x{B}"] = st
             rows.append(f"| {n:,} | {B} | {st['encoder_ms']:.1f} | {st['decoder_ms']:.1f} | {st['fit_ms']:.1f} | "
                         f"{sum(st.values()):.1f} |")
-    # end to end, one scan of 5k points, through the pipeline (prepare + network + fit)
+    # end to end, one scan of 5k points, through the pipeline (prepare + network + fit) with the shipped weights: an
+    # untrained network's spreads would flag every cloud for the yaw retries, which the shipped one does not on bodies
     from omnifit_model.infer import OmniFitPipeline
 
-    pipe = OmniFitPipeline(net, lset, model)
+    pipe = OmniFitPipeline.from_checkpoint("default", model)
     pts = body_clouds(model, 1, 5000)[0].numpy()
     e2e = time_it(lambda: pipe(pts), repeats=5)
     data["end_to_end_5k_ms"] = 1e3 * e2e["median_s"]
@@ -111,7 +112,8 @@ def main() -> None:
         "## Landmark network (`bench_landmarks.py`)", "",
         f"Machine: {machine_line(m)}. A default process (no thread variables set). The compact config "
         f"({net.num_parameters() / 1e6:.2f} M parameters); clouds of posed open-model bodies.", "",
-        f"- **End to end** (5,000 points, batch 1: subsample + normalise + network + fast fit): **{data['end_to_end_5k_ms']:.0f} ms** per scan (target <= 300 ms).",
+        f"- **End to end** (5,000 points, batch 1: subsample + normalise + network + fast fit; the shipped `default` weights, "
+        f"no yaw retry needed on these bodies): **{data['end_to_end_5k_ms']:.0f} ms** per scan (target <= 300 ms).",
         "", "Per stage, ms per scan (the paper's Table 10 layout):", "",
         "| points | batch | encoder [ms] | decoder [ms] | fitting [ms] | total [ms] |", "|---:|---:|---:|---:|---:|---:|", *rows, "",
         "Training step (forward, backward, AdamW; 5,000 points) by model size:", "",
