@@ -78,3 +78,21 @@ def view_shards(tmp_path_factory):
     out = tmp_path_factory.mktemp("views") / "views4"
     generate(resolve_config(cfg), out, workers=0, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_landmark_checkpoint(open_model, tmp_path_factory):
+    """A randomly initialised tiny landmark network on the open model's 600 landmarks, saved as a checkpoint
+    (seed 0, float32): pipeline tests that need a network but not a trained one."""
+    import torch
+
+    from omnifit_model.net.build import build_landmark_net, provenance
+    from omnifit_model.net.landmark_net import LandmarkNetConfig
+    from omnifit_model.train.checkpoint import save_weights
+
+    cfg = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1,
+                            decoder_depth=1, tokenizer_hidden=16)
+    lset = open_model.landmarks(600)
+    torch.manual_seed(0)
+    net = build_landmark_net(cfg, open_model, lset)
+    return save_weights(tmp_path_factory.mktemp("ck") / "tiny.safetensors", net.state_dict(), provenance(cfg, lset), half=False)

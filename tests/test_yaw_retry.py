@@ -10,22 +10,12 @@ import pytest
 import torch
 
 from omnifit_model.infer import OmniFitPipeline
-from omnifit_model.net.build import build_landmark_net, provenance
-from omnifit_model.net.landmark_net import LandmarkNetConfig
-from omnifit_model.train.checkpoint import save_weights
 from omnifit_model.yaw_retry import cloud_to_body_distance, yaw_angles, yaw_matrices
-
-TINY = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, decoder_depth=1,
-                         tokenizer_hidden=16)
 
 
 @pytest.fixture(scope="module")
-def tiny_pipe(open_model, tmp_path_factory):
-    lset = open_model.landmarks(600)
-    torch.manual_seed(0)
-    net = build_landmark_net(TINY, open_model, lset)
-    path = save_weights(tmp_path_factory.mktemp("ck") / "tiny.safetensors", net.state_dict(), provenance(TINY, lset), half=False)
-    return OmniFitPipeline.from_checkpoint(path, open_model, num_points=400, retry_yaws=4)
+def tiny_pipe(open_model, tiny_landmark_checkpoint):
+    return OmniFitPipeline.from_checkpoint(tiny_landmark_checkpoint, open_model, num_points=400, retry_yaws=4)
 
 
 def _cloud(open_model, n=600, seed=0):

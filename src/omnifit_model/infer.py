@@ -433,20 +433,25 @@ class OmniFitPipeline:
         d0 = cloud_to_body_distance(x[idx], res.vertices[idx], seed=self.seed)  # [n], the first looks
         d = cloud_to_body_distance(xs, fit.vertices, seed=self.seed).reshape(n, K)
         best = d.argmin(1)
-        better = d[np.arange(n), best] < d0  # ties keep the first look
-        pick = torch.arange(len(x))  # rows of cat([first looks, candidates])
-        pick[idx[torch.from_numpy(better)]] = len(x) + torch.from_numpy(np.arange(n) * K + best)[torch.from_numpy(better)]
-        cat = lambda a, b: torch.cat([a, b.to(a.dtype)])[pick]  # noqa: E731
-        params = BodyParams.cat([res.params, fit.params.to(dtype=res.params.betas.dtype)])[pick]
+        better = torch.from_numpy(d[np.arange(n), best] < d0)  # ties keep the first look
+        dst, src = idx[better], torch.from_numpy(np.arange(n) * K + best)[better]  # rows of res <- candidate rows
+
+        def keep(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+            out = a.clone()
+            out[dst] = b[src].to(a.dtype)
+            return out
+
         f0 = res.fit
-        kept = FitResult(params, cat(f0.vertices, fit.vertices), cat(f0.joints, fit.joints), cat(f0.residuals, fit.residuals),
+        params = BodyParams(**{f.name: keep(getattr(res.params, f.name), getattr(fit.params, f.name))
+                               for f in dataclasses.fields(BodyParams)})
+        kept = FitResult(params, keep(f0.vertices, fit.vertices), keep(f0.joints, fit.joints), keep(f0.residuals, fit.residuals),
                          max(f0.iterations, fit.iterations), f0.wall_time + fit.wall_time, f0.method,
-                         None if f0.converged is None else cat(f0.converged, fit.converged))
+                         None if f0.converged is None else keep(f0.converged, fit.converged))
         retried = res.retried.clone()
         retried[idx] = True
         yaw_kept = res.yaw.clone()
-        yaw_kept[idx[torch.from_numpy(better)]] = angles[torch.from_numpy(best[better])]
+        yaw_kept[dst] = yaw[src]
         dist = res.cloud_distance.clone()
         dist[idx] = torch.from_numpy(np.minimum(d.min(1), d0))
-        return PipelineResult(kept.params, kept.vertices, kept.joints, cat(res.landmarks, lm), cat(res.spread, spread),
-                              cat(res.confidence, conf), kept, res.timings, res.scale, retried, yaw_kept, dist)
+        return PipelineResult(kept.params, kept.vertices, kept.joints, keep(res.landmarks, lm), keep(res.spread, spread),
+                              keep(res.confidence, conf), kept, res.timings, res.scale, retried, yaw_kept, dist)

@@ -98,8 +98,8 @@ def register(subparsers) -> None:
                     help="image adapter for --image: a .safetensors file (omnifit train adapter) or a shipped name "
                          "(default: adapter-v2, on compact-v2); it must belong to --checkpoint")
     sc.add_argument("--yaw-retry", choices=("auto", "off", "always"), default=None,
-                    help="with --method omnifit: predict again at 7 further yaw turns and keep the fit closest to the "
-                         "cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
+                    help="with --method omnifit: predict again at further yaw turns (omnifit_model.yaw_retry) and keep the "
+                         "fit closest to the cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
