@@ -149,12 +149,13 @@ SWEEP_CASES = ("exact", "sigma 1 cm", "sigma 1 cm + 5% outliers", "sigma 1 cm + 
 INPUT_BODIES = 64  # every table draws its bodies from the first of these 64
 # the sweep that chose the defaults: one setting changed at a time from the defaults (first row)
 SWEEP = [
-    ("defaults (Geman-McClure 5 cm, noise-scaled priors, tol 3e-2)", {}, {}),
+    ("defaults (Geman-McClure 5 cm, noise-scaled priors above 3 mm rms, tol 3e-2)", {}, {}),
     ("robust none (least squares)", {"robust": "none"}, {}),
     ("Cauchy 5 cm", {"robust": "cauchy"}, {}),
     ("Geman-McClure 3 cm", {"robust_scale": 0.03}, {}),
     ("Geman-McClure 8 cm", {"robust_scale": 0.08}, {}),
     ("no priors", {}, {f.name: 0.0 for f in dataclasses.fields(Priors) if f.name.startswith("noise_")}),
+    ("priors' noise floor 1 mm rms", {}, {"noise_floor": 1e-3}),
     ("pose precisions 1 / rad^2", {}, {"noise_body": 1.0, "noise_face": 1.0, "noise_hands": 1.0}),
     ("pose precisions 16 / rad^2", {}, {"noise_body": 16.0, "noise_face": 16.0, "noise_hands": 16.0}),
     ("tol 1e-2", {"tol": 1e-2}, {}),

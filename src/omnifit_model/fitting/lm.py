@@ -166,7 +166,6 @@ def levenberg_marquardt(
     kernel, scale = options.robust, options.robust_scale
     prec = noise_precision(priors, kin.num_betas, kin.num_expression).to(x.dtype) if priors.noise_active else None
     observed = (w > 0).sum(1).to(torch.float64).numpy()
-    use_priors = priors.active or prec is not None
     data = np.zeros(B)  # the data part of each body's cost at its linearisation (abs_tol applies to it alone)
 
     def data_cost(state, idx, everyone):
@@ -189,7 +188,7 @@ def levenberg_marquardt(
         data[idx.numpy()] = c.numpy()
         # the start's misfit is not noise either: the noise-scaled priors join from the first relinearisation on
         D = None if prec is None else torch.from_numpy(noise_level(c.numpy(), observed[idx.numpy()], priors.noise_floor))[:, None].to(x.dtype) * (prec * 0.0 if first else prec)
-        if use_priors:
+        if _priors_act(priors, D):
             c = c + add_priors(xs, priors, H, g, Minv, D)
         return c, H, g, Minv, D
 
@@ -222,8 +221,9 @@ def levenberg_marquardt(
         st_new = kin.pose_state(x_new)
         dn = data_cost(st_new, act, everyone)[0]
         c_new = torch.from_numpy(dn).to(x.dtype)
-        if use_priors:
-            c_new = c_new + add_priors(x_new, priors, diag=None if D is None else _take(D, act, everyone))
+        Da = None if D is None else _take(D, act, everyone)
+        if _priors_act(priors, Da):
+            c_new = c_new + add_priors(x_new, priors, diag=Da)
         cn, smax = torch.stack([c_new, step.abs().amax(1)]).double().cpu().numpy()
         ca = cost[act_np]
         with np.errstate(invalid="ignore"):
@@ -277,6 +277,12 @@ def levenberg_marquardt(
         done[act_np] = fin | flat | (mu[act_np] > 1e12)
     return LMOutput(x=x, cost=torch.from_numpy(cost).to(device=x.device, dtype=x.dtype), iterations=it,
                     converged=torch.from_numpy(done).to(x.device), transforms=tuple(fk))
+
+
+def _priors_act(priors: Priors, D: torch.Tensor | None) -> bool:
+    """Whether any prior term is non-zero: a fixed prior, or a noise-scaled weight ``D`` [B,P] above 0 (on exact
+    landmarks every body is below the noise floor, and adding zero terms would only cost time)."""
+    return priors.active or (D is not None and bool(D.numpy().any()))
 
 
 def _take(a: torch.Tensor, idx: torch.Tensor, everyone: bool) -> torch.Tensor:

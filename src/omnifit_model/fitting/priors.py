@@ -65,7 +65,10 @@ class Priors:
         noise_face: the same for the jaw and the eyes.
         noise_hands: the same for the 30 finger joints.
         noise_floor: rms landmark distance (metres) below which the noise-scaled priors are off
-            (1 mm: on exact landmarks the fit is already there after one step).
+            (3 mm: a fit that close is converging on exact landmarks, not fitting noise; measured in
+            ``benchmarks/bench_fitting.py``: against 1 mm, exact landmarks take 2.38 instead of 2.69
+            iterations at batch 1 for the same V2V, and the noisy rows, from sigma = 0.5 cm (8.7 mm rms) up,
+            are unchanged).
     """
 
     betas: float = 0.0
@@ -77,7 +80,7 @@ class Priors:
     noise_body: float = 4.0
     noise_face: float = 4.0
     noise_hands: float = 4.0
-    noise_floor: float = 1e-3
+    noise_floor: float = 3e-3
 
     @property
     def active(self) -> bool:
