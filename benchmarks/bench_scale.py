@@ -32,6 +32,7 @@ from omnifit_model.infer import OmniFitPipeline, confidence_from_spread
 
 SPLITS = ("synth-cape-v1-scaled", "synth-4ddress-v1-scaled")
 TREATMENTS = ("true", "predicted", "none", "global_fit")
+NOISE_CM = (1.0, 2.0)  # the global-scale fit on ground-truth landmarks plus isotropic noise of this sigma per coordinate
 
 
 def _v2v_cm(verts: torch.Tensor, gt: np.ndarray) -> np.ndarray:
@@ -63,7 +64,9 @@ def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int, n_fit
         p = pipe.predict_scale([x.points for x in more]).numpy()
         unfitted += list(zip([x.id for x in more], [float(x.scale) for x in more], map(float, p)))
     ids = pipe.ids
-    rows: dict[str, list] = {"true": [], "pred": [], "global_factor": [], "ids": []}
+    rows: dict[str, list] = {"true": [], "pred": [], "global_factor": [], "global_factor_net": [], "ids": [],
+                             **{f"global_factor_noise_{c:g}cm": [] for c in NOISE_CM}}
+    gen = torch.Generator().manual_seed(sum(map(ord, name)))
     v2v = {src: {t: [] for t in TREATMENTS} for src in ("gt_landmarks", "net_landmarks")}
     secs = {t: 0.0 for t in TREATMENTS}
     secs["predict_scale"] = 0.0
@@ -89,11 +92,27 @@ def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int, n_fit
             for t, (verts, dt, *extra) in fits.items():
                 v2v[src][t] += list(_v2v_cm(verts, gt))
                 secs[t] += dt
-                if t == "global_fit" and src == "gt_landmarks":
-                    rows["global_factor"] += list(extra[0])
+                if t == "global_fit":
+                    rows["global_factor" if src == "gt_landmarks" else "global_factor_net"] += list(extra[0])
+        # how accurate must landmarks be for the global-scale fit? ground truth plus isotropic noise (metric sigma)
+        for c in NOISE_CM:
+            noise = torch.randn(gl.shape, generator=gen, dtype=torch.float64) * (c / 100.0 / torch.from_numpy(true))[:, None, None]
+            res = fit_to_landmarks(model, gl + noise, ids, solve_scale=True)
+            rows[f"global_factor_noise_{c:g}cm"] += list(1.0 / res.scale.numpy())
         print(f"  {name}: {len(rows['true'])}/{n_fit} fitted", flush=True)
     gfac = np.asarray(rows["global_factor"])
-    gerr = np.abs(gfac / np.asarray(rows["true"]) - 1) * 100
+    fitted_true = np.asarray(rows["true"])
+    gerr = np.abs(gfac / fitted_true - 1) * 100
+
+    def pct(f) -> dict:
+        e = np.abs(np.asarray(f) / fitted_true - 1) * 100
+        return {"median": float(np.median(e)), "p95": float(np.percentile(e, 95))}
+
+    # references on the fitted samples: the global-scale fit on the network's landmarks and on noisy ground truth,
+    # and the best constant factor (the geometric mean of these samples' true factors: an oracle no method has)
+    refs = {"global_fit_net_landmarks": pct(rows["global_factor_net"]),
+            **{f"global_fit_gt_noise_{c:g}cm": pct(rows[f"global_factor_noise_{c:g}cm"]) for c in NOISE_CM},
+            "best_constant": pct(np.full_like(fitted_true, np.exp(np.log(fitted_true).mean())))}
     rows["ids"] += [e[0] for e in unfitted]
     rows["true"] += [e[1] for e in unfitted]
     rows["pred"] += [e[2] for e in unfitted]
@@ -104,12 +123,14 @@ def run_split(pipe: OmniFitPipeline, model, name: str, n: int, batch: int, n_fit
                                          "mean": float(err.mean()), "max": float(err.max())},
             "global_fit_scale_error_pct": {"median": float(np.median(gerr)), "p95": float(np.percentile(gerr, 95)),
                                            "on": "ground-truth landmarks, fitted samples"},
+            "scale_error_references_pct": refs,
             "scale_error_pct_fitted_samples": {"median": float(np.median(err[:n_fit])), "p95": float(np.percentile(err[:n_fit], 95))},
             "true_scale_range": [float(true.min()), float(true.max())],
             "v2v_median_cm": med, "v2v_mean_cm": {src: {t: float(np.mean(v)) for t, v in d.items()} for src, d in v2v.items()},
             "ratio_predicted_over_true": {src: med[src]["predicted"] / med[src]["true"] for src in med},
             "seconds": secs, "per_sample": {"id": rows["ids"], "true": list(map(float, true)), "pred": list(map(float, pred)),
                                             "global_factor": list(map(float, gfac)),
+                                            "global_factor_net": list(map(float, rows["global_factor_net"])),
                                             **{f"v2v_{src}_{t}": list(map(float, v)) for src, d in v2v.items() for t, v in d.items()}}}
 
 
@@ -206,6 +227,17 @@ def render(data: dict) -> str:
             md.append(f"| {name} | {r['n_fit']} | {label} | {v['true']:.2f} | **{v['predicted']:.2f}** | {v['none']:.2f} | "
                       f"{v['global_fit']:.2f} | {ratio} | "
                       f"{r['scale_error_pct_fitted_samples']['median']:.2f} |")
+    if all("scale_error_references_pct" in r for r in data["splits"].values()):
+        md += ["", "What the scale can be read from, on the same fitted samples: scale error [%] (median / p95) of the "
+               "predictor, of the global-scale fit on the network's landmarks, on the ground-truth landmarks plus isotropic "
+               "Gaussian noise (sigma per coordinate, metric), and of the best constant factor (the geometric mean of these "
+               "samples' true factors: an oracle, not a method).", "",
+               "| split | predictor | global fit, network landmarks | " + " | ".join(f"global fit, ground truth + {c:g} cm noise" for c in NOISE_CM)
+               + " | best constant |", "|---|" + "---:|" * (3 + len(NOISE_CM))]
+        for name, r in data["splits"].items():
+            ref, own = r["scale_error_references_pct"], r["scale_error_pct_fitted_samples"]
+            cells = [own, ref["global_fit_net_landmarks"], *(ref[f"global_fit_gt_noise_{c:g}cm"] for c in NOISE_CM), ref["best_constant"]]
+            md.append(f"| {name} | " + " | ".join(f"{c['median']:.2f} / {c['p95']:.1f}" for c in cells) + " |")
     st = data["stages_ms"]
     md += ["", f"ms per stage at 5k points, batch 1 (median of {args.repeats}, `scale='predict'`): prepare {st['prepare']:.1f}, "
            f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {data.get('scale_points', 2048)} points), "
