@@ -13,6 +13,7 @@ Acceptance (landmark-predictor issue), measured here in one run:
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -75,10 +76,22 @@ def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
                          "retried": int(rt.sum()), "retried_better": int((v[rt] < v0[rt] - 1e-6).sum()),
                          "retried_worse": int((v[rt] > v0[rt] + 1e-6).sum()), "per_sample_v2v": [float(x) for x in v0]},
             "worst_id": rows["ids"][int(v.argmax())], "v2v_uniform_median": float(np.median(rows["v2v_uniform"])),
+            "confidence_vs_uniform": paired_gain(np.asarray(rows["v2v_uniform"]), v),
             "mpjpe_median": float(np.median(rows["mpjpe"])),
             "regions_median": {r: float(np.median(x)) for r, x in rows["regions"].items()},
             "landmark_error_mean": float(le.mean()), "share_better_turned_180": float(np.mean(rows["flip_better"])), "spread_error_corr": corr, "ms_per_scan": 1e3 * rows["secs"] / n,
             "per_sample_v2v": [float(x) for x in v]}
+
+
+def paired_gain(base: np.ndarray, new: np.ndarray, resamples: int = 4000, seed: int = 0) -> dict:
+    """Paired comparison of per-sample errors ``base`` against ``new`` (same samples, cm): the mean gain
+    ``base - new`` (positive: ``new`` is better) with a 95 % bootstrap interval over samples (seeded), both
+    means, and the share of samples ``new`` improves."""
+    d = base - new
+    boot = d[np.random.default_rng(seed).integers(0, d.size, (resamples, d.size))].mean(1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"mean_base": float(base.mean()), "mean_new": float(new.mean()), "gain_mean": float(d.mean()),
+            "gain_ci95": [float(lo), float(hi)], "share_better": float((d > 0).mean())}
 
 
 def icp_split(model, name: str, k: int) -> dict:
@@ -98,9 +111,10 @@ def main() -> None:
     ap.add_argument("--icp-samples", type=int, default=16, help="fit_to_points costs ~10 s a sample: the first K samples")
     args = ap.parse_args()
     m = machine()
+    load0 = os.getloadavg()
     model = load_body_model("open")
     pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model)
-    data = {"machine": m, "checkpoint": args.checkpoint, "meta": {k: v for k, v in pipe.meta.items() if k != "landmarks"}, "splits": {}}
+    data = {"machine": m, "load_avg_start": load0, "checkpoint": args.checkpoint, "meta": {k: v for k, v in pipe.meta.items() if k != "landmarks"}, "splits": {}}
     lines, retry_lines = [], []
     for base, target in SPLITS:
         for variant in ("", "-partial"):
@@ -127,7 +141,9 @@ def main() -> None:
         data["splits"][base]["icp"] = {**icp, "omnifit_v2v_median_same_samples": net_same}
         data["splits"][base]["target_v2v_median"] = target
     md = ["## Landmark model accuracy (`bench_landmark_accuracy.py`)", "",
-          f"Machine: {machine_line(m)}. Checkpoint `{args.checkpoint}` (step {pipe.meta.get('step')}, trained on data manifest "
+          f"Machine: {machine_line(m)}; load average {load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+          f"{' (other jobs shared the 2 cores: read ms per scan with care)' if max(load0[0], os.getloadavg()[0]) > 2.5 else ''}. "
+          f"Checkpoint `{args.checkpoint}` (step {pipe.meta.get('step')}, trained on data manifest "
           f"sha256 {str(pipe.meta.get('data_manifest_sha256'))[:12]}...). Held-out pinned splits (seeds disjoint from training), "
           "alignment none, V2V and MPJPE in cm, medians over samples unless named.", "",
           "| split | samples | V2V median [cm] | V2V mean [cm] | V2V max [cm] | MPJPE [cm] | body [cm] | head [cm] | hands [cm] | "
@@ -148,6 +164,19 @@ def main() -> None:
                   f"{s['icp']['v2v_median']:.2f} cm vs {s['icp']['omnifit_v2v_median_same_samples']:.2f} cm "
                   f"(ratio {s['icp']['v2v_median'] / s['icp']['omnifit_v2v_median_same_samples']:.2f}, target >= 2); "
                   f"worst sample {s['v2v_max']:.1f} cm (target <= 15).")
+    md += ["", "Confidence-weighted against uniform fitting, paired on the same clouds and landmarks (the table's two "
+           "V2V columns): the mean gain is the per-sample V2V with uniform weights minus with the confidences (positive: the "
+           "confidences help), with a 95 % bootstrap interval over samples (4,000 resamples, seed 0); medians of two "
+           "close distributions can order either way, so the verdict reads the paired interval: full clouds pass when "
+           "the interval reaches 0 or above (no worse), partial clouds when it lies above 0 (better).", "",
+           "| split | V2V mean, uniform [cm] | confidences [cm] | mean gain [cm] | 95 % interval [cm] | clouds improved | verdict |",
+           "|---|---:|---:|---:|---:|---:|---|"]
+    for name, r in data["splits"].items():
+        c = r["confidence_vs_uniform"]
+        lo, hi = c["gain_ci95"]
+        ok = lo > 0 if name.endswith("-partial") else hi >= 0
+        md.append(f"| {name} | {c['mean_base']:.3f} | {c['mean_new']:.3f} | {c['gain_mean']:+.3f} | [{lo:+.3f}, {hi:+.3f}] | "
+                  f"{100 * c['share_better']:.0f} % | {'pass' if ok else 'fail'} ({'better' if name.endswith('-partial') else 'no worse'}) |")
     md.append("")
     md.append("Front/back check: share of samples whose predicted landmarks fit the ground truth better after a 180-degree "
               "turn about the vertical axis: " + ", ".join(f"{n} {r['share_better_turned_180']:.2f}" for n, r in data["splits"].items()))
