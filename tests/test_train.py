@@ -171,6 +171,11 @@ def test_cli_train_export_curve(tiny_shards, tmp_path):
     assert pipe.meta["step"] == 3 and pipe.meta["data_manifest_sha256"]
     assert main(["train", "curve", str(run), "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    # a shipped-style copy of the log (<name>.val.csv) reads as its run folder does
+    from omnifit_model.train.curves import read_curve
+
+    (tmp_path / "copy.val.csv").write_bytes((run / "val.csv").read_bytes())
+    assert read_curve(tmp_path / "copy.val.csv") == read_curve(run) and read_curve(run)[-1]["step"] == 3
     # bad input: one line, exit 2
     assert main(["train", "export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.safetensors")]) == 2
     assert main(["train", "landmarks", "--config", str(cfg), "--data", str(tiny_shards), "--out", str(run),

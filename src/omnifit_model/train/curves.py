@@ -10,8 +10,9 @@ __all__ = ["read_curve", "plot_curves"]
 
 
 def read_curve(run: str | Path) -> list[dict[str, float]]:
-    """Rows of ``run/val.csv`` as floats (step, samples_seen, then all, body, head, hands or median_pct, mean_pct, p95_pct)."""
-    path = Path(run) / "val.csv"
+    """Rows of ``run/val.csv`` (or of ``run`` itself when it is a ``.csv`` file, such as a shipped checkpoint's
+    ``<name>.val.csv``) as floats (step, samples_seen, then all, body, head, hands or median_pct, mean_pct, p95_pct)."""
+    path = Path(run) if str(run).endswith(".csv") else Path(run) / "val.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no validation log (train with --val)")
     with open(path, newline="") as f:
