@@ -61,6 +61,11 @@ def test_subsampling_is_seeded(tiny_pipe, open_model):
     pipe, _ = tiny_pipe
     pts = _cloud(open_model, n=2000)
     assert torch.equal(pipe.predict_landmarks(pts)[0], pipe.predict_landmarks(pts)[0])
+    # a cloud's subset is its own: the same landmarks alone, second in a batch, or beside clouds of other sizes
+    other = _cloud(open_model, n=1500, seed=3)
+    alone = pipe.predict_landmarks(pts)[0][0]
+    assert torch.allclose(pipe.predict_landmarks([other, pts])[0][1], alone, atol=1e-5)
+    assert torch.allclose(pipe.predict_landmarks([_cloud(open_model, n=3000, seed=4), pts, other])[0][1], alone, atol=1e-5)
 
 
 def test_confidence_from_spread():

@@ -180,8 +180,13 @@ class PipelineResult:
         return self.median_spread > LOW_CONFIDENCE_SPREAD_M
 
 
-def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) -> torch.Tensor:
-    """[B,N,3] float32 from an [N,3] / [B,N,3] array or a list of [Ni,3] clouds (each reduced to num_points)."""
+def _as_batch(points, num_points: int, min_points: int, seed: int) -> torch.Tensor:
+    """[B,N,3] float32 from an [N,3] / [B,N,3] array or a list of [Ni,3] clouds (each reduced to num_points).
+
+    Each cloud's subset is drawn by a generator of its own seeded with ``seed``, so it depends on the cloud
+    alone, not on its position in the batch or on the other clouds: a cloud fitted alone or in any batch gets
+    the same points. Only clouds below ``num_points`` are cut further, to the batch's smallest count (a batch
+    shares one count)."""
     clouds = list(points) if isinstance(points, list | tuple) else None
     if clouds is None:
         t = torch.as_tensor(np.asarray(points) if not isinstance(points, torch.Tensor) else points)
@@ -205,11 +210,11 @@ def _as_batch(points, num_points: int, min_points: int, gen: torch.Generator) ->
         if c.shape[0] < min_points:
             raise ValueError(f"cloud {i}: {c.shape[0]} points, fewer than the model needs ({min_points}: one patch per token)")
         if c.shape[0] > num_points:
-            c = c[torch.randperm(c.shape[0], generator=gen)[:num_points]]
+            c = c[torch.randperm(c.shape[0], generator=torch.Generator().manual_seed(seed))[:num_points]]
         out.append(c.float())
     n = min(len(c) for c in out)
     if any(len(c) != n for c in out):  # a batch shares one count: the first n rows of a random subset are one too
-        out = [c[torch.randperm(len(c), generator=gen)[:n]] for c in out]
+        out = [c if len(c) == n else c[torch.randperm(len(c), generator=torch.Generator().manual_seed(seed))[:n]] for c in out]
     return torch.stack(out)
 
 
@@ -312,7 +317,7 @@ class OmniFitPipeline:
         """[B] float64 factors ``f`` with ``points * f`` metric, from the scale predictor (``up``: as :meth:`__call__`)."""
         if self.scale_net is None:
             raise ValueError("predict_scale needs a scale predictor (from_checkpoint(..., scale='predict') or scale_net=)")
-        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        x = _as_batch(points, self.num_points, self.min_points, self.seed)
         return self._predict_scale(x, up)
 
     def _predict_scale(self, x: torch.Tensor, up=None) -> torch.Tensor:
@@ -328,7 +333,7 @@ class OmniFitPipeline:
     @torch.no_grad()
     def predict_landmarks(self, points, up=None) -> tuple[torch.Tensor, torch.Tensor]:
         """(landmarks [B,M,3], spread [B,M]) in the input frame, metres. ``up``: see :meth:`__call__`."""
-        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        x = _as_batch(points, self.num_points, self.min_points, self.seed)
         return self._predict(x, up)
 
     def _views(self, images, cameras, c, s, R, factor):
@@ -382,7 +387,7 @@ class OmniFitPipeline:
         this call's retry mode (None: the pipeline's)."""
         retry = self.yaw_retry if yaw_retry is None else check_mode(yaw_retry, self.retry_yaws)[0]
         t0 = time.perf_counter()
-        x = _as_batch(points, self.num_points, self.min_points, torch.Generator().manual_seed(self.seed))
+        x = _as_batch(points, self.num_points, self.min_points, self.seed)
         t1 = time.perf_counter()
         factor = self._factor(x, scale, up)
         if not bool((factor == 1.0).all()):
