@@ -209,13 +209,17 @@ def _as_batch(points, num_points: int, min_points: int, seed: int) -> torch.Tens
             raise ValueError(f"cloud {i}: {int(bad.sum())} point(s) are NaN or infinite")
         if c.shape[0] < min_points:
             raise ValueError(f"cloud {i}: {c.shape[0]} points, fewer than the model needs ({min_points}: one patch per token)")
-        if c.shape[0] > num_points:
-            c = c[torch.randperm(c.shape[0], generator=torch.Generator().manual_seed(seed))[:num_points]]
-        out.append(c.float())
-    n = min(len(c) for c in out)
-    if any(len(c) != n for c in out):  # a batch shares one count: the first n rows of a random subset are one too
-        out = [c if len(c) == n else c[torch.randperm(len(c), generator=torch.Generator().manual_seed(seed))[:n]] for c in out]
-    return torch.stack(out)
+        out.append(_subset(c, num_points, seed).float())
+    n = min(len(c) for c in out)  # a batch shares one count
+    return torch.stack([_subset(c, n, seed) for c in out])
+
+
+def _subset(c: torch.Tensor, k: int, seed: int) -> torch.Tensor:
+    """A seeded uniform subset of ``k`` rows of the cloud ``c`` [N,3] (``c`` itself when ``N <= k``); the
+    generator is the cloud's own, so the subset depends on ``c`` and ``seed`` alone."""
+    if c.shape[0] <= k:
+        return c
+    return c[torch.randperm(c.shape[0], generator=torch.Generator().manual_seed(seed))[:k]]
 
 
 @torch.no_grad()
