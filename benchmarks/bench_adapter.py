@@ -4,6 +4,8 @@ Acceptance (issue 14, adapter), measured here in one run:
 - V2V (All) with the front image improves over the same base model without it, and Hands and Head improve;
 - the gain on partial clouds (the ``-partial`` variants: one viewer's visible surface);
 - multi-view: 2 (front + back) and 4 (front, left, back, right) views improve over 1 (front);
+- controls: the front camera with another sample's image, and with a blank one: the part of a gain that the
+  image content causes (paired on the same clouds, with bootstrap intervals);
 - ms per stage at 5k points (base encoder, image encoder, decoder with the adapter's branches vs without).
 
 The views of the pinned samples come from :mod:`omnifit_eval.datasets.views` (each sample's own
@@ -21,7 +23,7 @@ import time
 import numpy as np
 import torch
 
-from common import machine, machine_line, time_it, write_result
+from common import machine, machine_line, paired_gain, time_it, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_eval.datasets import load_split, prepare_split
@@ -30,9 +32,16 @@ from omnifit_eval.metrics import score_batch
 from omnifit_model.infer import OmniFitPipeline
 
 FAMILIES = ("synth-cape-v1", "synth-4ddress-v1")
-#: which of the 4 rendered views each condition shows (views[0] = front, 1 = left, 2 = back, 3 = right)
-CONDITIONS = {"no image": None, "1 view (front)": [0], "2 views (front+back)": [0, 2], "4 views": [0, 1, 2, 3]}
-PARTIAL_CONDITIONS = ("no image", "1 view (front)")
+#: which of the 4 rendered views each condition shows (views[0] = front, 1 = left, 2 = back, 3 = right), and whose
+#: pixels: the sample's own, the next sample's (its camera kept) or none (a black image): the two controls measure
+#: how much of a gain the image content causes (an adapter that reads the images loses it under both)
+CONDITIONS = {"no image": None, "1 view (front)": ([0], "own"), "2 views (front+back)": ([0, 2], "own"),
+              "4 views": ([0, 1, 2, 3], "own"), "control: another sample's front image": ([0], "other"),
+              "control: blank front image": ([0], "blank")}
+PARTIAL_CONDITIONS = ("no image", "1 view (front)", "control: another sample's front image")
+#: paired comparisons (per-sample V2V, the same clouds) of the verdicts: (better, than)
+PAIRS = (("1 view (front)", "no image"), ("1 view (front)", "control: another sample's front image"),
+         ("2 views (front+back)", "1 view (front)"), ("4 views", "1 view (front)"))
 
 
 def run(pipe, model, split, views_dir, n: int, sel: list[int] | None, batch: int) -> dict:
@@ -44,9 +53,15 @@ def run(pipe, model, split, views_dir, n: int, sel: list[int] | None, batch: int
         samples = [split[i] for i in idx]
         images = cameras = None
         if sel is not None:
+            views, source = sel
             vs = [load_views(views_dir, i) for i in idx]
-            images = [[v[0][k] for k in sel] for v in vs]
-            cameras = [[v[2][k] for k in sel] for v in vs]
+            cameras = [[v[2][k] for k in views] for v in vs]
+            if source == "own":
+                images = [[v[0][k] for k in views] for v in vs]
+            elif source == "other":  # the next sample's pixels (the split's last takes the first's)
+                images = [[load_views(views_dir, (i + 1) % n)[0][k] for k in views] for i in idx]
+            else:
+                images = [[np.zeros_like(v[0][k]) for k in views] for v in vs]
         t0 = time.perf_counter()
         res = pipe([x.points for x in samples], images=images, cameras=cameras)
         secs += time.perf_counter() - t0
@@ -106,6 +121,14 @@ def render(data: dict) -> str:
             gain = "" if cond == "no image" else f"{100 * (ref - md_['all']) / ref:+.1f} %"
             md.append(f"| {name} | {cond} | {r['n']} | {md_['all']:.2f} | {md_['body']:.2f} | {md_['head']:.2f} | "
                       f"{md_['hands']:.2f} | {gain} |")
+    md += ["", "Paired on the same clouds (per-sample V2V All, cm): mean gain of the first condition over the second, "
+           "95 % bootstrap interval (4,000 resamples, seed 0), share of clouds improved:", "",
+           "| split | condition | against | mean gain [cm] | 95 % interval [cm] | clouds improved |", "|---|---|---|---:|---|---:|"]
+    for name, pairs in data.get("paired", {}).items():
+        for key, p in pairs.items():
+            a, b = key.split(" | ")
+            lo, hi = p["gain_ci95"]
+            md.append(f"| {name} | {a} | {b} | {p['gain_mean']:+.3f} | [{lo:+.3f}, {hi:+.3f}] | {100 * p['share_better']:.0f} % |")
     md += ["", "Speed at 5,000 points, batch 1 (ms, median of 5; read with the load average above):", "", "| stage | ms |",
            "|---|---:|"]
     md += [f"| {k} | {v:.1f} |" for k, v in data["speed_ms"].items()]
@@ -149,6 +172,8 @@ def main() -> None:
                 r = run(pipe, model, split, vdir, n, sel, args.batch)
                 data["splits"].setdefault(name, {})[cond] = r
                 print(f"{name} / {cond}: V2V median {r['median']['all']:.2f} cm ({time.perf_counter() - t0:.0f} s)", flush=True)
+    data["paired"] = {name: {f"{a} | {b}": paired_gain(np.asarray(conds[b]["per_sample_v2v"]), np.asarray(conds[a]["per_sample_v2v"]))
+                             for a, b in PAIRS if a in conds and b in conds} for name, conds in data["splits"].items()}
     data["speed_ms"] = speed(pipe)
     data["wall_s"] = time.perf_counter() - t_all
     data["load_avg_end"] = open("/proc/loadavg").read().split()[0]

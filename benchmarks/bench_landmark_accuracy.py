@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from common import machine, machine_line, write_result
+from common import machine, machine_line, paired_gain, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_eval.datasets import load_split, prepare_split
@@ -81,17 +81,6 @@ def run_split(pipe, model, name: str, n: int, batch: int = 16) -> dict:
             "regions_median": {r: float(np.median(x)) for r, x in rows["regions"].items()},
             "landmark_error_mean": float(le.mean()), "share_better_turned_180": float(np.mean(rows["flip_better"])), "spread_error_corr": corr, "ms_per_scan": 1e3 * rows["secs"] / n,
             "per_sample_v2v": [float(x) for x in v]}
-
-
-def paired_gain(base: np.ndarray, new: np.ndarray, resamples: int = 4000, seed: int = 0) -> dict:
-    """Paired comparison of per-sample errors ``base`` against ``new`` (same samples, cm): the mean gain
-    ``base - new`` (positive: ``new`` is better) with a 95 % bootstrap interval over samples (seeded), both
-    means, and the share of samples ``new`` improves."""
-    d = base - new
-    boot = d[np.random.default_rng(seed).integers(0, d.size, (resamples, d.size))].mean(1)
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    return {"mean_base": float(base.mean()), "mean_new": float(new.mean()), "gain_mean": float(d.mean()),
-            "gain_ci95": [float(lo), float(hi)], "share_better": float((d > 0).mean())}
 
 
 def icp_split(model, name: str, k: int) -> dict:

@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 RESULTS = Path(__file__).parent / "results"
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
@@ -81,3 +83,14 @@ def write_result(name: str, data: dict, markdown: str) -> None:
         f.write(markdown.rstrip() + "\n")
     print(markdown)
     print(json.dumps(data.get("summary", {}), indent=2))
+
+
+def paired_gain(base: np.ndarray, new: np.ndarray, resamples: int = 4000, seed: int = 0) -> dict:
+    """Paired comparison of per-sample errors ``base`` against ``new`` (same samples, cm): the mean gain
+    ``base - new`` (positive: ``new`` is better) with a 95 % bootstrap interval over samples (seeded), both
+    means, and the share of samples ``new`` improves."""
+    d = base - new
+    boot = d[np.random.default_rng(seed).integers(0, d.size, (resamples, d.size))].mean(1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"mean_base": float(base.mean()), "mean_new": float(new.mean()), "gain_mean": float(d.mean()),
+            "gain_ci95": [float(lo), float(hi)], "share_better": float((d > 0).mean())}

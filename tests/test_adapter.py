@@ -75,13 +75,63 @@ def test_zero_init_is_bitwise_the_base(shipped, cloud):
         assert not torch.allclose(net(x, v2).landmarks, net(x, v).landmarks)
 
 
+def _perturbed(net: AdapterNet, seed: int = 0) -> AdapterNet:
+    """``net`` with every zero-initialised output weight (and bias) drawn at random, as after training."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for b in net.branches:
+            b.attn.out.weight.copy_(torch.randn(b.attn.out.weight.shape, generator=g) * 0.05)
+            b.attn.out.bias.copy_(torch.randn(b.attn.out.bias.shape, generator=g) * 0.05)
+        net.offset.weight.copy_(torch.randn(net.offset.weight.shape, generator=g) * 0.05)
+        net.offset.bias.copy_(torch.randn(net.offset.bias.shape, generator=g) * 0.05)
+    return net
+
+
+def test_content_values_read_the_image_only(shipped, cloud):
+    """values="content": whatever the weights, a blank view gives the base's landmarks and two images differ;
+    values="tokens" (adapter-v1/v2) can move the landmarks with no image content at all."""
+    base, _ = shipped
+    x, c, s = cloud
+    blank = [[np.zeros((128, 128, 3), np.uint8)]] * 2
+    with torch.no_grad():
+        ref = base(x).landmarks
+        net = _perturbed(AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16))))
+        vb = prepare_views(blank, [[_cam()]] * 2, c, s)
+        torch.testing.assert_close(net(x, vb).landmarks, ref, rtol=0, atol=1e-6)
+        vi = prepare_views([[_img(seed=3)]] * 2, [[_cam()]] * 2, c, s)
+        assert (net(x, vi).landmarks - ref).abs().max() > 1e-3
+        legacy = _perturbed(AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16), values="tokens")))
+        assert (legacy(x, vb).landmarks - ref).abs().max() > 1e-3
+
+
+def test_legacy_files_read_as_tokens(shipped, tmp_path):
+    """A file written before AdapterConfig.values existed (adapter-v1/v2: no 'values' in its config) loads as
+    "tokens"; an unknown mode is a one-line error."""
+    from omnifit_model.net.adapter import ADAPTER_FORMAT, base_provenance
+    from omnifit_model.train.checkpoint import save_weights
+
+    base, _ = shipped
+    net = AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16), values="tokens"))
+    cfg = net.config.to_dict()
+    del cfg["values"]
+    path = save_weights(tmp_path / "legacy.safetensors", net.state_dict(), {"adapter": cfg, **base_provenance(base)},
+                        half=True, format=ADAPTER_FORMAT)
+    assert load_adapter(path, base)[0].config.values == "tokens"
+    assert load_adapter(save_adapter(tmp_path / "new.safetensors", AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16))), {}),
+                        base)[0].config.values == "content"
+    with pytest.raises(ValueError, match="adapter.values must be one of"):
+        AdapterConfig(values="pixels")
+
+
 def test_shapes_and_view_tokens(shipped, cloud):
     base, _ = shipped
     net = AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16)))
     x, c, s = cloud
     v = prepare_views([[_img(), _img(seed=1)]] * 2, [[_cam(), _cam(direction=(1.0, 0.0, 0.0))]] * 2, c, s)
-    tok = net.encode_views(v)
-    assert tok.shape == (2, 2 * 64, base.config.dim)  # 128 px / 16 = 8 x 8 tokens per view
+    keys, content = net.encode_views(v)
+    assert keys.shape == content.shape == (2, 2 * 64, base.config.dim)  # 128 px / 16 = 8 x 8 tokens per view
+    legacy = AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16), values="tokens"))
+    assert legacy.encode_views(v).shape == (2, 2 * 64, base.config.dim)
     out = net(x, v)
     assert out.landmarks.shape == (2, base.config.num_landmarks, 3)
     out.landmarks.sum().backward()
@@ -162,7 +212,7 @@ def test_dinov2_local_weights(shipped, tmp_path, cloud):
     v = prepare_views([[_img()]] * 2, [[_cam()]] * 2, c, s)
     with torch.no_grad():
         assert torch.equal(net(x, v).landmarks, shipped[0](x).landmarks)
-        assert net.encode_views(v).shape == (2, 16, shipped[0].config.dim)
+        assert all(t.shape == (2, 16, shipped[0].config.dim) for t in net.encode_views(v))
     # another architecture's file, or no state dict at all: one-line errors naming the file
     torch.save(DinoViT(DinoViTConfig(embed_dim=48, depth=2, heads=2, patch=14, pos_grid=4, input_size=56)).state_dict(),
                tmp_path / "wide.pth")

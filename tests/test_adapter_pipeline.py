@@ -147,3 +147,24 @@ def test_shipped_adapter_loads_with_its_own_base(open_model):
     for other in others:
         with pytest.raises(ValueError, match="base_checksum"):
             OmniFitPipeline.from_checkpoint(other, open_model, adapter="default")
+
+
+def test_shipped_adapter_reads_the_pixels(open_model):
+    """The default adapter (adapter-v3, content values): a black image gives the base's landmarks, the sample's
+    own render moves them, and two different renders move them differently."""
+    from omnifit_model.infer import OmniFitPipeline
+
+    pipe = OmniFitPipeline.from_checkpoint("default", open_model, adapter="default", num_points=2000)
+    assert pipe.adapter.config.values == "content"
+    g = np.random.default_rng(0)
+    v = open_model.v_template.detach().numpy().astype(np.float64)
+    cloud = v[g.choice(len(v), 3000, replace=False)] + np.array([0.0, 1.0, 0.0])
+    a = g.integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    x = torch.as_tensor(cloud[None], dtype=torch.float32)[:, :2000]
+    with torch.no_grad():
+        base, _ = pipe._predict(x)
+        blank, _ = pipe._predict(x, None, [np.zeros_like(a)], [_cam()])
+        lm_a, _ = pipe._predict(x, None, [a], [_cam()])
+        lm_b, _ = pipe._predict(x, None, [a[::-1].copy()], [_cam()])
+    assert torch.equal(blank, base)
+    assert (lm_a - base).norm(dim=-1).max() > 1e-4 and (lm_a - lm_b).norm(dim=-1).max() > 1e-4

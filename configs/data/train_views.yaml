@@ -1,4 +1,4 @@
-# Training set of the multi-view image adapters (adapter-v1, adapter-v2): the train_compact mix plus 4 yaw-spaced
+# Training set of the multi-view image adapters (adapter-v1, adapter-v2, adapter-v3): the train_compact mix plus 4 yaw-spaced
 # orthographic renders per sample (front, left, back, right; views[0] is the front view). Its own
 # root seed (train_compact: 10, val_compact: 11). 1,024 samples.
 #   omnifit data generate --config configs/data/train_views.yaml --out data/train_views --workers 2

@@ -1,6 +1,8 @@
-# adapter-v2: the multi-view image adapter on the frozen compact-v2 landmark network (see docs/model_card.md).
+# adapter-v3: the multi-view image adapter on the frozen compact-v2 landmark network (see docs/model_card.md); the
+# shipped file is the run's best validation step (2,000).
 #   omnifit train adapter --base src/omnifit_model/checkpoints/compact-v2.safetensors --config configs/model/adapter.yaml \
-#       --data data/train_views --val data/val_views --out runs/adapter-v2
+#       --data data/train_views --val data/val_views --out runs/adapter-v3
+# (adapter-v2: --set adapter.values=tokens --set schedule.steps=1200 --set schedule.val_every=300)
 # (adapter-v1, on compact-v1: --base .../compact-v1.safetensors --set schedule.steps=240 --set optim.warmup_steps=20
 #  --set schedule.val_every=120 --set schedule.checkpoint_every=20; it stopped at step 132)
 name: adapter
@@ -15,6 +17,7 @@ adapter:
   image_size: 128
   heads: 4
   max_views: 8
+  values: content            # content: the branches read image content only (a blank image = the base); tokens: adapter-v1/v2
 views:
   min_views: 1
   max_views: 4
@@ -40,8 +43,8 @@ loss:
   vote: 1.0
   spread: 0.05
 schedule:
-  steps: 1200                # adapter-v2: 21 min wall on the quiet 2-core CPU (8-10 samples/s)
+  steps: 2400                # adapter-v3: about 60 min wall on the 2-core CPU (5.5-6 samples/s)
   log_every: 10
   checkpoint_every: 100
-  val_every: 300
+  val_every: 400
   seed: 0

@@ -69,9 +69,9 @@ __all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINT
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 CHECKPOINTS = {"default": "compact-v2", "compact-v1": "compact-v1", "compact-v2": "compact-v2"}
-ADAPTER_CHECKPOINTS = {"default": "adapter-v2", "adapter-v1": "adapter-v1", "adapter-v2": "adapter-v2"}
+ADAPTER_CHECKPOINTS = {"default": "adapter-v3", "adapter-v1": "adapter-v1", "adapter-v2": "adapter-v2", "adapter-v3": "adapter-v3"}
 #: the landmark network each shipped adapter was trained on (an adapter refuses any other)
-ADAPTER_BASES = {"adapter-v1": "compact-v1", "adapter-v2": "compact-v2"}
+ADAPTER_BASES = {"adapter-v1": "compact-v1", "adapter-v2": "compact-v2", "adapter-v3": "compact-v2"}
 SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
 SCALE_MODES = ("metric", "predict")
 
@@ -291,7 +291,7 @@ class OmniFitPipeline:
 
         ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
         predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
-        ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v2``,
+        ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v3``,
         or a path; None: no images); it refuses a landmark network other than its base. With a shipped adapter
         name, ``checkpoint="default"`` loads that adapter's base (:func:`base_checkpoint`).
         """

@@ -25,7 +25,7 @@ VARIANTS = ("scale", "adapter", "multiview")
 
 class OmniFitCompact(Method):
     """Options: ``checkpoint`` (default "default"), ``scale_checkpoint`` (``+scale``; default "default"), ``adapter``
-    (``+adapter`` / ``+multiview``; default "default" = adapter-v2), ``batch_size``, ``up`` (the input's up axis when
+    (``+adapter`` / ``+multiview``; default "default" = adapter-v3), ``batch_size``, ``up`` (the input's up axis when
     not +Y), ``yaw_retry`` (``"auto"``, the default, ``"off"`` or ``"always"``: :mod:`omnifit_model.yaw_retry`). ``+adapter`` shows the front view, ``+multiview`` all 4 views of each synthetic sample, rendered by
     :mod:`omnifit_eval.datasets.views` (``python -m omnifit_eval.datasets.views FAMILY``)."""
 

@@ -96,7 +96,7 @@ def register(subparsers) -> None:
                          "without any: one image taken as the front orthographic render (camera on +Z framing the scan, Y up)")
     sc.add_argument("--adapter", default="default", metavar="PATH",
                     help="image adapter for --image: a .safetensors file (omnifit train adapter) or a shipped name "
-                         "(default: adapter-v2, on compact-v2); it must belong to --checkpoint")
+                         "(default: adapter-v3, on compact-v2); it must belong to --checkpoint")
     sc.add_argument("--yaw-retry", choices=("auto", "off", "always"), default=None,
                     help="with --method omnifit: predict again at further yaw turns (omnifit_model.yaw_retry) and keep the "
                          "fit closest to the cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from omnifit_model.net.blocks import Attention
@@ -47,6 +48,10 @@ from omnifit_model.train.checkpoint import ADAPTER_FORMAT
 __all__ = ["AdapterConfig", "AdapterNet", "ViewBatch", "prepare_views", "weights_checksum", "base_provenance",
            "ADAPTER_FORMAT", "save_adapter", "load_adapter"]
 
+
+
+#: what the branches read (``AdapterConfig.values``); files without the field are ``"tokens"`` (:func:`load_adapter`)
+VALUE_MODES = ("content", "tokens")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +70,13 @@ class AdapterConfig:
         offset_head: a zero-initialised linear map of the decoder's final queries to an xyz correction
             added to the landmarks (the base's vote head places landmarks from the frozen point tokens'
             votes, which the branches can only re-weight; this lets the images move them too).
+        values: what the branches read from the image tokens. ``"content"`` (the default): the attention
+            values are the image *content* (the encoder's features minus those of a blank image), with no
+            bias in the values, the branch output or the offset head (which maps the change of the final
+            queries the branches made), so a blank image gives the base's output exactly and every change is
+            caused by the image. ``"tokens"``: values from the camera-embedded tokens, biases on (adapter-v1
+            and adapter-v2, whose files predate the field; measured: their whole gain is image-independent,
+            the same with another sample's image or a blank one, see the model card).
     """
 
     encoder: str = "cnn"
@@ -75,8 +87,11 @@ class AdapterConfig:
     heads: int = 4
     max_views: int = 8
     offset_head: bool = True
+    values: str = "content"
 
     def __post_init__(self) -> None:
+        if self.values not in VALUE_MODES:
+            raise ValueError(f"adapter.values must be one of {list(VALUE_MODES)}, got {self.values!r}")
         if self.encoder not in ("cnn", "dinov2"):
             raise ValueError(f"adapter.encoder must be 'cnn' or 'dinov2', got {self.encoder!r}")
         w = self.cnn_widths
@@ -240,8 +255,20 @@ class _Branch(nn.Module):
         nn.init.zeros_(self.attn.out.weight)
         nn.init.zeros_(self.attn.out.bias)
 
-    def forward(self, image_tokens: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-        return self.attn(h, self.norm(image_tokens))
+    def forward(self, image_tokens: torch.Tensor | tuple[torch.Tensor, torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+        """The branch's update of the queries ``h`` [B,Q,D]: ``image_tokens`` [B,T,D] (``values="tokens"``), or
+        (keys [B,T,D], content [B,T,D]) (``values="content"``: values and output without bias, so zero content
+        gives a zero update)."""
+        if not isinstance(image_tokens, tuple):
+            return self.attn(h, self.norm(image_tokens))
+        keys, content = image_tokens
+        a, (B, Q, D) = self.attn, h.shape
+        heads = a.heads
+        q = a.q(h).view(B, Q, heads, D // heads).transpose(1, 2)
+        k = F.linear(self.norm(keys), a.kv.weight[:D], a.kv.bias[:D]).view(B, -1, heads, D // heads).transpose(1, 2)
+        v = F.linear(content, a.kv.weight[D:]).view(B, -1, heads, D // heads).transpose(1, 2)
+        y = F.scaled_dot_product_attention(q, k, v)
+        return F.linear(y.transpose(1, 2).reshape(B, Q, D), a.out.weight)
 
 
 class AdapterNet(nn.Module):
@@ -307,8 +334,9 @@ class AdapterNet(nn.Module):
                 feats[b, k, :, 6:] = view_vector(cam, s, R)
         return torch.from_numpy(feats).view(B * K, T, -1)
 
-    def encode_views(self, views: ViewBatch) -> torch.Tensor:
-        """Image tokens [B, K*T, D] (encoder features + camera embedding, normalised)."""
+    def encode_views(self, views: ViewBatch) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Image tokens [B, K*T, D] (encoder features + camera embedding, normalised); with ``values="content"``
+        (keys, content): those tokens and the projected features minus a blank image's, each [B, K*T, D]."""
         B, K, H, W, _ = views.images.shape
         if K > self.config.max_views:
             raise ValueError(f"{K} views, more than the adapter's max_views ({self.config.max_views})")
@@ -316,12 +344,17 @@ class AdapterNet(nn.Module):
             raise ValueError(f"images are {H}x{W} pixels; the adapter takes {self.config.image_size}x{self.config.image_size}")
         dev = self.proj.weight.device
         x = views.images.to(dev).reshape(B * K, H, W, 3).permute(0, 3, 1, 2).float() / 255.0
+        content = self.config.values == "content"
         f = self.proj(self.encoder(x))  # [B*K,T,D]
+        if content:  # what empty views give: the same call on zeros, so that a blank image's content is exactly zero
+            blank = self.proj(self.encoder(torch.zeros_like(x)))
         cam = self._camera_features(views, self.encoder.grid(H, W)).to(dev)
         if cam.shape[1] != f.shape[1]:
             raise RuntimeError(f"image encoder gave {f.shape[1]} tokens, its grid says {cam.shape[1]}")
-        f = self.token_norm(f + self.camera_embed(cam))
-        return f.reshape(B, K * f.shape[1], f.shape[2])
+        keys = self.token_norm(f + self.camera_embed(cam)).reshape(B, K * f.shape[1], f.shape[2])
+        if not content:
+            return keys
+        return keys, (f - blank).reshape(B, K * f.shape[1], f.shape[2])
 
     def forward(self, points: torch.Tensor, views: ViewBatch | None = None) -> LandmarkOutput:
         """Landmarks of ``points`` [B,N,3] (normalised frame) seen in ``views`` (None: the base model's output)."""
@@ -337,9 +370,15 @@ class AdapterNet(nn.Module):
         final: dict[str, torch.Tensor] = {}  # the decoder's final queries, read where the base computes them
         hook = self.base.dec_norm.register_forward_hook(lambda mod, inp, out: final.__setitem__("q", out))
         try:
+            if self.config.values == "content":  # the base's own final queries: the offset maps the branches' change
+                with torch.no_grad():
+                    self.base.decode(tokens, centres)
+                q0 = final["q"]
             out = self.base.decode(tokens, centres, [functools.partial(b, img) for b in self.branches])
         finally:
             hook.remove()
+        if self.config.values == "content":
+            return dataclasses.replace(out, landmarks=out.landmarks + F.linear(final["q"] - q0, self.offset.weight))
         return dataclasses.replace(out, landmarks=out.landmarks + self.offset(final["q"]))
 
 
@@ -366,10 +405,10 @@ def load_adapter(path: str | Path, base: LandmarkNet) -> tuple[AdapterNet, dict[
     if want != have:
         raise ValueError(f"{path}: field 'base_checksum' is {str(want)[:12]}..., but the given base landmark model's weights "
                          f"hash to {have[:12]}...: this adapter was trained on another base model")
-    try:
-        cfg = AdapterConfig.from_dict(meta["adapter"], f"{path}: adapter")
-    except KeyError:
-        raise ValueError(f"{path}: metadata field 'adapter' is missing") from None
+    if not isinstance(meta.get("adapter"), dict):
+        raise ValueError(f"{path}: metadata field 'adapter' is missing")
+    # files written before AdapterConfig.values existed (adapter-v1, adapter-v2) read the camera-embedded tokens
+    cfg = AdapterConfig.from_dict({"values": "tokens", **meta["adapter"]}, f"{path}: adapter")
     from omnifit_model.net.build import load_matching
 
     net = AdapterNet(base, cfg)

@@ -2,7 +2,7 @@
 
 ```bash
 omnifit train adapter --base src/omnifit_model/checkpoints/compact-v2.safetensors --config configs/model/adapter.yaml \\
-    --data data/train_views --val data/val_views --out runs/adapter-v2
+    --data data/train_views --val data/val_views --out runs/adapter-v3
 ```
 
 The loop (:func:`omnifit_model.train.loop.train`) gives resume, logs, validation, best/final
@@ -80,7 +80,7 @@ class AdapterTrainConfig:
 
     name: str = "adapter"
     body_model: str = "open"
-    base: str = "src/omnifit_model/checkpoints/compact-v1.safetensors"
+    base: str = "src/omnifit_model/checkpoints/compact-v2.safetensors"
     encoder_weights: str | None = None
     adapter: AdapterConfig = AdapterConfig()
     views: ViewSamplingConfig = ViewSamplingConfig()

@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                       "validation with and without images", "src/omnifit_model/checkpoints/adapter-v1.safetensors")
     a.add_argument("--base", default=None, metavar="CKPT",
                    help="the frozen base landmark network (.safetensors; default: the config's 'base', the shipped "
-                        "compact-v1); the adapter records its checksum and refuses any other base")
+                        "compact-v2); the adapter records its checksum and refuses any other base")
     a.set_defaults(func=_adapter)
     e = sub.add_parser("export", help="write a run's weights as one .safetensors file (fp16, with provenance)",
                        description="Export the weights of a training run (its last or best state) as a self-contained "
