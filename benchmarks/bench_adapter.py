@@ -101,6 +101,39 @@ def speed(pipe, repeats: int = 5) -> dict:
     return out
 
 
+def verdicts(data: dict) -> list[str]:
+    """One line per acceptance check and split: the medians' verdict and the paired interval it rests on."""
+    out = []
+
+    def pair(name: str, a: str, b: str) -> str:
+        p = data.get("paired", {}).get(name, {}).get(f"{a} | {b}")
+        return "" if p is None else f"; paired {p['gain_mean']:+.3f} cm [{p['gain_ci95'][0]:+.3f}, {p['gain_ci95'][1]:+.3f}]"
+
+    for name, conds in data["splits"].items():
+        if "1 view (front)" not in conds:
+            continue
+        ref, one = conds["no image"]["median"], conds["1 view (front)"]["median"]
+        ok = {r: "pass" if one[r] < ref[r] else "FAIL" for r in ("all", "head", "hands")}
+        if name.endswith("-partial"):
+            out.append(f"- {name}: gain on partial clouds {100 * (ref['all'] - one['all']) / ref['all']:+.1f} % (All "
+                       f"{ref['all']:.2f} -> {one['all']:.2f} cm){pair(name, '1 view (front)', 'no image')}")
+            continue
+        out.append(f"- {name}: All improves with the front image: {ok['all']} ({ref['all']:.2f} -> {one['all']:.2f} cm"
+                   f"{pair(name, '1 view (front)', 'no image')}); Head: {ok['head']} ({ref['head']:.2f} -> {one['head']:.2f}); "
+                   f"Hands: {ok['hands']} ({ref['hands']:.2f} -> {one['hands']:.2f})")
+        for k in ("2 views (front+back)", "4 views"):
+            if k in conds:
+                m = conds[k]["median"]["all"]
+                out.append(f"- {name}: {k} better than 1 view: {'pass' if m < one['all'] else 'FAIL'} ({m:.2f} vs "
+                           f"{one['all']:.2f} cm{pair(name, k, '1 view (front)')})")
+        c = "control: another sample's front image"
+        if c in conds:
+            out.append(f"- {name}: the sample's own image better than another sample's: "
+                       f"{'yes' if one['all'] < conds[c]['median']['all'] else 'no'} ({one['all']:.2f} vs "
+                       f"{conds[c]['median']['all']:.2f} cm{pair(name, '1 view (front)', c)})")
+    return out
+
+
 def render(data: dict) -> str:
     """The Markdown table of a result (``--render results/bench_adapter.json`` rebuilds it)."""
     m, label = data["machine"], data.get("label")
@@ -129,6 +162,8 @@ def render(data: dict) -> str:
             a, b = key.split(" | ")
             lo, hi = p["gain_ci95"]
             md.append(f"| {name} | {a} | {b} | {p['gain_mean']:+.3f} | [{lo:+.3f}, {hi:+.3f}] | {100 * p['share_better']:.0f} % |")
+    md += ["", "Against the acceptance of the scale-and-adapter issue (medians, with the paired interval beside):", ""]
+    md += verdicts(data)
     md += ["", "Speed at 5,000 points, batch 1 (ms, median of 5; read with the load average above):", "", "| stage | ms |",
            "|---|---:|"]
     md += [f"| {k} | {v:.1f} |" for k, v in data["speed_ms"].items()]
