@@ -97,7 +97,7 @@ def test_content_values_read_the_image_only(shipped, cloud):
         ref = base(x).landmarks
         net = _perturbed(AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16))))
         vb = prepare_views(blank, [[_cam()]] * 2, c, s)
-        torch.testing.assert_close(net(x, vb).landmarks, ref, rtol=0, atol=1e-6)
+        assert torch.equal(net(x, vb).landmarks, ref)  # blank content is exactly zero: the base, bitwise
         vi = prepare_views([[_img(seed=3)]] * 2, [[_cam()]] * 2, c, s)
         assert (net(x, vi).landmarks - ref).abs().max() > 1e-3
         legacy = _perturbed(AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16), values="tokens")))

@@ -17,8 +17,15 @@ out = net(points_norm, views)                           # LandmarkOutput, as the
   patch gets a **camera embedding**: an MLP of its ray (origin and direction in the normalised cloud
   frame, :func:`~omnifit_model.net.camera.patch_rays`) and of its view's summary (direction, up,
   orthographic half-extent or pinhole intrinsics, :func:`~omnifit_model.net.camera.view_vector`).
+* **Content values** (``values="content"``, the default): the attention keys are those tokens, the
+  values the image *content* (the projected features minus those of blank images encoded in the same
+  shape), and the values, the branch output and the offset head carry no bias; so a blank image gives
+  the base's output exactly, whatever the weights, and every change is caused by the pixels. The cost:
+  a second encoder pass (on zeros) and, for the offset, the base's own decoder pass. ``values="tokens"``
+  (adapter-v1/v2) reads the tokens as values, with biases: it can learn an image-independent correction.
 * **Offset head** (``offset_head``): a zero-initialised linear map of the decoder's final queries
-  to an xyz correction of each landmark (the base's vote head only mixes the frozen point tokens' votes).
+  (with content values: of how far the branches moved them) to an xyz correction of each landmark
+  (the base's vote head only mixes the frozen point tokens' votes).
 * **Multi-view**: the K views' tokens are concatenated, so every branch attends to all views at
   once; K may change from call to call (one K per batch).
 * **Provenance**: an adapter file records the checksum of its base's weights
