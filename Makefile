@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	@# CPU machines: the pinned CPU wheel first (a plain `torch` pulls a multi-GB CUDA build).
 	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q $(TORCH_PIN)
 	$(BIN)/python -m pip install -q -e '.[dev,ray]'
+	@# compile the fitter's numba kernels once (cached on disk), not in the first fit of a session
+	$(BIN)/python -m omnifit_model.fitting.compiled
 	@touch $(STAMP)
 
 venv: system-libs $(STAMP)

@@ -229,13 +229,15 @@ def test_analytic_jacobian_matches_forward_mode(which, tiny_model, open_model, o
         torch.testing.assert_close(jac[b], ref, atol=1e-10, rtol=0)
 
 
-@pytest.mark.parametrize("which,layout", [("tiny", {}), ("open", {}), ("open", {"chunk": 4, "max_explicit": 0}), ("open", {"chunk": 64, "max_explicit": 12})])
+@pytest.mark.parametrize("which,layout", [("tiny", {}), ("open", {}), ("open", {"compiled": False}), ("open", {"chunk": 4, "max_explicit": 0, "compiled": False}),
+                                          ("open", {"chunk": 64, "max_explicit": 12, "compiled": False})])
 def test_normal_equations_match_dense_jacobian(which, layout, tiny_model, open_model, open_ids):
-    """The slot normal equations (cover-path moments + explicit joints, any chunk layout) equal J^T W J."""
+    """The slot normal equations (the compiled kernel where numba is installed, and the numpy reference with
+    cover-path moments + explicit joints in any chunk layout) equal J^T W J."""
     model = tiny_model if which == "tiny" else open_model
     ids = np.arange(model.num_vertices) if which == "tiny" else open_ids
     kin = SubsetKinematics(model, ids, ne_dtype=torch.float64, **layout)
-    if layout:
+    if "chunk" in layout:
         G, rmax, ce = kin.slot_shape
         assert rmax <= layout["chunk"] and ce >= 1
     g = torch.Generator().manual_seed(5)

@@ -9,9 +9,10 @@ import numpy as np
 import torch
 
 from omnifit_data.body.model import BodyModel
-from omnifit_data.body.params import BodyParams
+from omnifit_data.body.params import BodyOutput, BodyParams
+from omnifit_model.fitting import compiled as kernels
 from omnifit_model.fitting.init import rigid_alignment, rigid_params, segment_init_with_state
-from omnifit_model.fitting.jacobian import PoseState, SubsetKinematics, unpack_params
+from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
 from omnifit_model.fitting.priors import Priors
@@ -108,16 +109,36 @@ def _better_start(kin: SubsetKinematics, targets, w, xa: torch.Tensor, sta: Pose
     return torch.where(better[:, None], xa, xb), sta.where(better, kin.pose_state(xb))
 
 
-def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, transforms=None) -> FitResult:
+def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, method, converged=None, transforms=None,
+            kin: SubsetKinematics | None = None, x: torch.Tensor | None = None) -> FitResult:
     """The FitResult of ``params``; with ``transforms`` (the solver's float64 forward kinematics of
-    ``params``, ``LMOutput.transforms``) only the skinning runs on the full body."""
+    ``params``, ``LMOutput.transforms``) only the skinning runs on the full body: with ``kin`` and the
+    packed ``x`` of a compiled solver (a model on the host without pose correctives), in the compiled
+    kernel of :mod:`~omnifit_model.fitting.compiled`."""
     params = params.to(dtype=model.dtype, device=model.device)
     targets = targets.to(model.device)
     with torch.no_grad():
-        out = model(params) if transforms is None else model.forward_with_transforms(params, *transforms)
+        if transforms is None:
+            out = model(params)
+        elif kin is not None and kin.compiled and model.posedirs is None and model.device.type == "cpu":
+            out = _skin_compiled(model, x, transforms)
+        else:
+            out = model.forward_with_transforms(params, *transforms)
         res = (out.vertices.index_select(1, ids).to(targets.dtype) - targets).norm(dim=-1)
     converged = None if converged is None else converged.to(model.device)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
+
+
+def _skin_compiled(model: BodyModel, x: torch.Tensor, transforms) -> BodyOutput:
+    """``model.forward_with_transforms`` of packed parameters ``x`` [B,P] (the solver's layout) by
+    :func:`~omnifit_model.fitting.compiled.skin` (its layout cached on the model)."""
+    lay = model.__dict__.get("_omnifit_skin_layout")
+    if lay is None:
+        lay = model._omnifit_skin_layout = kernels.skin_layout(*(a.detach().numpy() for a in (model.v_template, model.dirs, model.weights)))
+    xn = x.numpy()
+    verts = kernels.skin(lay, xn[:, 3 + 3 * NUM_JOINTS :], xn[:, :3], transforms[2].numpy())
+    joints = transforms[1] + x[:, None, :3]
+    return BodyOutput(vertices=torch.from_numpy(verts), joints=joints.to(model.dtype))
 
 
 def fit_to_landmarks(
@@ -191,7 +212,8 @@ def _fit_fast(body_model, targets, ids, w, priors: Priors, options: LMOptions, i
             else:
                 x0, state0 = rigid_params(kin, *rigid_alignment(kin, tg, wc)[:2]), None
             sol = levenberg_marquardt(kin, tg, wc, x0, priors, options, state0)
-        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, sol.transforms))
+        parts.append(_finish(body_model, unpack_params(sol.x, kin.num_betas), tg, ids, sol.iterations, t0, "fast", sol.converged, sol.transforms,
+                             kin, sol.x))
     return _concat(parts, t0)
 
 

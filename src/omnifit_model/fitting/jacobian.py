@@ -10,11 +10,14 @@ The forward is the same computation as ``BodyModel.forward_subset`` (tests check
 equality, and the Jacobian against forward-mode autodiff of the body model).
 
 The solver's side (:meth:`SubsetKinematics.pose_state`, :meth:`~SubsetKinematics.normal_equations_slots`,
-the step map) runs in numpy on the host, whatever the model's device: these are a
-few hundred operations on arrays of a few thousand numbers, where numpy's per-call
-cost is a fraction of torch's (the fit of one body is about 1.2x faster than the same
-code in torch). The tensors it returns share the arrays' memory; the scatters use
-torch's ``index_add_`` on such tensors, which beats numpy's.
+the step map) runs on the host, whatever the model's device: for models without pose
+correctives in the compiled kernels of :mod:`omnifit_model.fitting.compiled` (numba; one loop per
+body, where the numpy form below costs mostly the overhead of its few hundred operations on
+small arrays: about 5x faster per linearisation at batch 1), else in numpy, whose per-call cost
+is a fraction of torch's (the fit of one body is about 1.2x faster than the same code in torch).
+The numpy form is the kernels' reference (tests check they agree) and their fallback. The
+tensors it returns share the arrays' memory; the scatters use torch's ``index_add_`` on such
+tensors, which beats numpy's.
 
 Derivation (``x_id = R_d (t_i - J_d) + P_d`` is vertex i moved by joint d's
 rigid transform, ``w_id`` its skinning weight, ``R_d`` / ``P_d`` world rotation
@@ -43,6 +46,7 @@ import torch
 from omnifit_data.body import lbs
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
+from omnifit_model.fitting import compiled as kernels
 
 __all__ = [
     "SubsetKinematics", "SubsetState", "left_jacobian_so3", "inverse_left_jacobian_so3", "skew", "pack_params", "unpack_params",
@@ -290,6 +294,10 @@ class SubsetKinematics:
             the iteration, and hence the accuracy, does not change).
         chunk: landmarks per chunk.
         max_explicit: explicit joints per chunk (a chunk is cut before it needs more).
+        compiled: run the forward and the normal equations in the compiled kernels of
+            :mod:`~omnifit_model.fitting.compiled` (None: wherever numba is installed; False:
+            the numpy reference). Models with pose correctives take the numpy forward and the
+            dense Jacobian either way.
     """
 
     def __init__(
@@ -300,6 +308,7 @@ class SubsetKinematics:
         ne_dtype: torch.dtype = torch.float32,
         chunk: int = 16,
         max_explicit: int = 6,
+        compiled: bool | None = None,
     ) -> None:
         ids_np = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
         if ids_np.size and (ids_np.min() < 0 or ids_np.max() >= model.num_vertices):
@@ -309,6 +318,9 @@ class SubsetKinematics:
         dev = torch.device("cpu")  # the solver runs on the host (numpy), whatever the model's device
         kw = {"dtype": dtype, "device": dev}
         self.dtype, self.ne_dtype, self.device = dtype, ne_dtype, dev
+        if compiled and not kernels.AVAILABLE:
+            raise RuntimeError("SubsetKinematics(compiled=True) needs numba (pip install numba)")
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled)
         self.num_betas, self.num_expression = model.num_betas, model.num_expression
         self.num_coeffs = model.num_betas + model.num_expression
         self.num_params = 3 + 3 * NUM_JOINTS + self.num_coeffs
@@ -480,6 +492,12 @@ class SubsetKinematics:
         arrays); the :class:`PoseState` holds tensors that share the numpy arrays' memory."""
         hb = self._host()
         xn = _host_array(x, self.dtype)
+        if self.compiled and hb["posedirs_flat_T"] is None and self.dtype == torch.float64:
+            cb = self._ne_buffers()
+            out = kernels.pose(cb["kernel"], xn, None if rot is None else _host_array(rot, self.dtype), cb["J_template64"],
+                               cb["J_dirs64"], cb["v_template64"], cb["dirs64"])
+            theta, rotn, P, R, rel, tT, A, verts, joints = (torch.from_numpy(a) for a in out)
+            return PoseState(theta, rotn, P, R, rel, tT.transpose(1, 2), A, verts, joints)
         B, J = xn.shape[0], NUM_JOINTS
         transl = xn[:, :3]
         theta = xn[:, 3 : 3 + 3 * J].reshape(B, J, 3)
@@ -590,6 +608,9 @@ class SubsetKinematics:
             cb["h_flat"] = torch.cat([self.c_ap_flat, self.c_gr_flat])
             cb["c_tri_ap"], cb["c_nrow"] = self.c_tri_ap, self.c_nrow
             cb["dtype"] = nd
+            for n in ("dirs", "J_dirs", "J_template", "v_template"):
+                cb[n + "64"] = np.ascontiguousarray(getattr(self, n).numpy(), np.float64)
+            cb["kernel"] = kernels.kernel_layout(np.asarray([-1] + self.parents.tolist()[1:]), self.weights.numpy())
             self._ne_cache = cb
         return cb
 
@@ -682,7 +703,21 @@ class SubsetKinematics:
         return self._normal_equations_host(x, targets_s, sw, st)
 
     def _normal_equations_host(self, x, targets_s, sw_s, st: PoseState):
-        """:meth:`normal_equations_slots` without pose correctives, in numpy on the host."""
+        """:meth:`normal_equations_slots` without pose correctives, on the host: the compiled kernel of
+        :mod:`~omnifit_model.fitting.compiled` where numba is installed (``compiled``), else numpy."""
+        if not self.compiled:
+            return self._normal_equations_numpy(x, targets_s, sw_s, st)
+        cb = self._ne_buffers()
+        f64 = lambda a: _host_array(a, self.dtype)  # noqa: E731
+        cost, H, g, Minv = kernels.normal_equations(cb["kernel"], *(f64(a) for a in (x, st.P, st.R, st.rel, st.t, st.verts, targets_s, sw_s)),
+                                                    cb["dirs64"], cb["J_dirs64"])
+        nd = cb["dtype"]
+        f = torch.from_numpy
+        return f(cost), f(H.astype(nd, copy=False)), f(g.astype(nd, copy=False)), f(Minv)
+
+    def _normal_equations_numpy(self, x, targets_s, sw_s, st: PoseState):
+        """:meth:`normal_equations_slots` without pose correctives, in numpy (the reference of the
+        compiled kernel, and its fallback)."""
         cb = self._ne_buffers()
         nd = cb["dtype"]
         f64 = lambda a: _host_array(a, self.dtype)  # noqa: E731
