@@ -135,12 +135,15 @@ def test_kabsch_recovers_a_rigid_motion_with_weights():
     torch.testing.assert_close(t2, t, atol=1e-10, rtol=0)
 
 
-@pytest.mark.parametrize("path", ["svd-numpy", "svd-torch", "eigh"])
+@pytest.mark.parametrize("path", ["small-compiled", "svd-numpy", "svd-torch", "eigh"])
 def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
     """Every path: reflected and degenerate covariances still give det +1 rotations, each at least as
     good (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is
     unique; det3 equals LAPACK's determinant."""
+    if path == "small-compiled" and not rigid.COMPILED:
+        pytest.skip("numba is not installed")
     monkeypatch.setattr(rigid, "SMALL_BATCH", 0 if path == "eigh" else 1000)
+    monkeypatch.setattr(rigid, "COMPILED", path == "small-compiled")
     g = torch.Generator().manual_seed(6)
     C = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
     C[:10] = -C[:10]

@@ -6,6 +6,7 @@
   :meth:`SubsetKinematics.normal_equations_slots` (derivation in :mod:`omnifit_model.fitting.jacobian`),
   one loop over the landmarks of each body instead of some forty array operations, which at batch
   1 cost mostly their own overhead (about 5 ms per linearisation, against about 1 ms).
+* :func:`rotations_from_cov`: Kabsch rotations of the starts (Horn's quaternion method).
 * :func:`skin`: the full body of the solution (``BodyModel.forward_with_transforms``), visiting
   each vertex's few influences only.
 
@@ -38,7 +39,7 @@ except ImportError:  # pragma: no cover - exercised only where numba cannot be i
     numba = None
     AVAILABLE = False
 
-__all__ = ["AVAILABLE", "KernelLayout", "SkinLayout", "kernel_layout", "normal_equations", "pose", "skin", "skin_layout", "warm"]
+__all__ = ["AVAILABLE", "KernelLayout", "SkinLayout", "kernel_layout", "normal_equations", "pose", "rotations_from_cov", "skin", "skin_layout", "warm"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -529,13 +530,87 @@ def _skin(vt, transl, rel, infl_ptr, infl_joint, infl_w, out):
 
 
 
+
+def _rotations(cov, out):
+    """The kernel of :func:`rotations_from_cov` (Horn's quaternion method, cyclic Jacobi on 4x4)."""
+    N = np.empty((4, 4))
+    V = np.empty((4, 4))
+    for n in range(cov.shape[0]):
+        # S[a, b] = sum w x_a y_b (source x target) = cov[b, a]
+        Sxx, Sxy, Sxz = cov[n, 0, 0], cov[n, 1, 0], cov[n, 2, 0]
+        Syx, Syy, Syz = cov[n, 0, 1], cov[n, 1, 1], cov[n, 2, 1]
+        Szx, Szy, Szz = cov[n, 0, 2], cov[n, 1, 2], cov[n, 2, 2]
+        N[0, 0] = Sxx + Syy + Szz
+        N[0, 1] = N[1, 0] = Syz - Szy
+        N[0, 2] = N[2, 0] = Szx - Sxz
+        N[0, 3] = N[3, 0] = Sxy - Syx
+        N[1, 1] = Sxx - Syy - Szz
+        N[1, 2] = N[2, 1] = Sxy + Syx
+        N[1, 3] = N[3, 1] = Szx + Sxz
+        N[2, 2] = -Sxx + Syy - Szz
+        N[2, 3] = N[3, 2] = Syz + Szy
+        N[3, 3] = -Sxx - Syy + Szz
+        for a in range(4):
+            for q in range(4):
+                V[a, q] = 1.0 if a == q else 0.0
+        scale = 0.0
+        for a in range(4):
+            for q in range(4):
+                scale += N[a, q] * N[a, q]
+        for _ in range(30):  # cyclic Jacobi sweeps: quadratic convergence, a handful suffice
+            off = 0.0
+            for a in range(3):
+                for q in range(a + 1, 4):
+                    off += N[a, q] * N[a, q]
+            if off <= 1e-32 * scale or off == 0.0:
+                break
+            for p_ in range(3):
+                for q in range(p_ + 1, 4):
+                    apq = N[p_, q]
+                    if apq == 0.0:
+                        continue
+                    theta = (N[q, q] - N[p_, p_]) / (2.0 * apq)
+                    t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                    c = 1.0 / np.sqrt(t * t + 1.0)
+                    s_ = t * c
+                    for k in range(4):  # N <- J^T N J, V <- V J
+                        akp, akq = N[k, p_], N[k, q]
+                        N[k, p_] = c * akp - s_ * akq
+                        N[k, q] = s_ * akp + c * akq
+                    for k in range(4):
+                        apk, aqk = N[p_, k], N[q, k]
+                        N[p_, k] = c * apk - s_ * aqk
+                        N[q, k] = s_ * apk + c * aqk
+                    for k in range(4):
+                        vkp, vkq = V[k, p_], V[k, q]
+                        V[k, p_] = c * vkp - s_ * vkq
+                        V[k, q] = s_ * vkp + c * vkq
+        best = 0
+        for a in range(1, 4):
+            if N[a, a] > N[best, best]:
+                best = a
+        w, x, y, z = V[0, best], V[1, best], V[2, best], V[3, best]
+        nq = np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        out[n, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+        out[n, 0, 1] = 2.0 * (x * y - w * z)
+        out[n, 0, 2] = 2.0 * (x * z + w * y)
+        out[n, 1, 0] = 2.0 * (x * y + w * z)
+        out[n, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+        out[n, 1, 2] = 2.0 * (y * z - w * x)
+        out[n, 2, 0] = 2.0 * (x * z - w * y)
+        out[n, 2, 1] = 2.0 * (y * z + w * x)
+        out[n, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
 if AVAILABLE:
     _cross_block = numba.njit(cache=True, nogil=True, inline="always")(_cross_block)
     _ne_compiled = numba.njit(cache=True, nogil=True, fastmath=True)(_ne)
     _pose_compiled = numba.njit(cache=True, nogil=True)(_pose)  # no fastmath: the forward is exact float64
     _skin_compiled = numba.njit(cache=True, nogil=True, fastmath=True)(_skin)
+    _rotations_compiled = numba.njit(cache=True, nogil=True)(_rotations)
 else:  # pragma: no cover
-    _ne_compiled = _pose_compiled = _skin_compiled = None
+    _ne_compiled = _pose_compiled = _skin_compiled = _rotations_compiled = None
 
 
 def normal_equations(layout: KernelLayout, x, P, R, rel, t, verts, targets, sw, dirs, J_dirs):
@@ -616,6 +691,20 @@ def skin(layout: SkinLayout, coeffs: np.ndarray, transl: np.ndarray, rel: np.nda
     out = np.empty((B, vt.shape[2], 3), dt)
     _skin_compiled(vt, c(transl), c(rel), layout.infl_ptr, layout.infl_joint, layout.infl_w, out)
     return out
+
+
+def rotations_from_cov(cov: np.ndarray) -> np.ndarray:
+    """Kabsch rotations ...x3x3 (float64) of cross-covariances ...x3x3 ``sum w y x^T`` (target x
+    source): the proper R maximising ``tr(R^T cov)``, by Horn's quaternion method (the eigenvector of
+    the largest eigenvalue of a symmetric 4x4, by Jacobi sweeps: about a microsecond per matrix, where
+    LAPACK's 3x3 SVD costs several). Where the optimum is not unique (rank-1 or zero covariances)
+    it is one of the optimal rotations."""
+    if _rotations_compiled is None:
+        raise RuntimeError("the compiled rotations need numba (pip install numba)")
+    flat = np.ascontiguousarray(cov, dtype=np.float64).reshape(-1, 3, 3)
+    out = np.empty_like(flat)
+    _rotations_compiled(flat, out)
+    return out.reshape(cov.shape)
 
 
 def warm() -> float:

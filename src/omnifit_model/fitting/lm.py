@@ -173,11 +173,12 @@ def levenberg_marquardt(
         r2 = kin.squared_residuals(state, _take(tg, idx, everyone))
         return (wn[idx.numpy()] * rk.rho(kernel, r2, scale)).sum(1), r2
 
-    def linearise(idx, xs, state, first=False, robust=None):
+    def linearise(idx, xs, state, first=False, robust=None, known=None):
         """The normal equations of bodies ``idx``: ``first``: at the start (no noise-scaled priors yet);
-        ``robust``: with the IRLS weights (default: not at the start)."""
+        ``robust``: with the IRLS weights (default: not at the start); ``known``: ``data_cost`` of ``state``
+        when the caller has it."""
         everyone = idx.numel() == B
-        c, r2 = data_cost(state, idx, everyone)
+        c, r2 = data_cost(state, idx, everyone) if known is None else known
         swl = _take(sw, idx, everyone)
         # IRLS: each landmark weighed by rho'(r^2) at this linearisation; the first step (from the start, whose
         # misfit is not noise) takes the least-squares weights, the accept test the robust cost all the same
@@ -219,7 +220,7 @@ def levenberg_marquardt(
             step = step / big.clamp_min(1.0)[:, None]
         x_new = _take(x, act, everyone) + step
         st_new = kin.pose_state(x_new)
-        dn = data_cost(st_new, act, everyone)[0]
+        dn, r2n = data_cost(st_new, act, everyone)
         c_new = torch.from_numpy(dn).to(x.dtype)
         Da = None if D is None else _take(D, act, everyone)
         if _priors_act(priors, Da):
@@ -252,12 +253,12 @@ def levenberg_marquardt(
             for buf, new in zip(fk, (st_new.rot, st_new.P, st_new.rel)):
                 buf[oi] = new[okt]
         if nfull == B:
-            cost_t, H, g, Minv, D = linearise(all_idx, x, st_new)
+            cost_t, H, g, Minv, D = linearise(all_idx, x, st_new, known=(dn, r2n))
             cost = cost_t.detach().double().cpu().numpy().copy()
         elif nfull:
             fullt = torch.from_numpy(full).to(x.device)
             fi = act[fullt]
-            c2, H2, g2, M2, D2 = linearise(fi, x[fi], st_new if nfull == act_np.size else st_new.select(fullt))
+            c2, H2, g2, M2, D2 = linearise(fi, x[fi], st_new if nfull == act_np.size else st_new.select(fullt), known=(dn[full], r2n[full]))
             cost[act_np[full]] = c2.detach().double().cpu().numpy()
             H[fi], g[fi], Minv[fi] = H2, g2, M2
             if D is not None:
