@@ -40,7 +40,7 @@ if "--threads" in sys.argv[:-1]:
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from common import machine, machine_line, write_result  # noqa: E402
+from common import machine, machine_line, speed_probe, write_result  # noqa: E402
 from omnifit_data.body import load_body_model  # noqa: E402
 from omnifit_data.body.geometry import vertex_normals  # noqa: E402
 from omnifit_model.fitting import (  # noqa: E402
@@ -185,7 +185,8 @@ def worker(out_path: str, reps: int, only: str | None = None) -> int:
     configs = CONFIGS if only is None else {only: CONFIGS[only]}
     for cfg in configs.values():  # warm-up: the solver's per-model caches
         fit_to_landmarks(model, inputs["exact"][:1], ids, **cfg)
-    out = {"env": {v: os.environ.get(v) for v in THREAD_VARS}, "torch_threads": torch.get_num_threads(), "pred": {}, "batches": {}}
+    out = {"env": {v: os.environ.get(v) for v in THREAD_VARS}, "torch_threads": torch.get_num_threads(), "pred": {}, "batches": {},
+           "speed_probe_ms": [speed_probe()]}
     n = PRED_BODIES
     for name, *_ in CASES:
         cfgs = {c: v for c, v in (CONFIGS if pinned else {"after": CONFIGS["after"]}).items() if c in configs}  # the issue's table was pinned: before there only
@@ -213,6 +214,7 @@ def worker(out_path: str, reps: int, only: str | None = None) -> int:
                         fit_to_landmarks(model, x[s : s + b], ids, **cfg)
                     times[c].append((time.perf_counter() - t) / count)
             out["batches"][f"{b}|{name}"] = {c: 1000 * float(np.median(times[c])) for c in cfgs}
+    out["speed_probe_ms"].append(speed_probe())
     from omnifit_data.body.fileio import write_json
 
     write_json(out_path, out)
@@ -238,13 +240,17 @@ def run_workers(reps: int) -> dict:
             print(f"predicted landmarks and batch sizes, {label} process, {only} ...", flush=True)
             with tempfile.TemporaryDirectory() as d:
                 path = os.path.join(d, "worker.json")
+                # before: the solver as the issue measured it (numpy, without the compiled kernels)
                 subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", path, "--reps", str(reps), "--only", only],
-                               env=env, check=True)
+                               env={**env, "OMNIFIT_COMPILED": "0"} if only == "before" else env, check=True)
                 with open(path) as f:
                     part = json.load(f)
+            probes = {**merged.get("speed_probe_ms_by_config", {}), only: part["speed_probe_ms"]}
             if not merged:
                 merged = part
+                merged["speed_probe_ms_by_config"] = probes
                 continue
+            merged["speed_probe_ms_by_config"] = probes
             for table in ("pred", "batches"):
                 for key, row in part[table].items():
                     merged[table].setdefault(key, {}).update(row)
@@ -277,9 +283,10 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
     lines = ["### Predicted landmarks: before against after (issue 16)", "",
              f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
              "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
-             "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors); "
+             "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors), in numpy "
+             "as the issue measured it (`OMNIFIT_COMPILED=0`: without the compiled kernels); "
              "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 3e-2, one thread "
-             "scoped inside the call). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
+             "scoped inside the call, the compiled kernels of `omnifit_model.fitting.compiled`). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
              "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions; before and after each in a process of its own (neither sees the thread pools the other left).", "",
              "| input | V2V mean [cm] before | after | MPJPE mean [cm] before | after | iterations before | after | "
@@ -295,6 +302,9 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
               "### Batch size and thread settings (issue 16)", "",
               "ms per body; batch 1: 8 bodies one at a time; batch 8 and 64: one call. The first bodies of the same set "
               "(before: exact input only, as in the issue).", "",
+              "Speed probe (ms, start / end of each worker; about 30 in this machine's fast phases, 60 in its slow ones): "
+              + "; ".join(f"{lab} {c}: {p[0]:.0f} / {p[1]:.0f}" for lab, w in (("default", wd), ("pinned", wp))
+                          for c, p in w.get("speed_probe_ms_by_config", {}).items()) + ".", "",
               "| batch | input | before, default process | before, pinned | after, default process | after, pinned |", "|---|---|---|---|---|---|"]
     for key in wd["batches"]:
         b, name = key.split("|")
@@ -374,7 +384,7 @@ def main() -> int:
         return worker(args.worker, args.reps, args.only)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    t_start, load_start = time.perf_counter(), os.getloadavg()
+    t_start, load_start, probe_start = time.perf_counter(), os.getloadavg(), speed_probe()
     mach = machine()
     model = load_body_model("open")
     ids = model.landmarks(600).indices
@@ -489,6 +499,7 @@ def main() -> int:
     data["scan"] = None if ns == 0 else scan_section(model, ns)
     data["wall_s"] = time.perf_counter() - t_start
     data["loadavg_start_end"] = [load_start, os.getloadavg()]
+    data["speed_probe_ms_start_end"] = [probe_start, speed_probe()]
 
     o, sp_, sc = data["oracle"], data["speed"], data["scan"]
 
@@ -521,7 +532,7 @@ the least-squares row switches it off on the same clouds.
     md = f"""## SMPL-X fitting (issues 5 and 16)
 
 Machine: {machine_line(mach)}; main process: {"pinned to " + str(args.threads) + " thread(s)" if args.threads else "a default process (no thread variables set; `fast` scopes its own threads)"};
-load average at the start / end of the run: {data["loadavg_start_end"][0][0]:.1f} / {data["loadavg_start_end"][1][0]:.1f}; the whole run took {data["wall_s"] / 60:.1f} min.
+load average at the start / end of the run: {data["loadavg_start_end"][0][0]:.1f} / {data["loadavg_start_end"][1][0]:.1f}; speed probe (`common.speed_probe`, a fixed pure-Python loop; lower is faster, this machine reads about 30 ms in its fast phases and 60 ms in its slow ones) at the start / end: {data["speed_probe_ms_start_end"][0]:.0f} / {data["speed_probe_ms_start_end"][1]:.0f} ms; the whole run took {data["wall_s"] / 60:.1f} min.
 
 {pred_md}
 

@@ -49,6 +49,19 @@ def machine() -> dict:
     }
 
 
+def speed_probe(n: int = 5) -> float:
+    """Milliseconds of a fixed pure-Python loop (median of ``n``): a reading of how fast this machine's
+    core runs at the moment. On shared virtual machines it changes by up to 2x over minutes, and
+    every timing taken at that moment with it; benches record it beside their times."""
+    def once() -> float:
+        t, acc = time.perf_counter(), 0
+        for i in range(300_000):
+            acc += i * i
+        return 1000.0 * (time.perf_counter() - t)
+
+    return float(statistics.median(once() for _ in range(n)))
+
+
 def _git_rev() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()

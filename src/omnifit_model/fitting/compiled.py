@@ -28,16 +28,20 @@ The shape Gram is one GEMM of the stacked weighted shape Jacobians.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
-try:  # numba is a dependency; without it (an exotic platform) the numpy reference runs instead
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover - exercised only where numba cannot be installed
+# numba is a dependency; without it (an exotic platform), or with OMNIFIT_COMPILED=0 in the environment
+# (the numpy solver, e.g. to compare against), the numpy references run instead
+AVAILABLE = os.environ.get("OMNIFIT_COMPILED", "1").strip() != "0"
+if AVAILABLE:
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - exercised only where numba cannot be installed
+        AVAILABLE = False
+if not AVAILABLE:
     numba = None
-    AVAILABLE = False
 
 __all__ = ["AVAILABLE", "KernelLayout", "SkinLayout", "kernel_layout", "normal_equations", "pose", "rotations_from_cov", "skin", "skin_layout", "warm"]
 
