@@ -46,6 +46,7 @@ def machine() -> dict:
         "torch_threads": torch.get_num_threads(),
         "date": time.strftime("%Y-%m-%d"),
         "git": _git_rev(),
+        "speed_probe_ms": round(speed_probe(), 1),
     }
 
 
@@ -83,7 +84,9 @@ def time_it(fn: Callable[[], object], repeats: int = 5, warmup: int = 1, min_tim
 
 
 def machine_line(m: dict) -> str:
-    return f"{m['cpu']}, {m['cores']} cores, {m['memory_gb']} GB, Python {m['python']}, torch {m['torch']} ({m['torch_threads']} threads), {m['date']}, git {m['git']}"
+    probe = f", speed probe {m['speed_probe_ms']:.0f} ms (`common.speed_probe`; lower is faster)" if "speed_probe_ms" in m else ""
+    return (f"{m['cpu']}, {m['cores']} cores, {m['memory_gb']} GB, Python {m['python']}, torch {m['torch']} "
+            f"({m['torch_threads']} threads), {m['date']}, git {m['git']}{probe}")
 
 
 def write_result(name: str, data: dict, markdown: str) -> None:
