@@ -608,11 +608,19 @@ def _rotations(cov, out):
 
 
 if AVAILABLE:
-    _cross_block = numba.njit(cache=True, nogil=True, inline="always")(_cross_block)
-    _ne_compiled = numba.njit(cache=True, nogil=True, fastmath=True)(_ne)
-    _pose_compiled = numba.njit(cache=True, nogil=True)(_pose)  # no fastmath: the forward is exact float64
-    _skin_compiled = numba.njit(cache=True, nogil=True, fastmath=True)(_skin)
-    _rotations_compiled = numba.njit(cache=True, nogil=True)(_rotations)
+    def _jit(fn, **kw):
+        """``numba.njit`` with the on-disk cache, or without it where numba finds no writable cache
+        directory (a read-only install without a user cache: every process then compiles once)."""
+        try:
+            return numba.njit(cache=True, nogil=True, **kw)(fn)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return numba.njit(nogil=True, **kw)(fn)
+
+    _cross_block = _jit(_cross_block, inline="always")
+    _ne_compiled = _jit(_ne, fastmath=True)
+    _pose_compiled = _jit(_pose)  # no fastmath: the forward is exact float64
+    _skin_compiled = _jit(_skin, fastmath=True)
+    _rotations_compiled = _jit(_rotations)
 else:  # pragma: no cover
     _ne_compiled = _pose_compiled = _skin_compiled = _rotations_compiled = None
 
