@@ -117,3 +117,28 @@ def test_kernel_layout_checks_its_tree():
     lay = kernels.kernel_layout(np.array([-1, 0, 1]), np.array([[0.0, 0.5, 0.5], [1.0, 0, 0]]))
     assert lay.cover.tolist() == [1, 0]  # the deepest joint above every influence
     assert lay.ex_joint.tolist() == [2]  # joint 2 lies below the first slot's cover
+
+
+def test_environment_switch_runs_the_numpy_solver():
+    """``OMNIFIT_COMPILED=0`` (documented in README) turns the kernels off for the whole process, and the fit
+    still works there, through the numpy reference."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import torch\n"
+        "from omnifit_data.body import load_body_model\n"
+        "from omnifit_model.fitting import compiled, fit_to_landmarks, rigid\n"
+        "from omnifit_model.fitting.api import _kinematics\n"
+        "m = load_body_model('open'); ids = m.landmarks(600).indices\n"
+        "lm = m(m.zero_params(1)).vertices[:, ids].detach()\n"
+        "fit = fit_to_landmarks(m, lm, ids)\n"
+        "assert not compiled.AVAILABLE and not rigid.COMPILED\n"
+        "assert not _kinematics(m, torch.as_tensor(ids)).compiled\n"
+        "print(float(fit.residuals.mean()))\n"
+    )
+    env = {**os.environ, "OMNIFIT_COMPILED": "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert float(out.stdout.strip().splitlines()[-1]) < 1e-3  # metres: the rest pose is fitted exactly
