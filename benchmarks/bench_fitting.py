@@ -384,8 +384,8 @@ def main() -> int:
         return worker(args.worker, args.reps, args.only)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    t_start, load_start, probe_start = time.perf_counter(), os.getloadavg(), speed_probe()
-    mach = machine()
+    t_start, load_start = time.perf_counter(), os.getloadavg()
+    mach = machine()  # its speed probe is the run's first
     model = load_body_model("open")
     ids = model.landmarks(600).indices
     g = torch.Generator().manual_seed(0)
@@ -499,7 +499,7 @@ def main() -> int:
     data["scan"] = None if ns == 0 else scan_section(model, ns)
     data["wall_s"] = time.perf_counter() - t_start
     data["loadavg_start_end"] = [load_start, os.getloadavg()]
-    data["speed_probe_ms_start_end"] = [probe_start, speed_probe()]
+    data["speed_probe_ms_start_end"] = [mach["speed_probe_ms"], speed_probe()]
 
     o, sp_, sc = data["oracle"], data["speed"], data["scan"]
 

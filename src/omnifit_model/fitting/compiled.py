@@ -74,6 +74,13 @@ class KernelLayout:
     anc_l: np.ndarray
 
 
+def _influences(weights: np.ndarray):
+    """Each row's positive entries of ``weights`` [N,J] in CSR form: (ptr N+1, joint, weight)."""
+    infl = weights > 0
+    return (np.concatenate([[0], np.cumsum(infl.sum(1))]).astype(np.int64), np.nonzero(infl)[1].astype(np.int64),
+            np.ascontiguousarray(weights[infl]))
+
+
 def kernel_layout(parents: np.ndarray, weights: np.ndarray) -> KernelLayout:
     """The :class:`KernelLayout` of L slots with skin weights ``weights`` [L,J] (every row with an
     influence) in a tree ``parents`` [J] (parents[0] = -1, parents[k] < k)."""
@@ -92,9 +99,7 @@ def kernel_layout(parents: np.ndarray, weights: np.ndarray) -> KernelLayout:
     common = (infl[:, :, None] <= anc[None]).all(1)  # [i, a]: a is an ancestor-or-self of every influence of i
     cover = np.argmax(np.where(common, depth[None], -1), axis=1)  # the deepest such joint
     W = weights @ insub.T.astype(weights.dtype)  # W[i, k] = sum_{d in sub(k)} w_id
-    infl_ptr = np.concatenate([[0], np.cumsum(infl.sum(1))]).astype(np.int64)
-    infl_joint = np.nonzero(infl)[1].astype(np.int64)
-    infl_w = weights[infl].astype(np.float64)
+    infl_ptr, infl_joint, infl_w = _influences(weights.astype(np.float64))
     # explicit joints: influence the slot (W > 0) and lie strictly below its cover
     below = (W > 0) & ~anc[cover]
     ex_ptr = np.concatenate([[0], np.cumsum(below.sum(1))]).astype(np.int64)
@@ -108,13 +113,13 @@ def kernel_layout(parents: np.ndarray, weights: np.ndarray) -> KernelLayout:
     )
 
 
-def _cross_block(H, r0, c0, Q, sign):
-    """``H[r0:r0+3, c0:c0+3] += sign * (tr(Q) I - Q^T)``; Q 3x3."""
+def _cross_block(H, r0, c0, Q):
+    """``H[r0:r0+3, c0:c0+3] += tr(Q) I - Q^T``; Q 3x3."""
     tr = Q[0, 0] + Q[1, 1] + Q[2, 2]
     for a in range(3):
         for b in range(3):
-            H[r0 + a, c0 + b] -= sign * Q[b, a]
-        H[r0 + a, c0 + a] += sign * tr
+            H[r0 + a, c0 + b] -= Q[b, a]
+        H[r0 + a, c0 + a] += tr
 
 
 def _ne(x, P, R, rel, t, verts, targets, sw, dirs, J_dirs, parent, cover, s_row, infl_ptr, infl_joint, infl_w,
@@ -312,9 +317,9 @@ def _ne(x, P, R, rel, t, verts, targets, sw, dirs, J_dirs, parent, cover, s_row,
                         for q in range(3):
                             Q[a, q] = w2 * U[m, a] * U[m2, q]
                     if e2 >= e:  # the upper triangle only (mirrored at the end)
-                        _cross_block(Hb, pe, 3 + 3 * e2, Q, 1.0)
+                        _cross_block(Hb, pe, 3 + 3 * e2, Q)
                     else:
-                        _cross_block(Hb, 3 + 3 * e2, pe, Q.T, 1.0)
+                        _cross_block(Hb, 3 + 3 * e2, pe, Q.T)
                 H0, H1, H2 = Hb[pe, S0:], Hb[pe + 1, S0:], Hb[pe + 2, S0:]
                 for j in range(K):
                     j0, j1, j2 = Js0[j], Js1[j], Js2[j]
@@ -354,7 +359,7 @@ def _ne(x, P, R, rel, t, verts, targets, sw, dirs, J_dirs, parent, cover, s_row,
                 for q in range(3):
                     Q[a, q] = (Svv[ll, a, q] - Ssv[ll, a] * P[b, ll, q] - P[b, k, a] * Ssv[ll, q]
                                + Sss[ll] * P[b, k, a] * P[b, ll, q])
-            _cross_block(Hb, 3 + 3 * k, 3 + 3 * ll, Q, 1.0)  # k <= l: the upper triangle
+            _cross_block(Hb, 3 + 3 * k, 3 + 3 * ll, Q)  # k <= l: the upper triangle
         # cover path x explicit joint: sum sw^2 (v - s P_k) u_e^T for every k on the cover's root path
         for pr in range(npair):
             e = pair_joint[pr]
@@ -363,7 +368,7 @@ def _ne(x, P, R, rel, t, verts, targets, sw, dirs, J_dirs, parent, cover, s_row,
                 for a in range(3):
                     for q in range(3):
                         Q[a, q] = X[pr, a, q] - P[b, k, a] * X[pr, 3, q]
-                _cross_block(Hb, 3 + 3 * k, 3 + 3 * e, Q, 1.0)  # k above e: the upper triangle
+                _cross_block(Hb, 3 + 3 * k, 3 + 3 * e, Q)  # k above e: the upper triangle
                 k = parent[k]
         # per joint, from its subtree's moments: pose-shape, gradient, translation-pose
         for k in range(J):
@@ -683,10 +688,8 @@ class SkinLayout:
 def skin_layout(v_template: np.ndarray, dirs: np.ndarray, weights: np.ndarray) -> SkinLayout:
     """The :class:`SkinLayout` of a model without pose correctives: v_template Vx3, dirs Vx3xK,
     weights VxJ."""
-    infl = weights > 0
     return SkinLayout(np.ascontiguousarray(v_template.T), np.ascontiguousarray(dirs.transpose(2, 1, 0).reshape(dirs.shape[2], -1)),
-                      np.concatenate([[0], np.cumsum(infl.sum(1))]).astype(np.int64), np.nonzero(infl)[1].astype(np.int64),
-                      np.ascontiguousarray(weights[infl]))
+                      *_influences(weights))
 
 
 def skin(layout: SkinLayout, coeffs: np.ndarray, transl: np.ndarray, rel: np.ndarray) -> np.ndarray:
