@@ -1,4 +1,5 @@
-"""Pinned synthetic evaluation splits: bit-for-bit regeneration, refusal of damaged or changed data, variants."""
+"""Pinned synthetic evaluation splits: regeneration that matches the pin (bit for bit on one machine, within
+the fingerprint tolerances across CPUs), refusal of damaged or changed data, variants."""
 
 from __future__ import annotations
 
@@ -8,7 +9,15 @@ import numpy as np
 import pytest
 
 from omnifit_data.body.fileio import sha256_file
-from omnifit_eval.datasets import SPLITS, EvalSample, load_split, prepare_split, store, synthetic
+from omnifit_eval.datasets import (
+    SPLITS,
+    EvalSample,
+    fingerprint,
+    load_split,
+    prepare_split,
+    store,
+    synthetic,
+)
 from omnifit_eval.datasets.registry import pinned
 
 MINI = "synth-cape-v1-mini"
@@ -24,10 +33,49 @@ def mini_copy(synth_cape_mini, tmp_path):
 def test_fresh_process_regeneration_matches_the_pin(synth_cape_mini):
     pin = pinned(MINI)
     assert pin is not None and len(pin) == 64
-    assert sha256_file(synth_cape_mini / MINI / store.MANIFEST) == pin
+    assert sha256_file(synthetic.PINS_DIR / f"{MINI}.json") == pin
+    man = store.read_manifest(synth_cape_mini / MINI, MINI)
+    fam = synthetic.FAMILIES[MINI]
+    assert synthetic.pin_problems(fam, man, synthetic.load_pin(fam, pin, MINI), synth_cape_mini / MINI) == []
     split = load_split(MINI, root=synth_cape_mini)
     assert split.sha256 == pin and len(split) == 16 and split.source == "synthetic"
     assert split.ids() == [f"{i:06d}" for i in range(16)]
+
+
+def test_pin_files_agree_with_pinned_json_and_with_each_other():
+    """Every pinned family has its pin file (pinned.json holds its sha256); a -mini pin is the first 16
+    samples of its full family's pin (the same files)."""
+    import json
+
+    for name in synthetic.FAMILIES:
+        pin = synthetic.load_pin(synthetic.FAMILIES[name], pinned(name), name)
+        assert pin["family"] == name and len(pin["samples"]) == synthetic.FAMILIES[name].num_samples
+        assert [x["id"] for x in pin["samples"]] == [f"{i:06d}" for i in range(len(pin["samples"]))]
+    for full in ("synth-cape-v1", "synth-4ddress-v1"):
+        a = json.loads((synthetic.PINS_DIR / f"{full}.json").read_text())["samples"]
+        b = json.loads((synthetic.PINS_DIR / f"{full}-mini.json").read_text())["samples"]
+        assert a[:16] == b
+    with pytest.raises(ValueError, match=rf"split {MINI}: .*{MINI}\.json has sha256 .*pinned\.json says 0+"):
+        synthetic.load_pin(synthetic.FAMILIES[MINI], "0" * 64, MINI)
+
+
+def test_fingerprint_tolerances():
+    rng = np.random.default_rng(0)
+    arrays = {"points_full": rng.normal(size=(2000, 3)).astype(np.float32), "vertices": rng.normal(size=(50, 3)),
+              "surface_faces": np.arange(30, dtype=np.int32).reshape(10, 3), "metadata_json": np.zeros(4, np.uint8)}
+    ref = fingerprint.fingerprint(arrays)
+    assert set(ref) == {"points_full", "vertices", "surface_faces"} and "nearest" in ref["points_full"]
+    assert fingerprint.deviations(ref, ref, "s") == []
+    # within tolerance: floating-point noise on the body, a cloud re-drawn from the same surface
+    near = dict(arrays, vertices=arrays["vertices"] + 1e-7, points_full=arrays["points_full"] + np.float32(3e-3))
+    assert fingerprint.deviations(ref, fingerprint.fingerprint(near), "s") == []
+    # outside: a body moved by 0.1 mm, a cloud by 3 cm, a denser or noisier cloud, one face fewer
+    for change, what in ((dict(vertices=arrays["vertices"] + 1e-4), "'vertices' mean"),
+                         (dict(points_full=arrays["points_full"] + np.float32(0.03)), "'points_full' mean"),
+                         (dict(points_full=arrays["points_full"] * np.float32(1.01)), "'points_full' nearest"),
+                         (dict(surface_faces=arrays["surface_faces"][:-1]), "'surface_faces' has shape")):
+        lines = fingerprint.deviations(ref, fingerprint.fingerprint(dict(arrays, **change)), "sample 000004")
+        assert lines and all(x.startswith("sample 000004: ") for x in lines) and what in lines[0], (what, lines)
 
 
 def test_prepare_keeps_a_verified_folder(synth_cape_mini):
@@ -57,7 +105,7 @@ def test_flipped_byte_in_the_manifest_is_refused(mini_copy):
     p = mini_copy / MINI / store.MANIFEST
     text = p.read_text().replace('"num_samples": 16', '"num_samples": 17')
     p.write_text(text)
-    with pytest.raises(ValueError, match=rf"split {MINI}: .*split.json has sha256 .* the pinned one is"):
+    with pytest.raises(ValueError, match=rf"split {MINI}: this is not the pinned {MINI}: .*split.json describes another generator or config"):
         load_split(MINI, root=mini_copy)
 
 
@@ -68,35 +116,63 @@ def test_missing_split_names_the_command(tmp_path):
         load_split("synth-cape-v9", root=tmp_path)
 
 
-def test_changed_generator_is_refused(mini_copy, monkeypatch):
-    """A generator whose output changed cannot reproduce the pin. The change is simulated (the stored
-    sample with its points moved by 1 micrometre) so that the test does not pay for a synthesis."""
+def _regenerate_sample_3(mini_copy, monkeypatch, change):
+    """Prepare the mini family again with sample 3 ``change``d (a simulated generator, so that the test does
+    not pay for a synthesis); returns the sample-3 line of the new split.json."""
     folder = mini_copy / MINI
     (folder / store.MANIFEST).unlink()
-    original = folder / store.sample_file(3)
-    shutil.move(original, mini_copy / "kept.safetensors")
+    shutil.move(folder / store.sample_file(3), mini_copy / "kept.safetensors")
+    spec = synthetic._manifest(synthetic.FAMILIES[MINI], [])  # the real header (the body model is not patched yet)
 
     def changed(family, index, body_model):
         arrays, meta = store.read_sample(mini_copy / "kept.safetensors")
-        arrays["points_full"] = arrays["points_full"] + np.float32(1e-6)
-        return arrays, meta
+        arrays.pop("metadata_json", None)
+        return change(arrays), meta
 
     monkeypatch.setattr(synthetic, "sample_arrays", changed)
     monkeypatch.setattr(synthetic, "_body", lambda: None)
-    monkeypatch.setattr(synthetic, "_manifest", lambda fam, entries: {"family": fam.name, "samples": entries})
-    with pytest.raises(ValueError, match=rf"split {MINI}: the regenerated data .* does not match the pinned sha256.*bump the split version \(synth-cape-v2-mini\)"):
-        prepare_split(MINI, root=mini_copy, progress=False)
+    monkeypatch.setattr(synthetic, "_manifest", lambda fam, entries: {**spec, "samples": entries})
+    prepare_split(MINI, root=mini_copy, progress=False)
+    return store.read_manifest(folder, MINI)["samples"][3]
+
+
+def test_changed_generator_is_refused(mini_copy, monkeypatch):
+    """A generator whose output changed cannot reproduce the pin: here sample 3's body is moved by 0.1 mm."""
+    def moved(arrays):
+        return dict(arrays, vertices=arrays["vertices"] + np.float32(1e-4))
+
+    with pytest.raises(ValueError, match=rf"split {MINI}: the regenerated data does not match the pin .*sample 000003: 'vertices' mean.*bump the split version \(synth-cape-v2-mini\)"):
+        _regenerate_sample_3(mini_copy, monkeypatch, moved)
+
+
+def test_another_cpus_bytes_are_the_pinned_family(mini_copy, monkeypatch):
+    """Another CPU's last bits (and a partial cloud re-drawn from the same visible surface) change the file's
+    bytes, not the family: prepare accepts it, and the split keeps its pinned identity."""
+    before = store.read_manifest(mini_copy / MINI, MINI)["samples"][3]
+
+    def other_cpu(arrays):
+        rng = np.random.default_rng(1)  # 10 % of the partial points swapped for others 2 mm off the surface
+        part = arrays["points_partial"].copy()
+        swap = rng.choice(len(part), len(part) // 10, replace=False)
+        part[swap] = part[rng.choice(len(part), len(swap))] + np.float32(2e-3)
+        return dict(arrays, vertices=arrays["vertices"] + np.float32(1e-7), points_partial=part)
+
+    line = _regenerate_sample_3(mini_copy, monkeypatch, other_cpu)
+    assert line["sha256"] != before["sha256"]
+    assert load_split(MINI + "-partial", root=mini_copy).sha256 == pinned(MINI)
 
 
 def test_interrupted_prepare_resumes(mini_copy):
     folder = mini_copy / MINI
+    before = sha256_file(folder / store.MANIFEST)
     (folder / store.MANIFEST).unlink()
     for i in (2, 9):
         (folder / store.sample_file(i)).unlink()
     (folder / "samples" / ".000002.safetensors.x.tmp").write_bytes(b"half")
     kept = {p.name: p.stat().st_mtime_ns for p in (folder / "samples").glob("*.safetensors")}
     prepare_split(MINI, root=mini_copy, progress=False)
-    assert sha256_file(folder / store.MANIFEST) == pinned(MINI)
+    assert sha256_file(folder / store.MANIFEST) == before  # the same bytes again, on one machine
+    assert load_split(MINI, root=mini_copy).sha256 == pinned(MINI)
     assert not list((folder / "samples").glob(".*.tmp"))
     now = {p.name: p.stat().st_mtime_ns for p in (folder / "samples").glob("*.safetensors")}
     assert {k: now[k] for k in kept} == kept and len(now) == 16

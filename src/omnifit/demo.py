@@ -1,7 +1,7 @@
 """``make demo`` / ``omnifit demo``: the toolkit's main job, end to end, as a small benchmark.
 
 It prepares the four ``-mini`` splits (both presets, full and partial clouds; 16 samples each,
-regenerated bit for bit and checked against their pinned sha256), runs every available method of
+regenerated and checked against their pins), runs every available method of
 ``configs/eval/demo.yaml`` on each (``omnifit-compact`` is skipped with a note while its checkpoint
 is absent), fills a fresh leaderboard ``runs/demo/leaderboard.sqlite`` and writes
 ``runs/demo/report.html``, ``report.md`` and ``report.json``; then prints where the report is and

@@ -66,7 +66,7 @@ def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
 
 
 def register(subparsers) -> None:
-    pr = subparsers.add_parser("prepare", help="regenerate (synthetic) or check (real) a split and verify its pinned sha256")
+    pr = subparsers.add_parser("prepare", help="regenerate (synthetic) or check (real) a split and verify it against its pin")
     pr.add_argument("split", metavar="SPLIT", help="split name, e.g. synth-cape-v1-mini (omnifit eval list shows all)")
     pr.add_argument("--root", default=None, help="output / data folder (default: $OMNIFIT_DATA/eval or ./data/eval)")
     pr.add_argument("--workers", type=int, default=None, help="generation processes (default: up to 2)")

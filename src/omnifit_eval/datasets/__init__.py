@@ -3,7 +3,7 @@
 ::
 
     from omnifit_eval.datasets import load_split, prepare_split, SPLITS
-    prepare_split("synth-cape-v1-mini")          # regenerate bit for bit, verify the pinned sha256
+    prepare_split("synth-cape-v1-mini")          # regenerate, verify against the pin
     split = load_split("synth-cape-v1-mini-partial")
     sample = split[0]                            # EvalSample: points, vertices, joints, landmarks, surface, ...
 
@@ -26,8 +26,9 @@ def prepare_split(name: str, root: str | os.PathLike | None = None, progress: bo
                   **options) -> Path:
     """Make split ``name`` ready to load and verify it; returns the folder its files are in.
 
-    Synthetic splits are regenerated bit for bit (only what is missing; a folder that verifies is
-    kept) and checked against the pinned sha256; a mismatch raises ValueError naming the split.
+    Synthetic splits are regenerated (only what is missing; a folder that verifies is kept) and
+    checked against their pin (the spec, and every sample's fingerprint within the tolerances of
+    :mod:`~omnifit_eval.datasets.fingerprint`); a mismatch raises ValueError naming the split.
     Real datasets cannot be regenerated: their frame selection is checked against its pin and every
     selected frame's files must exist under ``root``.
 

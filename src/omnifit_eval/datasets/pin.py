@@ -1,9 +1,12 @@
-"""Maintainer tool: regenerate synthetic families and write their sha256 into ``pinned.json``.
+"""Maintainer tool: regenerate synthetic families, write their pin files and those files' sha256 into ``pinned.json``.
 
     python -m omnifit_eval.datasets.pin synth-cape-v1-mini synth-4ddress-v1-mini [--root DIR] [--workers N]
 
-Run it only for a new family version (after a generator change, bump the version in
-:mod:`~omnifit_eval.datasets.synthetic` first): a pinned family must never change its hash.
+A synthetic family's pin is ``pins/<family>.json``: the sha256 of its spec and every sample's
+numeric fingerprint (:mod:`~omnifit_eval.datasets.fingerprint`); ``pinned.json`` holds that file's
+sha256, which is the family's identity (``Split.sha256``) on every machine. Run it only for a new
+family version (after a generator change, bump the version in :mod:`~omnifit_eval.datasets.synthetic`
+first): a pinned family must never change its pin.
 Real splits pin the sha256 of their frame selection (:func:`omnifit_eval.datasets.real.selection_sha256`).
 """
 
@@ -14,12 +17,20 @@ import json
 import sys
 from pathlib import Path
 
-from omnifit_data.body.fileio import write_json
+from omnifit_data.body.fileio import atomic_write, sha256_file, write_json
 from omnifit_eval.datasets.registry import PINNED_PATH, SPLITS, default_root
 
-NOTE = ("sha256 of each synthetic family's split.json (which lists every sample file's sha256) and of each real "
-        "split's frame selection; written by `python -m omnifit_eval.datasets.pin`. Never change an entry: "
-        "bump the split version instead.")
+NOTE = ("sha256 of each synthetic family's pin file (pins/<family>.json: its spec's sha256 and every sample's "
+        "numeric fingerprint) and of each real split's frame selection; written by `python -m omnifit_eval.datasets.pin`. "
+        "Never change an entry: bump the split version instead.")
+
+
+def _write_pin(path: Path, pin: dict) -> None:
+    """A pin file, atomically: its header indented, one compact line per sample (small, and diffs read per sample)."""
+    head = json.dumps({k: v for k, v in pin.items() if k != "samples"}, indent=1)[:-2]
+    lines = ",\n  ".join(json.dumps(s, separators=(",", ":")) for s in pin["samples"])
+    with atomic_write(path, "w") as f:
+        f.write(f'{head},\n "samples": [\n  {lines}\n ]\n}}\n')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--replace", action="store_true", help="overwrite an existing pin (only for an unreleased version)")
     args = ap.parse_args(argv)
-    from omnifit_eval.datasets.synthetic import FAMILIES, prepare_family
+    from omnifit_eval.datasets import store
+    from omnifit_eval.datasets.synthetic import FAMILIES, PINS_DIR, prepare_family, spec_sha256
 
     data = json.loads(PINNED_PATH.read_text()) if PINNED_PATH.is_file() else {}
     pins = data.setdefault("splits", {})
@@ -40,8 +52,16 @@ def main(argv: list[str] | None = None) -> int:
         if key in FAMILIES:
             fam = FAMILIES[key]
             root = Path(args.root) if args.root else default_root("synthetic")
-            _, sha = prepare_family(fam, root, None, workers=args.workers)
-            pins[key] = {"sha256": sha, "num_samples": fam.num_samples, "generator_version": fam.sample_spec()["generator_version"]}
+            folder, _ = prepare_family(fam, root, None, workers=args.workers)
+            man = json.loads((folder / store.MANIFEST).read_text())
+            PINS_DIR.mkdir(exist_ok=True)
+            pin = {"family": key, "spec_sha256": spec_sha256(man), "num_samples": fam.num_samples,
+                   "note": "the same on every machine: sample files' bytes differ between CPUs, their fingerprints "
+                           "agree within omnifit_eval.datasets.fingerprint.TOLERANCE",
+                   "samples": [{"id": s["id"], "fingerprint": s["fingerprint"]} for s in man["samples"]]}
+            _write_pin(PINS_DIR / f"{key}.json", pin)
+            pins[key] = {"sha256": sha256_file(PINS_DIR / f"{key}.json"), "num_samples": fam.num_samples,
+                         "generator_version": fam.sample_spec()["generator_version"]}
         elif key in SPLITS and SPLITS[key].source != "synthetic":
             from omnifit_eval.datasets.real import selection_sha256
 

@@ -11,8 +11,10 @@ could differ between machines), so a file's sha256 identifies its content. Its o
 metadata is *not* byte-stable (it is a hash map whose order changes from process to process), so
 the metadata travels as canonical JSON in a uint8 tensor ``metadata_json`` instead. The
 manifest is canonical JSON (sorted keys, no times, no host names) and lists each sample file's
-sha256, so **the sha256 of ``split.json`` is the family's hash**: it changes when any byte of any
-sample file changes. That hash is what ``pinned.json`` pins.
+sha256 and its arrays' numeric fingerprint (:mod:`~omnifit_eval.datasets.fingerprint`), so the
+sha256 of ``split.json`` identifies these bytes on this machine (it changes when any byte of any
+sample file changes). What ``pinned.json`` pins is machine-independent: the spec and the
+fingerprints (see :mod:`~omnifit_eval.datasets.synthetic`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ __all__ = ["MANIFEST", "FORMAT", "SCHEMA", "sample_file", "write_sample", "read_
 
 MANIFEST = "split.json"
 FORMAT = "omnifit-eval-split"
-SCHEMA = 1
+SCHEMA = 2  # 2: every sample line carries its arrays' fingerprint
 SAMPLES_DIR = "samples"
 META_KEY = "metadata_json"
 
@@ -104,7 +106,7 @@ def read_manifest(root: str | os.PathLike, split: str) -> dict[str, Any]:
         if key not in man:
             raise ValueError(f"split {split}: {path}: missing field '{key}'")
     for j, s in enumerate(man["samples"]):
-        miss = [k for k in ("id", "file", "sha256", "bytes") if k not in s]
+        miss = [k for k in ("id", "file", "sha256", "bytes", "fingerprint") if k not in s]
         if miss:
             raise ValueError(f"split {split}: {path}: samples[{j}] lacks field(s) {miss}")
     return man

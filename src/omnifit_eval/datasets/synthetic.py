@@ -35,10 +35,16 @@ training sample uses. The mix component draw of the training configs (``SeedSequ
 selects a config, not a seed, so it does not enter. The version number does not enter the seed:
 ``-v2`` after a generator change re-draws the same seeds with the new code.
 
-**Pinning.** ``pinned.json`` holds the sha256 of each family's ``split.json`` (see
-:mod:`~omnifit_eval.datasets.store`). ``prepare`` regenerates a family bit for bit and refuses with a
-message naming the split when its hash differs from the pin; a generator change must bump the
-version (a new family name) and pin it (``python -m omnifit_eval.datasets.pin``).
+**Pinning.** A family's pin is ``pins/<family>.json``: the sha256 of its spec (everything
+``split.json`` says about how the family is made) and every sample's numeric fingerprint
+(:mod:`~omnifit_eval.datasets.fingerprint`); ``pinned.json`` holds that file's sha256, the family's
+identity (``Split.sha256``). ``prepare`` regenerates a family (on one machine the same bytes every
+time, whatever the number of workers) and refuses, with a message naming the split and the first
+samples and arrays that differ, when its spec differs from the pin or a fingerprint lies outside the
+tolerances. The sample files' bytes are not pinned: they differ between CPUs in the last bits (and a
+partial cloud can be another random subset of the same visible surface), see the fingerprint module.
+``split.json`` lists every file's sha256, so loading still refuses a damaged file. A generator change
+must bump the version (a new family name) and pin it (``python -m omnifit_eval.datasets.pin``).
 """
 
 from __future__ import annotations
@@ -54,10 +60,11 @@ import numpy as np
 
 from omnifit_data.body.fileio import sha256_file
 from omnifit_eval.datasets import store
+from omnifit_eval.datasets.fingerprint import deviations, fingerprint
 from omnifit_eval.datasets.types import EvalSample, Split
 
 __all__ = ["EVAL_SEED_BASE", "PRESET_SLOT", "SynthFamily", "Variant", "FAMILIES", "VARIANTS", "eval_seed",
-           "sample_arrays", "prepare_family", "open_family", "family_split"]
+           "sample_arrays", "prepare_family", "open_family", "family_split", "spec_sha256", "load_pin", "pin_problems"]
 
 EVAL_SEED_BASE = 1 << 63
 PRESET_SLOT = {"cape_like": 0, "4ddress_like": 1}
@@ -66,6 +73,8 @@ SEED_RULE = ("eval_seed_i = 2**63 + preset_slot * 2**32 + i (cape_like 0, 4ddres
 FULL_POINTS = 20_000
 PARTIAL_POINTS = 5_000
 PARAM_PREFIX = "param."
+#: one pin file per family: its spec's sha256 and every sample's fingerprint
+PINS_DIR = Path(__file__).with_name("pins")
 
 
 def eval_seed(preset: str, index: int) -> int:
@@ -196,11 +205,16 @@ def _body():
     return _BODY["open"]
 
 
+def _entry(family: SynthFamily, index: int, arrays: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, Any]:
+    """A sample's line in ``split.json``: id, file, seed, the file's sha256 and size, the arrays' fingerprint."""
+    return {"id": f"{index:06d}", "file": store.sample_file(index), "seed": str(eval_seed(family.preset, index)),
+            **info, "fingerprint": fingerprint(arrays)}
+
+
 def _write_one(family: SynthFamily, root: str, index: int) -> tuple[int, dict[str, Any]]:
     arrays, metadata = sample_arrays(family, index, _body())
     info = store.write_sample(Path(root) / store.sample_file(index), arrays, metadata)
-    return index, {"id": metadata["id"], "file": store.sample_file(index), "seed": str(eval_seed(family.preset, index)),
-                   **info}
+    return index, _entry(family, index, arrays, info)
 
 
 def _init_worker() -> None:
@@ -225,21 +239,60 @@ def _manifest(family: SynthFamily, entries: list[dict[str, Any]]) -> dict[str, A
             "samples": entries}
 
 
-def _trusted_hashes(folder: Path, pinned: str | None) -> dict[str, str]:
-    """Per-file sha256s of an existing ``split.json`` that matches the pin (so they are the pinned files'), else {}."""
+def spec_sha256(manifest: dict[str, Any]) -> str:
+    """sha256 of everything a manifest says about how its family was made (all of it but the samples):
+    the same on every machine."""
+    import hashlib
+
+    return hashlib.sha256(store.canonical_json({k: v for k, v in manifest.items() if k != "samples"})).hexdigest()
+
+
+def load_pin(family: SynthFamily, pinned: str, split_name: str) -> dict[str, Any]:
+    """The pin file of ``family`` (``pins/<family>.json``), checked against its sha256 in ``pinned.json``."""
+    path = PINS_DIR / f"{family.name}.json"
+    if not path.is_file():
+        raise ValueError(f"split {split_name}: {path} is missing (pinned.json pins {family.name} to it)")
+    if sha256_file(path) != pinned:
+        raise ValueError(f"split {split_name}: {path} has sha256 {sha256_file(path)}, pinned.json says {pinned}")
+    return json.loads(path.read_text())
+
+
+def pin_problems(family: SynthFamily, manifest: dict[str, Any], pin: dict[str, Any], path: Path) -> list[str]:
+    """Why the family in ``manifest`` (``path``: its split.json) is not the pinned one (empty: it is): its
+    spec differs, or a sample's fingerprint lies outside the tolerances (:mod:`~omnifit_eval.datasets.fingerprint`)."""
+    if spec_sha256(manifest) != pin["spec_sha256"]:
+        return [f"{path} describes another generator or config (spec sha256 {spec_sha256(manifest)}, "
+                f"the pin's {pin['spec_sha256']})"]
+    got, ref = manifest.get("samples", []), pin["samples"]
+    if len(got) != family.num_samples or len(ref) != family.num_samples:
+        return [f"{path}: field 'samples' lists {len(got)} samples, {family.name} has {family.num_samples}"]
+    out = []
+    for g, r in zip(got, ref):
+        if g.get("id") != r["id"] or "fingerprint" not in g:
+            out.append(f"{path}: sample {g.get('id')!r} has no fingerprint for pinned sample {r['id']}")
+        else:
+            out += deviations(r["fingerprint"], g["fingerprint"], f"sample {r['id']}")
+    return out
+
+
+def _verified_manifest(family: SynthFamily, folder: Path, pin: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The folder's ``split.json`` where it is the pinned family's (spec and fingerprints), else None."""
     path = folder / store.MANIFEST
-    if pinned is None or not path.is_file() or sha256_file(path) != pinned:
-        return {}
-    with contextlib.suppress(ValueError, KeyError, TypeError):
-        return {s["file"]: s["sha256"] for s in json.loads(path.read_text())["samples"]}
-    return {}
+    if pin is None or not path.is_file():
+        return None
+    with contextlib.suppress(ValueError, KeyError, TypeError, FileNotFoundError):
+        man = store.read_manifest(folder, family.name)
+        if not pin_problems(family, man, pin, path):
+            return man
+    return None
 
 
-def _kept(family: SynthFamily, root: Path, trusted: dict[str, str]) -> dict[int, dict[str, Any]]:
-    """Finished sample files that can stay: whole (writes are atomic), of this family's spec, and, where the
-    pinned manifest is at hand (``trusted``), equal to the pinned file. Others are deleted."""
+def _kept(family: SynthFamily, root: Path, trusted: dict[str, Any] | None) -> dict[int, dict[str, Any]]:
+    """Finished sample files that can stay: whole (writes are atomic), of this family's spec, and, where a
+    manifest that matches the pin is at hand (``trusted``), equal to the file it lists. Others are deleted."""
     for tmp in (root / store.SAMPLES_DIR).glob(".*.tmp"):
         tmp.unlink()
+    listed = {s["file"]: s for s in trusted["samples"]} if trusted else {}
     keep: dict[int, dict[str, Any]] = {}
     for i in range(family.num_samples):
         rel = store.sample_file(i)
@@ -247,15 +300,17 @@ def _kept(family: SynthFamily, root: Path, trusted: dict[str, str]) -> dict[int,
         if not p.is_file():
             continue
         sha = sha256_file(p)
+        if rel in listed and listed[rel]["sha256"] == sha:
+            keep[i] = listed[rel]
+            continue
         try:
-            _, meta = store.read_sample(p)
+            arrays, meta = store.read_sample(p)
         except ValueError:
-            meta = {}
-        if meta.get("spec") != family.spec_hash() or meta.get("id") != f"{i:06d}" or (trusted and trusted.get(rel) != sha):
+            arrays, meta = {}, {}
+        if meta.get("spec") != family.spec_hash() or meta.get("id") != f"{i:06d}" or rel in listed:
             p.unlink()
             continue
-        keep[i] = {"id": meta["id"], "file": rel, "seed": str(eval_seed(family.preset, i)), "sha256": sha,
-                   "bytes": p.stat().st_size}
+        keep[i] = _entry(family, i, arrays, {"sha256": sha, "bytes": p.stat().st_size})
     return keep
 
 
@@ -286,40 +341,50 @@ def _generate(family: SynthFamily, root: Path, todo: list[int], workers: int, ad
     return out
 
 
+def _problem_text(problems: list[str], limit: int = 3) -> str:
+    more = f" (and {len(problems) - limit} more)" if len(problems) > limit else ""
+    return "; ".join(problems[:limit]) + more
+
+
 def prepare_family(family: SynthFamily, root: str | os.PathLike, pinned: str | None, split_name: str | None = None,
                    workers: int = 1, progress: bool = True) -> tuple[Path, str]:
-    """Generate (or finish, or just verify) ``family`` in ``root/family.name``; returns (folder, sha256).
+    """Generate (or finish, or just verify) ``family`` in ``root/family.name``; returns (folder, sha256 of
+    its ``split.json``: these bytes, on this machine).
 
-    A folder that already verifies against ``pinned`` is left as it is. Otherwise missing or damaged
-    samples are generated (finished files of an interrupted run are kept: writes are atomic, so a
-    file that exists is whole; where the folder's ``split.json`` is the pinned one, a file must also
-    match its listed sha256), ``split.json`` is written and its sha256 compared with ``pinned``; a
-    mismatch raises ValueError naming ``split_name``. ``pinned=None`` (a family not pinned yet) skips the
-    comparison.
+    A folder that already verifies against ``pinned`` (the sha256 of the family's pin file) is left as
+    it is. Otherwise missing or damaged samples are generated (finished files of an interrupted run
+    are kept: writes are atomic, so a file that exists is whole; where the folder's ``split.json``
+    matches the pin, a file must also match its listed sha256), ``split.json`` is written and compared
+    with the pin: the same spec, and every sample's fingerprint within the tolerances
+    (:mod:`~omnifit_eval.datasets.fingerprint`); a mismatch raises ValueError naming ``split_name``.
+    ``pinned=None`` (a family not pinned yet) skips the comparison.
     """
     name = split_name or family.name
     folder = Path(root) / family.name
-    if pinned is not None and (folder / store.MANIFEST).is_file():
+    pin = load_pin(family, pinned, name) if pinned is not None else None
+    if pin is not None and (folder / store.MANIFEST).is_file():
         with contextlib.suppress(ValueError, FileNotFoundError):
             open_family(family, root, pinned, name, verify="full")
-            return folder, pinned
+            return folder, sha256_file(folder / store.MANIFEST)
     (folder / store.SAMPLES_DIR).mkdir(parents=True, exist_ok=True)
-    keep = _kept(family, folder, _trusted_hashes(folder, pinned))
+    keep = _kept(family, folder, _verified_manifest(family, folder, pin))
     todo = [i for i in range(family.num_samples) if i not in keep]
     from omnifit_data.progress import progress as progress_bar
 
     with progress_bar(family.num_samples, len(keep), f"prepare {name} -> {folder}", enabled=progress) as advance:
         entries = {**keep, **_generate(family, folder, todo, workers, advance)}
-    sha = store.write_manifest(folder, _manifest(family, [entries[i] for i in range(family.num_samples)]))
-    if pinned is not None and sha != pinned:
+    man = _manifest(family, [entries[i] for i in range(family.num_samples)])
+    sha = store.write_manifest(folder, man)
+    problems = pin_problems(family, man, pin, folder / store.MANIFEST) if pin is not None else []
+    if problems:
         bumped = family.name.replace(f"-v{family.version}", f"-v{family.version + 1}")
         kept = (f" ({len(keep)} sample files were kept from an earlier run: if that run used other code, "
                 f"delete {folder} and prepare again)") if keep else ""
         raise ValueError(
-            f"split {name}: the regenerated data (sha256 {sha}) does not match the pinned sha256 {pinned} "
-            f"(src/omnifit_eval/datasets/pinned.json): the generator's output changed, so these are not the samples "
-            f"of the pinned {family.name}; a generator change must bump the split version ({bumped}) and pin it "
-            f"(python -m omnifit_eval.datasets.pin){kept}")
+            f"split {name}: the regenerated data does not match the pin (src/omnifit_eval/datasets/pins/"
+            f"{family.name}.json): {_problem_text(problems)}. The generator's output changed, so these are not the "
+            f"samples of the pinned {family.name}; a generator change must bump the split version ({bumped}) and "
+            f"pin it (python -m omnifit_eval.datasets.pin){kept}")
     return folder, sha
 
 
@@ -327,23 +392,20 @@ def open_family(family: SynthFamily, root: str | os.PathLike, pinned: str | None
                 verify: str = "full") -> dict[str, Any]:
     """Read and verify a prepared family; returns its manifest.
 
-    ``verify``: ``"full"`` hashes ``split.json`` and every sample file; ``"manifest"`` hashes
-    ``split.json`` and checks the sample files' sizes only (for worker processes of a run whose
-    driver verified in full).
+    The manifest must match the pin (its spec, and every sample's fingerprint within the tolerances)
+    and list every sample file's size and sha256. ``verify``: ``"full"`` hashes every sample file;
+    ``"manifest"`` checks their sizes only (for worker processes of a run whose driver verified in full).
     """
     if verify not in ("full", "manifest"):
         raise ValueError(f"verify must be 'full' or 'manifest', got {verify!r}")
     folder = Path(root) / family.name
     man = store.read_manifest(folder, split_name)
-    sha = sha256_file(folder / store.MANIFEST)
     if pinned is None:
         raise ValueError(f"split {split_name}: no sha256 is pinned for {family.name} in src/omnifit_eval/datasets/pinned.json")
-    if sha != pinned:
-        raise ValueError(f"split {split_name}: {folder / store.MANIFEST} has sha256 {sha}, the pinned one is {pinned}: "
-                         f"this is not the pinned {family.name} (regenerate it with `omnifit eval prepare {split_name}`)")
-    if len(man["samples"]) != family.num_samples:
-        raise ValueError(f"split {split_name}: {folder / store.MANIFEST}: field 'samples' lists {len(man['samples'])} "
-                         f"samples, {family.name} has {family.num_samples}")
+    problems = pin_problems(family, man, load_pin(family, pinned, split_name), folder / store.MANIFEST)
+    if problems:
+        raise ValueError(f"split {split_name}: this is not the pinned {family.name}: {_problem_text(problems)} "
+                         f"(regenerate it with `omnifit eval prepare {split_name}`)")
     bad = []
     for s in man["samples"]:
         p = folder / s["file"]
@@ -354,8 +416,7 @@ def open_family(family: SynthFamily, root: str | os.PathLike, pinned: str | None
         elif verify == "full" and sha256_file(p) != s["sha256"]:
             bad.append(f"{s['file']} does not match its sha256")
     if bad:
-        more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
-        raise ValueError(f"split {split_name}: {folder}: {'; '.join(bad[:5])}{more}; "
+        raise ValueError(f"split {split_name}: {folder}: {_problem_text(bad, 5)}; "
                          f"regenerate it with `omnifit eval prepare {split_name}`")
     return man
 

@@ -69,8 +69,9 @@ class Split:
 
     Attributes:
         name: e.g. ``"synth-cape-v1-mini-partial"``.
-        sha256: hash of the split's data, as pinned in the repository (for a real dataset: of its
-            frame selection, see :mod:`omnifit_eval.datasets.registry`).
+        sha256: the split's identity, as pinned in the repository: for a synthetic split the sha256 of its
+            pin file (spec and per-sample fingerprints, the same on every machine); for a real dataset of
+            its frame selection (see :mod:`omnifit_eval.datasets.registry`).
         source: ``"synthetic"``, ``"cape"`` or ``"4ddress"``.
         body_model: the ground truth's body model spec (``"open"`` or a path); ``body_model_checksum`` its checksum.
         landmark_ids: M int64 vertex ids of ``EvalSample.landmarks``, or None.
