@@ -70,7 +70,7 @@ def test_subsampling_is_seeded(tiny_pipe, open_model):
 
 def test_confidence_from_spread():
     s = torch.tensor([0.005, 0.02, 0.04, 0.2])
-    assert torch.allclose(confidence_from_spread(s), torch.tensor([1.0, 1.0, 0.25, 0.01]))
+    assert torch.allclose(confidence_from_spread(s), torch.tensor([1.0, 1.0, 0.5, 0.1]))
 
 
 @pytest.mark.parametrize("make, match", [

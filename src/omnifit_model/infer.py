@@ -122,11 +122,17 @@ def parse_scale(value, option: str = "scale") -> str | float:
 
 
 def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.02) -> torch.Tensor:
-    """Per-landmark fitting weights from predicted spreads [.., M] (metres): ``min(1, (s0 / spread)^2)``.
+    """Per-landmark fitting weights from predicted spreads [.., M] (metres): ``min(1, s0 / spread)``.
 
-    A landmark whose expected error is within ``s0`` (2 cm) counts fully; one of 10 cm counts 1/25.
+    A landmark whose expected error is within ``s0`` (2 cm) counts fully; one of 10 cm counts 1/5.
+    The power is a measured choice: on the validation shards (``configs/data/val_compact.yaml``, 256
+    bodies, 5,000 points, random yaw) weights ``(s0 / spread)^2`` fitted partial clouds *worse* than
+    uniform weights on average (-0.035 cm, 95 % interval [-0.132, +0.028]), ``s0 / spread`` better
+    (+0.023 cm, [+0.008, +0.039]; full clouds +0.041, [+0.022, +0.067]). The spread is a learned
+    confidence, not a calibrated variance: squaring it trusts its ratios too much. (The weights' overall
+    scale does not matter where the clamp does not bind: ``s0`` of 1 or 2 cm fit alike.)
     """
-    return (full_weight_spread / spread.clamp_min(1e-6)).square().clamp(max=1.0)
+    return (full_weight_spread / spread.clamp_min(1e-6)).clamp(max=1.0)
 
 
 #: a cloud whose landmarks' median predicted spread exceeds this (metres) gets ``PipelineResult.low_confidence``.
