@@ -128,11 +128,12 @@ def test_too_few_points(tmp_path, capsys, posed):
     assert not (tmp_path / "o").exists()
 
 
-def test_yaw_retry_needs_the_landmark_network(tmp_path, capsys, posed):
+@pytest.mark.parametrize("option", [["--yaw-retry", "off"], ["--refine", "cloud"]])
+def test_network_options_need_the_landmark_network(tmp_path, capsys, posed, option):
     _, v, _ = posed
     np.save(tmp_path / "cloud.npy", v)
-    assert main(["fit", "scan", str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "o"), "--method", "icp", "--yaw-retry", "off"]) == 2
-    one_error_line(capsys, "--yaw-retry needs --method omnifit")
+    assert main(["fit", "scan", str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "o"), "--method", "icp", *option]) == 2
+    one_error_line(capsys, f"{option[0]} needs --method omnifit")
     assert not (tmp_path / "o").exists()
 
 

@@ -54,7 +54,7 @@ def test_call_batches_and_fits(tiny_pipe, open_model):
     # a list of clouds of different sizes is one batch too
     lst = pipe.predict_landmarks([a, b[:500]])[0]
     assert lst.shape == (2, 600, 3)
-    assert set(res.timings) == {"prepare", "scale", "network", "fit", "retry"} and res.scale.tolist() == [1.0, 1.0]
+    assert set(res.timings) == {"prepare", "scale", "network", "fit", "retry", "refine"} and res.scale.tolist() == [1.0, 1.0]
 
 
 def test_subsampling_is_seeded(tiny_pipe, open_model):
@@ -121,3 +121,17 @@ def test_low_confidence_flags_a_cloud_that_is_no_body(open_model, tmp_path, caps
         assert summary["yaw_retry"]["mode"] == "auto" and summary["yaw_retry"]["retried"] == warned  # auto: the unsure one only
         assert ("cloud_distance_cm" in summary["yaw_retry"]) == warned
         assert ("omnifit: warning: low confidence" in capsys.readouterr().err) == warned
+
+
+def test_fit_scan_refine_records_itself(open_model, tmp_path):
+    """``fit scan --refine cloud`` refines the landmark fit against the cloud and says so in summary.json."""
+    import json
+
+    from omnifit.cli import main
+
+    np.save(tmp_path / "body.npy", (_cloud(open_model, 5000) + np.array([0.0, 1.0, 0.0])).astype(np.float32))
+    for mode in ("off", "cloud"):
+        args = ["fit", "scan", str(tmp_path / "body.npy"), "--out", str(tmp_path / mode)] + (["--refine", mode] if mode != "off" else [])
+        assert main(args) == 0
+        summary = json.loads((tmp_path / mode / "summary.json").read_text())
+        assert summary["refine"]["mode"] == mode and (summary["refine"]["seconds"] > 0) == (mode == "cloud")

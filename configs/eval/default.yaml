@@ -15,3 +15,4 @@ methods:                            # options per method (omnifit_eval.methods)
     up: [0, 1, 0]                   # the synthetic splits (and CAPE, 4D-DRESS) are Y-up
     batch_size: 4
   omnifit-compact: {checkpoint: default, batch_size: 8}
+  omnifit-compact+refine: {checkpoint: default, batch_size: 8}   # + refinement against the cloud (about 1 s a cloud)

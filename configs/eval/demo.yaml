@@ -22,3 +22,4 @@ methods:
     fine_vertices: 1000
     cloud_points: 1000
   omnifit-compact: {checkpoint: default, batch_size: 8}
+  omnifit-compact+refine: {checkpoint: default, batch_size: 8}   # + refinement against the cloud (about 1 s a cloud)

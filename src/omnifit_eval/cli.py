@@ -73,7 +73,7 @@ def register(subparsers) -> None:
     pr.set_defaults(func=_prepare)
 
     ru = subparsers.add_parser("run", help="run a method on a split, score it and record it in the leaderboard")
-    ru.add_argument("--method", required=True, help="oracle-landmarks, mean-body, scan-icp, omnifit-compact[+scale|+adapter|+multiview]")
+    ru.add_argument("--method", required=True, help="oracle-landmarks, mean-body, scan-icp, omnifit-compact[+scale|+adapter|+multiview|+refine]")
     ru.add_argument("--split", required=True, help="split name")
     ru.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="none (default), root, procrustes")
     ru.add_argument("--option", type=_option, action="append", default=[], metavar="KEY=VALUE",

@@ -37,6 +37,11 @@ Yaw retries (``yaw_retry=``, on the pipeline or per call; :mod:`omnifit_model.ya
 (default) looks again at every cloud the network is unsure of (``low_confidence``): it predicts and fits
 at ``retry_yaws - 1`` further yaw turns of the cloud and keeps the fit whose body lies closest to the
 cloud (``res.retried``, ``res.yaw``: the turn kept). ``"always"`` retries every cloud, ``"off"`` none.
+
+Cloud refinement (``refine="cloud"``, on the pipeline or per call; off by default, about 1 s per cloud on
+2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and surface together
+(:func:`~omnifit_model.fitting.refine.refine_to_cloud`); it gains most on full clouds in tight clothing
+(BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ from omnifit_data.body.landmarks import LandmarkSet
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
 from omnifit_model.fitting import FitResult, fit_to_landmarks
+from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
 from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
@@ -63,7 +69,7 @@ from omnifit_model.yaw_retry import (
     yaw_matrices,
 )
 
-__all__ = ["OmniFitPipeline", "PipelineResult", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
+__all__ = ["OmniFitPipeline", "PipelineResult", "REFINE_MODES", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
            "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES", "LOW_CONFIDENCE_SPREAD_M",
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
 
@@ -121,6 +127,17 @@ def parse_scale(value, option: str = "scale") -> str | float:
     return f
 
 
+#: ``"off"``: the landmark fit is the result; ``"cloud"``: refine it against the cloud (:mod:`omnifit_model.fitting.refine`)
+REFINE_MODES = ("off", "cloud")
+
+
+def check_refine(mode: str) -> str:
+    """A validated refinement mode (one of :data:`REFINE_MODES`)."""
+    if mode not in REFINE_MODES:
+        raise ValueError(f"refine must be one of {list(REFINE_MODES)}, got {mode!r}")
+    return mode
+
+
 def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.02) -> torch.Tensor:
     """Per-landmark fitting weights from predicted spreads [.., M] (metres): ``min(1, s0 / spread)``.
 
@@ -152,7 +169,8 @@ class PipelineResult:
         landmarks: [B,M,3] predicted landmarks; spread: [B,M] their predicted error scale (metres);
         confidence: [B,M] the weights the fitter used.
         fit: the full :class:`FitResult` (residuals, iterations, ...).
-        timings: seconds per stage: prepare, scale, network, fit, retry (the yaw retries' networks and fits).
+        timings: seconds per stage: prepare, scale, network, fit, retry (the yaw retries' networks and fits),
+            refine (the cloud refinement, 0 when off).
         scale: [B] float64, the factor applied to the input: everything above is in the frame input * scale
             (metres); 1 for ``scale="metric"``.
         retried: [B] bools, the clouds that got yaw retries (:mod:`omnifit_model.yaw_retry`).
@@ -268,7 +286,8 @@ class OmniFitPipeline:
     def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
                  scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
-                 adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS) -> None:
+                 adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS, refine: str = "off",
+                 refine_options: RefineOptions | None = None) -> None:
         if adapter is not None and adapter.base is not net:
             raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
         self.adapter = None if adapter is None else adapter.eval()
@@ -281,6 +300,8 @@ class OmniFitPipeline:
         self.scale_points = int(scale_points)
         self.scale = self._check_scale(scale, "scale")
         self.yaw_retry, self.retry_yaws = check_mode(yaw_retry, retry_yaws)
+        self.refine = check_refine(refine)
+        self.refine_options = refine_options
 
     def _check_scale(self, value, option: str) -> str | float:
         mode = parse_scale(value, option)
@@ -388,14 +409,16 @@ class OmniFitPipeline:
 
     @torch.no_grad()
     def __call__(self, points, weights=None, up=None, scale=None, images=None, cameras=None,
-                 yaw_retry: str | None = None) -> PipelineResult:
+                 yaw_retry: str | None = None, refine: str | None = None) -> PipelineResult:
         """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
         input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
         landmarks and the fit come back in the input frame, times the scale); ``scale``: this call's
         scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's); ``images``, ``cameras``: K views
         of the cloud (or B lists of them) for the image adapter (see the module docstring); ``yaw_retry``:
-        this call's retry mode (None: the pipeline's)."""
+        this call's retry mode (None: the pipeline's); ``refine``: this call's refinement (``"off"`` or ``"cloud"``,
+        :mod:`omnifit_model.fitting.refine`; None: the pipeline's)."""
         retry = self.yaw_retry if yaw_retry is None else check_mode(yaw_retry, self.retry_yaws)[0]
+        refine = self.refine if refine is None else check_refine(refine)
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, self.seed)
         t1 = time.perf_counter()
@@ -408,13 +431,20 @@ class OmniFitPipeline:
         conf, fit = self._fit(lm, spread, weights)
         t3 = time.perf_counter()
         res = PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
-                             {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2, "retry": 0.0}, factor,
+                             {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2, "retry": 0.0,
+                              "refine": 0.0}, factor,
                              torch.zeros(len(x), dtype=torch.bool), torch.zeros(len(x), dtype=torch.float64),
                              torch.full((len(x),), float("nan"), dtype=torch.float64))
         todo = {"off": torch.zeros_like(res.retried), "auto": res.low_confidence, "always": torch.ones_like(res.retried)}[retry]
         if bool(todo.any()):
             res = self._retry(res, x, torch.nonzero(todo).flatten(), weights, up, images, cameras, factor)
             res.timings["retry"] = time.perf_counter() - t3
+        if refine == "cloud":  # x is in the fits' frame (metres, the scale factor applied)
+            t4 = time.perf_counter()
+            fit = refine_to_cloud(self.body_model, res.fit, res.landmarks, self.ids, res.confidence, x, self.refine_options,
+                                  seed=self.seed)
+            res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit)
+            res.timings["refine"] = time.perf_counter() - t4
         return res
 
     def _fit(self, lm: torch.Tensor, spread: torch.Tensor, weights=None) -> tuple[torch.Tensor, FitResult]:

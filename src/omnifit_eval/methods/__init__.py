@@ -7,7 +7,7 @@ m.unavailable(split)        # None, or why it cannot run (the run skips it with 
 preds = m.predict(samples, split)   # list[Prediction]: vertices [V,3] m, joints [55,3] m, params, seconds
 ```
 Names: ``oracle-landmarks``, ``mean-body``, ``scan-icp``, ``omnifit-compact`` (``+scale``,
-``+adapter``, ``+multiview``, combinable: ``omnifit-compact+scale+adapter``) and ``external``
+``+adapter``, ``+multiview``, ``+refine``, combinable: ``omnifit-compact+scale+adapter``) and ``external``
 (a folder of predictions, see :mod:`omnifit_eval.methods.external`).
 """
 
@@ -19,7 +19,7 @@ from omnifit_eval.methods.reported import REPORTED, SOURCE, reported_rows
 __all__ = ["METHOD_NAMES", "Method", "Prediction", "REPORTED", "SOURCE", "create_method", "metric_points", "reported_rows"]
 
 METHOD_NAMES: tuple[str, ...] = ("oracle-landmarks", "mean-body", "scan-icp", "omnifit-compact", "omnifit-compact+scale",
-                                 "omnifit-compact+adapter", "omnifit-compact+multiview", "external")
+                                 "omnifit-compact+adapter", "omnifit-compact+multiview", "omnifit-compact+refine", "external")
 
 
 def create_method(name: str, body_model, **options) -> Method:

@@ -2,8 +2,9 @@
 
 Variants by name suffix: ``+scale`` (the input is the normalised cloud and the pipeline's scale
 predictor restores metres: ``scale="predict"``; the prediction, in the frame ``X_norm * factor``, is
-placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render) and
-``+multiview`` (all 4 rendered views). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
+placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render),
+``+multiview`` (all 4 rendered views) and ``+refine`` (the landmark fit refined against the cloud:
+``refine="cloud"``, :mod:`omnifit_model.fitting.refine`). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
 or a missing / mismatched checkpoint makes the method *unavailable* with a one-line note: the run
 skips it and never fails.
 """
@@ -20,7 +21,7 @@ from omnifit_eval.methods.base import Method, Prediction, metric_points
 
 __all__ = ["OmniFitCompact", "VARIANTS"]
 
-VARIANTS = ("scale", "adapter", "multiview")
+VARIANTS = ("scale", "adapter", "multiview", "refine")
 
 
 class OmniFitCompact(Method):
@@ -30,7 +31,7 @@ class OmniFitCompact(Method):
     :mod:`omnifit_eval.datasets.views` (``python -m omnifit_eval.datasets.views FAMILY``)."""
 
     name = "omnifit-compact"
-    version = "1"
+    version = "2"  # 2: the fit's confidence weights min(1, 2 cm / spread) (1: its square)
 
     def __init__(self, body_model, variants: tuple[str, ...] = (), **options):
         super().__init__(body_model, **options)
@@ -56,6 +57,8 @@ class OmniFitCompact(Method):
                 if self._views_wanted():
                     extra["adapter"] = self.options.get("adapter", "default")
                 extra["yaw_retry"] = self.options.get("yaw_retry", "auto")
+                if "refine" in self.variants:
+                    extra["refine"] = "cloud"
                 self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model,
                                                              **extra)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
@@ -78,6 +81,8 @@ class OmniFitCompact(Method):
             have.add("adapter")
         if "views" in params or "multiview" in params or "images" in params:
             have.add("multiview")
+        if "refine" in params:
+            have.add("refine")
         return have
 
     def _views_wanted(self) -> list[int] | None:
@@ -120,6 +125,12 @@ class OmniFitCompact(Method):
             adapter = self.options.get("adapter", "default") if self._views_wanted() else None
             cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(base_checkpoint(self.options.get("checkpoint", "default"), adapter)))
             cfg["yaw_retry"] = {"mode": self._pipe.yaw_retry, "yaws": self._pipe.retry_yaws}  # a new retry rule: new predictions
+            if "refine" in self.variants:
+                import dataclasses
+
+                from omnifit_model.fitting import RefineOptions
+
+                cfg["refine"] = dataclasses.asdict(self._pipe.refine_options or RefineOptions())
             if self._views_wanted():
                 from omnifit_model.infer import ADAPTER_CHECKPOINTS
 

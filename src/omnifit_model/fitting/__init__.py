@@ -25,6 +25,7 @@ _LAZY = {
     "LMOptions": "lm",
     "PAPER_SCHEDULE": "paper",
     "Priors": "priors",
+    "RefineOptions": "refine",
     "ScanOptions": "scan",
     "check_landmark_inputs": "api",
     "fit_to_landmarks": "api",
@@ -32,6 +33,7 @@ _LAZY = {
     "mean_body_at_centroid": "scan",
     "mpjpe": "errors",
     "per_vertex_error": "errors",
+    "refine_to_cloud": "refine",
     "v2v": "errors",
 }
 
@@ -40,6 +42,7 @@ __all__ = [
     "LMOptions",
     "PAPER_SCHEDULE",
     "Priors",
+    "RefineOptions",
     "ScanOptions",
     "check_landmark_inputs",
     "fit_to_landmarks",
@@ -47,6 +50,7 @@ __all__ = [
     "mean_body_at_centroid",
     "mpjpe",
     "per_vertex_error",
+    "refine_to_cloud",
     "v2v",
 ]
 
@@ -56,6 +60,7 @@ if TYPE_CHECKING:
     from omnifit_model.fitting.lm import LMOptions
     from omnifit_model.fitting.paper import PAPER_SCHEDULE
     from omnifit_model.fitting.priors import Priors
+    from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
     from omnifit_model.fitting.result import FitResult
     from omnifit_model.fitting.scan import ScanOptions, fit_to_points, mean_body_at_centroid
 

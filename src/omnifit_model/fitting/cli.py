@@ -100,6 +100,9 @@ def register(subparsers) -> None:
     sc.add_argument("--yaw-retry", choices=("auto", "off", "always"), default=None,
                     help="with --method omnifit: predict again at further yaw turns (omnifit_model.yaw_retry) and keep the "
                          "fit closest to the cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
+    sc.add_argument("--refine", choices=("off", "cloud"), default=None,
+                    help="with --method omnifit: refine the landmark fit against the cloud itself, landmarks and surface "
+                         "together (omnifit_model.fitting.refine; about 1 s more; best on tight clothing); default off")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
@@ -332,7 +335,7 @@ def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
 
 def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
                  views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None,
-                 yaw_retry: str = "auto"):
+                 yaw_retry: str = "auto", refine: str = "off"):
     """The landmark network's fit; ``report`` (when given) gets ``landmark_spread_cm``, ``yaw_retry`` and, for an
     unsure network, a warning in ``warnings``."""
     from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
@@ -341,7 +344,9 @@ def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None],
     pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None)
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
     images, cameras = views if views else (None, None)
-    res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry)
+    res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry, refine=refine)
+    if refine != "off":
+        on_stage(f"refined against the cloud ({res.timings['refine']:.1f} s)")
     med = float(res.median_spread[0])
     if bool(res.retried[0]):
         on_stage(f"yaw retries: kept the {np.degrees(float(res.yaw[0])):.0f} degree turn "
@@ -349,6 +354,7 @@ def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None],
     if report is not None:
         report["landmark_spread_cm"] = {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100}
         report["yaw_retry"] = {"mode": yaw_retry, "retried": bool(res.retried[0]), "kept_yaw_deg": round(float(np.degrees(float(res.yaw[0]))), 1)}
+        report["refine"] = {"mode": refine, "seconds": round(res.timings["refine"], 3)}
         if bool(res.retried[0]):
             report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[0]) * 100, 3)
         if bool(res.low_confidence[0]):
@@ -444,6 +450,8 @@ def _run_scan(args: argparse.Namespace) -> int:
         raise ValueError(f"--image needs --method omnifit (the image adapter), not --method {args.method}")
     if args.yaw_retry is not None and args.method != "omnifit":
         raise ValueError(f"--yaw-retry needs --method omnifit (the landmark network), not --method {args.method}")
+    if args.refine is not None and args.method != "omnifit":
+        raise ValueError(f"--refine needs --method omnifit (the landmark network), not --method {args.method}")
     up = _parse_up(args.up)
     if args.points < MIN_SCAN_POINTS:
         raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
@@ -478,7 +486,7 @@ def _run_scan(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {}
     if args.method == "omnifit":
         fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter, report=report,
-                                yaw_retry=args.yaw_retry or "auto")
+                                yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off")
     res = fit(model, pts, up, on_stage)
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
