@@ -242,3 +242,22 @@ def test_split_names():
             assert fam + suffix in names and fam + "-mini" + suffix in names
     assert SPLITS["synth-4ddress-v1"].num_samples == 200 and SPLITS["synth-4ddress-v1-mini-depth"].num_samples == 16
     assert {"4ddress-test-ratio10", "cape-test"} <= names
+
+
+def test_an_older_manifest_is_upgraded_without_regenerating(mini_copy):
+    """A schema-1 split.json (no fingerprints) is refused by load_split with the command that fixes it; prepare
+    keeps every sample file and writes the schema-2 manifest."""
+    import json
+
+    folder = mini_copy / MINI
+    man = json.loads((folder / store.MANIFEST).read_text())
+    man["schema"] = 1
+    for s in man["samples"]:
+        del s["fingerprint"]
+    (folder / store.MANIFEST).write_bytes(store.canonical_json(man))
+    with pytest.raises(ValueError, match=rf"field 'schema' is 1, this OmniFit reads 2 \(run `omnifit eval prepare {MINI}`"):
+        load_split(MINI, root=mini_copy)
+    before = {p.name: p.stat().st_mtime_ns for p in (folder / "samples").iterdir()}
+    prepare_split(MINI, root=mini_copy, progress=False)
+    assert {p.name: p.stat().st_mtime_ns for p in (folder / "samples").iterdir()} == before
+    assert load_split(MINI, root=mini_copy).sha256 == pinned(MINI)

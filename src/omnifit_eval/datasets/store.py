@@ -101,7 +101,8 @@ def read_manifest(root: str | os.PathLike, split: str) -> dict[str, Any]:
     if not isinstance(man, dict) or man.get("format") != FORMAT:
         raise ValueError(f"split {split}: {path}: field 'format' must be '{FORMAT}'")
     if man.get("schema") != SCHEMA:
-        raise ValueError(f"split {split}: {path}: field 'schema' is {man.get('schema')!r}, this OmniFit reads {SCHEMA}")
+        raise ValueError(f"split {split}: {path}: field 'schema' is {man.get('schema')!r}, this OmniFit reads {SCHEMA} "
+                         f"(run `omnifit eval prepare {split}`: it keeps the sample files and rewrites split.json)")
     for key in ("family", "samples", "landmark_ids", "body_model", "body_model_checksum"):
         if key not in man:
             raise ValueError(f"split {split}: {path}: missing field '{key}'")
