@@ -185,8 +185,9 @@ def test_cli_train_scale_and_export(fake_shards, tmp_path, capsys):
 def test_overfits_eight_samples(tiny_shards, tmp_path):
     """On 8 samples (no rotation; full and partial clouds at the manifest's ratio, as validation reads them) the
     predictor learns each cloud's size to within 2 % on average."""
-    cfg = _cfg("schedule.steps=600", "optim.lr=2e-3", "optim.warmup_steps=10", "data.rotate=null",
-               "schedule.val_every=600", "schedule.checkpoint_every=600", "schedule.log_every=50", "data.val_samples=8",
+    # 1,000 steps: 600 reached 2.6 % on an AMD EPYC (AVX2), under 2 % on an Intel Xeon (other last bits, another path)
+    cfg = _cfg("schedule.steps=1000", "optim.lr=2e-3", "optim.warmup_steps=10", "data.rotate=null",
+               "schedule.val_every=1000", "schedule.checkpoint_every=1000", "schedule.log_every=50", "data.val_samples=8",
                "data.num_points=384", "data.val_points=384", "optim.weight_decay=0", "loss.huber_delta=0")
     res = train(cfg, tiny_shards, tmp_path / "o", val=tiny_shards, progress=False)
     first = float(next(csv.DictReader(open(tmp_path / "o" / "log.csv")))["log_l1"])

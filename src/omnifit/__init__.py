@@ -1,0 +1,1 @@
+import omnifit_data.numerics  # noqa: F401  (MKL_CBWR before torch loads: layout-independent sums)

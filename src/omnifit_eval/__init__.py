@@ -1,1 +1,3 @@
 """OmniFit evaluation: metrics, benchmark splits, leaderboard and reports."""
+
+import omnifit_data.numerics  # noqa: F401  (MKL_CBWR before torch loads: layout-independent sums)

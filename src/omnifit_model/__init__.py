@@ -1,1 +1,3 @@
 """OmniFit model: the compact landmark/scale/image network and SMPL-X fitting."""
+
+import omnifit_data.numerics  # noqa: F401  (MKL_CBWR before torch loads: layout-independent sums)
