@@ -142,3 +142,20 @@ def test_generate_signals_then_rerun(sig, smoke_shards, tmp_path):
     again = generate(smoke_config(), out, workers=0, progress=False)  # the rerun
     assert again["complete"] and verify_dir(out)[1] == []
     assert shas(out) == shas(smoke_shards) and load_manifest(out)["config_hash"] == load_manifest(smoke_shards)["config_hash"]
+
+
+def test_deferred_signals_hold_a_stop_request_until_the_block_ends():
+    """Inside the guard of the pool's queue puts, Ctrl-C only is recorded; it raises just after the block, so
+    no queue lock is left held (a held lock made the pool's clean-up hang)."""
+    from omnifit_data.workers import deferred_signals
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_signals():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler runs here and must not raise
+            done.append("rest of the block")
+    assert done == ["rest of the block"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the previous handler is back
+    with deferred_signals():  # nothing caught: nothing happens
+        pass

@@ -34,7 +34,7 @@ import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
-__all__ = ["Interrupted", "report", "run_pool"]
+__all__ = ["Interrupted", "report", "run_pool", "deferred_signals"]
 
 #: exit status of a worker whose driver went away
 EXIT_ORPHANED = 75
@@ -186,6 +186,45 @@ def _stop_fork_server() -> None:
                 os.kill(kid, signal.SIGKILL)
 
 
+@contextlib.contextmanager
+def deferred_signals(signums: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
+    """Hold back SIGINT / SIGTERM for the duration of the block, then act on the first one that came.
+
+    A ``multiprocessing.Queue.put`` takes the queue's (non-reentrant) lock; a ``KeyboardInterrupt``
+    raised while the lock is held leaves it held, and the pool's ``close()`` in the clean-up then
+    waits for it forever (seen: a driver hung after Ctrl-C during start-up on a loaded machine).
+    Inside the block the handlers only record the signal; on leaving it the recorded signal's own
+    handler runs (so Ctrl-C raises ``KeyboardInterrupt`` and the command line's SIGTERM handler
+    raises :class:`Interrupted`, just after the block). Outside the main thread (where handlers
+    cannot be set) the block runs as it is.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[tuple[int, object]] = []
+    previous = {n: signal.getsignal(n) for n in signums}
+
+    def hold(signum, frame):
+        caught.append((signum, frame))
+
+    for n in signums:
+        signal.signal(n, hold)
+    try:
+        yield
+    finally:
+        for n, h in previous.items():
+            signal.signal(n, h)
+    if caught:
+        signum, frame = caught[0]
+        handler = previous[signum]
+        if callable(handler):
+            handler(signum, frame)
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(signum)
+
+
 def run_pool(
     fn: Callable[..., Any],
     tasks: Iterable[tuple],
@@ -234,10 +273,11 @@ def run_pool(
                                 name="omnifit-worker", daemon=True)
                 procs.append(p)
                 p.start()
-            for i, args in enumerate(todo):
-                task_q.put((i, tuple(args)))
-            for _ in procs:
-                task_q.put(None)
+            with deferred_signals():  # a stop request inside put() would leave the queue's lock held (close() hangs)
+                for i, args in enumerate(todo):
+                    task_q.put((i, tuple(args)))
+                for _ in procs:
+                    task_q.put(None)
             remaining = set(range(len(todo)))
             while remaining:
                 try:
