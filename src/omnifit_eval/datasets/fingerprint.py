@@ -41,8 +41,9 @@ TOLERANCE = {"cloud": 2e-2, "nearest": 5e-4, "float": 1e-5, "int": 0.0}
 DECIMALS = 8
 
 
-def _kind(name: str, a: np.ndarray) -> str:
-    if not np.issubdtype(a.dtype, np.floating):
+def _kind(name: str, floating: bool) -> str:
+    """The tolerance class of an array: ``"int"``, ``"cloud"`` (``points_*``) or ``"float"``."""
+    if not floating:
         return "int"
     return "cloud" if name.startswith("points_") else "float"
 
@@ -62,11 +63,12 @@ def fingerprint(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
         a = np.asarray(arrays[name])
         if a.dtype == np.uint8:  # metadata bytes, hashed with the file
             continue
+        kind = _kind(name, np.issubdtype(a.dtype, np.floating))
         x = a.reshape(-1, a.shape[-1] if a.ndim > 1 else 1).astype(np.float64)
         entry: dict[str, Any] = {"shape": list(a.shape), "mean": _round(x.mean(0) if len(x) else [])}
-        if _kind(name, a) != "int":
+        if kind != "int":
             entry["std"] = _round(x.std(0) if len(x) else [])
-        if _kind(name, a) == "cloud" and len(x) > 1:
+        if kind == "cloud" and len(x) > 1:
             entry["nearest"] = _round(cKDTree(x).query(x, k=2)[0][:, 1].mean())
         out[name] = entry
     return out
@@ -84,7 +86,7 @@ def deviations(pinned: dict[str, dict[str, Any]], got: dict[str, dict[str, Any]]
         if list(p["shape"]) != list(g["shape"]):
             out.append(f"{label}: '{name}' has shape {g['shape']}, the pin {p['shape']}")
             continue
-        kind = "int" if "std" not in p else ("cloud" if "nearest" in p or name.startswith("points_") else "float")
+        kind = _kind(name, "std" in p)  # a fingerprint has a spread exactly for float arrays
         for stat in ("mean", "std", "nearest"):
             if stat not in p and stat not in g:
                 continue
