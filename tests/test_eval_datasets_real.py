@@ -106,7 +106,7 @@ def test_dress_problems_are_listed_at_once(dress_root, monkeypatch):
     monkeypatch.delenv("OMNIFIT_BODY_MODELS", raising=False)
     with pytest.raises(ValueError, match=r"(?s)split 4ddress-test-ratio10 at .*: 126 problem\(s\):.*take 00122_Outer_Take11: .* is missing \(10 frames"):
         load_split("4ddress-test-ratio10", root=dress_root, body_model=None)
-    with pytest.raises(ValueError, match=r"SMPL-X model 'smplx-male' not found.*body_model=None"):
+    with pytest.raises(ValueError, match=r"no body-model folder: pass body_models=.*OMNIFIT_BODY_MODELS.*body_model=None"):
         load_split("4ddress-test-ratio10", root=dress_root, takes=list(TAKES))
     with pytest.raises(ValueError, match="not 4D-DRESS test takes"):
         load_split("4ddress-test", root=dress_root, takes=["00122_Inner_Take2"], body_model=None)

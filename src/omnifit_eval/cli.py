@@ -2,7 +2,11 @@
 
 Heavy libraries (torch, trimesh, ...) are imported inside the handlers only.
 Settings come from an eval config (``configs/eval/default.yaml`` unless ``--config``); command-line
-flags override it.
+flags override it. The real splits' reader options come from the config's ``splits:`` block (keyed by
+source, ``4ddress`` / ``cape``, or by split name, the more specific winning) and from the flags
+``--root``, ``--body-models``, ``--smpl-model``, ``--smplx-fits``, ``--sampling``, ``--num-points``,
+``--protocol`` and ``--split-option KEY=VALUE``; left out, ``$OMNIFIT_DATA/4d-dress`` (``/cape``) and
+``$OMNIFIT_BODY_MODELS`` are the defaults.
 """
 
 from __future__ import annotations
@@ -34,6 +38,10 @@ def load_eval_config(path: str | Path | None = None) -> dict:
                               "root", "address"}
         if unknown:
             raise ValueError(f"{p}: unknown field(s) {sorted(unknown)}")
+        splits = raw.get("splits") or {}
+        if not isinstance(splits, dict) or not all(isinstance(v, dict | type(None)) for v in splits.values()):
+            raise ValueError(f"{p}: field 'splits' must map a source (4ddress, cape) or split name to reader options")
+        raw["splits"] = {str(k): {kk: vv for kk, vv in (v or {}).items() if vv is not None} for k, v in splits.items()}
         methods = raw.pop("methods", None) or {}
         if not isinstance(methods, dict):
             raise ValueError(f"{p}: field 'methods' must map method names to option mappings")
@@ -54,10 +62,28 @@ def _option(text: str) -> tuple[str, object]:
     return key, yaml.safe_load(val)
 
 
+def _real_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("real splits (4D-DRESS, CAPE)")
+    g.add_argument("--protocol", choices=("paper", "etch"), default=None,
+                   help="paper (SMPL-X ground truth, the OmniFit paper's tables) or etch (SMPL ground truth, ETCH's tables); "
+                        "the same as the split name's -etch suffix")
+    g.add_argument("--body-models", default=None, help="folder of your body-model files: smplx/SMPLX_{MALE,FEMALE,NEUTRAL}.npz, "
+                                                      "smpl/... (default: $OMNIFIT_BODY_MODELS)")
+    g.add_argument("--smpl-model", default=None, help="SMPL model file or folder (CAPE joints, the etch protocol's template; "
+                                                     "default: the body-model folder's smpl/)")
+    g.add_argument("--smplx-fits", default=None, help="CAPE: folder of your SMPL-X fits, {subject}/{seq}/{seq}.{i:06d}.npz")
+    g.add_argument("--sampling", default=None, help="paper: poisson (default) | area on the cleaned scan; etch: etch")
+    g.add_argument("--num-points", type=int, default=None, help="input points per frame (default 5000)")
+    g.add_argument("--split-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
+                   help="any other reader option, e.g. --split-option takes=[00122_Inner_Take5] or scan_units=mm")
+
+
 def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
     p.add_argument("--config", default=None, help=f"eval config YAML (default: {DEFAULT_CONFIG} when present)")
     p.add_argument("--db", default=None, help="leaderboard SQLite file (default: the config's, runs/eval/leaderboard.sqlite)")
-    p.add_argument("--root", default=None, help="where the split's files are (default: $OMNIFIT_DATA/eval or ./data/eval)")
+    p.add_argument("--root", default=None, help="where the split's files are (default: $OMNIFIT_DATA/eval, "
+                                                "$OMNIFIT_DATA/4d-dress or $OMNIFIT_DATA/cape)")
+    _real_options(p)
     if workers:
         p.add_argument("--work", default=None, help="prediction cache folder for resume (default: runs/eval/work)")
         p.add_argument("--workers", type=int, default=None, help="local processes, or Ray CPUs (default: the config's, 1)")
@@ -68,8 +94,11 @@ def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
 def register(subparsers) -> None:
     pr = subparsers.add_parser("prepare", help="regenerate (synthetic) or check (real) a split and verify it against its pin")
     pr.add_argument("split", metavar="SPLIT", help="split name, e.g. synth-cape-v1-mini (omnifit eval list shows all)")
-    pr.add_argument("--root", default=None, help="output / data folder (default: $OMNIFIT_DATA/eval or ./data/eval)")
+    pr.add_argument("--root", default=None, help="output / data folder (default: $OMNIFIT_DATA/eval, $OMNIFIT_DATA/4d-dress "
+                                                 "or $OMNIFIT_DATA/cape)")
     pr.add_argument("--workers", type=int, default=None, help="generation processes (default: up to 2)")
+    pr.add_argument("--config", default=None, help=f"eval config YAML (its splits: block; default: {DEFAULT_CONFIG} when present)")
+    _real_options(pr)
     pr.set_defaults(func=_prepare)
 
     ru = subparsers.add_parser("run", help="run a method on a split, score it and record it in the leaderboard")
@@ -115,18 +144,62 @@ def register_leaderboard(subparsers) -> None:
 
 def _settings(args) -> dict:
     cfg = load_eval_config(getattr(args, "config", None))
-    for k in ("db", "root", "work", "workers", "executor", "address", "alignment"):
+    for k in ("db", "work", "workers", "executor", "address", "alignment"):
         v = getattr(args, k, None)
         if v is not None:
             cfg[k] = v
     return cfg
 
 
+_FLAG_OPTIONS = {"body_models": "body_models", "smpl_model": "smpl_model", "smplx_fits": "smplx_fits",
+                 "sampling": "sampling", "num_points": "num_points"}
+
+
+def split_settings(cfg: dict, args, split: str) -> tuple[str, str | None, dict]:
+    """(split name with its protocol, root, reader options) of ``split``: the config's ``splits:`` block
+    (by source, then by split name), then the flags. Synthetic splits get the config's ``root`` and no options."""
+    from omnifit_eval.datasets.registry import SPLITS, get_spec, with_protocol
+    from omnifit_eval.toy import is_toy
+
+    if is_toy(split):
+        return split, getattr(args, "root", None) or cfg.get("root"), {}
+    name = with_protocol(split, getattr(args, "protocol", None))
+    spec = get_spec(name)
+    if spec.source == "synthetic":
+        extra = [k for k in (*_FLAG_OPTIONS, "split_option") if getattr(args, k, None)]
+        if extra:
+            raise ValueError(f"split {name}: synthetic splits take no reader options (got --{extra[0].replace('_', '-')})")
+        return name, getattr(args, "root", None) or cfg.get("root"), {}
+    opts: dict = {}
+    blocks = cfg.get("splits") or {}
+    for key in (spec.source, spec.family, name):
+        opts.update(blocks.get(key) or {})
+    known = {k for k in SPLITS} | {"4ddress", "cape"}
+    bad = sorted(set(blocks) - known)
+    if bad:
+        raise ValueError(f"{cfg.get('source', 'eval config')}: field 'splits' has unknown key(s) {bad}; "
+                         "use a source (4ddress, cape) or a split name")
+    root = opts.pop("root", None)
+    for flag, opt in _FLAG_OPTIONS.items():
+        v = getattr(args, flag, None)
+        if v is not None:
+            opts[opt] = v
+    opts.update(dict(getattr(args, "split_option", None) or []))
+    root = getattr(args, "root", None) or root
+    return name, root, opts
+
+
 def _prepare(args) -> int:
     from omnifit_eval.datasets import prepare_split
+    from omnifit_eval.datasets.registry import get_spec
 
-    folder = prepare_split(args.split, args.root, progress=True, workers=args.workers)
-    print(f"split {args.split}: ready and verified in {folder}")
+    cfg = load_eval_config(getattr(args, "config", None))
+    name, root, opts = split_settings(cfg, args, args.split)
+    if get_spec(name).source == "synthetic":
+        folder = prepare_split(name, root, progress=True, workers=args.workers)
+    else:
+        folder = prepare_split(name, root, progress=True, **opts)
+    print(f"split {name}: ready and verified in {folder}")
     return 0
 
 
@@ -136,10 +209,11 @@ def _run(args) -> int:
     cfg = _settings(args)
     options = dict(cfg["methods"].get(args.method, {}))
     options.update(dict(args.option))
-    res = run_eval(args.method, args.split, options=options, alignment=cfg["alignment"], root=cfg.get("root"),
+    name, root, opts = split_settings(cfg, args, args.split)
+    res = run_eval(args.method, name, options=options, alignment=cfg["alignment"], root=root,
                    db=cfg["db"], work=cfg["work"], workers=int(cfg["workers"]), executor=cfg["executor"],
                    address=cfg.get("address"), plausibility=bool(cfg["plausibility"]) and not args.no_plausibility,
-                   limit=args.limit)
+                   limit=args.limit, split_options=opts)
     if res["status"] == "done":
         print(f"recorded run {res['run_id']} in {cfg['db']}")
     return 0
@@ -149,9 +223,10 @@ def _submit(args) -> int:
     from omnifit_eval.runner import run_eval
 
     cfg = _settings(args)
-    res = run_eval(f"external:{args.name}", args.split, options={"folder": args.pred_dir, "label": args.name},
-                   alignment=cfg["alignment"], root=cfg.get("root"), db=cfg["db"], work=cfg["work"], workers=1,
-                   plausibility=bool(cfg["plausibility"]))
+    name, root, opts = split_settings(cfg, args, args.split)
+    res = run_eval(f"external:{args.name}", name, options={"folder": args.pred_dir, "label": args.name},
+                   alignment=cfg["alignment"], root=root, db=cfg["db"], work=cfg["work"], workers=1,
+                   plausibility=bool(cfg["plausibility"]), split_options=opts)
     print(f"recorded submission external:{args.name} as run {res['run_id']} in {cfg['db']}")
     return 0
 
@@ -160,8 +235,9 @@ def _report(args) -> int:
     from omnifit_eval.report import build_report
 
     cfg = _settings(args)
-    paths = build_report(cfg["db"], args.out, splits=args.split, alignment=cfg["alignment"], images=not args.no_images,
-                         root=cfg.get("root"), work=cfg["work"])
+    splits = None if args.split is None else [split_settings(cfg, args, s)[0] for s in args.split]
+    paths = build_report(cfg["db"], args.out, splits=splits, alignment=cfg["alignment"], images=not args.no_images,
+                         root=cfg.get("root"), work=cfg["work"], split_settings=lambda s: split_settings(cfg, args, s)[1:])
     for p in paths.values():
         print(f"wrote {p}")
     return 0

@@ -244,8 +244,8 @@ def qualitative_sheet(model, split, run: dict, samples: list[dict], size: int = 
             return None
         gt = split[i]
         pred = load_cached(run["cache"], i)
-        if gt.vertices is None or "vertices" not in pred:
-            return None
+        if gt.vertices is None or "vertices" not in pred or len(gt.vertices) != model.num_vertices:
+            return None  # no ground-truth body, or another topology (protocol etch: SMPL)
         go = (gt.params or {}).get("global_orient")
         d = rd.front_direction(np.asarray(go)) if go is not None else np.array([0.0, 0.0, 1.0])
         cam = rd.front_camera(np.concatenate([gt.vertices, pred["vertices"]]), d, size)
@@ -275,7 +275,7 @@ th:first-child,td:first-child{text-align:left}thead th{background:#eef}tr.delta 
 
 def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str] | None = None, alignment: str = "none",
                  images: bool = True, root: str | os.PathLike | None = None, work: str | os.PathLike | None = None,
-                 qualitative: bool = True) -> dict[str, Path]:
+                 qualitative: bool = True, split_settings=None) -> dict[str, Path]:
     """Write ``report.md``, ``report.html`` and ``report.json`` of the leaderboard ``db`` into ``out``.
 
     Args:
@@ -284,6 +284,7 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
         images: bar charts, heat maps and qualitative sheets in the HTML (off: tables only).
         root: where the splits' files are (the qualitative sheets read their samples).
         work: unused (the runs record their prediction caches); kept for the CLI.
+        split_settings: optional ``name -> (root, reader options)`` of the real splits (the CLI's flags and config).
     Returns:
         {"md": path, "html": path, "json": path}.
     """
@@ -337,7 +338,8 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
                                                                  "created", "notes", "summary")} for r in srun]}
         if images:
             body.append(f"<h4>Per-region error</h4><img alt='per-region bars {html.escape(split)}' src='{_uri(region_bars(split, srun))}'>")
-            body.extend(_split_images(lb, split, srun, model_cache, root, qualitative))
+            sroot, sopts = split_settings(split) if split_settings is not None else (root, {})
+            body.extend(_split_images(lb, split, srun, model_cache, sroot, qualitative, sopts))
     md.append(f"## Reported in the literature, real data ({LABEL})\n")
     md.append(f"> **not measured here**: real CAPE / 4D-DRESS test sets (ETCH's splits), as published in {SOURCE}. "
               "Never ranked with the rows above.\n")
@@ -366,14 +368,15 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
     return paths
 
 
-def _split_images(lb, split: str, srun: list[dict], model_cache: dict, root, qualitative: bool) -> list[str]:
+def _split_images(lb, split: str, srun: list[dict], model_cache: dict, root, qualitative: bool,
+                  split_options: dict | None = None) -> list[str]:
     """HTML blocks: heat maps and qualitative sheets of one split (skipped with a note where data is missing)."""
     from omnifit_data.body import load_body_model
     from omnifit_eval.runner import open_split
 
     out = []
     try:
-        sp = open_split(split, root, verify="manifest")
+        sp = open_split(split, root, verify="manifest", split_options=split_options)
     except (FileNotFoundError, ValueError) as e:
         sp = None
         out.append(f"<p class='note'>qualitative sheets skipped: {html.escape(str(e))}</p>")

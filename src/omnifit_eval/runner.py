@@ -43,6 +43,7 @@ class RunTask:
     root: str | None
     cache: str
     plausibility: bool = True
+    split_options: tuple = ()  # (key, value) pairs of the real split's reader options
 
 
 def config_hash(obj: Any) -> str:
@@ -50,8 +51,11 @@ def config_hash(obj: Any) -> str:
 
 
 def cache_folder(work: str | os.PathLike, split, method_config: dict) -> Path:
-    """``work/<split>/<method>-<hash of method config + split sha256>``."""
-    h = config_hash({"method": method_config, "split": split.name, "split_sha256": split.sha256})[:12]
+    """``work/<split>/<method>-<hash of method config + split sha256 (+ a real split's reader options)>``."""
+    key = {"method": method_config, "split": split.name, "split_sha256": split.sha256}
+    if getattr(split, "options", None):
+        key["split_options"] = split.options
+    h = config_hash(key)[:12]
     safe = method_config["name"].replace("/", "_").replace(":", "_")
     return Path(work) / split.name / f"{safe}-{h}"
 
@@ -60,15 +64,17 @@ def _cache_file(cache: str | os.PathLike, index: int) -> Path:
     return Path(cache) / f"{index:06d}.npz"
 
 
-def open_split(name: str, root=None, verify: str = "full"):
-    """A split by name: ``toy-<N>`` (:mod:`omnifit_eval.toy`) or a pinned / real one (:func:`omnifit_eval.datasets.load_split`)."""
+def open_split(name: str, root=None, verify: str = "full", split_options: dict[str, Any] | None = None):
+    """A split by name: ``toy-<N>`` (:mod:`omnifit_eval.toy`) or a pinned / real one (:func:`omnifit_eval.datasets.load_split`).
+
+    ``split_options``: a real split's reader options (``body_models``, ``smpl_model``, ``smplx_fits``, ``sampling``, ...)."""
     from omnifit_eval.toy import is_toy, toy_split
 
     if is_toy(name):
         return toy_split(name)
     from omnifit_eval.datasets import load_split
 
-    return load_split(name, root, verify=verify)
+    return load_split(name, root, verify=verify, **dict(split_options or {}))
 
 
 # -- worker side --------------------------------------------------------------------------------
@@ -77,13 +83,14 @@ _CONTEXT: dict[tuple, tuple] = {}
 
 def _context(task: RunTask):
     """(split, body model, method) of a task, built once per process."""
-    key = (task.method, json.dumps(task.options, sort_keys=True, default=str), task.split, task.root)
+    key = (task.method, json.dumps(task.options, sort_keys=True, default=str), task.split, task.root,
+           json.dumps(task.split_options, default=str))
     ctx = _CONTEXT.get(key)
     if ctx is None:
         from omnifit_data.body import load_body_model
         from omnifit_eval.methods import create_method
 
-        split = open_split(task.split, task.root, verify="manifest")
+        split = open_split(task.split, task.root, verify="manifest", split_options=dict(task.split_options))
         model = load_body_model(split.body_model)
         method = create_method(task.method, model, **task.options)
         _CONTEXT.clear()
@@ -196,14 +203,19 @@ def _run_ray(task: RunTask, chunks: list[list[int]], workers: int, address: str 
 # -- scoring -------------------------------------------------------------------------------------
 def score_run(split, model, cache: str | os.PathLike, indices: list[int], alignment: str = "none",
               chunk: int = 64) -> tuple[list[dict[str, Any]], np.ndarray | None]:
-    """Per-sample rows (metrics in cm, seconds) of cached predictions, and the mean per-vertex error [V] (metres)."""
-    regions = model.regions
+    """Per-sample rows (metrics in cm, seconds) of cached predictions, and the mean per-vertex error [V] (metres).
+
+    The ground truth comes from ``split.ground_truth`` (no input cloud is sampled again). Where the split's
+    ground truth has another topology (protocol ``etch``: SMPL), the predicted vertices are carried to it
+    first (``split.to_gt_topology``, the body-model bridge) and its own regions are used."""
+    regions = getattr(split, "gt_regions", None) or model.regions
+    carry = getattr(split, "carries_to_gt", False)
     rows: list[dict[str, Any]] = []
     verr_sum, verr_n = None, 0
     for s in range(0, len(indices), chunk):
         part = indices[s : s + chunk]
         preds = [load_cached(cache, i) for i in part]
-        gts = [split[i] for i in part]
+        gts = [split.ground_truth(i) if hasattr(split, "ground_truth") else split[i] for i in part]
         kinds = {g.joints_kind for g in gts}
         if len(kinds) != 1:
             raise ValueError(f"split {split.name}: mixed joints_kind {sorted(kinds)}")
@@ -214,6 +226,14 @@ def score_run(split, model, cache: str | os.PathLike, indices: list[int], alignm
 
         pv, pj = stack(preds, "vertices"), stack(preds, "joints")
         gv, gj = stack(gts, "vertices"), stack(gts, "joints")
+        if pv is not None and carry:
+            pv = split.to_gt_topology(pv, model)
+        if pv is not None and gv is not None and pv.shape[1] != gv.shape[1]:
+            raise ValueError(f"split {split.name}: predictions have {pv.shape[1]} vertices, its ground truth {gv.shape[1]}: "
+                             f"the methods fit {split.body_model}, which is not the ground truth's topology (pass the "
+                             "body-model folder holding smplx/SMPLX_NEUTRAL, --body-models)")
+        if pv is not None and gv is None and getattr(split, "protocol", "") == "etch":
+            pv = None  # no SMPL template / bridge: MPJPE-22 only (the split's notes say why)
         res, e = M.score_batch(pv, gv, pj, gj, regions, alignment=alignment, joints_kind=kinds.pop(), per_vertex=True)
         if e is not None:
             verr_sum = e.sum(0) if verr_sum is None else verr_sum + e.sum(0)
@@ -231,7 +251,8 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
              root: str | os.PathLike | None = None, db: str | os.PathLike = "runs/eval/leaderboard.sqlite",
              work: str | os.PathLike = "runs/eval/work", workers: int = 1, executor: str = "local",
              address: str | None = None, progress: bool = True, plausibility: bool = True,
-             limit: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+             limit: int | None = None, log: Callable[[str], None] = print,
+             split_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run ``method`` on ``split``, score it under ``alignment`` and record it in the leaderboard ``db``.
 
     Args:
@@ -241,6 +262,8 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
         executor: ``"local"`` or ``"ray"``.
         limit: score only the first ``limit`` samples (smoke runs; recorded in the notes).
         log: where one-line notes go.
+        split_options: a real split's reader options (``body_models``, ``smpl_model``, ``smplx_fits``,
+            ``sampling``, ``takes``, ...; see :mod:`omnifit_eval.datasets.dress4d` / ``cape``).
     Returns:
         {"status": "done" | "skipped", "run_id", "method", "split", "summary", "seconds_per_sample", "note"}.
     """
@@ -255,7 +278,8 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     options = dict(options or {})
-    sp = open_split(split, root)
+    split_options = {k: v for k, v in dict(split_options or {}).items() if v is not None or k == "body_model"}
+    sp = open_split(split, root, split_options=split_options)
     model = load_body_model(sp.body_model)
     if sp.body_model_checksum and model.checksum != sp.body_model_checksum:
         raise ValueError(f"split {sp.name}: field 'body_model_checksum' is {sp.body_model_checksum[:12]}..., "
@@ -275,7 +299,8 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     chunks = [indices[s : s + bs] for s in range(0, n, bs)]
     todo = [c for c in chunks if not all(_cache_file(cache, i).is_file() for i in c)]
     cached = n - sum(len(c) for c in todo)
-    task = RunTask(method, options, sp.name, None if root is None else str(root), str(cache), plausibility)
+    task = RunTask(method, options, sp.name, None if root is None else str(root), str(cache), plausibility,
+                   tuple(sorted((k, v if not isinstance(v, os.PathLike) else str(v)) for k, v in split_options.items())))
     if not (cache / "config.json").is_file():  # the resolved method config beside its predictions
         from omnifit_data.body.fileio import write_json
 

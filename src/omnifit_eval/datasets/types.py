@@ -77,6 +77,11 @@ class Split:
         landmark_ids: M int64 vertex ids of ``EvalSample.landmarks``, or None.
         root: the folder the split's files are in.
         notes: what the split does and does not score (e.g. CAPE: "SMPL joints only"), for reports.
+        protocol: ``"paper"`` or ``"etch"`` for the real splits (see :mod:`~omnifit_eval.datasets.protocols`),
+            ``""`` for synthetic ones.
+        options: the reader options the split was made with (JSON-able; part of a run's cache key).
+        gt_regions: the ground truth's vertex regions where its topology is not the body model's
+            (protocol ``etch``: SMPL), else None.
     """
 
     name: str
@@ -87,8 +92,14 @@ class Split:
     landmark_ids: np.ndarray | None
     root: Path
     notes: tuple[str, ...] = ()
+    protocol: str = ""
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    gt_regions: Any = dataclasses.field(default=None, repr=False)
     _ids: list[str] = dataclasses.field(default_factory=list, repr=False)
     _load: Callable[[int], EvalSample] | None = dataclasses.field(default=None, repr=False)
+    _load_gt: Callable[[int], EvalSample] | None = dataclasses.field(default=None, repr=False)
+    _check: Callable[[int], list[str]] | None = dataclasses.field(default=None, repr=False)
+    _to_gt_topology: Callable[[np.ndarray, Any], np.ndarray] | None = dataclasses.field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self._ids)
@@ -110,3 +121,35 @@ class Split:
     def ids(self) -> list[str]:
         """Sample ids in split order."""
         return list(self._ids)
+
+    def _index(self, i: int) -> int:
+        n = len(self._ids)
+        if isinstance(i, bool) or not isinstance(i, int | np.integer) or not -n <= i < n:
+            raise IndexError(f"split {self.name}: index {i!r} out of range (0..{n - 1})")
+        return int(i) % n
+
+    def ground_truth(self, i: int) -> EvalSample:
+        """Sample ``i`` for scoring: ground truth and meta, without the (costly) input cloud where the
+        split can skip it (``points`` is then empty); else the full sample."""
+        if self._load_gt is None:
+            return self[i]
+        return self._load_gt(self._index(i))
+
+    def check(self, i: int) -> list[str]:
+        """Read and check every file of sample ``i`` (raises on a problem); returns warnings. Splits without
+        a checker load the sample."""
+        if self._check is None:
+            self[i]
+            return []
+        return list(self._check(self._index(i)))
+
+    @property
+    def carries_to_gt(self) -> bool:
+        """True when predictions must be carried to the ground truth's topology before V2V (protocol ``etch``)."""
+        return self._to_gt_topology is not None
+
+    def to_gt_topology(self, pred_vertices: np.ndarray, model) -> np.ndarray:
+        """BxVx3 predicted vertices of ``model`` in the ground truth's topology (the identity unless ``etch``)."""
+        if self._to_gt_topology is None:
+            return pred_vertices
+        return self._to_gt_topology(pred_vertices, model)
