@@ -228,12 +228,12 @@ def score_run(split, model, cache: str | os.PathLike, indices: list[int], alignm
         gv, gj = stack(gts, "vertices"), stack(gts, "joints")
         if pv is not None and carry:
             pv = split.to_gt_topology(pv, model)
+        if pv is not None and not carry and getattr(split, "protocol", "") == "etch":
+            pv = None  # no SMPL template / bridge: MPJPE-22 only (the split's notes say why)
         if pv is not None and gv is not None and pv.shape[1] != gv.shape[1]:
             raise ValueError(f"split {split.name}: predictions have {pv.shape[1]} vertices, its ground truth {gv.shape[1]}: "
                              f"the methods fit {split.body_model}, which is not the ground truth's topology (pass the "
                              "body-model folder holding smplx/SMPLX_NEUTRAL, --body-models)")
-        if pv is not None and gv is None and getattr(split, "protocol", "") == "etch":
-            pv = None  # no SMPL template / bridge: MPJPE-22 only (the split's notes say why)
         res, e = M.score_batch(pv, gv, pj, gj, regions, alignment=alignment, joints_kind=kinds.pop(), per_vertex=True)
         if e is not None:
             verr_sum = e.sum(0) if verr_sum is None else verr_sum + e.sum(0)
