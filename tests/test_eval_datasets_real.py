@@ -133,7 +133,7 @@ def test_dress_malicious_and_malformed_pickles(dress_root, tmp_path, tiny_npz):
         split[2]
     _dump(d / dress4d.BASIC_INFO, _Evil())
     with pytest.raises(UnsafeModelFileError, match="basic_info.pkl"):
-        split[0]
+        load_split("4ddress-test-ratio10", root=root, takes=[take], body_model=str(tiny_npz), num_points=100)
 
 
 # ----------------------------------------------------------------------------- CAPE
@@ -173,10 +173,11 @@ def cape_root(tmp_path_factory):
         f = fits / "00122" / CAPE_SEQ / f"{CAPE_SEQ}.{i:06d}.npz"
         f.parent.mkdir(parents=True, exist_ok=True)
         np.savez(f, vertices=np.full((10475, 3), 0.01 * i, np.float32))
-    scan = root / "raw_scans" / "00122" / CAPE_SEQ / f"{CAPE_SEQ}.000007.ply"
-    scan.parent.mkdir(parents=True)
     ico = trimesh.creation.icosphere(subdivisions=3, radius=300.0)
-    trimesh.Trimesh(np.asarray(ico.vertices) + TRANSL * 1000.0, ico.faces, process=False).export(scan)  # millimetres
+    for i in CAPE_FRAMES:  # raw scans pair with the frames by sorted order
+        scan = root / "raw_scans" / "00122" / CAPE_SEQ / f"{CAPE_SEQ}.{i:06d}.ply"
+        scan.parent.mkdir(parents=True, exist_ok=True)
+        trimesh.Trimesh(np.asarray(ico.vertices) + TRANSL * 1000.0, ico.faces, process=False).export(scan)  # millimetres
     jr = _smpl_model(root.parent / "smpl" / "SMPL_MALE.pkl", rng)
     return root, root.parent / "smpl", fits, jr, minimal
 
@@ -195,11 +196,12 @@ def test_cape_frames_units_and_smpl_joints(cape_root):
     for j in (4, 7, 10):  # the left leg below the hip turns about the hip
         want[j] = rest[1] + R @ (rest[j] - rest[1])
     assert np.allclose(s7.joints, want + TRANSL, atol=1e-5)
-    # units: the millimetre raw scan of frame 7 comes out in metres; frame 1 falls back to the registration
+    # units: the millimetre raw scan of frame 7 comes out in metres; without raw scans, the registration
     assert "raw scan (mm)" in s7.meta["input"] and s7.surface is not None
     assert np.allclose(np.linalg.norm(s7.points - TRANSL, axis=1), 0.3, atol=0.005)
-    assert "v_posed" in s0.meta["input"] and s0.surface is None and s0.points.shape == (500, 3)
-    assert np.abs(s0.points - TRANSL).max() < 2.0  # registrations are metres already
+    reg = load_split("cape-test", root=root, subjects=["00122"], smpl_model=smpl_dir, scans=None, num_points=500)[0]
+    assert "v_posed" in reg.meta["input"] and reg.surface is None and reg.points.shape == (500, 3)
+    assert np.abs(reg.points - TRANSL).max() < 2.0  # registrations are metres already
     assert s7.vertices.shape == (10475, 3) and np.allclose(s7.vertices, 0.07)
     assert any("V2V from the user's SMPL-X fits" in n for n in split.notes)
 

@@ -278,7 +278,7 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     options = dict(options or {})
-    split_options = {k: v for k, v in dict(split_options or {}).items() if v is not None or k == "body_model"}
+    split_options = dict(split_options or {})
     sp = open_split(split, root, split_options=split_options)
     model = load_body_model(sp.body_model)
     if sp.body_model_checksum and model.checksum != sp.body_model_checksum:

@@ -495,6 +495,29 @@ def make_split(name: str, root: Path, variant: str, takes: list[str] | None = No
         elif take_info and any(ti.model for ti in take_info.values()):
             method_model = str(next(ti.model for ti in take_info.values() if ti.model))
             notes.append(f"methods fit {method_model} (no SMPLX_NEUTRAL in {folder})")
+    if need_smplx:  # betas beyond the model's components: probe each take's first frame
+        from omnifit_data.body import load_body_model
+
+        first: dict[str, int] = {}
+        for f in ids:
+            first.setdefault(etch.split_frame_id(f)[0], etch.split_frame_id(f)[1])
+        over = []
+        for t, fr in first.items():
+            spec = single if single is not None else (take_info[t].model if t in take_info else None)
+            path = etch.take_path(root, t) / SMPLX_FILE.format(frame=fr)
+            if spec is None or not path.is_file():
+                continue
+            try:
+                nb = len(read_smplx_params(path)["betas"])
+            except (ValueError, OSError):
+                continue  # reported when the frame is read
+            k = load_body_model(str(spec)).num_betas
+            if nb > k:
+                over.append((path, nb, k))
+        if over:
+            path, nb, k = over[0]
+            notes.append(f"warning: the fits hold {nb} betas, the SMPL-X model uses {k} components: the values past {k} are "
+                         f"ignored ({path}" + (f" and {len(over) - 1} more take(s))" if len(over) > 1 else ")"))
     # protocol etch: the SMPL ground truth and the bridge's template
     smplh_dir = Path(smplh) if smplh is not None else root / "smplh"
     smpl_file = None

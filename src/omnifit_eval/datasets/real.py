@@ -48,7 +48,6 @@ def load_real(spec: SplitSpec, root: str | os.PathLike | None = None, **options:
         raise FileNotFoundError(f"split {spec.name}: dataset folder {root} not found (pass root= / --root or set $OMNIFIT_DATA)")
     import inspect
 
-    options = {k: v for k, v in options.items() if v is not None or k == "body_model"}
     partial = bool(options.get("takes") or options.get("subjects"))
     if spec.source == "4ddress":
         from omnifit_eval.datasets.dress4d import make_split
