@@ -22,9 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from common import machine, machine_line, write_result  # noqa: E402
-
 import real_fixtures as rf  # noqa: E402
+from common import machine, machine_line, write_result  # noqa: E402
 from omnifit_eval.datasets import dress4d, etch, prepare_split  # noqa: E402
 
 
