@@ -149,3 +149,42 @@ def test_self_intersection_rejection(open_model):
         a, b = sample_pose(rng1, "diverse", open_model), sample_pose(rng2, "diverse", open_model)
         assert np.array_equal(a.full_pose, b.full_pose) and a.attempts == b.attempts
         assert not test.rejects(a.full_pose)
+
+
+def test_hard_preset_oversamples_the_tail_families(open_model):
+    """``hard``: mostly overhead stretches, forward bends, floor sits, deep kneels and crossed legs; the
+    ``daily`` and ``diverse`` presets never draw those new families (their draws are unchanged)."""
+    from omnifit_data.synth.poses import _BASE_FAMILIES
+
+    tail = {"overhead", "forward_bend", "floor_sit", "kneel_deep", "crossed_legs"}
+    assert not tail & set(_BASE_FAMILIES) and tail <= set(POSE_FAMILIES)
+    hard = [sample_pose(np.random.default_rng(s), "hard") for s in range(400)]
+    fams = [x.family for x in hard]
+    assert sum(f in tail for f in fams) / len(fams) > 0.65
+    assert all(sum(f == t for f in fams) >= 40 for t in tail)
+    for preset in ("daily", "diverse"):
+        drawn = {sample_pose(np.random.default_rng(s), preset).family for s in range(300)}
+        assert not drawn & tail and drawn <= set(_BASE_FAMILIES)
+        keys = {k for s in range(300) for k in sample_pose(np.random.default_rng(s), preset).keys}
+        assert all(KEY_POSES[k].family in _BASE_FAMILIES for k in keys)
+    # with the body model, the hard poses pass the self-intersection test in few draws
+    att = [sample_pose(np.random.default_rng(s), "hard", body_model=open_model).attempts for s in range(60)]
+    assert np.mean(att) < 1.5 and max(att) < 20
+
+
+def test_hard_key_poses_do_what_their_names_say(open_model):
+    test = self_intersection_test(open_model)
+    for name in ("stand_legs_crossed", "walk_crossover", "stand_legs_arms_crossed"):
+        j = _joints(open_model, _full(name))
+        assert j[J["left_ankle"], 0] < j[J["right_ankle"], 0] - 0.05, name  # the left foot lands right of the right one
+        assert not test.rejects(_full(name)), name
+    for name in ("overhead_straight", "overhead_clasp", "overhead_tiptoe", "kneel_upright_arms_up"):
+        j = _joints(open_model, _full(name))
+        assert min(j[J["left_wrist"], 1], j[J["right_wrist"], 1]) > j[J["head"], 1] + 0.15, name
+    j0 = _joints(open_model, np.zeros((55, 3)))
+    for name in ("fold_hang", "fold_soft_knees", "bend_wide_legs"):
+        j = _joints(open_model, _full(name))
+        assert j[J["head"], 1] < j0[J["pelvis"], 1], name  # the head below the hips
+    for name in ("floor_sit_hug_knees", "floor_sit_straddle", "kneel_heels_fold"):
+        j = _joints(open_model, _full(name))
+        assert min(j[J["left_ankle"], 1], j[J["right_ankle"], 1]) > j0[J["left_ankle"], 1] + 0.3, name  # legs folded up

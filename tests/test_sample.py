@@ -49,13 +49,18 @@ def test_config_defaults_and_round_trip():
     d = SynthConfig(scale_distortion=[0.3, 3.0]).to_dict()
     assert d["scale_distortion"] == [0.3, 3.0]
     assert SynthConfig.from_dict(json.loads(json.dumps(d))) == SynthConfig(scale_distortion=(0.3, 3.0))
+    # new options stay out of the dict (and the config hashes) at their defaults
+    assert "shape" not in d and "render_views" not in d
+    w = SynthConfig(shape="wide", pose_preset="hard").to_dict()
+    assert w["shape"] == "wide" and SynthConfig.from_dict(w) == SynthConfig(shape="wide", pose_preset="hard")
 
 
 @pytest.mark.parametrize(
     "bad, match",
     [
         ({"preset": "bedlam"}, r"unknown preset 'bedlam'; valid: \['cape_like', '4ddress_like'\]"),
-        ({"pose_preset": "yoga"}, r"valid: \['daily', 'diverse'\]"),
+        ({"pose_preset": "yoga"}, r"valid: \['daily', 'diverse', 'hard'\]"),
+        ({"shape": "giant"}, r"unknown shape mode 'giant'; valid: \['adult', 'wide'\]"),
         ({"num_points": 0}, r"num_points=0 is out of range; valid: \[1, 2000000\]"),
         ({"image_size": 100000}, r"image_size=100000 is out of range"),
         ({"num_points": 12.5}, r"must be an integer"),

@@ -48,3 +48,32 @@ def test_other_models_get_standard_normal(tiny_npz):
     m = load_body_model(tiny_npz)
     b = sample_betas(np.random.default_rng(3), m)
     assert np.array_equal(b, np.random.default_rng(3).normal(0.0, 1.0, size=m.num_betas))
+
+
+def test_wide_mode_spans_children_to_very_tall(open_model):
+    """``mode="wide"``: rest statures over 1.0-2.3 m, coefficients beyond N(0, I), no folded meshes."""
+    from omnifit_data.synth.shapes import WIDE_MAX_FLIPS, WIDE_STATURE_RANGE_M, flipped_faces
+
+    rng = np.random.default_rng(1)
+    B = np.stack([sample_betas(rng, open_model, mode="wide") for _ in range(120)])
+    s = statures(open_model, B)
+    lo, hi = WIDE_STATURE_RANGE_M
+    assert s.min() >= lo - 0.01 and s.max() <= hi + 0.01
+    assert (s < 1.35).sum() >= 5 and (s > 2.1).sum() >= 5  # both ends are there
+    assert s.min() < STATURE_RANGE_M[0] - 0.15 and s.max() > STATURE_RANGE_M[1] + 0.15  # beyond the adult range
+    assert np.all(B[:, 1:].std(0) > 1.2)  # wider than N(0, I)
+    assert max(flipped_faces(open_model, b) for b in B[:30]) <= WIDE_MAX_FLIPS
+    # the stature axis extrapolated to a child's size folds the mesh: what the fold check is for
+    far = np.zeros(open_model.num_betas)
+    far[0] = -7.0
+    assert flipped_faces(open_model, far) > WIDE_MAX_FLIPS
+    assert np.array_equal(sample_betas(np.random.default_rng(4), open_model, mode="wide"),
+                          sample_betas(np.random.default_rng(4), open_model, mode="wide"))
+
+
+def test_adult_mode_is_the_default_draw(open_model):
+    for seed in range(5):
+        assert np.array_equal(sample_betas(np.random.default_rng(seed), open_model),
+                              sample_betas(np.random.default_rng(seed), open_model, mode="adult"))
+    with pytest.raises(ValueError, match="valid: \\['adult', 'wide'\\]"):
+        sample_betas(np.random.default_rng(0), open_model, mode="giant")

@@ -44,7 +44,7 @@ __all__ = [
     "self_intersection_test",
 ]
 
-POSE_PRESETS: tuple[str, ...] = ("daily", "diverse")
+POSE_PRESETS: tuple[str, ...] = ("daily", "diverse", "hard")
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 NUM_BODY = 22  # pelvis (root tilt) + 21 body joints
 _D = np.pi / 180.0
@@ -277,20 +277,109 @@ def _library() -> dict[str, KeyPose]:
     return k
 
 
+def _hard_library() -> dict[str, KeyPose]:
+    """Key poses of the ``hard`` preset's families (the tail of the loose-clothing splits): overhead
+    stretches, deep forward bends, floor sits, deep kneels and crossed legs. Kept apart from
+    :func:`_library` so that the ``daily`` and ``diverse`` presets draw exactly what they drew before."""
+    k: dict[str, KeyPose] = {}
+    # overhead stretches: both arms above the head, straight or bent, with lean and tiptoe variants
+    k["overhead_straight"] = _key("overhead", hands=("spread", "spread"), l_arm=(-85, 5, 0), r_arm=(-85, 5, 0),
+                                  l_elbow=(0, 0), r_elbow=(0, 0), spine=(-10, 0, 0), neck=(-15, 0, 0))
+    k["overhead_clasp"] = _key("overhead", hands=("grasp", "grasp"), l_arm=(-75, 25, 0), r_arm=(-75, 25, 0),
+                               l_elbow=(45, 0), r_elbow=(45, 0), spine=(-6, 0, 0))
+    k["overhead_tiptoe"] = _key("overhead", hands=("flat", "flat"), l_arm=(-80, 10, 0), r_arm=(-80, 10, 0),
+                                l_elbow=(10, 0), r_elbow=(10, 0), legs={"ankle": (35, 0)}, spine=(-12, 0, 0),
+                                neck=(-20, 0, 0))
+    k["overhead_lean"] = _key("overhead", hands=("spread", "spread"), l_arm=(-70, 10, 0), r_arm=(-80, 0, 0),
+                              l_elbow=(15, 0), r_elbow=(5, 0), spine=(0, 30, 0), neck=(0, 10, 0), legs={"hip": (0, 8, 5)})
+    k["overhead_wide"] = _key("overhead", hands=("spread", "spread"), l_arm=(-45, -10, 0), r_arm=(-45, -10, 0),
+                              l_elbow=(5, 0), r_elbow=(5, 0), legs={"hip": (0, 20, 10)}, spine=(-8, 0, 0))
+    k["overhead_behind_head"] = _key("overhead", hands=("flat", "flat"), l_arm=(-30, -20, 0), r_arm=(-30, -20, 0),
+                                     l_elbow=(135, 0), r_elbow=(135, 0), spine=(-5, 0, 0))
+    # deep forward bends: hands to the shins, the toes or hanging, knees straight or soft
+    k["fold_hang"] = _key("forward_bend", root=(68, 0, 0), legs={"hip": (62, 4, 0)}, spine=(45, 0, 0), neck=(10, 0, 0),
+                          l_arm=(10, 88, 0), r_arm=(10, 88, 0), l_elbow=(5, 0), r_elbow=(5, 0))
+    k["fold_soft_knees"] = _key("forward_bend", root=(68, 0, 0), legs={"hip": (75, 6, 0), "knee": 35, "ankle": (-10, 0)},
+                                spine=(35, 0, 0), l_arm=(20, 85, 0), r_arm=(20, 85, 0), l_elbow=(10, 0), r_elbow=(10, 0))
+    k["bend_hands_knees"] = _key("forward_bend", root=(45, 0, 0), legs={"hip": (50, 6, 0), "knee": 25}, spine=(20, 0, 0),
+                                 neck=(-20, 0, 0), l_arm=(35, 80, 0), r_arm=(35, 80, 0), l_elbow=(10, 0), r_elbow=(10, 0))
+    k["bend_reach_floor_side"] = _key("forward_bend", root=(65, 0, 0), legs={"hip": (60, 15, 5)}, spine=(30, 15, 15),
+                                      l_arm=(5, 80, 0), r_arm=(40, 40, 0), l_elbow=(5, 0), r_elbow=(30, 0))
+    k["bend_wide_legs"] = _key("forward_bend", root=(68, 0, 0), legs={"hip": (58, 25, 10)}, spine=(40, 0, 0),
+                               l_arm=(0, 90, 0), r_arm=(0, 90, 0), l_elbow=(0, 0), r_elbow=(0, 0))
+    # floor sits: legs folded to one side, knees hugged, leaning back on the hands, legs straight and wide
+    k["floor_sit_side"] = _key("floor_sit", l_hip=(70, 10, -30), r_hip=(50, 30, 40), l_knee=130, r_knee=120,
+                               spine=(5, 10, 0), l_arm=(80, -10, 0), r_arm=(60, 40, 0), l_elbow=(10, 0), r_elbow=(30, 0))
+    k["floor_sit_hug_knees"] = _key("floor_sit", hands=("grasp", "grasp"), legs={"hip": (115, 8, 5), "knee": 135},
+                                    spine=(25, 0, 0), l_arm=(45, 75, 0), r_arm=(45, 75, 0), l_elbow=(60, 0), r_elbow=(60, 0))
+    k["floor_sit_lean_back"] = _key("floor_sit", hands=("flat", "flat"), root=(-15, 0, 0), legs={"hip": (80, 8, 5)},
+                                    l_knee=15, r_knee=60, spine=(-10, 0, 0), l_arm=(70, -50, 0), r_arm=(70, -50, 0),
+                                    l_elbow=(5, 0), r_elbow=(5, 0))
+    k["floor_sit_straddle"] = _key("floor_sit", legs={"hip": (85, 40, 20)}, l_knee=5, r_knee=5, spine=(20, 0, 0),
+                                   l_arm=(50, 60, 0), r_arm=(50, 60, 0), l_elbow=(10, 0), r_elbow=(10, 0))
+    k["floor_sit_one_knee_up"] = _key("floor_sit", l_hip=(110, 5, 0), l_knee=125, r_hip=(85, 10, 10), r_knee=10,
+                                      spine=(10, 0, 0), l_arm=(40, 75, 0), l_elbow=(15, 0), r_arm=(75, -20, 0))
+    # deep kneels: sitting on the heels and bent forward, upright with the arms up, one knee down and lunging
+    k["kneel_heels_fold"] = _key("kneel_deep", root=(50, 0, 0), legs={"hip": (120, 10, 5), "knee": 145, "ankle": (45, 0)},
+                                 spine=(35, 0, 0), l_arm=(-20, 90, 0), r_arm=(-20, 90, 0), l_elbow=(5, 0), r_elbow=(5, 0))
+    k["kneel_upright_arms_up"] = _key("kneel_deep", hands=("spread", "spread"), legs={"hip": (0, 6, 5), "knee": 95,
+                                                                                      "ankle": (40, 0)},
+                                      l_arm=(-75, 10, 0), r_arm=(-75, 10, 0), l_elbow=(10, 0), r_elbow=(10, 0))
+    k["kneel_lunge_deep"] = _key("kneel_deep", root=(10, 0, 0), l_hip=(100, 8, 0), l_knee=110, l_ankle=(-15, 0),
+                                 r_hip=(-25, 5, 0), r_knee=100, r_ankle=(40, 0), spine=(10, 0, 0), l_arm=(75, 30, 0),
+                                 r_arm=(75, 30, 0), l_elbow=(40, 0), r_elbow=(40, 0))
+    k["kneel_sit_side"] = _key("kneel_deep", legs={"hip": (90, 10, -20), "knee": 140, "ankle": (40, 0)}, root=(5, 0, 8),
+                               spine=(5, -10, 0), l_arm=(80, 10, 0), r_arm=(70, 20, 0), l_elbow=(20, 0), r_elbow=(30, 0))
+    # crossed legs: standing, walking a crossover step, sitting with one knee over the other
+    k["stand_legs_crossed"] = _key("crossed_legs", l_hip=(20, -30, 0), r_hip=(-8, -8, 0), l_knee=12, r_knee=3,
+                                   l_ankle=(10, 0), l_arm=(80, 8, 0), r_arm=(80, 8, 0))
+    k["stand_legs_crossed_lean"] = _key("crossed_legs", root=(0, 0, 4), l_hip=(18, -30, 0), r_hip=(-6, -6, 0), l_knee=15,
+                                        l_ankle=(20, 0), spine=(0, -8, 0), l_arm=(51, -23, 78), l_elbow=(84, 0),
+                                        r_arm=(80, 5, 0))
+    k["walk_crossover"] = _key("crossed_legs", l_hip=(25, -30, 0), r_hip=(-12, -6, 0), l_knee=20, r_knee=15,
+                               l_ankle=(-5, 0), r_ankle=(15, 0), l_arm=(78, -20, 0), r_arm=(78, 25, 0),
+                               l_elbow=(15, 0), r_elbow=(25, 0), spine=(3, 0, 8))
+    k["sit_knee_over_knee"] = _key("crossed_legs", l_hip=(100, -20, -5), l_knee=80, l_ankle=(15, 0), r_hip=(85, 5, 3),
+                                   r_knee=85, spine=(8, 0, 0), l_arm=(75, 30, 0), r_arm=(75, 30, 0), l_elbow=(60, 0),
+                                   r_elbow=(60, 0))
+    k["sit_ankle_on_knee"] = _key("crossed_legs", l_hip=(85, 30, 45), l_knee=110, r_hip=(85, 6, 3), r_knee=85,
+                                  spine=(5, 0, 0), l_arm=(70, 30, 0), r_arm=(70, 20, 0), l_elbow=(45, 0), r_elbow=(40, 0))
+    k["stand_legs_arms_crossed"] = _key("crossed_legs", l_hip=(20, -30, 0), r_hip=(-8, -8, 0), l_knee=12,
+                                     l_arm=(45, 100, 41), r_arm=(36, 95, 41), l_elbow=(87, 0), r_elbow=(94, 0),
+                                     l_collar=(0, 8), r_collar=(0, 8), hands=("flat", "flat"))
+    return k
+
+
 KEY_POSES: dict[str, KeyPose] = _library()
+#: the families of :func:`_library`, in order: the ``diverse`` preset draws from exactly these
+_BASE_FAMILIES: tuple[str, ...] = tuple(dict.fromkeys(kp.family for kp in KEY_POSES.values()))
+KEY_POSES.update(_hard_library())
 POSE_FAMILIES: dict[str, tuple[str, ...]] = {}
 for _name, _kp in KEY_POSES.items():
     POSE_FAMILIES.setdefault(_kp.family, ())
     POSE_FAMILIES[_kp.family] += (_name,)
 
-#: family probabilities per preset (``daily`` ~ CAPE motions; ``diverse`` everything)
+#: family probabilities per preset (``daily`` ~ CAPE motions; ``diverse`` every family of the base library;
+#: ``hard`` mostly the tail families: overhead stretches, forward bends, floor sits, kneels, crossed legs)
 _PRESET_FAMILIES: dict[str, dict[str, float]] = {
     "daily": {"standing": 3, "walking": 3, "arms_crossed": 1, "hands_on_hips": 1, "waving": 1, "phone_call": 1,
               "reaching": 1, "bending": 0.5, "squatting": 0.5, "stretching": 0.5},
-    "diverse": {f: 1.0 for f in POSE_FAMILIES},
+    "diverse": {f: 1.0 for f in _BASE_FAMILIES},
+    "hard": {"overhead": 2.0, "forward_bend": 2.0, "floor_sit": 2.0, "kneel_deep": 1.5, "crossed_legs": 2.0,
+             **{f: 0.2 for f in _BASE_FAMILIES}},
+}
+#: per preset, the key poses of each family it draws (default: :data:`POSE_FAMILIES`); ``hard``'s tail
+#: families also hold the base library's poses of the same kind
+_PRESET_MEMBERS: dict[str, dict[str, tuple[str, ...]]] = {
+    "hard": {
+        "overhead": POSE_FAMILIES["overhead"] + ("stretch_overhead", "dance_arms_up", "reach_up", "jump_star"),
+        "forward_bend": POSE_FAMILIES["forward_bend"] + ("bend_forward", "bend_touch_toes", "pick_up"),
+        "floor_sit": POSE_FAMILIES["floor_sit"] + ("sit_cross_legged", "sit_floor_legs_out"),
+        "kneel_deep": POSE_FAMILIES["kneel_deep"] + ("kneel_both", "kneel_one", "kneel_sit_heels"),
+    },
 }
 #: per preset: noise scale (fraction of each joint's limit half-range), cross-family blend probability
-_PRESET_NOISE = {"daily": (0.04, 0.0), "diverse": (0.07, 0.25)}
+_PRESET_NOISE = {"daily": (0.04, 0.0), "diverse": (0.07, 0.25), "hard": (0.07, 0.25)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -450,11 +539,13 @@ def _draw(rng: np.random.Generator, preset: str) -> PoseSample:
     p = np.array([fams[n] for n in names], dtype=float)
     fam = names[int(rng.choice(len(names), p=p / p.sum()))]
     noise, cross = _PRESET_NOISE[preset]
-    members = POSE_FAMILIES[fam]
+    groups = _PRESET_MEMBERS.get(preset, {})
+    members = groups.get(fam, POSE_FAMILIES[fam])
     k1 = members[int(rng.integers(len(members)))]
     if rng.random() < cross:
         other = names[int(rng.integers(len(names)))]
-        k2 = POSE_FAMILIES[other][int(rng.integers(len(POSE_FAMILIES[other])))]
+        om = groups.get(other, POSE_FAMILIES[other])
+        k2 = om[int(rng.integers(len(om)))]
         t = rng.uniform(0.0, 0.4)
     else:
         k2 = members[int(rng.integers(len(members)))]
@@ -505,7 +596,8 @@ def sample_pose(rng: np.random.Generator, preset: str = "daily", body_model=None
 
     Args:
         rng: the generator (the only randomness).
-        preset: "daily" (CAPE-like motions) or "diverse".
+        preset: "daily" (CAPE-like motions), "diverse" (every base family) or "hard" (mostly overhead
+            stretches, forward bends, floor sits, deep kneels and crossed legs).
         body_model: optional :class:`~omnifit_data.body.BodyModel`; when given, poses with strong
             self-intersection are rejected and redrawn from ``rng`` (at most ``max_attempts``).
     Returns:

@@ -136,6 +136,9 @@ class SynthConfig:
         render_views: R extra orthographic renders at yaw ``j * 360 / R`` from the front
             (``Sample.views``; 0, the default, renders none). Left out of :meth:`to_dict` while 0, so
             the configs (and config hashes) written before it existed stay the same.
+        shape: body shapes, "adult" (the default: typical adults, :func:`~omnifit_data.synth.shapes.sample_betas`)
+            or "wide" (rest statures 1.0-2.3 m and wider coefficients, for training beyond typical adults).
+            Left out of :meth:`to_dict` while "adult", like ``render_views``.
     """
 
     preset: str = "cape_like"
@@ -154,6 +157,7 @@ class SynthConfig:
     num_landmarks: int = 600
     return_mesh: bool = False
     render_views: int = 0
+    shape: str = "adult"
 
     def __post_init__(self) -> None:
         from omnifit_data.synth.normalize import DISTORTION_LIMITS
@@ -185,6 +189,10 @@ class SynthConfig:
             object.__setattr__(self, name, int(val) if is_int else float(val))
         if self.partial_mode not in PARTIAL_MODES:
             raise ValueError(f"SynthConfig.partial_mode: unknown mode {self.partial_mode!r}; valid: {list(PARTIAL_MODES)}")
+        from omnifit_data.synth.shapes import SHAPE_MODES
+
+        if self.shape not in SHAPE_MODES:
+            raise ValueError(f"SynthConfig.shape: unknown shape mode {self.shape!r}; valid: {list(SHAPE_MODES)}")
         if self.normals not in NORMAL_MODES:
             raise ValueError(f"SynthConfig.normals: unknown mode {self.normals!r}; valid: {list(NORMAL_MODES)}")
         for name in ("render", "return_mesh"):
@@ -238,6 +246,8 @@ class SynthConfig:
                 out[k] = list(out[k])
         if out["render_views"] == 0:
             del out["render_views"]
+        if out["shape"] == "adult":
+            del out["shape"]
         return out
 
     def replace(self, **changes: Any) -> SynthConfig:
@@ -485,7 +495,7 @@ def dressed_body(seed: int, config: Any, body_model: Any, timings: dict[str, flo
     cfg = _coerce(config)
     timer = _Timer(timings)
 
-    betas = sample_betas(stage_rng(seed, "shape"), body_model)
+    betas = sample_betas(stage_rng(seed, "shape"), body_model, mode=cfg.shape)
     pose = sample_pose(stage_rng(seed, "pose"), cfg.resolved_pose_preset, body_model=body_model)
     expression = sample_expression(stage_rng(seed, "expression"), body_model.num_expression)
     params = _params_dict(pose.full_pose, betas, expression, body_model.num_betas, body_model.num_expression)
@@ -519,6 +529,7 @@ def make_sample(seed: int, config: Any, body_model: Any, timings: dict[str, floa
         "seed": seed,
         "preset": cfg.preset,
         "pose_preset": cfg.resolved_pose_preset,
+        **({"shape": cfg.shape} if cfg.shape != "adult" else {}),
         "pose_family": pose.family,
         "pose_keys": list(pose.keys),
         "hands": list(getattr(pose, "hands", ())),
