@@ -161,8 +161,16 @@ def test_etch_v2v_through_the_bridge(dress):
     root, bm, models = dress
     split = load_split("4ddress-test-etch", root=root, body_models=bm, takes=["00122_Inner_Take5"])
     assert split.carries_to_gt
-    paper = load_split("4ddress-test", root=root, body_models=bm, takes=["00122_Inner_Take5"])
-    gt_smplx = paper.ground_truth(0).vertices
-    carried = split.to_gt_topology(gt_smplx[None], load_body_model(str(models["male"])))[0]
-    # the SMPL fixture is a vertex subset of the same surface: the bridge must land within a few mm
-    assert np.linalg.norm(carried - split.ground_truth(0).vertices, axis=1).mean() < 0.01
+    from omnifit_data.synth.sample import body_forward
+
+    neutral = load_body_model(str(models["neutral"]))  # the SMPL fixture is a vertex subset of this model's surface
+    p = {k: np.float32(v) for k, v in rf.smplx_params(1).items()}
+    from omnifit_eval.datasets import dress4d
+
+    v, _, _ = body_forward(neutral, dress4d.expand_hands(p, dress4d.hand_pca(models["neutral"]), "x"))
+    carried = split.to_gt_topology(v[None], neutral)[0]
+    assert carried.shape == (6890, 3)
+    err = np.linalg.norm(carried - v[rf.smpl_subset_ids()], axis=1)
+    # the fixture's SMPL faces are a vertex strip, not a surface, so this checks the route (shapes, frame, the
+    # bulk of the vertices), not the bridge's accuracy: that is the bridge's own tests' business
+    assert np.median(err) < 0.005 and err.mean() < 0.03
