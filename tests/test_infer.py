@@ -86,7 +86,8 @@ def test_bad_input(tiny_pipe, open_model, make, match):
 
 def test_checkpoint_refusals(tiny_pipe, tiny_npz, tmp_path):
     _, path = tiny_pipe
-    with pytest.raises(ValueError, match="another body model"):
+    # the tiny fixture is SMPL-X-layout but no human body: the bridge's registration fails and is refused
+    with pytest.raises(ValueError, match="cannot be bridged"):
         OmniFitPipeline.from_checkpoint(path, str(tiny_npz))
     trunc = tmp_path / "t.safetensors"
     trunc.write_bytes(path.read_bytes()[:100])

@@ -287,14 +287,22 @@ class OmniFitPipeline:
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
                  scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
                  adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS, refine: str = "off",
-                 refine_options: RefineOptions | None = None) -> None:
+                 refine_options: RefineOptions | None = None, bridge=None) -> None:
         if adapter is not None and adapter.base is not net:
             raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
         self.adapter = None if adapter is None else adapter.eval()
         self.net, self.landmarks, self.body_model = net.eval(), landmarks, body_model
         self.meta = meta or {}
         self.num_points, self.seed, self.use_confidence, self.fit_options = int(num_points), int(seed), use_confidence, fit_options
-        self.ids = torch.as_tensor(landmarks.indices, dtype=torch.long)
+        # what the fitter fits the landmarks to: the network's model's vertex ids, or (through a bridge to another
+        # SMPL-X-layout model, omnifit_data.body.correspond) the corresponding points on body_model's surface
+        self.bridge = bridge
+        if bridge is None:
+            self.ids = torch.as_tensor(landmarks.indices, dtype=torch.long)
+        else:
+            if bridge.target_checksum != body_model.checksum or bridge.source_checksum != landmarks.model_checksum:
+                raise ValueError("bridge: it must lead from the landmark set's body model to body_model")
+            self.ids = bridge.at(landmarks.indices)
         self.min_points = max(net.config.num_tokens, net.config.group_size)
         self.scale_net = None if scale_net is None else scale_net.eval()
         self.scale_points = int(scale_points)
@@ -316,6 +324,13 @@ class OmniFitPipeline:
                         **kwargs) -> OmniFitPipeline:
         """A pipeline of a shipped checkpoint name or a ``.safetensors`` path, for ``body_model`` (default: the open model).
 
+        ``body_model`` may be any SMPL-X-layout model (a :class:`BodyModel`, a spec such as ``"smplx"`` or a file's
+        path): the network runs as trained on its own model (the open model), and its landmarks are carried to
+        ``body_model``'s surface through the bridge (:func:`omnifit_data.body.correspond.bridge`: computed once per
+        pair of models, about a minute, then cached), so ``res.params`` are ``body_model``'s parameters and
+        ``res.vertices`` have its topology. ``self.bridge`` and ``meta["bridge"]`` hold the bridge and its quality.
+        A ``log=`` callable receives the bridge's progress lines.
+
         ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
         predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
         ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v3``,
@@ -323,12 +338,26 @@ class OmniFitPipeline:
         name, ``checkpoint="default"`` loads that adapter's base (:func:`base_checkpoint`).
         """
         from omnifit_data.body import load_body_model
-        from omnifit_model.net.build import load_landmark_net
+        from omnifit_model.net.build import checkpoint_body_checksum, load_landmark_net
 
         mode = parse_scale(scale, "scale")
         path = checkpoint_path(base_checkpoint(checkpoint, adapter))
         body = load_body_model(body_model or "open") if not isinstance(body_model, BodyModel) else body_model
-        net, lset, meta = load_landmark_net(path, body)
+        trained_for = checkpoint_body_checksum(path)
+        net_body, bridge = body, None
+        if trained_for != body.checksum:  # another SMPL-X-layout model: run the network as trained, bridge its landmarks
+            from omnifit_data.body.correspond import bridge as make_bridge
+
+            net_body = load_body_model("open")
+            if net_body.checksum != trained_for:
+                raise ValueError(f"{path}: field 'body_model_checksum' is {trained_for[:12]}..., neither the body model's "
+                                 f"({body.source}: {body.checksum[:12]}...) nor the open model's ({net_body.checksum[:12]}...): "
+                                 "this checkpoint was trained for a body model that is not here")
+            bridge = make_bridge(net_body, body, log=kwargs.pop("log", None))
+        kwargs.pop("log", None)
+        net, lset, meta = load_landmark_net(path, net_body)
+        if bridge is not None:
+            meta = {**meta, "bridge": bridge.summary()}
         if mode == "predict":
             from omnifit_model.net.scale_build import load_scale_net
 
@@ -341,7 +370,7 @@ class OmniFitPipeline:
 
             kwargs["adapter"], ameta = load_adapter(checkpoint_path(adapter, ADAPTER_CHECKPOINTS), net)
             meta = {**meta, "adapter": {k: ameta.get(k) for k in ("name", "step", "train_config_hash", "val_cm", "base_checksum")}}
-        return cls(net, lset, body, meta, scale=mode, **kwargs)
+        return cls(net, lset, body, meta, scale=mode, bridge=bridge, **kwargs)
 
     @torch.no_grad()
     def predict_scale(self, points, up=None) -> torch.Tensor:

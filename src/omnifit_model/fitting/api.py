@@ -10,6 +10,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyOutput, BodyParams
+from omnifit_data.body.surface import SurfacePoints, points_at
 from omnifit_model.fitting import compiled as kernels
 from omnifit_model.fitting.init import rigid_alignment, rigid_params, segment_init_with_state
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics, unpack_params
@@ -25,7 +26,8 @@ METHODS = ("fast", "paper")
 
 
 def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=None):
-    """Validate and convert inputs; returns (targets BxMx3 float64, ids M long, weights BxM float64)."""
+    """Validate and convert inputs; returns (targets BxMx3 float64, ids, weights BxM float64), ``ids`` a LongTensor [M]
+    of vertex ids or, where ``landmark_ids`` are :class:`~omnifit_data.body.surface.SurfacePoints`, those."""
     if not isinstance(model, BodyModel):
         raise ValueError(f"body_model must be a BodyModel, got {type(model).__name__}")
     lm = _host_numpy(landmarks)  # the checks run in numpy (a fraction of torch's per-call cost)
@@ -42,15 +44,25 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
     if not finite.all():
         bad = int((~finite).any(-1).sum())
         raise ValueError(f"landmarks contain NaN or infinite values ({bad} landmark(s)); drop them or give them weight 0 with a finite placeholder")
-    ids = np.asarray(landmark_ids.detach().cpu() if isinstance(landmark_ids, torch.Tensor) else landmark_ids)
-    if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
-        raise ValueError(f"landmark_ids must be a 1-D integer array, got shape {list(ids.shape)} dtype {ids.dtype}")
-    if ids.size != lm.shape[1]:
-        raise ValueError(f"landmarks has {lm.shape[1]} points per body but landmark_ids has {ids.size} ids; they must match")
-    if ids.size == 0:
-        raise ValueError("landmark_ids is empty: need at least 3 landmarks")
-    if ids.min() < 0 or ids.max() >= model.num_vertices:
-        raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got range [{ids.min()}, {ids.max()}]")
+    if isinstance(landmark_ids, SurfacePoints):
+        if len(landmark_ids) != lm.shape[1]:
+            raise ValueError(f"landmarks has {lm.shape[1]} points per body but the surface points are {len(landmark_ids)}; they must match")
+        if len(landmark_ids) == 0:
+            raise ValueError("landmark_ids is empty: need at least 3 landmarks")
+        if landmark_ids.corners.min() < 0 or landmark_ids.max_index() >= model.num_vertices:
+            raise ValueError(f"landmark surface points use vertices outside [0, {model.num_vertices}): they belong to another "
+                             "body model (carry them over with omnifit_data.body.correspond.bridge)")
+        ids = landmark_ids
+    else:
+        ids = np.asarray(landmark_ids.detach().cpu() if isinstance(landmark_ids, torch.Tensor) else landmark_ids)
+        if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
+            raise ValueError(f"landmark_ids must be a 1-D integer array, got shape {list(ids.shape)} dtype {ids.dtype}")
+        if ids.size != lm.shape[1]:
+            raise ValueError(f"landmarks has {lm.shape[1]} points per body but landmark_ids has {ids.size} ids; they must match")
+        if ids.size == 0:
+            raise ValueError("landmark_ids is empty: need at least 3 landmarks")
+        if ids.min() < 0 or ids.max() >= model.num_vertices:
+            raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got range [{ids.min()}, {ids.max()}]")
     B, M = lm.shape[:2]
     if weights is None:
         w = np.ones((B, M))
@@ -65,7 +77,9 @@ def check_landmark_inputs(model: BodyModel, landmarks, landmark_ids, weights=Non
         if ((w > 0).sum(1) < 3).any():
             raise ValueError("weights: every body needs at least 3 landmarks with positive weight")
     dev = model.device
-    return torch.from_numpy(lm).to(dev), torch.from_numpy(ids.astype(np.int64)).to(dev), torch.from_numpy(w).to(dev)
+    if not isinstance(ids, SurfacePoints):
+        ids = torch.from_numpy(ids.astype(np.int64)).to(dev)
+    return torch.from_numpy(lm).to(dev), ids, torch.from_numpy(w).to(dev)
 
 
 def _host_numpy(a) -> np.ndarray:
@@ -78,15 +92,17 @@ def _host_numpy(a) -> np.ndarray:
     return np.asarray(a)
 
 
-def _kinematics(model: BodyModel, ids: torch.Tensor) -> SubsetKinematics:
-    """SubsetKinematics for (model, ids), cached on the model (its set-up costs a few ms)."""
+def _kinematics(model: BodyModel, ids) -> SubsetKinematics:
+    """SubsetKinematics for (model, ids), cached on the model (its set-up costs a few ms); ``ids`` a LongTensor of
+    vertex ids or :class:`~omnifit_data.body.surface.SurfacePoints`."""
     cache = model.__dict__.setdefault("_omnifit_fit_kin", {})
-    key = ids.cpu().numpy().tobytes()
+    surface = isinstance(ids, SurfacePoints)
+    key = b"s" + ids.key() if surface else ids.cpu().numpy().tobytes()
     kin = cache.get(key)
     if kin is None:
         if len(cache) > 8:
             cache.clear()
-        kin = cache[key] = SubsetKinematics(model, ids.cpu().numpy())
+        kin = cache[key] = SubsetKinematics(model, ids if surface else ids.cpu().numpy())
     return kin
 
 
@@ -124,7 +140,7 @@ def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, 
             out = _skin_compiled(model, x, transforms)
         else:
             out = model.forward_with_transforms(params, *transforms)
-        res = (out.vertices.index_select(1, ids).to(targets.dtype) - targets).norm(dim=-1)
+        res = (points_at(out.vertices, ids).to(targets.dtype) - targets).norm(dim=-1)
     converged = None if converged is None else converged.to(model.device)
     return FitResult(params, out.vertices, out.joints, res, iterations, time.perf_counter() - t0, method, converged)
 
@@ -157,7 +173,12 @@ def fit_to_landmarks(
     Args:
         body_model: any SMPL-X-layout model (open, real SMPL-X, the tiny fixture).
         landmarks: BxMx3 (or Mx3) target positions, metres, finite.
-        landmark_ids: M vertex ids the landmarks correspond to.
+        landmark_ids: what the landmarks are on the body: M vertex ids, or
+            :class:`~omnifit_data.body.surface.SurfacePoints` (M points inside triangles: a face's corners and
+            barycentric weights, e.g. landmarks carried over from another body model by
+            :func:`omnifit_data.body.correspond.bridge`). Vertex ids are the special case; both run the same solver
+            (a surface point is skinned with its corners' interpolated template, shape and skinning rows) and the
+            returned residuals are the exact distances to the points on the posed mesh.
         weights: optional BxM (or M) non-negative weights; 0 ignores a landmark
             (partial views), fractional values express confidence.
         method: ``"fast"`` (Levenberg-Marquardt on the landmark subset, analytic

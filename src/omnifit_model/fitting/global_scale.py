@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from omnifit_data.body.model import BodyModel
+from omnifit_data.body.surface import points_at
 from omnifit_model.fitting.result import FitResult
 
 __all__ = ["GlobalScaleOptions", "fit_with_global_scale", "spread_scale", "parabola_vertex"]
@@ -64,7 +65,7 @@ class GlobalScaleOptions:
 def spread_scale(model: BodyModel, targets: torch.Tensor, ids: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """[B] start value of ``s``: the landmarks' weighted rms spread about their centroid over the rest
     template's (mean shape, zero pose); ``targets`` [B,M,3], ``w`` [B,M]."""
-    tpl = model.v_template.detach().to(targets.dtype).cpu().index_select(0, ids.cpu())  # [M,3]
+    tpl = points_at(model.v_template.detach().to(targets.dtype).cpu()[None], ids)[0]  # [M,3]
 
     def spread(x: torch.Tensor, ww: torch.Tensor) -> torch.Tensor:
         c = (x * ww[..., None]).sum(-2, keepdim=True) / ww.sum(-1)[..., None, None]

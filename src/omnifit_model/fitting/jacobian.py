@@ -46,6 +46,7 @@ import torch
 from omnifit_data.body import lbs
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
+from omnifit_data.body.surface import SurfacePoints
 from omnifit_model.fitting import compiled as kernels
 
 __all__ = [
@@ -287,7 +288,12 @@ class SubsetKinematics:
 
     Args:
         model: any SMPL-X-layout :class:`BodyModel` (with or without pose correctives).
-        vertex_ids: M vertex indices.
+        vertex_ids: M vertex indices, or :class:`~omnifit_data.body.surface.SurfacePoints` (points inside
+            triangles): a surface point is skinned as one vertex with its corners' interpolated template, shape,
+            pose-corrective and skinning rows (for a vertex id exactly the model's own rows). That differs from
+            interpolating the three skinned corners by a second-order term (the spread of the corners' weights
+            times the triangle's size times the joints' relative rotation: well under a millimetre on body
+            meshes, ``benchmarks/bench_bridge.py``), so the solver stays the vertex solver at the same cost.
         dtype: dtype of the forward and the residuals (float64: exact to ~1e-12 m).
         ne_dtype: dtype in which the normal equations are accumulated (float32 is
             about twice as fast; the residual is still float64, so the fixed point of
@@ -310,11 +316,12 @@ class SubsetKinematics:
         max_explicit: int = 6,
         compiled: bool | None = None,
     ) -> None:
-        ids_np = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
-        if ids_np.size and (ids_np.min() < 0 or ids_np.max() >= model.num_vertices):
-            raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got [{ids_np.min()}, {ids_np.max()}]")
-        if ids_np.size == 0:
+        sp = vertex_ids if isinstance(vertex_ids, SurfacePoints) else SurfacePoints.from_vertex_ids(vertex_ids)
+        if len(sp) and (sp.corners.min() < 0 or sp.max_index() >= model.num_vertices):
+            raise ValueError(f"landmark_ids must lie in [0, {model.num_vertices}), got [{sp.corners.min()}, {sp.max_index()}]")
+        if len(sp) == 0:
             raise ValueError("landmark_ids is empty")
+        ids_np = sp.corners[:, 0]
         dev = torch.device("cpu")  # the solver runs on the host (numpy), whatever the model's device
         kw = {"dtype": dtype, "device": dev}
         self.dtype, self.ne_dtype, self.device = dtype, ne_dtype, dev
@@ -346,8 +353,8 @@ class SubsetKinematics:
         self.J_dirs = model.J_dirs.to(**kw)  # 55x3xK
 
         # -- slot layout (see _chunk_layout) -------------------------------------------------------
-        rows = lambda t, i: t.detach()[torch.as_tensor(i, device=t.device)].to(**kw)  # noqa: E731 - model rows -> host
-        w = rows(model.weights, ids_np).numpy()  # Mx55
+        rows = lambda t, pts: pts.gather(t.detach()).to(**kw)  # noqa: E731 - model rows at the points -> host
+        w = rows(model.weights, sp).numpy()  # Mx55
         Wn = w @ S.T  # W[i, k] = sum_{d in sub(k)} w_id
         lay = _chunk_layout(w, anc > 0, chunk, max_explicit)
         G, rmax, ce = lay.shape
@@ -434,7 +441,7 @@ class SubsetKinematics:
         self.landmark_slot = torch.as_tensor(landmark_slot, device=dev)
         self._slot_landmark_np, self._landmark_slot_np = slot_lm, landmark_slot
         self._slot_valid_np = slot_valid.astype(np.float64)
-        sids = torch.as_tensor(ids_np[slot_lm], device=dev)
+        sids = sp.subset(slot_lm)
         self.v_template = rows(model.v_template, sids)  # Lx3
         self.dirs = rows(model.dirs, sids)  # Lx3xK
         self.v_template_T = self.v_template.T.contiguous()  # 3xL

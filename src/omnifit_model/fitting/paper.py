@@ -19,6 +19,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import POSE_JOINTS, BodyParams
+from omnifit_data.body.surface import SurfacePoints, points_at
 
 __all__ = ["PAPER_SCHEDULE", "Stage", "fit_paper"]
 
@@ -43,7 +44,7 @@ PAPER_SCHEDULE: tuple[Stage, ...] = (
 def fit_paper(
     model: BodyModel,
     targets: torch.Tensor,
-    ids: torch.Tensor,
+    ids: torch.Tensor | SurfacePoints,
     weights: torch.Tensor,
     schedule: tuple[Stage, ...] = PAPER_SCHEDULE,
 ) -> tuple[BodyParams, int]:
@@ -52,7 +53,7 @@ def fit_paper(
     Args:
         model: body model (its dtype is used).
         targets: BxMx3 landmarks, metres.
-        ids: M landmark vertex ids.
+        ids: M landmark vertex ids, or surface points.
         weights: BxM per-landmark weights (the paper uses ones).
     """
     B = targets.shape[0]
@@ -75,7 +76,7 @@ def fit_paper(
         opt = torch.optim.Adam(opt_params, lr=stage.lr)
         for _ in range(stage.steps):
             opt.zero_grad(set_to_none=True)
-            verts = model(BodyParams(**tensors)).vertices[:, ids]
+            verts = points_at(model(BodyParams(**tensors)).vertices, ids)
             loss = (((verts - targets) ** 2).sum(-1) * wn).sum()
             loss.backward()
             if beta_mask is not None:

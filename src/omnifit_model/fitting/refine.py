@@ -35,6 +35,7 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
+from omnifit_data.body.surface import SurfacePoints
 from omnifit_model.fitting import robust as rk
 from omnifit_model.fitting.result import FitResult
 
@@ -104,7 +105,8 @@ def refine_to_cloud(body_model: BodyModel, fit: FitResult, landmarks: torch.Tens
     Args:
         body_model: the model ``fit`` was made with.
         fit: a :func:`~omnifit_model.fitting.fit_to_landmarks` result (batch B).
-        landmarks: [B,M,3] the landmarks it was fitted to (metres); ``landmark_ids`` their M vertex ids.
+        landmarks: [B,M,3] the landmarks it was fitted to (metres); ``landmark_ids`` their M vertex ids or
+            :class:`~omnifit_data.body.surface.SurfacePoints` (each the exact point on its triangle's posed corners).
         weights: [B,M] their fitting weights (the confidences).
         points: [B,N,3] the clouds, metres, in the landmarks' frame.
         seed: the vertex and point subsets.
@@ -124,7 +126,11 @@ def refine_to_cloud(body_model: BodyModel, fit: FitResult, landmarks: torch.Tens
     if fit.batch_size != B:
         raise ValueError(f"the fit has {fit.batch_size} bodies but landmarks {B}")
     g = torch.Generator().manual_seed(int(seed))
-    lid = torch.as_tensor(landmark_ids, dtype=torch.long)
+    sp = landmark_ids if isinstance(landmark_ids, SurfacePoints) else SurfacePoints.from_vertex_ids(landmark_ids)
+    direct = sp.vertex_ids is not None  # vertex ids: the landmarks are rows of the subset; else 3 corners each
+    lid = torch.as_tensor(sp.corners[:, 0] if direct else sp.corners.reshape(-1), dtype=torch.long)
+    nl = len(lid)
+    bary = torch.as_tensor(sp.bary, dtype=dt)
     vid = torch.cat([lid, matched_vertices(m, o.vertices, g)])
     cloud = pts[:, _subset(pts.shape[1], o.points, g)]
     wn = w / w.sum(1, keepdim=True).clamp_min(1e-12)
@@ -138,7 +144,8 @@ def refine_to_cloud(body_model: BodyModel, fit: FitResult, landmarks: torch.Tens
                 group["lr"] = o.lr * (1.0 - step / o.steps)
             opt.zero_grad(set_to_none=True)
             v = m.forward_subset(BodyParams(**{**base, **free}), vid).vertices
-            lm_term = (wn * (v[:, :M] - lm).square().sum(-1)).sum(1)
+            at = v[:, :M] if direct else (v[:, :nl].view(B, M, 3, 3) * bary[None, :, :, None]).sum(2)
+            lm_term = (wn * (at - lm).square().sum(-1)).sum(1)
             with torch.no_grad():  # correspondences, ICP style
                 nn = torch.cdist(cloud, v.detach()).argmin(2)
             d = (cloud - torch.gather(v, 1, nn.unsqueeze(-1).expand(-1, -1, 3))).norm(dim=-1)
@@ -150,6 +157,6 @@ def refine_to_cloud(body_model: BodyModel, fit: FitResult, landmarks: torch.Tens
     params = BodyParams(**{**base, **{k: t.detach() for k, t in free.items()}})
     with torch.no_grad():
         out = m(params)
-    res = (out.vertices[:, lid] - lm).norm(dim=-1)
+    res = (sp.points(out.vertices) - lm).norm(dim=-1)
     return FitResult(params, out.vertices, out.joints, res, fit.iterations + o.steps, fit.wall_time + time.perf_counter() - t0,
                      "fast+cloud", fit.converged)

@@ -13,7 +13,7 @@ from omnifit_data.body.model import BodyModel
 from omnifit_model.net.landmark_net import LandmarkNet, LandmarkNetConfig
 from omnifit_model.net.normalize import normalize_cloud
 
-__all__ = ["landmark_template", "build_landmark_net", "load_landmark_net", "load_matching", "provenance"]
+__all__ = ["landmark_template", "build_landmark_net", "checkpoint_body_checksum", "load_landmark_net", "load_matching", "provenance"]
 
 
 def landmark_template(body_model: BodyModel, ids: np.ndarray) -> torch.Tensor:
@@ -35,6 +35,22 @@ def provenance(config: LandmarkNetConfig, landmarks: LandmarkSet, **extra: Any) 
             "landmarks": {"count": landmarks.count, "allocation": landmarks.allocation, "seed": landmarks.seed,
                           "indices": landmarks.indices.tolist(), "region": landmarks.region.tolist()},
             "body_model_checksum": landmarks.model_checksum, **extra}
+
+
+def checkpoint_body_checksum(path: str | Path) -> str:
+    """The checksum of the body model a landmark checkpoint was trained for (its metadata only; no weights read)."""
+    import json
+
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = json.loads((f.metadata() or {}).get("omnifit") or "{}")
+    except Exception as e:  # a damaged or foreign file: the loader's own check names it
+        raise ValueError(f"{path}: not a readable OmniFit checkpoint ({type(e).__name__}: {e})") from None
+    if "body_model_checksum" not in meta:
+        raise ValueError(f"{path}: metadata field 'body_model_checksum' is missing (not an OmniFit landmark checkpoint)")
+    return str(meta["body_model_checksum"])
 
 
 def load_landmark_net(path: str | Path, body_model: BodyModel) -> tuple[LandmarkNet, LandmarkSet, dict[str, Any]]:
