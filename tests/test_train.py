@@ -200,3 +200,133 @@ def test_init_from_weights(tiny_shards, tmp_path):
     assert load_state(tmp_path / "b" / "ckpt-last.pt")["meta"]["init_from"]["step"] == 3
     with pytest.raises(ValueError, match="architecture"):
         train(_cfg("schedule.steps=1", "model.dim=64"), tiny_shards, tmp_path / "c", progress=False, init=w)
+
+
+# -- compact-v3: augmentations, init_from, recipe changes and growing data on resume ------------------
+AUG = ["augment.tilt_prob=0.5", "augment.drop_prob=0.5", "augment.hole_prob=0.5", "augment.noise_prob=0.5"]
+
+
+def test_shipped_v3_config_and_hash_stability():
+    v3 = load_config(ROOT / "configs/model/compact_v3.yaml")
+    c = load_config(ROOT / "configs/model/compact.yaml")
+    assert v3.model == c.model and v3.augment.enabled and v3.init_from.endswith("compact-v2.safetensors")
+    assert (ROOT / v3.init_from).is_file()
+    # the new sections stay out of a config's dict (and hash) at their defaults
+    assert "augment" not in c.to_dict() and "init_from" not in c.to_dict()
+    assert v3.to_dict()["augment"]["holes"] == [1, 3]
+    assert TrainConfig.from_dict(v3.to_dict()) == v3
+    with pytest.raises(ValueError, match="augment.noise_prob"):
+        load_config(ROOT / "configs/model/compact.yaml", ["augment.noise_prob=2"])
+    with pytest.raises(ValueError, match="augment.hole_radius"):
+        load_config(ROOT / "configs/model/compact.yaml", ["augment.hole_radius=[0.2, 0.1]"])
+
+
+def test_augmentations_do_what_they_say(open_model):
+    from omnifit_model.train.augment import (
+        LandmarkAugmentConfig,
+        augment_batch,
+        extremity_landmarks,
+    )
+
+    lset = open_model.landmarks(600)
+    ext = extremity_landmarks(open_model, lset.indices)
+    assert all(ext[k].numel() >= 5 for k in ext) and ext["left_hand"].numel() > 50
+    z = open_model.zero_params(2)
+    with torch.no_grad():
+        v = open_model(z).vertices.float()
+    g = torch.Generator().manual_seed(0)
+    pts = v[:, torch.randint(0, v.shape[1], (4000,), generator=g)]
+    lm = v[:, torch.as_tensor(lset.indices)]
+    off = LandmarkAugmentConfig()
+    assert augment_batch(pts, lm, off, torch.Generator().manual_seed(1), ext)[0] is pts
+    # tilt alone: a rigid motion of points and landmarks together, about the cloud's centre
+    tilt = LandmarkAugmentConfig(tilt_prob=1.0, tilt_deg=12.0)
+    p2, l2 = augment_batch(pts, lm, tilt, torch.Generator().manual_seed(1), ext)
+    exact = dict(compute_mode="donot_use_mm_for_euclid_dist")
+    assert torch.allclose(torch.cdist(p2[0], l2[0], **exact), torch.cdist(pts[0], lm[0], **exact), atol=1e-5)
+    ang = [float(torch.rad2deg(torch.acos(torch.clamp(
+        torch.nn.functional.normalize(l2[b, -1] - l2[b, 0], dim=0) @ torch.nn.functional.normalize(lm[b, -1] - lm[b, 0], dim=0), -1, 1))))
+        for b in range(2)]
+    assert all(0.0 <= a <= 12.5 for a in ang) and max(ang) > 0.5
+    # a dropped extremity: no point near its landmarks, the count kept, the targets untouched
+    drop = LandmarkAugmentConfig(drop_prob=1.0, drop_radius=0.04)
+    p3, l3 = augment_batch(pts, lm, drop, torch.Generator().manual_seed(2), ext)
+    assert p3.shape == pts.shape and torch.equal(l3, lm)
+    for b in range(2):  # some extremity of each cloud has no point within the radius; before, every one had
+        gaps = [float(torch.cdist(p3[b], lm[b, ext[k]]).min()) for k in ext]
+        assert max(gaps) > 0.039 and max(float(torch.cdist(pts[b], lm[b, ext[k]]).min()) for k in ext) < 0.03
+    # holes: fewer distinct points, all of them from the cloud; noise: the points move by about sigma
+    holes = LandmarkAugmentConfig(hole_prob=1.0, holes=(3, 3), hole_radius=(0.1, 0.1))
+    p4, _ = augment_batch(pts, lm, holes, torch.Generator().manual_seed(3), ext)
+    assert torch.unique(p4[0], dim=0).shape[0] < torch.unique(pts[0], dim=0).shape[0] - 100
+    noise = LandmarkAugmentConfig(noise_prob=1.0, noise_sigma=(0.004, 0.004))
+    p5, _ = augment_batch(pts, lm, noise, torch.Generator().manual_seed(4), ext)
+    assert abs(float((p5 - pts).std()) - 0.004) < 0.0005
+    # the batch's generator is the only randomness
+    every = LandmarkAugmentConfig(tilt_prob=0.5, drop_prob=0.5, hole_prob=0.5, noise_prob=0.5)
+    a = augment_batch(pts, lm, every, torch.Generator().manual_seed(5), ext)
+    b = augment_batch(pts, lm, every, torch.Generator().manual_seed(5), ext)
+    c = augment_batch(pts, lm, every, torch.Generator().manual_seed(6), ext)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1]) and not torch.equal(a[0], c[0])
+
+
+def test_exact_resume_with_augmentations_and_recipe_change(tiny_shards, tmp_path):
+    cfg = _cfg("schedule.steps=4", *AUG)
+    full = train(cfg, tiny_shards, tmp_path / "full", progress=False)
+    train(cfg, tiny_shards, tmp_path / "part", stop_after=2, progress=False)
+    train(cfg, tiny_shards, tmp_path / "part", progress=False)
+    a, b = _weights(tmp_path / "full"), _weights(tmp_path / "part")
+    assert full.step == 4 and all(torch.equal(a[k], b[k]) for k in a)
+    plain = train(_cfg("schedule.steps=4"), tiny_shards, tmp_path / "plain", progress=False)
+    assert plain.step == 4 and not all(torch.equal(a[k], v) for k, v in _weights(tmp_path / "plain").items())
+    # augment (and schedule.steps) may change on resume; both are recorded
+    train(_cfg("schedule.steps=4"), tiny_shards, tmp_path / "r", stop_after=2, progress=False)
+    res = train(_cfg("schedule.steps=6", *AUG), tiny_shards, tmp_path / "r", progress=False)
+    meta = load_state(tmp_path / "r" / "ckpt-last.pt")["meta"]
+    assert res.step == 6 and meta["schedule_changes"] == [{"at_step": 2, "from": 4, "to": 6}]
+    rc = meta["recipe_changes"]
+    assert len(rc) == 1 and rc[0]["at_step"] == 2 and rc[0]["augment_from"] is None and rc[0]["augment_to"]["tilt_prob"] == 0.5
+
+
+def test_init_from_in_the_config(tiny_shards, tmp_path):
+    from omnifit_model.train.checkpoint import save_weights
+
+    train(_cfg("schedule.steps=2"), tiny_shards, tmp_path / "a", progress=False)
+    st = load_state(tmp_path / "a" / "ckpt-last.pt")
+    w = save_weights(tmp_path / "a.safetensors", st["model"], {**st["meta"], "step": 2}, half=False)
+    cfg = _cfg("schedule.steps=2", "optim.lr=1e-7", "optim.warmup_steps=0", "schedule.seed=5", f"init_from={w}")
+    assert cfg.init_from == str(w)
+    train(cfg, tiny_shards, tmp_path / "b", stop_after=1, progress=False)
+    b = _weights(tmp_path / "b")
+    assert max(float((st["model"][k] - b[k]).abs().max()) for k in b) < 1e-4
+    train(cfg, tiny_shards, tmp_path / "b", progress=False)  # resumes; keeps the record of the start
+    assert load_state(tmp_path / "b" / "ckpt-last.pt")["meta"]["init_from"]["step"] == 2
+
+
+def test_growing_data_resumes_on_the_larger_set(tmp_path):
+    """A run may start on the shards listed so far and resume on more (a new epoch), only with allow_incomplete."""
+    import json
+
+    data = _tiny8(tmp_path / "grow", samples_per_shard=4)
+    man_path = data / "manifest.json"
+    full = json.loads(man_path.read_text())
+    assert len(full["shards"]) == 2
+    half = {**full, "shards": full["shards"][:1], "complete": False}
+    man_path.write_text(json.dumps(half))
+    cfg = _cfg("schedule.steps=6", "optim.batch_size=2")
+    with pytest.raises(ValueError, match="not complete"):
+        train(cfg, data, tmp_path / "r", progress=False)
+    train(cfg, data, tmp_path / "r", stop_after=1, progress=False, allow_incomplete=True)
+    st = load_state(tmp_path / "r" / "ckpt-last.pt")
+    assert st["data_samples"] == 4 and (st["epoch"], st["batch_in_epoch"]) == (0, 1)
+    man_path.write_text(json.dumps(full))
+    with pytest.raises(ValueError, match="allow_incomplete"):
+        train(cfg, data, tmp_path / "r", progress=False)
+    res = train(cfg, data, tmp_path / "r", progress=False, allow_incomplete=True)
+    st = load_state(tmp_path / "r" / "ckpt-last.pt")
+    assert res.step == 6 and st["data_samples"] == 8
+    assert st["meta"]["data_changes"] == [{"at_step": 1, "from_samples": 4, "to_samples": 8}]
+    # another folder's shards are refused even with allow_incomplete
+    other = _tiny8(tmp_path / "other", seed=98)
+    with pytest.raises(ValueError, match="other data"):
+        train(_cfg("schedule.steps=8", "optim.batch_size=2"), other, tmp_path / "r", progress=False, allow_incomplete=True)

@@ -47,6 +47,9 @@ def _train_parser(sub: argparse._SubParsersAction, name: str, what: str, config:
                         f"{init_example}); the optimizer starts fresh")
     p.add_argument("--stop-after", type=int, default=None, metavar="STEPS",
                    help="stop with a checkpoint after this many steps of this call (resumable chunks)")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="train on the shards listed so far of a --data folder still being generated; a resumed run "
+                        "then takes the shards added since (a new epoch, recorded as data_changes)")
     return p
 
 
@@ -55,7 +58,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
     if args.stop_after is not None and args.stop_after < 1:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
-    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init)
+    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
+                allow_incomplete=args.allow_incomplete)
     return 130 if res.interrupted else 0
 
 

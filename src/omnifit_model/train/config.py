@@ -21,6 +21,7 @@ from typing import Any
 
 from omnifit_model.net.landmark_net import LandmarkNetConfig
 from omnifit_model.net.scale_net import ScaleNetConfig
+from omnifit_model.train.augment import LandmarkAugmentConfig
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
            "ScaleTrainConfig", "ScaleLossConfig", "ScaleAugmentConfig", "load_config", "load_scale_config",
@@ -174,6 +175,12 @@ class _Hashed:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig(_Hashed):
+    """``omnifit train landmarks``: sections model, landmarks, data, optim, loss, schedule, and
+    ``augment`` (:class:`~omnifit_model.train.augment.LandmarkAugmentConfig`, off by default) and
+    ``init_from`` (a ``.safetensors`` file of the same architecture a new run starts from, like ``--init``;
+    ignored on resume). ``augment`` and ``init_from`` are left out of :meth:`to_dict` (and the hash) while
+    they are at their defaults, so the configs and runs made before they existed keep their hashes."""
+
     name: str = "compact"
     body_model: str = "open"
     model: LandmarkNetConfig = LandmarkNetConfig()
@@ -182,9 +189,23 @@ class TrainConfig(_Hashed):
     optim: OptimConfig = OptimConfig()
     loss: LossConfig = LossConfig()
     schedule: ScheduleConfig = ScheduleConfig()
+    augment: LandmarkAugmentConfig = LandmarkAugmentConfig()
+    init_from: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        if self.augment == LandmarkAugmentConfig():
+            del d["augment"]
+        else:
+            d["augment"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["augment"].items()}
+        if self.init_from is None:
+            del d["init_from"]
+        return d
 
     def __post_init__(self) -> None:
         s = "config"
+        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from):
+            raise ValueError(f"{s}.init_from must be null or the path of a .safetensors file, got {self.init_from!r}")
         if self.model.num_landmarks != self.landmarks.count:
             raise ValueError(f"{s}: model.num_landmarks ({self.model.num_landmarks}) must equal landmarks.count ({self.landmarks.count})")
         _check_data(s, self.data, self.model.num_tokens, self.model.group_size)
@@ -198,8 +219,17 @@ class TrainConfig(_Hashed):
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
-        return _from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
-                                               "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig})
+        d = dict(d or {})
+        init_from = d.pop("init_from", None)
+        try:
+            cfg = _from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
+                                                  "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig,
+                                                  "augment": LandmarkAugmentConfig})
+            return dataclasses.replace(cfg, init_from=init_from) if init_from is not None else cfg
+        except ValueError as e:
+            if str(e).startswith(source):
+                raise
+            raise ValueError(f"{source}: {e}") from None
 
 
 

@@ -18,7 +18,12 @@ validation metrics. Everything below holds for both.
   (DDP averages the gradients; gloo on CPU, NCCL on GPUs).
 * Exact resume: ``ckpt-last.pt`` holds model, optimizer, scheduler, step, data position and RNG
   state; a resumed run reaches bitwise the same weights as an uninterrupted one. Ctrl-C or
-  SIGTERM writes it and exits with 130.
+  SIGTERM writes it and exits with 130. On resume, ``schedule.steps`` (the cosine continues over the
+  new total) and the landmark config's ``augment`` section may change; each change is recorded in the
+  checkpoint's metadata (``schedule_changes``, ``recipe_changes``).
+* Growing data (``allow_incomplete``): a run may start on the shards listed so far of a folder still
+  being generated, and resume on more of them (same config, every earlier shard still there); the
+  resumed run starts a new epoch over the larger set, recorded as ``data_changes``.
 * Logs: ``log.csv`` (every ``log_every`` steps), ``val.csv``, TensorBoard when installed,
   a progress line (terminal) or plain lines at least every 10 s (logs).
 """
@@ -157,8 +162,9 @@ def _truncate_log(path: Path, step: int) -> None:
 
 
 def _without_steps(d: dict[str, Any]) -> dict[str, Any]:
-    """A config dict without ``schedule.steps`` (the one field a resumed run may change)."""
-    return {**d, "schedule": {k: v for k, v in d["schedule"].items() if k != "steps"}}
+    """A config dict without ``schedule.steps`` and ``augment`` (the fields a resumed run may change)."""
+    return {**{k: v for k, v in d.items() if k != "augment"},
+            "schedule": {k: v for k, v in d["schedule"].items() if k != "steps"}}
 
 
 def _manifest_sha(root: Path) -> str:
@@ -176,7 +182,8 @@ def data_id(manifest: dict[str, Any]) -> str:
 
 
 def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
-          stop_after: int | None = None, progress: bool = True, init: str | Path | None = None) -> TrainResult:
+          stop_after: int | None = None, progress: bool = True, init: str | Path | None = None,
+          allow_incomplete: bool = False) -> TrainResult:
     """Train (or resume, when ``out/ckpt-last.pt`` exists) the network of ``cfg``'s task.
 
     Args:
@@ -187,7 +194,10 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
             would, for resumable chunks of a long run.
         init: a ``.safetensors`` file of the same architecture to start a new run from (e.g. the shipped
-            ``compact-v2`` weights); the optimizer starts fresh. Ignored when the run resumes.
+            ``compact-v2`` weights); the optimizer starts fresh. Ignored when the run resumes. None: the
+            config's ``init_from`` (landmark configs), if any.
+        allow_incomplete: train on the shards listed so far of a folder still being generated, and
+            resume on a larger set of the same folder (module docstring).
     """
     import yaml
 
@@ -203,7 +213,9 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         raise ValueError(f"--out {out}: exists and is not a folder")
     if cfg.optim.batch_size % 1:
         raise ValueError("optim.batch_size must be an integer")
-    ds = task.dataset(data)
+    ds = task.dataset(data, allow_incomplete=True) if allow_incomplete else task.dataset(data)
+    if init is None:
+        init = getattr(cfg, "init_from", None)
     gbatch = cfg.optim.batch_size * world
     if len(ds) < gbatch:
         raise ValueError(f"{data}: {len(ds)} samples, fewer than one global batch of {gbatch}")
@@ -230,21 +242,44 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
             old_steps = st["config"]["schedule"]["steps"]
             if cfg.schedule.steps < st["step"]:
                 raise ValueError(f"{last}: is at step {st['step']}, past the new schedule.steps={cfg.schedule.steps}")
-            meta["schedule_changes"] = [*st["meta"].get("schedule_changes", []), {"at_step": st["step"], "from": old_steps,
-                                                                                  "to": cfg.schedule.steps}]
-            if main_proc:
-                print(f"schedule.steps changed from {old_steps} to {cfg.schedule.steps} at step {st['step']}: the cosine "
-                      "decay continues over the new total (recorded in the checkpoint)", flush=True)
+            if old_steps != cfg.schedule.steps:
+                meta["schedule_changes"] = [*st["meta"].get("schedule_changes", []),
+                                            {"at_step": st["step"], "from": old_steps, "to": cfg.schedule.steps}]
+                if main_proc:
+                    print(f"schedule.steps changed from {old_steps} to {cfg.schedule.steps} at step {st['step']}: the cosine "
+                          "decay continues over the new total (recorded in the checkpoint)", flush=True)
+            old_aug, new_aug = st["config"].get("augment"), cfg.to_dict().get("augment")
+            if old_aug != new_aug:
+                meta["recipe_changes"] = [*st["meta"].get("recipe_changes", []),
+                                          {"at_step": st["step"], "augment_from": old_aug, "augment_to": new_aug}]
+                if main_proc:
+                    print(f"augment changed at step {st['step']}: {old_aug} -> {new_aug} (recorded in the checkpoint)", flush=True)
         key = "data_id" if "data_id" in st["meta"] else "data_manifest_sha256"
+        grown = False
         if st["meta"][key] != meta[key]:
-            raise ValueError(f"{last}: was trained on other data (its shards' sha256s differ from {data / 'manifest.json'}'s)")
-        if "schedule_changes" in st["meta"] and "schedule_changes" not in meta:
-            meta["schedule_changes"] = st["meta"]["schedule_changes"]
+            old_shards = st.get("data_shards")
+            if not (allow_incomplete and old_shards is not None and st["meta"].get("data_config_hash") == meta["data_config_hash"]
+                    and set(old_shards) <= {sh["sha256"] for sh in ds.manifest["shards"]}):
+                raise ValueError(f"{last}: was trained on other data (its shards' sha256s differ from {data / 'manifest.json'}'s"
+                                 + ("" if allow_incomplete else "; a folder that has grown since needs allow_incomplete") + ")")
+            grown = True
+            meta["data_changes"] = [*st["meta"].get("data_changes", []),
+                                    {"at_step": st["step"], "from_samples": int(st.get("data_samples", -1)), "to_samples": len(ds)}]
+            if main_proc:
+                print(f"the data grew from {st.get('data_samples')} to {len(ds)} samples at step {st['step']}: "
+                      "a new epoch starts over the larger set (recorded in the checkpoint)", flush=True)
+        for k in ("schedule_changes", "recipe_changes", "data_changes"):
+            if k in st["meta"] and k not in meta:
+                meta[k] = st["meta"][k]
         net.load_state_dict(st["model"])
         opt.load_state_dict(st["optimizer"])
         sched.load_state_dict(st["scheduler"])
         step, epoch, batch_in_epoch, best, seen = st["step"], st["epoch"], st["batch_in_epoch"], st["best"], st["samples_seen"]
         torch.set_rng_state(st["rng"])
+        if grown and batch_in_epoch > 0:
+            epoch, batch_in_epoch = epoch + 1, 0
+        if "init_from" in st["meta"]:
+            meta["init_from"] = st["meta"]["init_from"]
         if main_proc:
             print(f"resuming {out} at step {step} (epoch {epoch}, batch {batch_in_epoch})", flush=True)
     if init is not None and not last.exists():
@@ -282,7 +317,8 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         save_state(out / f"ckpt-{tag}.pt", {
             "format": task.format, "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
             "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "best": best, "samples_seen": seen,
-            "rng": torch.get_rng_state(), "config": cfg.to_dict(), "config_hash": cfg.hash(), "meta": meta})
+            "rng": torch.get_rng_state(), "config": cfg.to_dict(), "config_hash": cfg.hash(), "meta": meta,
+            "data_shards": [sh["sha256"] for sh in ds.manifest["shards"]], "data_samples": len(ds)})
 
     base = ShardBatchSampler(ds, gbatch, shuffle=True, drop_last=True)
     tty = progress and sys.stdout.isatty()

@@ -24,12 +24,12 @@ from omnifit_model.train.config import ScaleTrainConfig, TrainConfig
 __all__ = ["LandmarkTask", "ScaleTask", "task_for", "evaluate_landmarks", "evaluate_scale", "scale_errors_pct"]
 
 
-def _shards(root, fields: tuple[str, ...], cfg, num_points, seed: int, train: bool = True):
+def _shards(root, fields: tuple[str, ...], cfg, num_points, seed: int, train: bool = True, allow_incomplete: bool = False):
     """A :class:`ShardDataset`; validation (``train=False``) takes the manifest's own partial ratio."""
     from omnifit_data.shards.reader import ShardDataset
 
     return ShardDataset(root, fields=fields, num_points=num_points, partial_ratio=cfg.data.partial_ratio if train else None,
-                        rotate=cfg.data.rotate, seed=seed)
+                        rotate=cfg.data.rotate, seed=seed, allow_incomplete=allow_incomplete)
 
 
 def batch_generator(seed: int, batch: dict[str, Any]) -> torch.Generator:
@@ -87,14 +87,17 @@ class LandmarkTask:
     def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
 
-    def dataset(self, data: Path):
-        """The training dataset; checks the shards' body model and picks the landmark targets."""
+    def dataset(self, data: Path, allow_incomplete: bool = False):
+        """The training dataset; checks the shards' body model and picks the landmark targets
+        (``allow_incomplete``: the shards listed so far of a folder still being generated)."""
         from omnifit_data.body import load_body_model
+        from omnifit_model.train.augment import extremity_landmarks
 
         cfg = self.cfg
         self.body = body = load_body_model(cfg.body_model)
         self.lset = lset = body.landmarks(cfg.landmarks.count, cfg.landmarks.allocation, cfg.landmarks.seed)
-        ds = _shards(data, ("points", "landmarks"), cfg, cfg.data.num_points, cfg.schedule.seed)
+        self.extremities = extremity_landmarks(body, lset.indices)
+        ds = _shards(data, ("points", "landmarks"), cfg, cfg.data.num_points, cfg.schedule.seed, allow_incomplete=allow_incomplete)
         man_body = (ds.manifest.get("body_model") or {}).get("checksum")
         if man_body is not None and man_body != body.checksum:
             raise ValueError(f"{data / 'manifest.json'}: field 'body_model.checksum' {man_body[:12]}... differs from the "
@@ -103,7 +106,8 @@ class LandmarkTask:
         same_set = stored == lset.count and np.array_equal(lset.indices, body.landmarks(stored).indices)
         self.ids = None
         if not same_set:  # another landmark set: read the ground-truth vertices and take its ids
-            ds = _shards(data, ("points", "vertices"), cfg, cfg.data.num_points, cfg.schedule.seed)
+            ds = _shards(data, ("points", "vertices"), cfg, cfg.data.num_points, cfg.schedule.seed,
+                         allow_incomplete=allow_incomplete)
             self.ids = torch.as_tensor(lset.indices, dtype=torch.long)
         return ds
 
@@ -131,6 +135,18 @@ class LandmarkTask:
         return init_meta
 
     def batch(self, batch: dict[str, Any], device: torch.device):
+        """Normalised cloud and targets of a training batch, after the config's augmentations
+        (:mod:`omnifit_model.train.augment`, drawn from the batch's own generator)."""
+        aug = getattr(self.cfg, "augment", None)
+        if aug is not None and aug.enabled:
+            from omnifit_model.train.augment import augment_batch
+
+            tgt = batch["landmarks"] if self.ids is None else batch["vertices"].index_select(1, self.ids)
+            pts, tgt = augment_batch(batch["points"].float(), tgt.float(), aug, batch_generator(self.cfg.schedule.seed + 1, batch),
+                                     self.extremities)
+            batch = {**batch, "points": pts, "landmarks": tgt}
+            x, y, _, _ = _landmark_targets(batch, None, device)
+            return x, y
         x, y, _, _ = _landmark_targets(batch, self.ids, device)
         return x, y
 
