@@ -330,3 +330,25 @@ def test_growing_data_resumes_on_the_larger_set(tmp_path):
     other = _tiny8(tmp_path / "other", seed=98)
     with pytest.raises(ValueError, match="other data"):
         train(_cfg("schedule.steps=8", "optim.batch_size=2"), other, tmp_path / "r", progress=False, allow_incomplete=True)
+
+
+def test_logs_count_cpu_seconds_over_resumes(tiny_shards, tmp_path):
+    cfg = _cfg("schedule.steps=4")
+    train(cfg, tiny_shards, tmp_path / "r", val=tiny_shards, stop_after=2, progress=False)
+    # a log written by an older trainer (no cpu_s column) is rewritten once with the column
+    log = tmp_path / "r" / "log.csv"
+    rows = list(csv.DictReader(open(log)))
+    old = [{k: v for k, v in r.items() if k != "cpu_s"} for r in rows]
+    with open(log, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(old[0]))
+        w.writeheader()
+        w.writerows(old)
+    st = load_state(tmp_path / "r" / "ckpt-last.pt")
+    assert st["cpu_s"] > 0
+    train(cfg, tiny_shards, tmp_path / "r", val=tiny_shards, progress=False)
+    rows = list(csv.DictReader(open(log)))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4] and rows[0]["cpu_s"] == ""
+    assert float(rows[2]["cpu_s"]) > st["cpu_s"] - 1e-6 and float(rows[3]["cpu_s"]) >= float(rows[2]["cpu_s"])
+    val = list(csv.DictReader(open(tmp_path / "r" / "val.csv")))
+    assert float(val[-1]["cpu_s"]) >= float(rows[2]["cpu_s"])
+    assert load_state(tmp_path / "r" / "ckpt-last.pt")["cpu_s"] >= float(rows[3]["cpu_s"])

@@ -25,7 +25,9 @@ validation metrics. Everything below holds for both.
   being generated, and resume on more of them (same config, every earlier shard still there); the
   resumed run starts a new epoch over the larger set, recorded as ``data_changes``.
 * Logs: ``log.csv`` (every ``log_every`` steps), ``val.csv``, TensorBoard when installed,
-  a progress line (terminal) or plain lines at least every 10 s (logs).
+  a progress line (terminal) or plain lines at least every 10 s (logs). Both CSVs carry ``cpu_s``:
+  the process CPU seconds (all threads) of the run so far, summed over its resumed calls (the steps a
+  resume repeats are counted once, from the checkpoint on).
 """
 
 from __future__ import annotations
@@ -120,6 +122,16 @@ class _Log:
 
     def __init__(self, path: Path, fields: list[str], tb_dir: Path | None) -> None:
         self.path, self.fields = path, fields
+        if path.exists():  # a log of an older trainer: rewrite it once with the new columns (left empty)
+            with open(path, newline="") as f:
+                head = next(csv.reader(f), None)
+            if head and head != fields:
+                with open(path, newline="") as f:
+                    rows = list(csv.DictReader(f))
+                with atomic_write(path, "w") as f:
+                    w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+                    w.writeheader()
+                    w.writerows(rows)
         new = not path.exists()
         self.f = open(path, "a", newline="")
         self.w = csv.DictWriter(self.f, fieldnames=fields, extrasaction="ignore")
@@ -230,6 +242,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
                       data_config_hash=ds.manifest.get("config_hash"),
                       train_config_hash=cfg.hash(), name=cfg.name)
     step, epoch, batch_in_epoch, best, seen = 0, 0, 0, float("inf"), 0
+    cpu_base, cpu0 = 0.0, time.process_time()
     last = out / "ckpt-last.pt"
     if last.exists():
         st = load_state(last)
@@ -275,6 +288,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         opt.load_state_dict(st["optimizer"])
         sched.load_state_dict(st["scheduler"])
         step, epoch, batch_in_epoch, best, seen = st["step"], st["epoch"], st["batch_in_epoch"], st["best"], st["samples_seen"]
+        cpu_base = float(st.get("cpu_s", 0.0))
         torch.set_rng_state(st["rng"])
         if grown and batch_in_epoch > 0:
             epoch, batch_in_epoch = epoch + 1, 0
@@ -301,10 +315,13 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
             yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
         _truncate_log(out / "log.csv", step)
         _truncate_log(out / "val.csv", step)
-        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", *task.loss_fields, "samples_per_s", "elapsed_s"],
-                   out / "tb")
-        vlog = _Log(out / "val.csv", ["step", "samples_seen", *task.val_fields], None)
+        log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", *task.loss_fields, "samples_per_s", "elapsed_s",
+                                     "cpu_s"], out / "tb")
+        vlog = _Log(out / "val.csv", ["step", "samples_seen", *task.val_fields, "cpu_s"], None)
     stop = {"flag": False}
+
+    def cpu_s() -> float:
+        return round(cpu_base + time.process_time() - cpu0, 1)
 
     def _on_signal(signum, frame):  # finish the step, checkpoint, exit
         stop["flag"] = True
@@ -318,7 +335,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
             "format": task.format, "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
             "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "best": best, "samples_seen": seen,
             "rng": torch.get_rng_state(), "config": cfg.to_dict(), "config_hash": cfg.hash(), "meta": meta,
-            "data_shards": [sh["sha256"] for sh in ds.manifest["shards"]], "data_samples": len(ds)})
+            "data_shards": [sh["sha256"] for sh in ds.manifest["shards"]], "data_samples": len(ds), "cpu_s": cpu_s()})
 
     base = ShardBatchSampler(ds, gbatch, shuffle=True, drop_last=True)
     tty = progress and sys.stdout.isatty()
@@ -352,7 +369,8 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
                     rate = sum(n for _, n in window) / max(1e-9, sum(t for t, _ in window))
                     if step % cfg.schedule.log_every == 0:
                         log.row(step, {"epoch": epoch, "samples_seen": seen, "lr": sched.get_last_lr()[0], **parts,
-                                       "samples_per_s": round(rate, 2), "elapsed_s": round(time.perf_counter() - t_start, 1)}, "train")
+                                       "samples_per_s": round(rate, 2), "elapsed_s": round(time.perf_counter() - t_start, 1),
+                                       "cpu_s": cpu_s()}, "train")
                     now = time.perf_counter()
                     if progress and (tty or now - t_last_print >= 10.0 or step == cfg.schedule.steps):
                         eta = (cfg.schedule.steps - step) * gbatch / max(rate, 1e-9)
@@ -363,7 +381,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
                 if val_loader is not None and (step % cfg.schedule.val_every == 0 or step == cfg.schedule.steps):
                     if main_proc:
                         val_cm = task.evaluate(net, val_loader, device)
-                        vlog.row(step, {"samples_seen": seen, **{k: round(v, 3) for k, v in val_cm.items()}}, "val")
+                        vlog.row(step, {"samples_seen": seen, **{k: round(v, 3) for k, v in val_cm.items()}, "cpu_s": cpu_s()}, "val")
                         if tty:
                             print()
                         print(f"val step {step}: {task.describe(val_cm)}", flush=True)
