@@ -107,7 +107,8 @@ def register(subparsers) -> None:
     ru.add_argument("--alignment", choices=ALIGNMENTS, default=None, help="none (default), root, procrustes")
     ru.add_argument("--option", type=_option, action="append", default=[], metavar="KEY=VALUE",
                     help="method option over the config's (YAML value), e.g. --option steps=[10,20,20,10]")
-    ru.add_argument("--limit", type=int, default=None, help="only the first N samples (a smoke run; noted in the leaderboard)")
+    ru.add_argument("--limit", type=int, default=None, help="only the first N >= 1 samples (a smoke run: recorded as a "
+                                                             "subset row beside the full one, never replacing it)")
     ru.add_argument("--no-plausibility", action="store_true", help="skip the outside-clothing share")
     _common(ru)
     ru.set_defaults(func=_run)
@@ -215,7 +216,10 @@ def _run(args) -> int:
                    address=cfg.get("address"), plausibility=bool(cfg["plausibility"]) and not args.no_plausibility,
                    limit=args.limit, split_options=opts)
     if res["status"] == "done":
-        print(f"recorded run {res['run_id']} in {cfg['db']}")
+        print(f"recorded run {res['run_id']} in {cfg['db']}" + (" (a subset run: beside the split's full row, never "
+                                                                 "replacing it)" if res.get("scope") == "subset" else ""))
+    else:  # what the default configuration lacks: listed last, nothing recorded
+        print(f"skipped: {res['method']} on {res['split']} ({res['note']}); nothing recorded in {cfg['db']}")
     return 0
 
 
@@ -235,12 +239,20 @@ def _report(args) -> int:
     from omnifit_eval.report import build_report
 
     cfg = _settings(args)
-    splits = None if args.split is None else [split_settings(cfg, args, s)[0] for s in args.split]
+    splits = None if args.split is None else [_report_split(cfg, args, s) for s in args.split]
     paths = build_report(cfg["db"], args.out, splits=splits, alignment=cfg["alignment"], images=not args.no_images,
                          root=cfg.get("root"), work=cfg["work"], split_settings=lambda s: split_settings(cfg, args, s)[1:])
     for p in paths.values():
         print(f"wrote {p}")
     return 0
+
+
+def _report_split(cfg: dict, args, split: str) -> str:
+    """The split name with its protocol; an unknown name is kept (the report says what the leaderboard holds)."""
+    try:
+        return split_settings(cfg, args, split)[0]
+    except ValueError:
+        return split
 
 
 def _list(args) -> int:
@@ -263,7 +275,7 @@ def _show(args) -> int:
     cfg = _settings(args)
     if not Path(cfg["db"]).is_file():
         raise FileNotFoundError(f"leaderboard not found: {cfg['db']} (run `omnifit eval run` first, or pass --db)")
-    runs = Leaderboard(cfg["db"]).latest(split=args.split, alignment=args.alignment)
+    runs = Leaderboard(cfg["db"], create=False).latest(split=args.split, alignment=args.alignment)
     if not runs:
         print(f"{cfg['db']}: no runs" + (f" on split {args.split}" if args.split else ""))
         return 0

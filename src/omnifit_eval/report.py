@@ -5,7 +5,8 @@ Layout (the same in all three):
 1. **Measured here**: per split (named with its sha256, source, sample count, alignment), a table in
    the paper's layout (V2V and MPJPE for All / Hands / Head / Body, plus MPJPE-22, the
    outside-clothing share and seconds per sample), best of each column in bold and a Δ row: the
-   best's relative improvement over the second best. Then, in the HTML, per-region bar charts, the
+   best's relative improvement over the second best. Runs on a subset of the split (``--limit``, or fewer
+   samples scored than the split has) are listed below it, marked with their sample count, never ranked. Then, in the HTML, per-region bar charts, the
    per-vertex error heat map of each method on the body (front and back, offscreen renderer) and a
    qualitative sheet of its best, median and worst samples (input cloud, fit, ground truth).
 2. **Reported in the literature, real data**: the OmniFit paper's Tables 1 and 2 with their
@@ -30,7 +31,7 @@ import numpy as np
 
 from omnifit_eval.metrics import ALIGNMENTS, METRIC_LABELS, PART_ROOTS, REGION_RULE
 
-__all__ = ["build_report", "leaderboard_table", "paper_table", "TABLE_COLUMNS"]
+__all__ = ["build_report", "leaderboard_table", "paper_table", "is_subset", "scope_label", "TABLE_COLUMNS"]
 
 #: the measured table's columns: (metric key, header)
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -67,18 +68,35 @@ def _rank_key(run: dict) -> float:
     return math.inf
 
 
-def paper_table(runs: list[dict]) -> dict[str, Any]:
+def is_subset(run: dict) -> bool:
+    """A run that scored fewer samples than its split has (``--limit``, ...): shown, never ranked."""
+    return run.get("scope", "full") == "subset"
+
+
+def scope_label(run: dict) -> str:
+    """"full", or "subset n/N" (N: the split's size, "?" where a schema-1 row did not record it)."""
+    if not is_subset(run):
+        return "full"
+    return f"subset {run.get('num_samples')}/{run.get('split_samples') or '?'}"
+
+
+def paper_table(runs: list[dict], ranked: bool = True) -> dict[str, Any]:
     """The measured table of one split: rows ranked by V2V All (MPJPE-22 where there are no vertices).
+
+    ``ranked=False`` (the subset runs): the same rows with their scope in the method cell, no best, no Δ.
 
     Returns:
         {"columns": [(key, header)], "rows": [{"method", "values": {key: float|None}, "best": {key: bool},
-        "seconds": float|None}], "delta": {key: percent|None}, "delta_against": (best, second) per key}.
+        "seconds": float|None, "scope"}], "delta": {key: percent|None}, "delta_against": (best, second) per key,
+        "ranked": bool}.
     """
     runs = sorted(runs, key=_rank_key)
     cols = [c for c in TABLE_COLUMNS if any(_mean(r, c[0]) is not None for r in runs)]
-    rows = [{"method": r["method"], "values": {k: _mean(r, k) for k, _ in cols}, "seconds": r.get("seconds_per_sample"),
-             "best": {}} for r in runs]
+    rows = [{"method": r["method"] if ranked else f"{r['method']} ({scope_label(r)})", "scope": scope_label(r),
+             "values": {k: _mean(r, k) for k, _ in cols}, "seconds": r.get("seconds_per_sample"), "best": {}} for r in runs]
     delta, against = {}, {}
+    if not ranked:
+        return {"columns": cols, "rows": rows, "delta": {k: None for k, _ in cols}, "delta_against": {}, "ranked": False}
     for k, _ in cols:
         vals = sorted((v, i) for i, row in enumerate(rows) if (v := row["values"][k]) is not None)
         if vals:
@@ -88,7 +106,7 @@ def paper_table(runs: list[dict]) -> dict[str, Any]:
             against[k] = (rows[vals[0][1]]["method"], rows[vals[1][1]]["method"])
         else:
             delta[k] = None
-    return {"columns": cols, "rows": rows, "delta": delta, "delta_against": against}
+    return {"columns": cols, "rows": rows, "delta": delta, "delta_against": against, "ranked": True}
 
 
 def _cell(key: str, v: float | None) -> str:
@@ -103,11 +121,11 @@ def _pct(v: float | None) -> str:
 
 def leaderboard_table(runs: list[dict]) -> str:
     """A plain-text table of runs (``omnifit leaderboard show``); metrics in cm."""
-    head = ["split", "method", "alignment", "V2V [cm]", "MPJPE [cm]", "MPJPE-22 [cm]", "outside", "s/sample", "n",
-            "commit", "created"]
+    head = ["split", "method", "alignment", "scope", "V2V [cm]", "MPJPE [cm]", "MPJPE-22 [cm]", "outside", "s/sample",
+            "n", "commit", "created"]
     body = []
-    for r in sorted(runs, key=lambda r: (r["split"], r["alignment"], _rank_key(r))):
-        body.append([r["split"], r["method"], r["alignment"], _cell("v", _mean(r, "v2v_all_cm")),
+    for r in sorted(runs, key=lambda r: (r["split"], r["alignment"], is_subset(r), _rank_key(r))):
+        body.append([r["split"], r["method"], r["alignment"], scope_label(r), _cell("v", _mean(r, "v2v_all_cm")),
                      _cell("m", _mean(r, "mpjpe_all_cm")), _cell("m", _mean(r, "mpjpe22_cm")),
                      _cell("outside_share", _mean(r, "outside_share")),
                      "–" if r.get("seconds_per_sample") is None else f"{r['seconds_per_sample']:.2f}",
@@ -126,7 +144,8 @@ def _md_table(t: dict) -> str:
         cells = [(f"**{_cell(k, row['values'][k])}**" if row["best"].get(k) else _cell(k, row["values"][k])) for k, _ in cols]
         sec = "–" if row["seconds"] is None else f"{row['seconds']:.3f}"
         lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {sec} |")
-    lines.append("| Δ (best vs second) | " + " | ".join(_pct(t["delta"][k]) for k, _ in cols) + " | |")
+    if t.get("ranked", True):
+        lines.append("| Δ (best vs second) | " + " | ".join(_pct(t["delta"][k]) for k, _ in cols) + " | |")
     return "\n".join(lines)
 
 
@@ -279,7 +298,8 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
     """Write ``report.md``, ``report.html`` and ``report.json`` of the leaderboard ``db`` into ``out``.
 
     Args:
-        splits: only these splits (default: every split with runs under ``alignment``).
+        splits: only these splits (default: every split with runs under ``alignment``); a split without runs
+            is a ValueError with the nearest names that have some.
         alignment: the rows shown (one of :data:`~omnifit_eval.metrics.ALIGNMENTS`).
         images: bar charts, heat maps and qualitative sheets in the HTML (off: tables only).
         root: where the splits' files are (the qualitative sheets read their samples).
@@ -296,10 +316,21 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
         raise ValueError(f"alignment must be one of {list(ALIGNMENTS)}, got {alignment!r}")
     if not Path(db).is_file():
         raise FileNotFoundError(f"leaderboard not found: {db}")
+    lb = Leaderboard(db, create=False)  # read-only: a damaged or foreign file is refused and left as it is
+    latest = lb.latest(alignment=alignment)
+    if splits is not None:
+        have = sorted({r["split"] for r in latest})
+        for s in splits:
+            if s not in have:
+                import difflib
+
+                close = difflib.get_close_matches(s, have, n=3)
+                hint = f"; did you mean {', '.join(close)}?" if close else ""
+                raise ValueError(f"{db}: no runs on split '{s}' under alignment {alignment}{hint} "
+                                 f"(splits with runs: {', '.join(have) or 'none'})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    lb = Leaderboard(db)
-    runs = [r for r in lb.latest(alignment=alignment) if splits is None or r["split"] in splits]
+    runs = [r for r in latest if splits is None or r["split"] in splits]
     by_split: dict[str, list[dict]] = {}
     for r in runs:
         by_split.setdefault(r["split"], []).append(r)
@@ -318,24 +349,36 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
         md.append("_no measured runs yet_\n")
         body.append("<p>no measured runs yet</p>")
     for split in order:
-        srun = by_split[split]
+        allruns = by_split[split]
+        srun = [r for r in allruns if not is_subset(r)] or allruns  # ranked: the full runs (subsets alone: shown)
+        subs = [r for r in allruns if is_subset(r)]
         sha = srun[0]["split_sha256"]
-        t = paper_table(srun)
-        headline = headline or (split, t)
+        t = paper_table(srun, ranked=not is_subset(srun[0]))
+        st = paper_table(subs, ranked=False) if subs and srun is not subs else None
+        if t["ranked"]:
+            headline = headline or (split, t)
         n = max(r.get("num_samples") or 0 for r in srun)
         commits = sorted({r["git_commit"] for r in srun})
         machines = sorted({r.get("machine") or "?" for r in srun})
         notes = sorted({r["notes"] for r in srun if r.get("notes")})
         banner = (f"measured here: split {split}, sha256 {sha}, {n} samples, source {srun[0].get('source')}, "
                   f"alignment {alignment}; commit {', '.join(commits)}; machine {', '.join(machines)}")
+        sub_head = "Subset runs (fewer samples than the split: shown, not ranked)"
+        if not t["ranked"]:
+            banner += "; only subset runs (not ranked)"
         md += [f"### {split}\n", f"> **{banner}**\n", *(f"> note: {x}\n" for x in notes), _md_table(t), ""]
+        if st is not None:
+            md += [f"_{sub_head}_\n", _md_table(st), ""]
         body.append(f"<h3>{html.escape(split)}</h3><div class='banner measured'><b>{html.escape(banner)}</b>"
-                    + "".join(f"<br>note: {html.escape(x)}" for x in notes) + "</div>" + _html_table(t))
+                    + "".join(f"<br>note: {html.escape(x)}" for x in notes) + "</div>" + _html_table(t)
+                    + ("" if st is None else f"<p class='note'>{html.escape(sub_head)}</p>" + _html_table(st)))
         js["measured"][split] = {"sha256": sha, "source": srun[0].get("source"), "num_samples": n, "banner": banner,
                                  "notes": notes, "table": _json_table(t),
+                                 "subset_table": None if st is None else _json_table(st),
                                  "runs": [{k: r.get(k) for k in ("run_id", "method", "method_version", "alignment", "num_samples",
-                                                                 "seconds_per_sample", "machine", "git_commit", "config_hash",
-                                                                 "created", "notes", "summary")} for r in srun]}
+                                                                 "scope", "split_samples", "seconds_per_sample", "machine",
+                                                                 "git_commit", "config_hash", "created", "notes", "summary")}
+                                          for r in allruns]}
         if images:
             body.append(f"<h4>Per-region error</h4><img alt='per-region bars {html.escape(split)}' src='{_uri(region_bars(split, srun))}'>")
             sroot, sopts = split_settings(split) if split_settings is not None else (root, {})
@@ -410,14 +453,15 @@ def _html_table(t: dict) -> str:
         sec = "–" if row["seconds"] is None else f"{row['seconds']:.3f}"
         rows.append(f"<tr><td>{html.escape(row['method'])}</td>{cells}<td>{sec}</td></tr>")
     delta = "".join(f"<td>{_pct(t['delta'][k])}</td>" for k, _ in cols)
-    rows.append(f"<tr class='delta'><td>Δ best vs second</td>{delta}<td></td></tr>")
+    if t.get("ranked", True):
+        rows.append(f"<tr class='delta'><td>Δ best vs second</td>{delta}<td></td></tr>")
     return f"<table><thead><tr><th>Method</th>{head}<th>s / sample</th></tr></thead><tbody>{''.join(rows)}</tbody></table>"
 
 
 def _json_table(t: dict) -> dict:
     return {"columns": [{"key": k, "label": METRIC_LABELS[k]} for k, _ in t["columns"]],
-            "rows": [{"method": r["method"], "values": r["values"], "best": sorted(r["best"]), "seconds_per_sample": r["seconds"]}
-                     for r in t["rows"]],
+            "rows": [{"method": r["method"], "scope": r["scope"], "values": r["values"], "best": sorted(r["best"]),
+                      "seconds_per_sample": r["seconds"]} for r in t["rows"]], "ranked": t.get("ranked", True),
             "delta_percent": t["delta"], "delta_against": {k: list(v) for k, v in t["delta_against"].items()}}
 
 

@@ -260,12 +260,16 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
         workers: local processes (1: this process, single-threaded) or Ray CPUs (``executor="ray"``
             without ``address``: a local Ray instance).
         executor: ``"local"`` or ``"ray"``.
-        limit: score only the first ``limit`` samples (smoke runs; recorded in the notes).
+        limit: score only the first ``limit`` (>= 1) samples (smoke runs): recorded as a *subset* row beside the
+            split's full row, never replacing it (as is any run that scores fewer samples than the split has).
         log: where one-line notes go.
         split_options: a real split's reader options (``body_models``, ``smpl_model``, ``smplx_fits``,
             ``sampling``, ``takes``, ...; see :mod:`omnifit_eval.datasets.dress4d` / ``cape``).
     Returns:
-        {"status": "done" | "skipped", "run_id", "method", "split", "summary", "seconds_per_sample", "note"}.
+        {"status": "done" | "skipped", "run_id", "method", "split", "summary", "seconds_per_sample", "note",
+        "scope"}. A method is skipped (with the reason in "note") only when what its default configuration
+        needs is missing; one that cannot run with what the options name (a checkpoint, an adapter) is a
+        ValueError.
     """
     from omnifit_data.body import load_body_model
     from omnifit_eval.leaderboard import Leaderboard, git_commit
@@ -277,6 +281,10 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
         raise ValueError(f"unknown executor '{executor}'; valid: local, ray")
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
+    if limit is not None and (isinstance(limit, bool) or int(limit) != limit or int(limit) < 1):
+        raise ValueError(f"--limit must be a whole number >= 1, got {limit}")
+    if Path(db).exists():  # a damaged or foreign file is refused before any work (and never written)
+        Leaderboard(db)
     options = dict(options or {})
     split_options = dict(split_options or {})
     sp = open_split(split, root, split_options=split_options)
@@ -286,6 +294,9 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
                          f"but body model {sp.body_model!r} has {model.checksum[:12]}...")
     m = create_method(method, model, **options)
     why = m.unavailable(sp)
+    if why and m.named_options():
+        named = ", ".join(f"{k}={v}" for k, v in m.named_options().items())
+        raise ValueError(f"{m.name}: cannot run with {named}: {why}")
     if why:
         log(f"  {m.name} on {sp.name}: skipped ({why})")
         return {"status": "skipped", "method": m.name, "split": sp.name, "note": why}
@@ -320,18 +331,21 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     summary = {k: M.summarize([r[k] for r in rows]) for k in (*M.METRICS, "seconds")}
     sps = summary["seconds"]["mean"]
     notes = list(sp.notes)
-    if limit is not None and n < len(sp):
-        notes.append(f"first {n} of {len(sp)} samples")
+    scope = "subset" if len(rows) < len(sp) else "full"
+    if scope == "subset":
+        notes.append(f"subset: first {len(rows)} of {len(sp)} samples" if limit is not None
+                     else f"subset: {len(rows)} of {len(sp)} samples")
     lb = Leaderboard(db)
     run_id = lb.record_run({"method": m.name, "method_version": m.version, "split": sp.name, "split_sha256": sp.sha256,
-                            "source": sp.source, "alignment": alignment, "num_samples": n, "seconds_per_sample": sps,
+                            "source": sp.source, "alignment": alignment, "num_samples": len(rows), "scope": scope,
+                            "split_samples": len(sp), "seconds_per_sample": sps,
                             "git_commit": git_commit(Path(__file__).parent), "config_hash": config_hash(mcfg)[:16],
                             "notes": "; ".join(notes), "cache": str(cache)}, rows, summary, verr)
-    log(f"  {m.name} on {sp.name} [{alignment}]: V2V {_fmt(summary['v2v_all_cm']['mean'])} cm, "
+    log(f"  {m.name} on {sp.name} [{alignment}{'' if scope == 'full' else f', subset {len(rows)}/{len(sp)}'}]: V2V {_fmt(summary['v2v_all_cm']['mean'])} cm, "
         f"MPJPE {_fmt(summary['mpjpe_all_cm']['mean'])} cm, {_fmt(sps, 2)} s/sample "
         f"({len(todo) and sum(len(c) for c in todo)} computed, {cached} cached, {time.time() - t0:.0f} s)")
     return {"status": "done", "run_id": run_id, "method": m.name, "split": sp.name, "summary": summary,
-            "seconds_per_sample": sps, "cache": str(cache), "note": ""}
+            "seconds_per_sample": sps, "cache": str(cache), "note": "", "scope": scope}
 
 
 def _fmt(x, nd: int = 3) -> str:

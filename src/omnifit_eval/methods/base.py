@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Prediction", "Method", "metric_points", "sample_seed", "subsample"]
+__all__ = ["Prediction", "Method", "check_options", "metric_points", "sample_seed", "subsample"]
 
 
 @dataclasses.dataclass
@@ -26,6 +26,17 @@ class Prediction:
     joints: np.ndarray | None
     params: dict[str, np.ndarray] | None = None
     seconds: float = 0.0
+
+
+def check_options(owner: str, options: dict[str, Any], valid) -> None:
+    """Raise one ValueError naming the unknown keys of ``options`` (a typo: the nearest valid key) and every valid one."""
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        import difflib
+
+        close = [c for k in unknown for c in difflib.get_close_matches(k, list(valid), n=1)]
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ValueError(f"{owner}: unknown option(s) {unknown}{hint}; valid: {sorted(valid) or 'none (it takes no options)'}")
 
 
 def metric_points(sample) -> np.ndarray:
@@ -54,15 +65,28 @@ class Method:
     ``methods.<name>`` block of an eval config) and implement :meth:`predict`.
     ``batch_size`` is how many samples one :meth:`predict` call gets (a fixed plan over the split,
     so results never depend on the worker count).
+
+    ``valid_options``: the option keys the method reads (None: it checks them itself); any other key is a
+    ValueError that lists the valid ones. ``file_options``: the keys that name a file or a named asset (a
+    checkpoint, an adapter); given explicitly (any value but ``"default"``), they turn an unavailable
+    method into an error instead of a skip (:func:`omnifit_eval.runner.run_eval`).
     """
 
     name: str = ""
     version: str = "1"
     batch_size: int = 1
+    valid_options: tuple[str, ...] | None = ()
+    file_options: tuple[str, ...] = ()
 
     def __init__(self, body_model, **options: Any) -> None:
         self.model = body_model
         self.options = dict(options)
+        if self.valid_options is not None:
+            check_options(self.name or type(self).__name__, self.options, self.valid_options)
+
+    def named_options(self) -> dict[str, Any]:
+        """The ``file_options`` given explicitly (not left out, not "default")."""
+        return {k: self.options[k] for k in self.file_options if self.options.get(k) not in (None, "default")}
 
     def unavailable(self, split=None) -> str | None:
         """None when the method can run (on ``split``), else a one-line reason (the run is skipped with it)."""

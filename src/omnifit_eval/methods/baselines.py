@@ -24,6 +24,7 @@ import torch
 from omnifit_eval.methods.base import (
     Method,
     Prediction,
+    check_options,
     metric_points,
     predictions_from_fit,
     sample_seed,
@@ -39,6 +40,12 @@ class OracleLandmarks(Method):
     name = "oracle-landmarks"
     version = "1"
     batch_size = 16
+    valid_options = ("fit",)
+
+    def __init__(self, body_model, **options):
+        super().__init__(body_model, **options)
+        if self.options.get("fit", "fast") not in ("fast", "paper"):
+            raise ValueError(f"oracle-landmarks: option 'fit' must be fast or paper, got {self.options['fit']!r}")
 
     def predict(self, samples, split):
         from omnifit_model.fitting import fit_to_landmarks
@@ -57,6 +64,8 @@ class OracleLandmarks(Method):
 
 
 class MeanBody(Method):
+    """No options."""
+
     name = "mean-body"
     version = "1"
     batch_size = 16
@@ -81,15 +90,14 @@ class ScanICP(Method):
 
     name = "scan-icp"
     version = "1"
+    valid_options = None  # ScanOptions' fields + up / batch_size / seed, checked below
 
     def __init__(self, body_model, **options):
         super().__init__(body_model, **options)
         from omnifit_model.fitting import ScanOptions
 
         fields = {f.name for f in dataclasses.fields(ScanOptions)}
-        unknown = set(options) - fields - {"up", "batch_size", "seed"}
-        if unknown:
-            raise ValueError(f"scan-icp: unknown option(s) {sorted(unknown)}; valid: {sorted(fields | {'up', 'batch_size', 'seed'})}")
+        check_options("scan-icp", options, fields | {"up", "batch_size", "seed"})
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in options.items() if k in fields}
         self.scan_options = ScanOptions(**kw)
         self.batch_size = int(options.get("batch_size", 4))

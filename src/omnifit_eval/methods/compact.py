@@ -5,8 +5,8 @@ predictor restores metres: ``scale="predict"``; the prediction, in the frame ``X
 placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render),
 ``+multiview`` (all 4 rendered views) and ``+refine`` (the landmark fit refined against the cloud:
 ``refine="cloud"``, :mod:`omnifit_model.fitting.refine`). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
-or a missing / mismatched checkpoint makes the method *unavailable* with a one-line note: the run
-skips it and never fails.
+or a missing / mismatched default checkpoint makes the method *unavailable* with a one-line note: the run
+skips it; a checkpoint or adapter named in the options that cannot be used is an error.
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ class OmniFitCompact(Method):
 
     name = "omnifit-compact"
     version = "2"  # 2: the fit's confidence weights min(1, 2 cm / spread) (1: its square)
+    valid_options = ("checkpoint", "scale_checkpoint", "adapter", "batch_size", "up", "yaw_retry")
+    file_options = ("checkpoint", "scale_checkpoint", "adapter")  # named explicitly and unusable: an error, not a skip
 
     def __init__(self, body_model, variants: tuple[str, ...] = (), **options):
         super().__init__(body_model, **options)

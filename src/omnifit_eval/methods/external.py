@@ -124,6 +124,7 @@ class ExternalPredictions(Method):
     name = "external"
     version = "1"
     batch_size = 64
+    valid_options = ("folder", "label")
 
     def __init__(self, body_model, folder, label: str = "external", **options):
         super().__init__(body_model, folder=str(folder), label=label, **options)
