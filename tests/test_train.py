@@ -286,6 +286,12 @@ def test_exact_resume_with_augmentations_and_recipe_change(tiny_shards, tmp_path
     assert res.step == 6 and meta["schedule_changes"] == [{"at_step": 2, "from": 4, "to": 6}]
     rc = meta["recipe_changes"]
     assert len(rc) == 1 and rc[0]["at_step"] == 2 and rc[0]["augment_from"] is None and rc[0]["augment_to"]["tilt_prob"] == 0.5
+    # so may the intervals (validation, checkpoints, logs); the earlier changes stay recorded
+    res = train(_cfg("schedule.steps=7", "schedule.val_every=2", *AUG), tiny_shards, tmp_path / "r", progress=False)
+    rc = load_state(tmp_path / "r" / "ckpt-last.pt")["meta"]["recipe_changes"]
+    assert res.step == 7 and len(rc) == 2 and rc[1]["intervals_from"]["val_every"] == 3 and rc[1]["intervals_to"]["val_every"] == 2
+    with pytest.raises(ValueError, match="another config"):
+        train(_cfg("schedule.steps=8", "schedule.seed=4", *AUG), tiny_shards, tmp_path / "r", progress=False)
 
 
 def test_init_from_in_the_config(tiny_shards, tmp_path):

@@ -19,8 +19,8 @@ validation metrics. Everything below holds for both.
 * Exact resume: ``ckpt-last.pt`` holds model, optimizer, scheduler, step, data position and RNG
   state; a resumed run reaches bitwise the same weights as an uninterrupted one. Ctrl-C or
   SIGTERM writes it and exits with 130. On resume, ``schedule.steps`` (the cosine continues over the
-  new total) and the landmark config's ``augment`` section may change; each change is recorded in the
-  checkpoint's metadata (``schedule_changes``, ``recipe_changes``).
+  new total), the log / checkpoint / validation intervals and the landmark config's ``augment`` section
+  may change; each change is recorded in the checkpoint's metadata (``schedule_changes``, ``recipe_changes``).
 * Growing data (``allow_incomplete``): a run may start on the shards listed so far of a folder still
   being generated, and resume on more of them (same config, every earlier shard still there); the
   resumed run starts a new epoch over the larger set, recorded as ``data_changes``.
@@ -173,10 +173,14 @@ def _truncate_log(path: Path, step: int) -> None:
         csv.writer(f).writerows(keep)
 
 
+#: the schedule fields a resumed run may change besides ``steps``: when it logs, validates and checkpoints
+_INTERVALS = ("log_every", "checkpoint_every", "val_every")
+
+
 def _without_steps(d: dict[str, Any]) -> dict[str, Any]:
-    """A config dict without ``schedule.steps`` and ``augment`` (the fields a resumed run may change)."""
+    """A config dict without the fields a resumed run may change: ``schedule.steps``, the intervals, ``augment``."""
     return {**{k: v for k, v in d.items() if k != "augment"},
-            "schedule": {k: v for k, v in d["schedule"].items() if k != "steps"}}
+            "schedule": {k: v for k, v in d["schedule"].items() if k != "steps" and k not in _INTERVALS}}
 
 
 def _manifest_sha(root: Path) -> str:
@@ -261,9 +265,14 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
                 if main_proc:
                     print(f"schedule.steps changed from {old_steps} to {cfg.schedule.steps} at step {st['step']}: the cosine "
                           "decay continues over the new total (recorded in the checkpoint)", flush=True)
+            old_iv = {k: st["config"]["schedule"].get(k) for k in _INTERVALS}
+            new_iv = {k: getattr(cfg.schedule, k) for k in _INTERVALS}
+            if old_iv != new_iv:
+                meta["recipe_changes"] = [*meta.get("recipe_changes", st["meta"].get("recipe_changes", [])),
+                                          {"at_step": st["step"], "intervals_from": old_iv, "intervals_to": new_iv}]
             old_aug, new_aug = st["config"].get("augment"), cfg.to_dict().get("augment")
             if old_aug != new_aug:
-                meta["recipe_changes"] = [*st["meta"].get("recipe_changes", []),
+                meta["recipe_changes"] = [*meta.get("recipe_changes", st["meta"].get("recipe_changes", [])),
                                           {"at_step": st["step"], "augment_from": old_aug, "augment_to": new_aug}]
                 if main_proc:
                     print(f"augment changed at step {st['step']}: {old_aug} -> {new_aug} (recorded in the checkpoint)", flush=True)
