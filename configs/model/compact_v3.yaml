@@ -53,5 +53,5 @@ schedule:
   steps: 20000               # ~320,000 samples: about 12 h of this 2-core machine at 7-8 samples/s
   log_every: 10
   checkpoint_every: 50
-  val_every: 150            # every 5 min at 7.5 samples/s, 10-20 min on a shared machine (250 until step 23+)
+  val_every: 150            # every 5 min at 7.5 samples/s, 10-20 min on a shared machine (250 at first: recipe_changes)
   seed: 3
