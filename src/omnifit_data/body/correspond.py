@@ -445,6 +445,8 @@ def bridge(source, target: BodyModel, options: BridgeOptions | None = None, cach
             return _load(path, src, target)
         except ValueError as e:
             warnings.warn(f"{e}; recomputing the bridge", stacklevel=2)
+    if log is not None:
+        log(f"bridge: computing the correspondence {src.source} -> {target.source} (once per pair of models; cached at {path})")
     b = register(src, target, o, log)
     try:
         _save(path, b)

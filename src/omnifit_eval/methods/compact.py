@@ -7,6 +7,11 @@ placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sa
 ``refine="cloud"``, :mod:`omnifit_model.fitting.refine`). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
 or a missing / mismatched default checkpoint makes the method *unavailable* with a one-line note: the run
 skips it; a checkpoint or adapter named in the options that cannot be used is an error.
+
+On a split whose body model is not the network's own (a user's SMPL-X file, e.g. the 4D-DRESS splits), the
+network's landmarks are carried to that model through the body-model bridge
+(:mod:`omnifit_data.body.correspond`, computed once and cached); the run's config records the bridge and its
+quality figures (``bridge``), so its predictions are cached apart from the open model's.
 """
 
 from __future__ import annotations
@@ -127,6 +132,8 @@ class OmniFitCompact(Method):
             adapter = self.options.get("adapter", "default") if self._views_wanted() else None
             cfg["checkpoint_sha256"] = sha256_file(checkpoint_path(base_checkpoint(self.options.get("checkpoint", "default"), adapter)))
             cfg["yaw_retry"] = {"mode": self._pipe.yaw_retry, "yaws": self._pipe.retry_yaws}  # a new retry rule: new predictions
+            if self._pipe.bridge is not None:  # another body model than the network's: the landmarks went over the bridge
+                cfg["bridge"] = {k: v for k, v in self._pipe.bridge.summary().items() if k != "cached"}
             if "refine" in self.variants:
                 import dataclasses
 

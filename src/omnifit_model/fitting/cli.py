@@ -179,7 +179,9 @@ def _int_ids(v: Any, path: Path, field: str) -> np.ndarray:
 
 
 def read_ids(path: str | Path, model) -> np.ndarray:
-    """M vertex ids from a landmark set JSON (``omnifit body landmarks``), a JSON list or a .npy of ints."""
+    """M vertex ids of ``model`` from a landmark set JSON (``omnifit body landmarks``), a JSON list, a JSON object with
+    ``ids`` (or ``indices``, or ``smplx_landmark_indices``: the OmniFit release's ``smplx_600_landmark_253.json``, read
+    where the user has it, never shipped) or a .npy of ints; ids outside the model are refused naming the file."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--ids file not found: {path}")
@@ -196,11 +198,20 @@ def read_ids(path: str | Path, model) -> np.ndarray:
         from omnifit_data.body import LandmarkSet
 
         return np.asarray(LandmarkSet.load_json(path, model).indices, dtype=np.int64)
+    field = "ids"
     if isinstance(d, dict):
-        d = d.get("ids", d.get("indices"))
-        if d is None:
-            raise ValueError(f"{path}: missing field 'ids' (a list of vertex ids)")
-    return _int_ids(d, path, "ids")
+        # ours ({"ids": [...]}, {"indices": [...]}) or the OmniFit release's layout ({"smplx_landmark_indices": [600 ids]})
+        field = next((k for k in ("ids", "indices", "smplx_landmark_indices") if k in d), None)
+        if field is None:
+            raise ValueError(f"{path}: missing field 'ids' (a list of vertex ids; 'indices' and the OmniFit release's "
+                             "'smplx_landmark_indices' are read too)")
+        d = d[field]
+    ids = _int_ids(d, path, field)
+    if ids.size and (ids.min() < 0 or ids.max() >= model.num_vertices):
+        raise ValueError(f"{path}: field '{field}' has ids in [{ids.min()}, {ids.max()}], but the body model "
+                         f"({model.source}) has {model.num_vertices} vertices: these ids belong to another model "
+                         "(pass it with --model, e.g. --model smplx for SMPL-X's 10,475)")
+    return ids
 
 
 # ----------------------------------------------------------------------------- writing
@@ -341,7 +352,14 @@ def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None],
     from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
 
     on_stage(f"landmark network: {checkpoint}" + (f", image adapter: {adapter} ({len(views[0])} view(s))" if views else ""))
-    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None)
+    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None, log=on_stage)
+    if pipe.bridge is not None:
+        q = pipe.bridge.summary()
+        on_stage(f"body model {model.source}: the network's landmarks carried over the bridge from the open model "
+                 f"({'cached' if pipe.bridge.cached else 'computed once, now cached'}; registration: surface p95 "
+                 f"{q['surface_p95_cm']:.2f} cm, joints rms {q['joint_rms_cm']:.2f} cm)")
+        if report is not None:
+            report["bridge"] = q
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
     images, cameras = views if views else (None, None)
     res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry, refine=refine)
