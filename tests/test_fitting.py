@@ -473,6 +473,24 @@ def test_fit_to_points_beats_mean_body_at_centroid(open_model):
     assert res.residuals.shape == (1, 4000)
 
 
+def test_fit_to_points_gives_each_body_the_same_fit_in_any_batch(open_model):
+    """A body's fit is bit-identical alone, first or last in a batch, with any batch-mates (same generator seed)."""
+    g = torch.Generator().manual_seed(4)
+    p = random_bodies(open_model, 3, g, max_angle=0.4, eye_max_angle=0.0)
+    pts = offset_surface_points(open_model, p, 900, g)
+    o = ScanOptions(body_vertices=200, fine_vertices=300, cloud_points=600, steps=(4, 4, 4, 4), yaw_candidates=2)
+    batch = fit_to_points(open_model, pts, options=o, generator=torch.Generator().manual_seed(1))
+    flipped = fit_to_points(open_model, pts.flip(0), options=o, generator=torch.Generator().manual_seed(1))
+    for b in range(3):
+        alone = fit_to_points(open_model, pts[b : b + 1], options=o, generator=torch.Generator().manual_seed(1))
+        torch.testing.assert_close(batch.vertices[b : b + 1], alone.vertices, atol=0, rtol=0)
+        torch.testing.assert_close(flipped.vertices[2 - b : 3 - b], alone.vertices, atol=0, rtol=0)
+        torch.testing.assert_close(batch.residuals[b : b + 1], alone.residuals, atol=0, rtol=0)
+        for k, v in alone.params.to_numpy().items():
+            np.testing.assert_array_equal(batch.params.to_numpy()[k][b : b + 1], v)
+    assert batch.vertices.shape == (3, open_model.num_vertices, 3) and batch.residuals.shape == (3, 900)
+
+
 def test_bad_point_input(open_model):
     with pytest.raises(ValueError, match="at least"):
         fit_to_points(open_model, np.zeros((0, 3)))

@@ -89,7 +89,7 @@ class ScanICP(Method):
     and any :class:`~omnifit_model.fitting.ScanOptions` field (``steps``, ``cloud_points``, ...)."""
 
     name = "scan-icp"
-    version = "1"
+    version = "2"  # 2: each body's fit independent of its batch (1: subsets seeded by the batch's first sample)
     valid_options = None  # ScanOptions' fields + up / batch_size / seed, checked below
 
     def __init__(self, body_model, **options):
@@ -104,13 +104,23 @@ class ScanICP(Method):
         self.up = options.get("up")
 
     def predict(self, samples, split):
+        """Each body's fit depends on its own sample only, never on its batch-mates: its cloud is cut to
+        ``min(cloud_points, its size)`` points (seeded by its id), bodies whose cuts have the same size are fitted
+        together, and the vertex and point subsets of :func:`fit_to_points` come from the run's ``seed`` alone
+        (version 1 seeded them with the batch's first sample and cut every cloud to the batch's smallest)."""
         from omnifit_model.fitting import fit_to_points
 
         seed = int(self.options.get("seed", 0))
-        seeds = [sample_seed(s.id, seed) for s in samples]
-        clouds = [metric_points(s) for s in samples]
-        n = min(self.scan_options.cloud_points, *(len(c) for c in clouds))
-        pts = np.stack([subsample(c, n, sd) for c, sd in zip(clouds, seeds)]).astype(np.float64)
-        t0 = time.perf_counter()
-        res = fit_to_points(self.model, pts, self.scan_options, up=self.up, generator=torch.Generator().manual_seed(seeds[0]))
-        return predictions_from_fit(res, time.perf_counter() - t0)
+        clouds = [subsample(metric_points(s), self.scan_options.cloud_points, sample_seed(s.id, seed)) for s in samples]
+        groups: dict[int, list[int]] = {}
+        for b, c in enumerate(clouds):
+            groups.setdefault(len(c), []).append(b)
+        out: list[Prediction | None] = [None] * len(samples)
+        for members in groups.values():
+            pts = np.stack([clouds[b] for b in members]).astype(np.float64)
+            t0 = time.perf_counter()
+            res = fit_to_points(self.model, pts, self.scan_options, up=self.up,
+                                generator=torch.Generator().manual_seed(sample_seed("scan-icp", seed)))
+            for b, p in zip(members, predictions_from_fit(res, time.perf_counter() - t0)):
+                out[b] = p
+        return out

@@ -148,13 +148,21 @@ def fit_to_points(
 ) -> FitResult:
     """Fit SMPL-X parameters to point clouds.
 
+    Every body is fitted on its own (its orientation search, its candidates' costs, its four stages), with the
+    vertex and point subsets drawn once from ``generator`` for the whole batch: a body's result is the same,
+    bit for bit, whichever bodies share its batch, and the same as fitting it alone with the same generator
+    state. (Batched tensors made it depend on its batch-mates by rounding, by up to 2-3 cm per vertex after
+    the 180 steps; one body at a time is also faster on a CPU.)
+
     Args:
         body_model: any SMPL-X-layout model.
         points: BxNx3 (or Nx3) points on the (clothed) surface, metres.
         options: see :class:`ScanOptions`.
         up: optional world up direction (3,) when known (e.g. ``(0, 1, 0)``).
-        generator: torch.Generator for the vertex / point subsets (default: seed 0).
-        on_stage: called with a short description as each of the four stages starts (progress).
+        generator: torch.Generator for the vertex / point subsets (default: seed 0); the same subsets
+            (vertex ids, point positions) serve every body of the batch.
+        on_stage: called with a short description as each of the four stages starts (progress; with
+            ``B > 1``, prefixed by ``body b/B:``).
     Returns:
         FitResult; ``residuals`` are BxN point-to-body (nearest vertex) distances, metres.
     """
@@ -165,36 +173,50 @@ def fit_to_points(
     if up_t is not None and (up_t.shape != (3,) or not bool(torch.isfinite(up_t).all()) or float(up_t.norm()) == 0):
         raise ValueError(f"up must be a finite non-zero 3-vector, got {up}")
     m = body_model
-    dt = m.dtype
     B, N = pts.shape[:2]
     o = options if options is not None else ScanOptions()
     vid = _subsample(m.num_vertices, o.body_vertices, g)
     vid_fine = _subsample(m.num_vertices, o.fine_vertices, g)
-    cloud = pts[:, _subsample(N, o.cloud_points, g)].to(dt)
-    centroid = pts.mean(1).to(dt)
-
+    cloud_idx = _subsample(N, o.cloud_points, g)
+    search_idx = _subsample(len(cloud_idx), 1000, g)  # the orientation search's points
     stage = on_stage if on_stage is not None else (lambda text: None)
+    fits = []
+    for b in range(B):
+        say = stage if B == 1 else (lambda text, b=b: stage(f"body {b + 1}/{B}: {text}"))
+        fits.append(_fit_one(m, pts[b : b + 1], cloud_idx, search_idx, vid, vid_fine, o, up_t, say))
+    params = BodyParams.cat([f[0] for f in fits])
+    verts = torch.cat([f[1] for f in fits])
+    joints = torch.cat([f[2] for f in fits])
+    res = torch.cat([f[3] for f in fits])
+    steps = o.steps[0] + o.steps[1] + o.steps[2] + o.steps[3]
+    return FitResult(params, verts, joints, res, steps, time.perf_counter() - t0, "scan", torch.ones(B, dtype=torch.bool))
+
+
+def _fit_one(m: BodyModel, pts: torch.Tensor, cloud_idx: torch.Tensor, search_idx: torch.Tensor, vid: torch.Tensor,
+             vid_fine: torch.Tensor, o: ScanOptions, up_t: torch.Tensor | None, stage: Callable[[str], None]):
+    """One body (``pts`` 1xNx3): (params, vertices 1xVx3, joints 1x55x3, residuals 1xN)."""
+    dt = m.dtype
+    cloud = pts[:, cloud_idx].to(dt)
+    centroid = pts.mean(1).to(dt)
     # -- 1. candidates: root rotation + translation + stature-like betas ----------------------------
     stage(f"1/4 orientation: {2 * o.yaw_candidates if up_t is None else o.yaw_candidates} candidates, {o.steps[0]} steps")
-    R = _candidate_rotations(pts, o.yaw_candidates, up_t).to(dt)  # BxCx3x3
+    R = _candidate_rotations(pts, o.yaw_candidates, up_t).to(dt)  # 1xCx3x3
     C = R.shape[1]
     rest_c = m(m.zero_params(1)).vertices[0].mean(0)
-    BC = B * C
-    go = matrix_to_axis_angle(R.reshape(BC, 3, 3))
-    p = m.zero_params(BC)
+    go = matrix_to_axis_angle(R.reshape(C, 3, 3))
+    p = m.zero_params(C)
     J0 = m.rest_joints(torch.zeros(1, m.num_betas + m.num_expression, dtype=dt))[0, 0]
     # place the rest-body centroid at the cloud centroid: R (c - J0) + J0 + transl = centroid
-    transl = centroid.repeat_interleave(C, 0) - (R.reshape(BC, 3, 3) @ (rest_c - J0)) - J0
-    cl = cloud[:, _subsample(cloud.shape[1], 1000, g)].repeat_interleave(C, 0)
+    transl = centroid.repeat_interleave(C, 0) - (R.reshape(C, 3, 3) @ (rest_c - J0)) - J0
+    cl = cloud[:, search_idx].repeat_interleave(C, 0)
     state = {
-        "global_orient": go.reshape(BC, 1, 3).clone(),
+        "global_orient": go.reshape(C, 1, 3).clone(),
         "transl": transl.clone(),
         "betas": p.betas.clone(),
     }
     full = _optimise(m, p, state, ["global_orient", "transl", "betas2"], cl, vid, o, o.steps[0])
-    cost = full["cost"].view(B, C)
-    best = cost.argmin(1) + torch.arange(B) * C
-    p = m.zero_params(B)
+    best = full["cost"].argmin().reshape(1)
+    p = m.zero_params(1)
     state = {k: v[best].detach().clone() for k, v in full["state"].items()}
     # -- 2. coarse to fine ---------------------------------------------------------------------
     for name in ("body_pose", "left_hand_pose", "right_hand_pose", "jaw_pose", "expression"):
@@ -211,10 +233,8 @@ def fit_to_points(
     params = _params(p, stage_d["state"])
     with torch.no_grad():
         out = m(params)
-        res = torch.cat([torch.cdist(pts[b : b + 1].to(dt), out.vertices[b : b + 1]).min(2).values for b in range(B)])
-    steps = o.steps[0] + o.steps[1] + o.steps[2] + o.steps[3]
-    return FitResult(params, out.vertices, out.joints, res, steps, time.perf_counter() - t0, "scan",
-                     torch.ones(B, dtype=torch.bool))
+        res = torch.cdist(pts.to(dt), out.vertices).min(2).values
+    return params, out.vertices, out.joints, res
 
 
 def _params(base: BodyParams, state: dict) -> BodyParams:
