@@ -10,6 +10,7 @@ the field; the other types below come from libraries (a refused or broken pickle
 from __future__ import annotations
 
 import pickle
+import re
 import zipfile
 
 __all__ = ["EXPECTED", "describe"]
@@ -52,6 +53,9 @@ def describe(e: BaseException) -> str:
         msg = e.args[0]
         return msg if " " in msg else f"missing field '{msg}'"
     msg = " ".join(str(e).split()) or type(e).__name__
+    # numpy.load's words for any file that is neither a zip archive nor an .npy (garbage, a truncated start)
+    msg = re.sub(r"This file contains pickled \(object\) data\..*?pickle\.load\(\)`\.",
+                 "not a valid .npz or .npy: neither a zip archive nor a NumPy array file (a pickle would be refused)", msg)
     if isinstance(e, pickle.UnpicklingError) and "pickle" not in msg.lower():
         msg = f"refused pickle: {msg}"
     elif isinstance(e, zipfile.BadZipFile):

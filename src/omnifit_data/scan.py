@@ -96,10 +96,13 @@ def load_geometry(source: Any) -> tuple[np.ndarray, np.ndarray | None, str]:
         suffix = path.suffix.lower()
         where = str(path)
         if suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                v, f = _from_mapping({k: z[k] for k in z.files}, where)
+            from omnifit_data.npz import read_npz
+
+            v, f = _from_mapping(read_npz(path), where)
         elif suffix == ".npy":
-            v, f = np.load(path, allow_pickle=False), None
+            from omnifit_data.npz import read_npy
+
+            v, f = read_npy(path), None
         elif suffix == ".pkl":
             from omnifit_data.body.modelfile import read_pickle
 

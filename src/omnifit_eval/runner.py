@@ -28,7 +28,7 @@ import numpy as np
 
 from omnifit_eval import metrics as M
 
-__all__ = ["RunTask", "open_split", "run_eval", "run_chunk", "cache_folder", "load_cached", "score_run", "config_hash"]
+__all__ = ["RunTask", "duplicate_ids", "open_split", "run_eval", "run_chunk", "cache_folder", "load_cached", "score_run", "config_hash"]
 
 PLAUSIBILITY_VERTICES = 2000  # evenly spread body vertices tested by the outside-clothing share
 
@@ -293,6 +293,9 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
         raise ValueError(f"split {sp.name}: field 'body_model_checksum' is {sp.body_model_checksum[:12]}..., "
                          f"but body model {sp.body_model!r} has {model.checksum[:12]}...")
     m = create_method(method, model, **options)
+    dup = duplicate_ids(sp.landmark_ids, f"split {sp.name}: field 'landmark_ids'")
+    if dup:
+        log(f"  warning: {dup}")
     why = m.unavailable(sp)
     if why and m.named_options():
         named = ", ".join(f"{k}={v}" for k, v in m.named_options().items())
@@ -330,7 +333,7 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
     rows, verr = score_run(sp, model, cache, indices, alignment)
     summary = {k: M.summarize([r[k] for r in rows]) for k in (*M.METRICS, "seconds")}
     sps = summary["seconds"]["mean"]
-    notes = list(sp.notes)
+    notes = list(sp.notes) + ([f"warning: {dup}"] if dup else [])
     scope = "subset" if len(rows) < len(sp) else "full"
     if scope == "subset":
         notes.append(f"subset: first {len(rows)} of {len(sp)} samples" if limit is not None
@@ -346,6 +349,19 @@ def run_eval(method: str, split: str, options: dict[str, Any] | None = None, ali
         f"({len(todo) and sum(len(c) for c in todo)} computed, {cached} cached, {time.time() - t0:.0f} s)")
     return {"status": "done", "run_id": run_id, "method": m.name, "split": sp.name, "summary": summary,
             "seconds_per_sample": sps, "cache": str(cache), "note": "", "scope": scope}
+
+
+def duplicate_ids(ids, what: str) -> str | None:
+    """A one-line warning when the id list ``ids`` names some id more than once (None: no duplicates, or no list)."""
+    if ids is None:
+        return None
+    ids = np.asarray(ids).reshape(-1)
+    uniq, counts = np.unique(ids, return_counts=True)
+    if len(uniq) == len(ids):
+        return None
+    rep = uniq[counts > 1]
+    return (f"{what} names {len(ids) - len(uniq)} id(s) more than once ({len(uniq)} distinct of {len(ids)}; "
+            f"first repeated: {rep[:5].tolist()}): those points count twice in the fit")
 
 
 def _fmt(x, nd: int = 3) -> str:

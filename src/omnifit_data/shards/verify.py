@@ -3,7 +3,12 @@
 Every problem is a :class:`Problem` that names the shard file and, where it can be
 pinned down, the field. A flipped byte in a data chunk is found twice: the file's
 sha256 differs from the manifest, and the chunk's Fletcher-32 checksum fails when the
-field is read, which names the field.
+field is read, which names the field. A file whose sha256 differs while everything in it
+reads back intact is reported as exactly that (changed bytes outside the stored data, or an
+edited record: the checks cannot tell which), never as a guess at one of them.
+
+``omnifit data verify`` exits with 0 when there is no problem and 1 when there is one or
+more (each printed as a ``FAIL`` line); a folder it cannot read at all (no manifest) is 2.
 """
 
 from __future__ import annotations
@@ -134,12 +139,15 @@ def verify_shard(path: str | os.PathLike, entry: dict[str, Any] | None = None, r
                     probs.append(Problem(name, f.name, "seeds do not follow the manifest's seed rule"))
     if entry is not None and checksum and len(probs) == 1 and probs[0].message == sha_msg:
         # the file hashes differently but is intact as far as it can be checked (every field reads back,
-        # every chunk's Fletcher-32 checksum holds; schema, values, indices, seeds are right): blame the record
+        # every chunk's Fletcher-32 checksum holds; schema, values, indices, seeds are right): say so, and no more
+        rec = entry["sha256"]
+        well_formed = isinstance(rec, str) and len(rec) == 64 and all(c in "0123456789abcdef" for c in rec)
+        found = ("the record is not a sha256 (64 hex digits)" if not well_formed else
+                 "either bytes outside the stored data changed (unused space, metadata) or the record was edited; "
+                 "the checks cannot tell which")
         probs = [Problem(MANIFEST, f"sha256 of {name}",
-                         f"records {entry['sha256'][:12]}... but the file hashes to {digest[:12]}...; the shard itself "
-                         "reads back intact (every field and chunk checksum, schema, values, indices, seeds), so the "
-                         "recorded value is the likely fault (an edited manifest); if the record is right, bytes "
-                         "outside the stored data changed")]
+                         f"records {str(rec)[:12]}... but the file hashes to {digest[:12]}...; the shard reads back "
+                         f"intact (every field and chunk checksum, schema, values, indices, seeds): {found}")]
     return probs
 
 

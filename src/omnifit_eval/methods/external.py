@@ -37,8 +37,9 @@ def prediction_path(folder: Path, sample_id: str) -> Path:
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    from omnifit_data.npz import read_npz
+
+    return read_npz(path)
 
 
 def _check(sample_id: str, arrays: dict[str, np.ndarray], num_vertices: int) -> list[str]:
@@ -92,7 +93,7 @@ def validate_predictions(folder, split, num_vertices: int) -> list[str]:
         try:
             arrays = _read(p)
         except Exception as e:  # noqa: BLE001 - any unreadable file is one listed problem
-            probs.append(f"{sid}: cannot read {p} as a plain-array .npz ({e})")
+            probs.append(f"{sid}: {e}")
             continue
         probs.extend(_check(sid, arrays, num_vertices))
     return probs
