@@ -1,7 +1,8 @@
 # compact-v3: compact-v2's architecture (1.75 M parameters, 3.5 MB fp16), warm-started from compact-v2's
 # weights, trained on train_v3 (4x the bodies, the tail families oversampled) with the scan augmentations,
-# one long cosine (docs/model_card.md, "compact-v3"). Resumable; rerun the same command to continue:
-#   OMP_NUM_THREADS=2 nice -n 19 omnifit train landmarks --config configs/model/compact_v3.yaml \
+# one long cosine (docs/model_card.md, "compact-v3"). Resumable; rerun the same command to continue (one
+# thread: on a shared 2-core machine it trains 2.5x faster than two, and spends a third of the CPU per step):
+#   OMP_NUM_THREADS=1 nice -n 19 omnifit train landmarks --config configs/model/compact_v3.yaml \
 #     --data data/train_v3 --val data/val_compact --out runs/compact-v3 --allow-incomplete
 name: compact-v3
 body_model: open
