@@ -66,6 +66,8 @@ class Template:
         joint_ids: J int64: the SMPL-X joint (0..54) each row of ``joints`` is.
         checksum: identity of the model it came from (part of the cache key).
         source: where it came from (messages).
+        outer: V bools, the vertices on the outer surface (not inside the mouth or behind the eyes), over which the
+            quality report is taken (landmarks lie there); None: all.
     """
 
     vertices: np.ndarray
@@ -74,12 +76,16 @@ class Template:
     joint_ids: np.ndarray
     checksum: str
     source: str = "<template>"
+    outer: np.ndarray | None = None
 
     @classmethod
     def from_model(cls, model: BodyModel) -> Template:
         """The rest template (zero shape, zero pose) of an SMPL-X-layout model, with its 55 joints."""
-        return cls(model.v_template.detach().cpu().double().numpy(), np.asarray(model.faces, np.int64),
-                   model.J_template.detach().cpu().double().numpy(), np.arange(55), model.checksum, model.source)
+        from omnifit_data.body.landmarks import _outer_mask_cached
+
+        v = model.v_template.detach().cpu().double().numpy()
+        return cls(v, np.asarray(model.faces, np.int64), model.J_template.detach().cpu().double().numpy(), np.arange(55),
+                   model.checksum, model.source, _outer_mask_cached(model, v))
 
     @classmethod
     def from_arrays(cls, vertices, faces, joints, joint_ids=None, source: str = "<arrays>") -> Template:
@@ -163,7 +169,8 @@ class Bridge:
         quality: registration figures, metres unless named: ``joint_rms_m`` (stage 1, the shared joints),
             ``surface_median_m`` / ``surface_p95_m`` / ``surface_max_m`` (source vertices to the registered
             target surface), ``normal_disagree_share`` (source vertices whose normal and the target's normal at
-            the point differ by more than 60 degrees), ``seconds`` (time to compute), ``version``.
+            the point differ by more than 60 degrees), over the source's outer-surface vertices (``over``; the
+            mouth's and eyes' insides have no counterpart on every model), ``seconds`` (time to compute), ``version``.
         cached: loaded from the cache (not computed by this call).
     """
 
@@ -339,19 +346,23 @@ def register(source: Template, target: BodyModel, options: BridgeOptions | None 
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
     y0, joint_rms = _fit_pose_shape(source, target, o.fit_steps, log)
+    if joint_rms > o.max_joint_rms:  # joints that cannot meet: no surface registration will rescue it
+        raise BridgeError(_refusal(source, target, [f"joint rms {100 * joint_rms:.2f} cm (limit {100 * o.max_joint_rms:.2f})"]))
     faces_t = np.asarray(target.faces, np.int64)
     y = _nonrigid(source, faces_t, y0, o, log)
     pts, dist = closest_points(source.vertices, y, faces_t)
     t_fn = face_cross(y, faces_t)[pts.face]
     t_fn /= np.linalg.norm(t_fn, axis=1, keepdims=True).clip(1e-12)
     dots = (vertex_normals(source.vertices, source.faces) * t_fn).sum(1)
+    outer = np.ones(len(dist), bool) if source.outer is None else source.outer
     quality = {
         "version": BRIDGE_VERSION,
+        "over": "outer-surface source vertices" if source.outer is not None else "all source vertices",
         "joint_rms_m": joint_rms,
-        "surface_median_m": float(np.median(dist)),
-        "surface_p95_m": float(np.percentile(dist, 95)),
-        "surface_max_m": float(dist.max()),
-        "normal_disagree_share": float(np.mean(dots < o.min_normal_dot)),
+        "surface_median_m": float(np.median(dist[outer])),
+        "surface_p95_m": float(np.percentile(dist[outer], 95)),
+        "surface_max_m": float(dist[outer].max()),
+        "normal_disagree_share": float(np.mean(dots[outer] < o.min_normal_dot)),
         "seconds": time.perf_counter() - t0,
         "source": source.source,
         "target": target.source,
@@ -363,10 +374,14 @@ def register(source: Template, target: BodyModel, options: BridgeOptions | None 
         ("joint rms", joint_rms, o.max_joint_rms, "cm"), ("surface p95", quality["surface_p95_m"], o.max_surface_p95, "cm"),
         ("normals disagreeing", quality["normal_disagree_share"], o.max_normal_disagree, "%")) if val > lim]
     if bad:
-        raise BridgeError(f"{target.source}: cannot be bridged from {source.source}: the registration of their surfaces "
-                          f"failed ({', '.join(bad)}); the bridge needs a human body model in the SMPL-X layout whose 55 joints "
-                          "are SMPL-X's (for a landmark set of this model itself, train or pass a checkpoint made for it)")
+        raise BridgeError(_refusal(source, target, bad))
     return Bridge(pts, source.checksum, target.checksum, quality)
+
+
+def _refusal(source: Template, target: BodyModel, bad: list[str]) -> str:
+    return (f"{target.source}: cannot be bridged from {source.source}: the registration of their surfaces failed "
+            f"({', '.join(bad)}); the bridge needs a human body model in the SMPL-X layout whose 55 joints are SMPL-X's "
+            "(for a landmark set of this model itself, train or pass a checkpoint made for it)")
 
 
 # ------------------------------------------------------------------------------------------------

@@ -94,7 +94,9 @@ class BodyModel(torch.nn.Module):
             raise ModelFileError(f"{source}: field 'shapedirs' must be [V,3,C], got {list(shapedirs.shape)}")
         J_reg = self._field(a, "J_regressor", ndim=2).astype(np.float64)
         if J_reg.shape[1] != V or J_reg.shape[0] < NUM_JOINTS:
-            raise ModelFileError(f"{source}: field 'J_regressor' must be [55,{V}], got {list(J_reg.shape)}")
+            raise ModelFileError(f"{source}: field 'J_regressor' must be [55,{V}], got {list(J_reg.shape)} (an SMPL-X-layout "
+                                 "model has 55 joints; SMPL's 24 serve as a target topology only: "
+                                 "omnifit_data.body.correspond.Template.from_smpl_file)")
         J_reg = J_reg[:NUM_JOINTS]
         weights = self._field(a, "weights", ndim=2, first=V).astype(np.float64)
         if weights.shape[1] < NUM_JOINTS:
@@ -104,7 +106,9 @@ class BodyModel(torch.nn.Module):
         parents = kintree[0, :NUM_JOINTS].astype(np.int64)
         parents[0] = -1
         if tuple(parents.tolist()) != PARENTS:
-            raise ModelFileError(f"{source}: field 'kintree_table' is not the SMPL-X kinematic tree")
+            raise ModelFileError(f"{source}: field 'kintree_table' is not the SMPL-X kinematic tree: an SMPL-X-layout "
+                                 "model is needed (SMPLX_NEUTRAL/MALE/FEMALE.npz or .pkl of the smplx package; an SMPL file "
+                                 "serves as a target topology only: omnifit_data.body.correspond.Template.from_smpl_file)")
 
         # SMPL-X lays out 300 shape then 100 expression slots; older files 10 + 10.
         C = shapedirs.shape[2]

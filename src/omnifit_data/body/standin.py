@@ -34,7 +34,7 @@ import numpy as np
 
 from omnifit_data.body.fileio import atomic_write
 
-__all__ = ["StandIn", "make_standin", "write_smpl_pkl", "smpl_arrays"]
+__all__ = ["StandIn", "bump_field", "make_standin", "write_smpl_pkl", "smpl_arrays"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,8 +106,19 @@ def _regressor(J: np.ndarray, A_full: np.ndarray, A_kept: np.ndarray, pos_kept: 
     return R
 
 
+def bump_field(points: np.ndarray, seed: int, amplitude: float, count: int = 16, sigma: float = 0.08) -> np.ndarray:
+    """A smooth displacement [N,3] of ``points`` [N,3]: ``count`` Gaussian bumps (width ``sigma`` metres) centred on
+    seeded points of the cloud, each with a seeded direction, scaled so the largest displacement is ``amplitude``."""
+    rng = np.random.default_rng([seed, 77])
+    centres = points[rng.choice(len(points), count, replace=False)]
+    dirs = rng.normal(size=(count, 3))
+    w = np.exp(-((points[:, None, :] - centres[None]) ** 2).sum(-1) / (2 * sigma**2))  # [N, count]
+    f = w @ dirs
+    return f * (amplitude / np.linalg.norm(f, axis=1).max())
+
+
 def make_standin(model, target_vertices: int = 9000, beta0: np.ndarray | None = None, seed: int = 0,
-                 max_shift: float = 0.06) -> StandIn:
+                 max_shift: float = 0.06, bumps: float = 0.0) -> StandIn:
     """A stand-in SMPL-X-layout model built from ``model`` (the open model; see the module doc).
 
     Args:
@@ -117,6 +128,10 @@ def make_standin(model, target_vertices: int = 9000, beta0: np.ndarray | None = 
             that the template moves by ``max_shift`` metres where it moves most: 6 cm, about as far as SMPL-X's mean
             body lies from the open model's in places).
         seed: the rotation ``Q`` (and the default ``beta0``).
+        bumps: where > 0, the stand-in's mean shape also leaves the open shape space: :func:`bump_field` of this
+            amplitude (metres) is added to its template. The exact identity with the open body then holds up to that
+            field (``open(beta) + bump_field(open(beta0), seed, bumps)`` at rest); the bridge must find it by its
+            non-rigid stage.
     """
     rng = np.random.default_rng(seed)
     K, E = model.num_betas, model.num_expression
@@ -132,6 +147,8 @@ def make_standin(model, target_vertices: int = 9000, beta0: np.ndarray | None = 
     Q, _ = np.linalg.qr(rng.normal(size=(K, K)))
     kept, faces = _decimate(v0, np.asarray(model.faces), target_vertices)
     mean = v0 + S @ beta0  # [V,3]
+    if bumps > 0:
+        mean = mean + bump_field(mean, seed, bumps)
     Sk = S[kept] @ Q.T  # S' = S Q^T: S' Q (beta - beta0) = S (beta - beta0)
     # joints: R [mean_k | S_k | E_k] = J [mean | S | E] for every column
     J = model.J_regressor.detach().cpu().double().numpy()

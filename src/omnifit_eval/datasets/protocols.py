@@ -105,7 +105,9 @@ def to_smpl_topology(pred_vertices: np.ndarray, model, template: SmplTemplate) -
     key = (model.checksum, template.source)
     corr = _BRIDGES.get(key)
     if corr is None:
-        corr = _BRIDGES[key] = bridge_to_template(template.vertices, template.faces, template.joints, model)
+        # SMPL's first 22 joints are SMPL-X's 0..21; its two hand joints have no SMPL-X twin and are left out
+        corr = _BRIDGES[key] = bridge_to_template(template.vertices, template.faces, template.joints[:22], model,
+                                                  joint_ids=np.arange(22))
     v = np.asarray(pred_vertices, np.float64)
     single = v.ndim == 2
     out = corr.carry(v[None] if single else v)
