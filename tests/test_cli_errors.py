@@ -115,6 +115,19 @@ def test_landmarks_with_their_own_ids(tmp_path, capsys, posed, open_model):
     assert main(["fit", "landmarks", str(tmp_path / "lm.npy"), "--ids", str(tmp_path / "set.json"), "--out", str(tmp_path / "b")]) == 0
 
 
+def test_duplicated_landmark_ids_warn(tmp_path, capsys, posed, open_model):
+    """A landmark file whose ids repeat fits, and says so on stderr and in summary.json's warnings."""
+    _, v_true, _ = posed
+    ids = np.asarray(open_model.landmarks(count=200, seed=1).indices)
+    ids[10:13] = ids[0]
+    f = tmp_path / "lm.json"
+    f.write_text(json.dumps({"landmarks": v_true[ids].tolist(), "ids": ids.tolist()}))
+    assert main(["fit", "landmarks", str(f), "--out", str(tmp_path / "a")]) == 0
+    assert "appear more than once" in capsys.readouterr().err
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert any(f"({ids[0]})" in w and "more than once" in w for w in summary["warnings"])
+
+
 def test_too_few_points(tmp_path, capsys, posed):
     import trimesh
 

@@ -327,6 +327,12 @@ def _run_landmarks(args: argparse.Namespace) -> int:
     warnings = []
     if args.method == "paper":
         warnings.append(PAPER_NOTE)
+    uniq, counts = np.unique(ids, return_counts=True)
+    if (counts > 1).any():
+        dup = uniq[counts > 1]
+        warnings.append(f"{ids_from}: {len(dup)} vertex id(s) appear more than once ({', '.join(map(str, dup[:5]))}"
+                        f"{', ...' if len(dup) > 5 else ''}): those landmarks count several times in the fit")
+        _warn(warnings[-1])
     _say(f"[3/4] fitting ({args.method})")
     with torch.no_grad():
         res = fit_to_landmarks(model, lm, ids, weights=weights, method=args.method)
