@@ -2,13 +2,18 @@
 
 The SMPL-X files are copies of the open model (``SMPLX_{MALE,FEMALE,NEUTRAL}.npz``), each with its own
 template scale and a non-trivial hand PCA (a seeded orthonormal ``hands_components`` and a non-zero
-``hands_mean``), so a reader that ignores the gender or the PCA gets measurably wrong bodies. The SMPL
-file is a SMPL-layout model whose 6,890 template vertices are a fixed subset of the open model's.
+``hands_mean``), so a reader that ignores the gender or the PCA gets measurably wrong bodies. With
+``standin=True`` they are instead one SMPL-X-layout stand-in (:func:`omnifit_data.body.standin.make_standin`:
+another topology of about 9,000 vertices, another mean shape and shape basis) with the same per-gender
+scales and hand PCA, so that every method must reach them through the body-model bridge. The SMPL file is
+a SMPL-layout model whose 6,890 template vertices are a fixed subset of an SMPL-X file's (by default the
+open model's; the takes' ETCH meshes take the same subset of the posed body).
 """
 
 from __future__ import annotations
 
 import pickle
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +38,30 @@ def open_arrays() -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-def write_smplx_models(folder: Path, genders=("male", "female", "neutral"), ext: str = "npz") -> dict[str, Path]:
-    """``folder/smplx/SMPLX_{G}.npz`` copies of the open model; returns {gender: path}."""
-    base = open_arrays()
+STANDIN_SEED = 11
+
+
+@lru_cache(maxsize=1)
+def _standin_arrays() -> tuple[tuple[str, np.ndarray], ...]:
+    from omnifit_data.body import load_body_model
+    from omnifit_data.body.standin import make_standin
+
+    a = dict(make_standin(load_body_model("open"), 9000, seed=STANDIN_SEED).arrays)
+    # the smplx package reads the static face landmarks of every SMPL-X file (unused here: no face contour)
+    a["lmk_faces_idx"] = np.zeros(51, np.int64)
+    a["lmk_bary_coords"] = np.full((51, 3), 1 / 3, np.float32)
+    return tuple(a.items())
+
+
+def standin_arrays() -> dict[str, np.ndarray]:
+    """The fields of the SMPL-X-layout stand-in (seed ``STANDIN_SEED``, built once per process)."""
+    return dict(_standin_arrays())
+
+
+def write_smplx_models(folder: Path, genders=("male", "female", "neutral"), ext: str = "npz",
+                       standin: bool = False) -> dict[str, Path]:
+    """``folder/smplx/SMPLX_{G}.npz`` copies of the open model (``standin``: of the stand-in); returns {gender: path}."""
+    base = standin_arrays() if standin else open_arrays()
     out = {}
     for k, g in enumerate(("male", "female", "neutral")):
         if g not in genders:
@@ -50,7 +76,11 @@ def write_smplx_models(folder: Path, genders=("male", "female", "neutral"), ext:
         a = {kk: v for kk, v in a.items() if not kk.startswith("omnifit_model_name")}
         p = Path(folder) / "smplx" / f"SMPLX_{g.upper()}.{ext}"
         p.parent.mkdir(parents=True, exist_ok=True)
-        if ext == "npz":
+        if ext == "npz" and standin:
+            from omnifit_data.body.modelfile import write_model_npz
+
+            write_model_npz(p, a)
+        elif ext == "npz":
             np.savez(p, **a)
         else:
             dump(p, a)
@@ -58,26 +88,73 @@ def write_smplx_models(folder: Path, genders=("male", "female", "neutral"), ext:
     return out
 
 
-def smpl_subset_ids() -> np.ndarray:
-    """The 6,890 open-model vertex ids that make the SMPL fixture's template."""
-    return np.linspace(0, 13717, 6890).round().astype(np.int64)
+def smpl_subset_ids(num_vertices: int = 13718) -> np.ndarray:
+    """The 6,890 vertex ids of an SMPL-X model of ``num_vertices`` (default the open model's) that make the SMPL
+    fixture's template."""
+    return np.linspace(0, num_vertices - 1, 6890).round().astype(np.int64)
 
 
-def write_smpl_model(path: Path, scale: float = 1.0) -> Path:
-    """A SMPL-layout model pickle (6,890 vertices, 24 joints, J_regressor a scipy sparse matrix as in SMPL's files)."""
+def strip_faces() -> np.ndarray:
+    """The default SMPL fixture's faces: a strip over its 6,890 vertices (not a surface)."""
+    return np.stack([np.arange(6888), np.arange(1, 6889), np.arange(2, 6890)], 1)
+
+
+def smpl_topology(smplx_file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(6,890 vertex ids of ``smplx_file``'s template, faces [F,3] on them): a quadric edge collapse that keeps vertex
+    positions, its face target corrected until exactly 6,890 vertices are left, so the SMPL fixture is a surface."""
+    import pymeshlab
+    from scipy.spatial import cKDTree
+
+    from omnifit_data.body.modelfile import read_model_file
+
+    a = read_model_file(smplx_file)
+    v, f = np.asarray(a["v_template"], np.float64), np.asarray(a["f"], np.int64)
+    target = 2 * 6890
+    for _ in range(8):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f))
+        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=target, optimalplacement=False, preservetopology=True,
+                                                    preserveboundary=True, qualitythr=0.5, autoclean=True)
+        m = ms.current_mesh()
+        n = m.vertex_number()
+        if n == 6890:
+            d, ids = cKDTree(v).query(m.vertex_matrix())
+            assert d.max() < 1e-7, d.max()
+            return ids.astype(np.int64), m.face_matrix().astype(np.int64)
+        target += 2 * (6890 - n)
+    raise RuntimeError(f"{smplx_file}: no decimation to 6,890 vertices (last {n})")
+
+
+def write_smpl_model(path: Path, scale: float = 1.0, smplx_file: Path | None = None,
+                     topology: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+    """A SMPL-layout model pickle (6,890 vertices, 24 joints, J_regressor a scipy sparse matrix as in SMPL's files),
+    a vertex subset of ``smplx_file`` (default the open model).
+
+    By default the subset is :func:`smpl_subset_ids` with :func:`strip_faces` and each joint the mean of its 8
+    nearest vertices. With ``topology`` (``(ids, faces)`` of :func:`smpl_topology`) the faces are a surface and the
+    regressor reproduces the SMPL-X file's first 24 rest joints exactly (min-norm weights on the 40 nearest vertices)."""
     import scipy.sparse
 
-    base = open_arrays()
-    ids = smpl_subset_ids()
+    if smplx_file is None:
+        base = open_arrays()
+    else:
+        from omnifit_data.body.modelfile import read_model_file
+
+        base = read_model_file(smplx_file)
+    ids, faces = (smpl_subset_ids(len(base["v_template"])), strip_faces()) if topology is None else topology
     v = base["v_template"][ids].astype(np.float64) * scale
-    rest = base["J_regressor"][:24].astype(np.float64) @ base["v_template"].astype(np.float64) * scale
+    rest = np.asarray(base["J_regressor"])[:24].astype(np.float64) @ base["v_template"].astype(np.float64) * scale
     jr = np.zeros((24, 6890))
     for j in range(24):
-        near = np.argsort(np.linalg.norm(v - rest[j], axis=1))[:8]
-        jr[j, near] = 1 / 8
+        near = np.argsort(np.linalg.norm(v - rest[j], axis=1))[: 8 if topology is None else 40]
+        if topology is None:
+            jr[j, near] = 1 / 8
+        else:  # sum(w) = 1 and sum(w v) = joint: the min-norm change of the uniform weights
+            A = np.vstack([v[near].T, np.ones((1, len(near)))])
+            w0 = np.full(len(near), 1 / len(near))
+            jr[j, near] = w0 + np.linalg.lstsq(A, np.r_[rest[j], 1.0] - A @ w0, rcond=None)[0]
     w = base["weights"][ids][:, :24].astype(np.float64) + 1e-6
     w /= w.sum(1, keepdims=True)
-    faces = np.stack([np.arange(6888), np.arange(1, 6889), np.arange(2, 6890)], 1)
     kin = np.array([[4294967295, *SMPL_PARENTS[1:]], list(range(24))], dtype=np.int64)
     dump(path, {"v_template": v, "f": faces, "shapedirs": np.zeros((6890, 3, 10)), "posedirs": np.zeros((6890, 3, 207)),
                 "J_regressor": scipy.sparse.csc_matrix(jr), "weights": w, "kintree_table": kin})
@@ -105,6 +182,8 @@ def forward_smplx(model_path: Path, p: dict[str, np.ndarray]) -> tuple[np.ndarra
     m = smplx.SMPLX(str(model_path), ext=Path(model_path).suffix[1:], use_pca=nh < 45, num_pca_comps=min(nh, 44),
                     flat_hand_mean=nh == 45, num_betas=len(p["betas"]), num_expression_coeffs=len(p["expression"]),
                     dtype=torch.float64)
+    # the package's extra joints (after the 55, unused) pick SMPL-X vertex ids: kept in range for another topology
+    m.vertex_joint_selector.extra_joints_idxs.clamp_(max=m.v_template.shape[0] - 1)
     t = {k: torch.as_tensor(np.asarray(v, np.float64)[None]) for k, v in p.items()}
     with torch.no_grad():
         o = m(**t, return_verts=True)
@@ -118,10 +197,13 @@ def ratio10_frames(take: str) -> list[int]:
 
 def write_dress_take(root: Path, take: str, frames, gender="male", models: dict[str, Path] | None = None,
                      hands: str = "pca12", scan_scale: float = 1.0, gender_bytes: bool = False, num_betas: int = 10,
-                     smplh: Path | None = None, smpl_ids: np.ndarray | None = None, scan_frames=None) -> None:
+                     smplh: Path | None = None, smpl_ids: np.ndarray | None = None, scan_frames=None,
+                     smpl_faces: np.ndarray | None = None) -> None:
     """One 4D-DRESS take: basic_info.pkl (scan_frames as 5-digit strings), Meshes_pkl, SMPLX and SMPL pickles; with
-    ``smplh``, ETCH's ``{id}/mesh_smpl_{id}.obj`` + ``info_{id}.npz`` beside. The scan is the posed body of the
-    take's gendered model (so every method has something to fit), times ``scan_scale`` (1000: millimetres)."""
+    ``smplh``, ETCH's ``{id}/mesh_smpl_{id}.obj`` + ``info_{id}.npz`` beside (the posed body's vertices ``smpl_ids``,
+    faces ``smpl_faces``: the SMPL fixture's; default :func:`smpl_subset_ids` and :func:`strip_faces`). The scan is the
+    posed body of the take's gendered model (so every method has something to fit), times ``scan_scale`` (1000:
+    millimetres)."""
     import trimesh
 
     from omnifit_data.body import load_body_model
@@ -146,10 +228,9 @@ def write_dress_take(root: Path, take: str, frames, gender="male", models: dict[
         dump(d / dress4d.SMPL_FILE.format(frame=fr), {"transl": p["transl"].astype(np.float32), "betas": np.zeros(10)})
         if smplh is not None:
             fid = f"{take}_{fr:05d}"
-            ids = smpl_subset_ids() if smpl_ids is None else smpl_ids
+            ids = smpl_subset_ids(len(v)) if smpl_ids is None else smpl_ids
             t = p["transl"]
-            mesh = trimesh.Trimesh(v[ids] - t, np.stack([np.arange(6888), np.arange(1, 6889), np.arange(2, 6890)], 1),
-                                   process=False)
+            mesh = trimesh.Trimesh(v[ids] - t, strip_faces() if smpl_faces is None else smpl_faces, process=False)
             out = Path(smplh) / fid
             out.mkdir(parents=True, exist_ok=True)
             mesh.export(out / f"mesh_smpl_{fid}.obj")

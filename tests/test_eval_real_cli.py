@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -174,3 +175,111 @@ def test_etch_v2v_through_the_bridge(dress):
     # the fixture's SMPL faces are a vertex strip, not a surface, so this checks the route (shapes, frame, the
     # bulk of the vertices), not the bridge's accuracy: that is the bridge's own tests' business
     assert np.isfinite(err).all() and err.mean() < 0.03  # a wrong frame, unit or vertex order is tens of cm off
+
+
+# -- SMPL-X files that are not the open model: omnifit-compact through the body-model bridge -----------------------
+@pytest.fixture(scope="module")
+def dress_standin(tmp_path_factory):
+    """The same takes, with SMPLX_{MALE,FEMALE,NEUTRAL}.npz a stand-in (another topology, mean shape and shape
+    basis) and the SMPL fixture a decimation of its neutral file (a surface of 6,890 of its vertices)."""
+    base = tmp_path_factory.mktemp("real_standin")
+    root, bm = base / "4d-dress", base / "body_models"
+    models = rf.write_smplx_models(bm, standin=True)
+    ids, faces = rf.smpl_topology(models["neutral"])
+    rf.write_smpl_model(bm / "smpl" / "SMPL_NEUTRAL.pkl", smplx_file=models["neutral"], topology=(ids, faces))
+    for take, (gender, frames) in TAKES.items():
+        rf.write_dress_take(root, take, frames, gender, models, smplh=root / "smplh", smpl_ids=ids, smpl_faces=faces,
+                            gender_bytes=take == "00122_Inner_Take8")
+    return root, bm, models
+
+
+def _runs(db):
+    con = sqlite3.connect(db)
+    con.row_factory = sqlite3.Row
+    return {(r["split"], r["method"]): dict(r) for r in con.execute(
+        "SELECT method, split, notes, cache, num_samples, v2v_all_cm_mean, mpjpe22_cm_mean, vertex_error FROM runs")}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("omnifit_eval.datasets.protocols", fromlist=["x"]).bridge_available() is not None,
+                    reason="needs the body-model bridge (omnifit_data.body.correspond)")
+def test_cli_compact_through_the_bridge_on_standin_smplx_files(dress_standin, tmp_path, capsys, monkeypatch):
+    """Gendered SMPL-X files of another topology: the ground truth is still the smplx package's forward of each pkl;
+    from the CLI, omnifit-compact runs on both protocols through the bridge (computed once, cached in
+    $OMNIFIT_CACHE), records it in its config, and scores V2V on the stand-in (paper) or the SMPL mesh (etch)."""
+    from omnifit.cli import main
+    from omnifit_data.body import load_body_model
+    from omnifit_eval.datasets import load_split
+
+    root, bm, models = dress_standin
+    monkeypatch.setenv("OMNIFIT_CACHE", str(tmp_path / "cache"))
+    neutral = load_body_model(str(models["neutral"]))
+    assert neutral.num_vertices != load_body_model("open").num_vertices  # another topology than the open model
+
+    # ground truth: an independent forward of the pkl through the take's gendered stand-in file
+    split = load_split("4ddress-test", root=root, body_models=bm, takes=list(TAKES), num_points=300)
+    assert split.body_model == str(models["neutral"])
+    for i in (0, 4, 6):
+        s = split.ground_truth(i)
+        take, frame = s.meta["take"], s.meta["frame"]
+        p = rf.smplx_params(frame)
+        p["transl"] = np.zeros(3)
+        v, j = rf.forward_smplx(models[TAKES[take][0]], {k: np.float32(x).astype(np.float64) for k, x in p.items()})
+        assert s.vertices.shape == (neutral.num_vertices, 3) and s.meta["gender"] == TAKES[take][0]
+        assert np.abs(s.vertices - v).max() < 1e-6 and np.abs(s.joints - j).max() < 1e-6
+
+    db, work, out = str(tmp_path / "lb.sqlite"), str(tmp_path / "work"), tmp_path / "report"
+    common = ["--root", str(root), "--body-models", str(bm), "--split-option", _takes_option()]
+    assert main(["eval", "prepare", "4ddress-test", *common]) == 0
+    assert "ready and verified" in capsys.readouterr().out
+    icp = ["--option", "steps=[2,3,3,2]", "--option", "yaw_candidates=1", "--option", "cloud_points=400",
+           "--option", "batch_size=1", "--no-plausibility"]
+    bridges = tmp_path / "cache" / "bridges"
+    stamps = {}
+    for protocol in ("paper", "etch"):
+        run = ["eval", "run", "--split", "4ddress-test", "--protocol", protocol, "--db", db, "--work", work, *common]
+        assert main([*run, "--method", "mean-body", "--limit", "4"]) == 0
+        assert main([*run, "--method", "scan-icp", "--limit", "1", *icp]) == 0
+        assert main([*run, "--method", "omnifit-compact", "--limit", "4", "--no-plausibility"]) == 0
+        text = capsys.readouterr().out
+        assert "skipped" not in text, text
+        stamps[protocol] = {f.name: f.stat().st_mtime_ns for f in bridges.glob("bridge-*.npz")}
+    # open -> stand-in (the network's landmarks) and SMPL template -> stand-in (etch), each computed once
+    assert len(stamps["etch"]) == 2 and set(stamps["paper"]) < set(stamps["etch"])
+    assert all(stamps["etch"][k] == t for k, t in stamps["paper"].items())
+
+    rows = _runs(db)
+    assert set(rows) == {(s, m) for s in ("4ddress-test", "4ddress-test-etch")
+                         for m in ("mean-body", "scan-icp", "omnifit-compact")}
+    for (sp, method), r in sorted(rows.items()):
+        print(f"{sp:18s} {method:16s} n={r['num_samples']} V2V {r['v2v_all_cm_mean']:.2f} cm  "
+              f"MPJPE-22 {r['mpjpe22_cm_mean']:.2f} cm")
+    for sp, nv in (("4ddress-test", neutral.num_vertices), ("4ddress-test-etch", 6890)):
+        r = rows[(sp, "omnifit-compact")]
+        cfg = json.loads((Path(r["cache"]) / "config.json").read_text())["method"]
+        assert cfg["bridge"]["target_checksum"] == neutral.checksum  # the landmarks went over the bridge
+        assert cfg["bridge"]["source_checksum"] == load_body_model("open").checksum
+        assert r["num_samples"] == 4 and np.isfinite(r["v2v_all_cm_mean"]) and np.isfinite(r["mpjpe22_cm_mean"])
+        # the network on naked fixture bodies: a few cm (4 samples: 3-11 cm each, the spread of the network on these
+        # random poses), far below the mean body's error
+        assert 0.3 < r["v2v_all_cm_mean"] < 8.0, r["v2v_all_cm_mean"]
+        assert r["v2v_all_cm_mean"] < 0.5 * rows[(sp, "mean-body")]["v2v_all_cm_mean"]
+        # the per-vertex error has the ground truth's topology: the stand-in's (paper) or SMPL's (etch)
+        for m in ("mean-body", "scan-icp", "omnifit-compact"):
+            assert len(rows[(sp, m)]["vertex_error"]) == 4 * nv, (sp, m)
+    etch_notes = rows[("4ddress-test-etch", "omnifit-compact")]["notes"]
+    assert etch_notes.startswith("protocol etch") and "V2V against the SMPL mesh" in etch_notes
+    # the route of the etch scores: a take's exact SMPL-X body, carried to SMPL topology, lands on its SMPL mesh
+    etch_split = load_split("4ddress-test-etch", root=root, body_models=bm, takes=list(TAKES))
+    s = split.ground_truth(4)
+    carried = etch_split.to_gt_topology(s.vertices[None], neutral)[0]
+    d = np.linalg.norm(carried - etch_split.ground_truth(4).vertices, axis=1)
+    print(f"exact body carried to SMPL topology: median {np.median(d) * 1e3:.2f} mm, p95 {np.percentile(d, 95) * 1e3:.2f} mm")
+    assert np.median(d) < 2e-3 and np.percentile(d, 95) < 1e-2, (np.median(d), np.percentile(d, 95))
+
+    assert main(["eval", "report", "--out", str(out), "--db", db, "--no-images"]) == 0
+    js = json.loads((out / "report.json").read_text())
+    for sp in ("4ddress-test", "4ddress-test-etch"):
+        assert sp in js["measured"]
+    md = (out / "report.md").read_text()
+    assert md.count("omnifit-compact") >= 2
