@@ -1,8 +1,9 @@
 """`omnifit eval prepare | run | report` on 4D-DRESS fixtures in the shipped layout, both protocols.
 
 Three test takes (one female with its gender stored as bytes, one starting late at frame 00016), the
-SMPL-X files as SMPLX_{MALE,FEMALE,NEUTRAL}.npz copies of the open model in a body-model folder, and
-ETCH's smplh ground truth beside them.
+SMPL-X files as SMPLX_{MALE,FEMALE,NEUTRAL}.npz copies of the open model in a body-model folder, the SMPL
+file a decimation of the neutral one, and ETCH's smplh ground truth beside them. The same takes once more
+with SMPL-X files that are a stand-in of another topology: omnifit-compact through the body-model bridge.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ def dress(tmp_path_factory):
     base = tmp_path_factory.mktemp("real")
     root, bm = base / "4d-dress", base / "body_models"
     models = rf.write_smplx_models(bm)
-    rf.write_smpl_model(bm / "smpl" / "SMPL_NEUTRAL.pkl")
+    ids, faces = rf.smpl_topology(models["neutral"])  # a surface: the bridge's registration checks its normals
+    rf.write_smpl_model(bm / "smpl" / "SMPL_NEUTRAL.pkl", smplx_file=models["neutral"], topology=(ids, faces))
     for take, (gender, frames) in TAKES.items():
-        rf.write_dress_take(root, take, frames, gender, models, smplh=root / "smplh",
+        rf.write_dress_take(root, take, frames, gender, models, smplh=root / "smplh", smpl_ids=ids, smpl_faces=faces,
                             gender_bytes=take == "00122_Inner_Take8")
-    return root, bm, models
+    return root, bm, models, ids
 
 
 def _takes_option() -> str:
@@ -39,7 +41,7 @@ def _takes_option() -> str:
 def test_gt_equals_an_independent_smplx_forward(dress):
     from omnifit_eval.datasets import load_split
 
-    root, bm, models = dress
+    root, bm, models, _ = dress
     split = load_split("4ddress-test", root=root, body_models=bm, takes=list(TAKES), num_points=300)
     assert len(split) == 9 and split.protocol == "paper" and split.body_model == str(models["neutral"])
     assert split.ids()[6] == "00122_Outer_Take16_00016"  # a take starting late is read from its scan_frames
@@ -70,7 +72,7 @@ def _rows(db):
 def test_cli_prepare_run_report_both_protocols(dress, tmp_path, capsys, monkeypatch):
     from omnifit.cli import main
 
-    root, bm, _ = dress
+    root, bm, _, _ = dress
     db, work, out = str(tmp_path / "lb.sqlite"), str(tmp_path / "work"), tmp_path / "report"
     common = ["--root", str(root), "--split-option", _takes_option()]
     assert main(["eval", "prepare", "4ddress-test", *common, "--body-models", str(bm)]) == 0
@@ -106,7 +108,7 @@ def test_cli_prepare_run_report_both_protocols(dress, tmp_path, capsys, monkeypa
 def test_resume_uses_the_per_sample_cache_and_options_key_it(dress, tmp_path):
     from omnifit_eval.runner import run_eval
 
-    root, bm, _ = dress
+    root, bm, _, _ = dress
     kw = {"root": root, "db": tmp_path / "lb.sqlite", "work": tmp_path / "work", "progress": False, "log": lambda s: None}
     opts = {"body_models": str(bm), "takes": list(TAKES)}
     a = run_eval("mean-body", "4ddress-test", split_options=opts, limit=2, **kw)
@@ -122,7 +124,7 @@ def test_resume_uses_the_per_sample_cache_and_options_key_it(dress, tmp_path):
 def test_pool_workers_give_the_rows_of_one_process(dress, tmp_path):
     from omnifit_eval.runner import run_eval
 
-    root, bm, _ = dress
+    root, bm, _, _ = dress
     opts = {"body_models": str(bm), "takes": list(TAKES)}
     res = []
     for w in (1, 2):
@@ -136,7 +138,7 @@ def test_etch_protocol_inputs_follow_etch(dress):
 
     from omnifit_eval.datasets import dress4d, etch, load_split
 
-    root, bm, _ = dress
+    root, bm, _, _ = dress
     split = load_split("4ddress-test-etch", root=root, body_models=bm, takes=["00122_Inner_Take5"])
     s = split[1]
     assert s.joints_kind == "smpl24" and s.vertices.shape == (6890, 3) and s.points.shape == (5000, 3)
@@ -159,22 +161,22 @@ def test_etch_v2v_through_the_bridge(dress):
     from omnifit_data.body import load_body_model
     from omnifit_eval.datasets import load_split
 
-    root, bm, models = dress
+    root, bm, models, ids = dress
     split = load_split("4ddress-test-etch", root=root, body_models=bm, takes=["00122_Inner_Take5"])
     assert split.carries_to_gt
     from omnifit_data.synth.sample import body_forward
 
-    neutral = load_body_model(str(models["neutral"]))  # the SMPL fixture is a vertex subset of this model's surface
+    neutral = load_body_model(str(models["neutral"]))  # the SMPL fixture is a decimation of this model's surface
     p = {k: np.float32(v) for k, v in rf.smplx_params(1).items()}
     from omnifit_eval.datasets import dress4d
 
     v, _, _ = body_forward(neutral, dress4d.expand_hands(p, dress4d.hand_pca(models["neutral"]), "x"))
     carried = split.to_gt_topology(v[None], neutral)[0]
     assert carried.shape == (6890, 3)
-    err = np.linalg.norm(carried - v[rf.smpl_subset_ids()], axis=1)
-    # the fixture's SMPL faces are a vertex strip, not a surface, so this checks the route (shapes, frame, the
-    # bulk of the vertices), not the bridge's accuracy: that is the bridge's own tests' business
-    assert np.isfinite(err).all() and err.mean() < 0.03  # a wrong frame, unit or vertex order is tens of cm off
+    err = np.linalg.norm(carried - v[ids], axis=1)
+    # the SMPL fixture's vertices lie on this model's surface: the carried body is its own, to millimetres (a wrong
+    # frame, unit or vertex order is tens of cm off)
+    assert np.isfinite(err).all() and np.median(err) < 2e-3 and np.percentile(err, 95) < 1e-2, err.mean()
 
 
 # -- SMPL-X files that are not the open model: omnifit-compact through the body-model bridge -----------------------
