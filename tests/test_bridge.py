@@ -247,3 +247,8 @@ def test_fit_scan_with_another_model(open_model, standin, standin_model, the_bri
     own = OmniFitPipeline.from_checkpoint("default", body_model=open_model)(cloud)
     v2v_open = float((own.vertices[0] - open_model(p).vertices[0]).norm(dim=-1).mean())
     assert abs(v2v - v2v_open) < 0.005, (v2v, v2v_open)  # the bridge costs the network's fit under 0.5 cm
+    # the cloud refinement and the yaw retries run on the bridged landmarks too
+    gt_t = torch.as_tensor(gt)
+    ref = pipe(cloud, refine="cloud", yaw_retry="always")
+    assert ref.vertices.shape == res.vertices.shape and bool(ref.retried[0])
+    assert float((ref.vertices[0] - gt_t).norm(dim=-1).mean()) < float((res.vertices[0] - gt_t).norm(dim=-1).mean()) + 0.005
