@@ -181,6 +181,7 @@ def test_refusals(open_model, tiny_npz, tmp_path):
 
 
 # -- SMPL topology -------------------------------------------------------------------------------------------
+@pytest.mark.slow  # a second stand-in and bridge (about 30 s); the etch protocol's slow tests take the same route
 def test_smpl_topology_transfer(open_model, tmp_path):
     """An SMPL-like stand-in (6,890-ish vertices, written as SMPL v1.0.0 pickles it: chumpy arrays, a sparse
     J_regressor, 24 joints) read by the restricted unpickler; any open-model body carried to its topology lands
