@@ -10,12 +10,11 @@ Acceptance (body-model bridge issue), measured here in one run:
 - oracle: the stand-in fitted to the true landmarks carried over the bridge: V2V <= 0.5 cm;
 - the network through the bridge on the pinned splits (200 each): the stand-in's V2V median within 0.3 cm of the
   open model's on the same clouds; parameters in the stand-in's basis, its vertex count;
-- cost: computed in <= 60 s, loaded from cache in <= 0.2 s; fitting with vertex ids as fast as before the bridge
-  (the parent commit's fitter, in a worktree, timed in the same run), surface points within 1.3x of vertex ids;
+- cost: computed in <= 60 s, loaded from cache in <= 0.2 s (the fitting speed: ``bench_bridge_speed.py``);
 - SMPL topology: an SMPL-like stand-in (6,890 vertices, SMPL's pickle layout): the transfer's error against exact
   ground truth, on the pinned splits' bodies and on the network's fits.
 
-    python benchmarks/bench_bridge.py [--samples N] [--before REV]
+    python benchmarks/bench_bridge.py [--samples N] [--render]
 """
 
 from __future__ import annotations
@@ -23,8 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,27 +40,6 @@ from omnifit_model.infer import OmniFitPipeline
 SPLITS = ("synth-cape-v1", "synth-cape-v1-partial", "synth-4ddress-v1", "synth-4ddress-v1-partial")
 ROOT = Path(__file__).resolve().parents[1]
 
-# the fit-speed probe, run in a subprocess against one tree's src (the same script for "before" and "after")
-SPEED_PROBE = r"""
-import json, sys, time, numpy as np, torch
-from omnifit_data.body import load_body_model
-from omnifit_model.fitting import fit_to_landmarks
-m = load_body_model("open")
-ids = m.landmarks(600).indices
-g = torch.Generator().manual_seed(0)
-p = m.zero_params(16); p.betas[:] = torch.randn(16, m.num_betas, generator=g); p.body_pose[:] = 0.3 * torch.randn(16, 21, 3, generator=g)
-lm = m(p).vertices[:, ids] + 0.01 * torch.randn(16, 600, 3, generator=g)
-out = {}
-for b in (1, 16):
-    fit_to_landmarks(m, lm[:b], ids)
-    ts = []
-    for _ in range(7 if b == 1 else 3):
-        t0 = time.perf_counter(); fit_to_landmarks(m, lm[:b], ids); ts.append(time.perf_counter() - t0)
-    out[f"batch{b}_ms_per_body"] = 1e3 * float(np.median(ts)) / b
-print(json.dumps(out))
-"""
-
-
 def standin_params(st, params: dict, model: BodyModel):
     """The stand-in's parameters of an open-model sample's flat SMPL-X parameters."""
     q = model.zero_params(1)
@@ -74,18 +50,17 @@ def standin_params(st, params: dict, model: BodyModel):
     return q
 
 
-def speed(src: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    env["PYTHONPATH"] = str(src)
-    out = subprocess.run([sys.executable, "-c", SPEED_PROBE], capture_output=True, text=True, env=env, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=200)
-    ap.add_argument("--before", default="a0b4bb8", help="the commit before the bridge, for the vertex-id fit speed")
+    ap.add_argument("--render", action="store_true", help="only rewrite the section from results/bench_bridge.json")
     args = ap.parse_args()
+    if args.render:
+        from common import RESULTS
+
+        data = json.loads((RESULTS / "bench_bridge.json").read_text())
+        write_result("bench_bridge", data, render(data))
+        return
     m = machine()
     load0 = os.getloadavg()
     open_model = load_body_model("open")
@@ -184,35 +159,13 @@ def main() -> None:
         }
         print(name, json.dumps({k: v for k, v in data["splits"][name].items() if not isinstance(v, dict)}), flush=True)
 
-    # -- fitting speed ----------------------------------------------------------------------------------------------
-    g = torch.Generator().manual_seed(0)
-    p = open_model.zero_params(16)
-    p.betas[:] = torch.randn(16, open_model.num_betas, generator=g)
-    p.body_pose[:] = 0.3 * torch.randn(16, 21, 3, generator=g)
-    lm = open_model(p).vertices[:, lm_ids] + 0.01 * torch.randn(16, 600, 3, generator=g)
-    fit_speed = {}
-    st_ids = sp_st.corners[:, 0]  # the stand-in's own vertex ids: one corner of each bridged point
-    for b in (1, 16):
-        reps = 7 if b == 1 else 3
-        ids_t = time_it(lambda b=b: fit_to_landmarks(open_model, lm[:b], lm_ids), repeats=reps)
-        sid_t = time_it(lambda b=b: fit_to_landmarks(sm, lm[:b], st_ids), repeats=reps)
-        sp_t = time_it(lambda b=b: fit_to_landmarks(sm, lm[:b], sp_st), repeats=reps)
-        fit_speed[f"batch{b}"] = {"vertex_ids_ms": 1e3 * ids_t["median_s"] / b, "standin_vertex_ids_ms": 1e3 * sid_t["median_s"] / b,
-                                  "surface_points_ms": 1e3 * sp_t["median_s"] / b, "ratio": sp_t["median_s"] / sid_t["median_s"]}
-    with tempfile.TemporaryDirectory() as wt:
-        subprocess.run(["git", "worktree", "add", "--detach", wt, args.before], cwd=ROOT, check=True, capture_output=True)
-        try:
-            before = speed(Path(wt) / "src")
-            after = speed(ROOT / "src")
-            before2 = speed(Path(wt) / "src")  # again: this machine's speed drifts; the before figure is the mean
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", wt], cwd=ROOT, capture_output=True)
-    fit_speed["vertex_ids_before_after"] = {"before": args.before, "before_ms": {k: (before[k] + before2[k]) / 2 for k in before},
-                                            "after_ms": after}
-    data["fit_speed"] = fit_speed
     data["machine_end_speed_probe_ms"] = machine()["speed_probe_ms"]
+    write_result("bench_bridge", data, render(data))
 
-    # -- report ------------------------------------------------------------------------------------------------------
+
+def render(data: dict) -> str:
+    """The BENCHMARKS.md section of a run's data (``--render`` rewrites it from ``results/bench_bridge.json``)."""
+    m, load0 = data["machine"], data["load_avg_start"]
     b, q = data["bridge"], data["bridge"]["quality"]
     s = data["standin"]
     lines = [
@@ -243,21 +196,14 @@ def main() -> None:
                      f"{r['paired_mean_delta']:+.2f} | **{r['oracle_median']:.3f}** ({r['oracle_open_median']:.3f}) | "
                      f"{r['smpl_transfer_gt_mm_median']:.2f} / {r['smpl_transfer_gt_mm_max']:.2f} | {r['smpl_v2v_median']:.2f} | "
                      f"{r['open_v2v_same_vertices_median']:.2f} |")
-    fs, ba = data["fit_speed"], data["fit_speed"]["vertex_ids_before_after"]
     lines += ["", "Targets: difference within 0.3 cm; oracle <= 0.5 cm. Parameters come back in the stand-in's basis with its vertex "
               f"count on every split: {all(r['params_in_standin_basis'] for r in data['splits'].values())}.", "",
               f"SMPL topology: an SMPL-like stand-in ({data['smpl']['vertices']:,} vertices, written in SMPL v1.0.0's pickle layout, "
               f"read by the restricted unpickler; bridge computed in {data['smpl']['compute_s']:.1f} s). Any SMPL-X-layout fit is carried "
               "to SMPL's topology by `Bridge.carry`; the transfer's own error is the column above, measured on the exact bodies.", "",
-              "| fitting (600 landmarks, sigma 1 cm, ms per body) | batch 1 | batch 16 |", "|---|---:|---:|",
-              f"| vertex ids, before the bridge (git {ba['before']}, mean of two runs) | {ba['before_ms']['batch1_ms_per_body']:.1f} | {ba['before_ms']['batch16_ms_per_body']:.1f} |",
-              f"| vertex ids, now | {ba['after_ms']['batch1_ms_per_body']:.1f} | {ba['after_ms']['batch16_ms_per_body']:.1f} |",
-              f"| vertex ids, open model (in this process) | {fs['batch1']['vertex_ids_ms']:.1f} | {fs['batch16']['vertex_ids_ms']:.1f} |",
-              f"| vertex ids, stand-in (its own vertices nearest the bridged points) | {fs['batch1']['standin_vertex_ids_ms']:.1f} | {fs['batch16']['standin_vertex_ids_ms']:.1f} |",
-              f"| surface points, stand-in (the bridged landmarks) | {fs['batch1']['surface_points_ms']:.1f} | {fs['batch16']['surface_points_ms']:.1f} |",
-              f"| ratio surface points / vertex ids on the stand-in (target <= 1.3) | **{fs['batch1']['ratio']:.2f}** | **{fs['batch16']['ratio']:.2f}** |", "",
+              "Fitting speed with surface points against vertex ids: `bench_bridge_speed.py` (its own section).", "",
               f"Speed probe at the end: {data['machine_end_speed_probe_ms']:.0f} ms."]
-    write_result("bench_bridge", data, "\n".join(lines))
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
