@@ -132,6 +132,10 @@ def test_report_files(toy_runs, tmp_path):
     for split in ("toy-4", "toy-6"):
         assert f"measured here: split {split}, sha256 " in md and split in js["measured"]
     assert "reported, real CAPE / 4D-DRESS" in md and "Δ (best vs second)" in md
+    assert "protocol `paper` (SMPL-X ground truth)" in md  # every literature row carries its protocol
+    from omnifit_eval.methods.reported import REPORTED
+
+    assert {r["protocol"] for r in REPORTED} == {"paper"}
     assert re.search(r"\| oracle-landmarks \| \*\*0\.00\d\*\*", md)  # the oracle is best, below 0.01 cm
     assert "| ETCH | 1.567 |" in md  # the paper's Table 1, CAPE V2V All
     srcs = [s.split("'")[0] for s in page.split("src='")[1:]]

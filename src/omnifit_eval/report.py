@@ -310,7 +310,7 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
     """
     from omnifit_data.body.fileio import atomic_write, write_json
     from omnifit_eval.leaderboard import Leaderboard
-    from omnifit_eval.methods.reported import LABEL, SOURCE
+    from omnifit_eval.methods.reported import LABEL, PROTOCOL, SOURCE
 
     if alignment not in ALIGNMENTS:
         raise ValueError(f"alignment must be one of {list(ALIGNMENTS)}, got {alignment!r}")
@@ -384,13 +384,13 @@ def build_report(db: str | os.PathLike, out: str | os.PathLike, splits: list[str
             sroot, sopts = split_settings(split) if split_settings is not None else (root, {})
             body.extend(_split_images(lb, split, srun, model_cache, sroot, qualitative, sopts))
     md.append(f"## Reported in the literature, real data ({LABEL})\n")
-    md.append(f"> **not measured here**: real CAPE / 4D-DRESS test sets (ETCH's splits), as published in {SOURCE}. "
-              "Never ranked with the rows above.\n")
+    md.append(f"> **not measured here**: real CAPE / 4D-DRESS test sets (ETCH's splits), as published in {SOURCE}; "
+              f"protocol `{PROTOCOL}` (SMPL-X ground truth). Never ranked with the rows above.\n")
     h1, r1, h2, r2 = _reported_tables()
     md += [_plain_md(h1, r1), "", _plain_md(h2, r2), ""]
     body.append(f"<h2>Reported in the literature, real data</h2><div class='banner reported'><b>{html.escape(LABEL)}</b>: "
                 f"not measured here; real CAPE / 4D-DRESS test sets (ETCH's splits), as published in {html.escape(SOURCE)}, "
-                "Tables 1 and 2 (cm). Never ranked with the measured rows.</div>"
+                f"Tables 1 and 2 (cm); protocol <code>{PROTOCOL}</code> (SMPL-X ground truth). Never ranked with the measured rows.</div>"
                 + _plain_html(h1, r1) + _plain_html(h2, r2))
     from omnifit_eval.methods.reported import REPORTED
 

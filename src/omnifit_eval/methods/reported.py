@@ -8,12 +8,15 @@ All values are centimetres.
 
 from __future__ import annotations
 
-__all__ = ["SOURCE", "REPORTED", "reported_rows"]
+__all__ = ["PROTOCOL", "SOURCE", "REPORTED", "reported_rows"]
 
 SOURCE = ("Cai et al., \"OmniFit: Multi-modal 3D Body Fitting via Scale-agnostic Dense Landmark Prediction\", "
           "arXiv preprint")
 _T1 = f"{SOURCE}, Table 1 (comparison with point cloud body fitting methods; SMPL-X versions of every baseline)"
 _T2 = f"{SOURCE}, Table 2 (comparison with multi-view body fitting, 4D-DRESS)"
+#: the evaluation protocol of every reported row (omnifit_eval.datasets.protocols): the OmniFit paper scores SMPL-X
+#: versions of every method against SMPL-X ground truth; ETCH's own tables (SMPL ground truth) are protocol "etch"
+PROTOCOL = "paper"
 _COLS = ("v2v_all_cm", "v2v_hands_cm", "v2v_head_cm", "v2v_body_cm", "mpjpe_all_cm", "mpjpe_hands_cm", "mpjpe_head_cm",
          "mpjpe_body_cm")
 
@@ -40,15 +43,15 @@ def _rows() -> list[dict]:
     rows = []
     for method, vals in _TABLE1.items():
         for k, dataset in enumerate(("CAPE", "4D-DRESS")):
-            rows.append({"method": method, "dataset": dataset, "table": "1", "input": "point cloud",
+            rows.append({"method": method, "dataset": dataset, "table": "1", "input": "point cloud", "protocol": PROTOCOL,
                          "metrics": dict(zip(_COLS, vals[8 * k : 8 * k + 8])), "source": _T1})
     for method, (v2v, mpjpe, inp) in _TABLE2.items():
-        rows.append({"method": method, "dataset": "4D-DRESS", "table": "2", "input": inp,
+        rows.append({"method": method, "dataset": "4D-DRESS", "table": "2", "input": inp, "protocol": PROTOCOL,
                      "metrics": {"v2v_all_cm": v2v, "mpjpe_all_cm": mpjpe}, "source": _T2})
     return rows
 
 
-#: every reported row: {method, dataset ("CAPE" | "4D-DRESS"), table, input, metrics {key: cm}, source}
+#: every reported row: {method, dataset ("CAPE" | "4D-DRESS"), table, input, protocol, metrics {key: cm}, source}
 REPORTED: tuple[dict, ...] = tuple(_rows())
 LABEL = "reported, real CAPE / 4D-DRESS"
 
