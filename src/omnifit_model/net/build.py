@@ -46,7 +46,10 @@ def checkpoint_body_checksum(path: str | Path) -> str:
     try:
         with safe_open(str(path), "pt") as f:
             meta = json.loads((f.metadata() or {}).get("omnifit") or "{}")
-    except Exception as e:  # a damaged or foreign file: the loader's own check names it
+    except Exception as e:  # a damaged or foreign file: the weights reader's own check names what is wrong
+        from omnifit_model.train.checkpoint import read_weights
+
+        read_weights(path)
         raise ValueError(f"{path}: not a readable OmniFit checkpoint ({type(e).__name__}: {e})") from None
     if "body_model_checksum" not in meta:
         raise ValueError(f"{path}: metadata field 'body_model_checksum' is missing (not an OmniFit landmark checkpoint)")
