@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import machine, machine_line, time_it, write_result
+from common import machine, machine_line, rerender, time_it, write_result
 from omnifit_data.body import BodyModel, load_body_model
 from omnifit_data.body.correspond import Template, bridge
 from omnifit_data.body.standin import bump_field, make_standin, smpl_arrays, write_smpl_pkl
@@ -56,11 +56,7 @@ def main() -> None:
     ap.add_argument("--render", action="store_true", help="only rewrite the section from results/bench_bridge.json")
     args = ap.parse_args()
     if args.render:
-        from common import RESULTS
-
-        data = json.loads((RESULTS / "bench_bridge.json").read_text())
-        write_result("bench_bridge", data, render(data))
-        return
+        return rerender("bench_bridge", render)
     m = machine()
     load0 = os.getloadavg()
     open_model = load_body_model("open")

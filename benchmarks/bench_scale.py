@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from common import machine, machine_line, time_it, write_result
+from common import machine, machine_line, rerender, time_it, write_result
 from omnifit_data.body import load_body_model
 from omnifit_eval.datasets import load_split, prepare_split
 from omnifit_model.fitting import fit_to_landmarks
@@ -166,13 +166,7 @@ def main() -> None:
     ap.add_argument("--render", action="store_true", help="only rewrite results/bench_scale.md from results/bench_scale.json")
     args = ap.parse_args()
     if args.render:
-        import json
-
-        from common import RESULTS
-
-        data = json.loads((RESULTS / "bench_scale.json").read_text())
-        write_result("bench_scale", data, render(data))
-        return
+        return rerender("bench_scale", render)
     torch.set_num_threads(1)
     m = machine()
     load0 = os.getloadavg()

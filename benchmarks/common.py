@@ -101,6 +101,13 @@ def write_result(name: str, data: dict, markdown: str) -> None:
     print(json.dumps(data.get("summary", {}), indent=2))
 
 
+def rerender(name: str, render: Callable[[dict], str]) -> None:
+    """Rewrite ``results/<name>.md`` from ``results/<name>.json`` with ``render`` (a bench's ``--render``: the
+    section's text changes, its numbers stay those of the run that measured them)."""
+    data = json.loads((RESULTS / f"{name}.json").read_text())
+    write_result(name, data, render(data))
+
+
 def paired_gain(base: np.ndarray, new: np.ndarray, resamples: int = 4000, seed: int = 0) -> dict:
     """Paired comparison of per-sample errors ``base`` against ``new`` (same samples, cm): the mean gain
     ``base - new`` (positive: ``new`` is better) with a 95 % bootstrap interval over samples (seeded), both
