@@ -358,3 +358,31 @@ def test_logs_count_cpu_seconds_over_resumes(tiny_shards, tmp_path):
     val = list(csv.DictReader(open(tmp_path / "r" / "val.csv")))
     assert float(val[-1]["cpu_s"]) >= float(rows[2]["cpu_s"])
     assert load_state(tmp_path / "r" / "ckpt-last.pt")["cpu_s"] >= float(rows[3]["cpu_s"])
+
+
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_signal_checkpoints_and_exits_with_128_plus_the_signal(tiny_shards, tmp_path, sig, code):
+    """`omnifit train landmarks` stopped by SIGTERM / Ctrl-C finishes its step, checkpoints and exits 143 / 130, as
+    every command does (README)."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "omnifit.cli", "train", "landmarks", "--config", str(ROOT / "configs/model/compact.yaml"),
+           "--data", str(tiny_shards), "--out", str(out)]
+    for o in [*TINY, "schedule.steps=100000"]:
+        cmd += ["--set", o]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (out / "ckpt-last.pt").exists():  # training has begun
+            time.sleep(0.2)
+        assert (out / "ckpt-last.pt").exists(), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else "no checkpoint"
+        proc.send_signal(getattr(signal, sig))
+        assert proc.wait(60) == code
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    step = load_state(out / "ckpt-last.pt")["step"]
+    assert step >= 2

@@ -60,7 +60,9 @@ def _run(args: argparse.Namespace, cfg) -> int:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
     res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
                 allow_incomplete=args.allow_incomplete)
-    return 130 if res.interrupted else 0
+    if not res.interrupted:
+        return 0
+    return 128 + res.signal if res.signal else 130  # 130 after Ctrl-C, 143 after SIGTERM, as every command
 
 
 def _landmarks(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ validation metrics. Everything below holds for both.
   (DDP averages the gradients; gloo on CPU, NCCL on GPUs).
 * Exact resume: ``ckpt-last.pt`` holds model, optimizer, scheduler, step, data position and RNG
   state; a resumed run reaches bitwise the same weights as an uninterrupted one. Ctrl-C or
-  SIGTERM writes it and exits with 130. On resume, ``schedule.steps`` (the cosine continues over the
+  SIGTERM writes it and exits (the command: 130 after Ctrl-C, 143 after SIGTERM). On resume, ``schedule.steps`` (the cosine continues over the
   new total), the log / checkpoint / validation intervals and the landmark config's ``augment`` section
   may change; each change is recorded in the checkpoint's metadata (``schedule_changes``, ``recipe_changes``).
 * Growing data (``allow_incomplete``): a run may start on the shards listed so far of a folder still
@@ -64,6 +64,7 @@ class TrainResult:
     interrupted: bool
     val_cm: dict[str, float] | None
     out: Path
+    signal: int | None = None  # the signal that interrupted it (SIGINT, SIGTERM), None otherwise
 
 
 def lr_at(step: int, cfg: TrainConfig | ScaleTrainConfig) -> float:
@@ -327,13 +328,13 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         log = _Log(out / "log.csv", ["step", "epoch", "samples_seen", "lr", *task.loss_fields, "samples_per_s", "elapsed_s",
                                      "cpu_s"], out / "tb")
         vlog = _Log(out / "val.csv", ["step", "samples_seen", *task.val_fields, "cpu_s"], None)
-    stop = {"flag": False}
+    stop = {"flag": False, "signal": None}
 
     def cpu_s() -> float:
         return round(cpu_base + time.process_time() - cpu0, 1)
 
     def _on_signal(signum, frame):  # finish the step, checkpoint, exit
-        stop["flag"] = True
+        stop["flag"], stop["signal"] = True, int(signum)
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main_proc else {}
 
@@ -422,4 +423,4 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     stopped = step < cfg.schedule.steps
     if main_proc and stopped:
         print(f"stopped at step {step}; resume with the same command (it continues from {last})", flush=True)
-    return TrainResult(step, stopped, stop["flag"], val_cm, out)
+    return TrainResult(step, stopped, stop["flag"], val_cm, out, stop["signal"])
