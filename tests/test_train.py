@@ -386,3 +386,33 @@ def test_signal_checkpoints_and_exits_with_128_plus_the_signal(tiny_shards, tmp_
             proc.kill()
     step = load_state(out / "ckpt-last.pt")["step"]
     assert step >= 2
+
+
+def test_damaged_shard_is_found_before_step_1(tmp_path):
+    """The trainer checks every shard's sha256 before it trains: a flipped byte stops it at once, naming the file, and
+    writes nothing."""
+    shards = _tiny8(tmp_path / "tiny8")
+    (f,) = sorted(shards.glob("shard-*.h5"))
+    raw = bytearray(f.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    f.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=r"tiny8: 1 shard\(s\) fail their checksum before training: shard-00000\.h5"):
+        train(_cfg("schedule.steps=4"), shards, tmp_path / "run")
+    assert not (tmp_path / "run" / "ckpt-last.pt").exists()
+
+
+def test_read_error_checkpoints_first():
+    """A batch that cannot be read (a shard damaged during the run) checkpoints the last finished step, then stops
+    with one line naming the data folder."""
+    from omnifit_model.train.loop import _checkpoint_on_read_error
+
+    def loader():
+        yield "batch 1"
+        raise OSError("Can't read data (file read failed)")
+
+    saved = []
+    got = []
+    with pytest.raises(ValueError, match=r"data/x: reading a training batch failed \(OSError: Can't read data"):
+        for b in _checkpoint_on_read_error(loader(), lambda: saved.append(len(got)), Path("data/x")):
+            got.append(b)
+    assert got == ["batch 1"] and saved == [1]

@@ -27,7 +27,7 @@ from omnifit_data.body.fileio import sha256_file
 from omnifit_data.shards.manifest import MANIFEST, load_manifest, sample_seed
 from omnifit_data.shards.schema import check_shard_schema, present_fields
 
-__all__ = ["Problem", "verify_shard", "verify_dir", "open_shard"]
+__all__ = ["Problem", "verify_checksums", "verify_shard", "verify_dir", "open_shard"]
 
 
 @dataclasses.dataclass
@@ -148,6 +148,21 @@ def verify_shard(path: str | os.PathLike, entry: dict[str, Any] | None = None, r
         probs = [Problem(MANIFEST, f"sha256 of {name}",
                          f"records {str(rec)[:12]}... but the file hashes to {digest[:12]}...; the shard reads back "
                          f"intact (every field and chunk checksum, schema, values, indices, seeds): {found}")]
+    return probs
+
+
+def verify_checksums(root: str | os.PathLike, manifest: dict[str, Any] | None = None) -> list[Problem]:
+    """The sha256 of every shard the manifest lists against its record, and nothing else (the quick check a consumer
+    such as the trainer makes before it starts; ``omnifit data verify`` tells what is wrong inside a file)."""
+    root = Path(root)
+    man = manifest if manifest is not None else load_manifest(root)
+    probs = []
+    for s in man["shards"]:
+        path = root / s["file"]
+        if not path.is_file():
+            probs.append(Problem(s["file"], None, "is missing"))
+        elif sha256_file(path) != s.get("sha256"):
+            probs.append(Problem(s["file"], None, f"its sha256 differs from {MANIFEST}'s record"))
     return probs
 
 

@@ -67,6 +67,33 @@ class TrainResult:
     signal: int | None = None  # the signal that interrupted it (SIGINT, SIGTERM), None otherwise
 
 
+def _check_shards(root: Path, manifest: dict) -> None:
+    """One line naming every shard of ``root`` whose file is missing or whose sha256 differs from the manifest."""
+    from omnifit_data.shards.verify import verify_checksums
+
+    probs = verify_checksums(root, manifest)
+    if probs:
+        raise ValueError(f"{root}: {len(probs)} shard(s) fail their checksum before training: "
+                         + "; ".join(str(p) for p in probs[:3]) + ("; ..." if len(probs) > 3 else "")
+                         + f" (details: `omnifit data verify {root}`; regenerate with the same `omnifit data generate` command)")
+
+
+def _checkpoint_on_read_error(loader, checkpoint, data: Path):
+    """The loader's batches; a read error (a shard damaged during the run) checkpoints the last finished step before it
+    propagates, named with the data folder, so the run resumes there once the file is regenerated."""
+    it = iter(loader)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except (OSError, KeyError, RuntimeError, ValueError) as e:
+            checkpoint()
+            raise ValueError(f"{data}: reading a training batch failed ({type(e).__name__}: {str(e).splitlines()[0][:300]}); "
+                             f"the run is checkpointed at its last finished step (details: `omnifit data verify {data}`)") from e
+        yield batch
+
+
 def lr_at(step: int, cfg: TrainConfig | ScaleTrainConfig) -> float:
     """Learning-rate factor at ``step``: linear warm-up, then cosine to ``min_lr_ratio``."""
     o, total = cfg.optim, cfg.schedule.steps
@@ -233,6 +260,8 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     ds = task.dataset(data, allow_incomplete=True) if allow_incomplete else task.dataset(data)
     if init is None:
         init = getattr(cfg, "init_from", None)
+    if main_proc and getattr(ds, "manifest", None) is not None:  # every shard's checksum before step 1: a damaged
+        _check_shards(data, ds.manifest)  # file is found now, not hours into the run
     gbatch = cfg.optim.batch_size * world
     if len(ds) < gbatch:
         raise ValueError(f"{data}: {len(ds)} samples, fewer than one global batch of {gbatch}")
@@ -317,6 +346,8 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     val_loader = None
     if val is not None and cfg.data.val_samples > 0:
         vds = task.val_dataset(val)
+        if main_proc and getattr(vds, "manifest", None) is not None:
+            _check_shards(Path(val), vds.manifest)
         sub = torch.utils.data.Subset(vds, range(min(cfg.data.val_samples, len(vds))))
         val_loader = torch.utils.data.DataLoader(sub, batch_size=cfg.optim.batch_size, shuffle=False, collate_fn=collate)
     if main_proc:
@@ -359,7 +390,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
             loader = torch.utils.data.DataLoader(ds, batch_sampler=_RankBatches(base, rank, world, batch_in_epoch),
                                                  num_workers=cfg.data.num_workers, collate_fn=collate,
                                                  persistent_workers=False)
-            for batch in loader:
+            for batch in _checkpoint_on_read_error(loader, checkpoint, data):
                 t0 = time.perf_counter()
                 x, y = task.batch(batch, device)
                 with amp:
