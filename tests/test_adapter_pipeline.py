@@ -168,3 +168,35 @@ def test_shipped_adapter_reads_the_pixels(open_model):
         lm_b, _ = pipe._predict(x, None, [a[::-1].copy()], [_cam()])
     assert torch.equal(blank, base)
     assert (lm_a - base).norm(dim=-1).max() > 1e-4 and (lm_a - lm_b).norm(dim=-1).max() > 1e-4
+
+
+@pytest.mark.parametrize("model", ["orthographic", "pinhole"])
+def test_cropped_camera_keeps_the_rays(model):
+    """The camera of a centred square crop (and its resize) sees along the same rays as the original at the same pixels."""
+    from omnifit_model.net.camera import check_camera, cropped_camera, patch_rays
+
+    H, W = 12, 16
+    base = {"direction": [0.2, 0.1, 1.0], "up": [0.0, 1.0, 0.1], "resolution": [H, W]}
+    if model == "orthographic":
+        cam = check_camera({**base, "center": [0.1, 1.0, 0.3], "half_extent": 1.1})
+    else:
+        cam = check_camera({**base, "model": "pinhole", "position": [0.0, 1.0, 3.0], "focal": [20.0, 22.0], "principal": [7.5, 6.2]})
+    old = patch_rays(cam, (H, W), np.zeros(3), 1.0).reshape(H, W, 6)[:, 2:14]  # the pixels of the centred 12x12 crop
+    for size in (12, 24):  # the crop alone, and the crop resized 2x (patches of 2x2 new pixels = the old pixels)
+        new = patch_rays(check_camera(cropped_camera(cam, 0, 2, 12, size)), (12, 12), np.zeros(3), 1.0).reshape(12, 12, 6)
+        np.testing.assert_allclose(new, old, atol=1e-5)
+
+
+def test_fit_scan_resizes_an_image_of_another_size(pipe, body_cloud, tmp_path, capsys):
+    """`fit scan --image` of a 256x200 front image (not the adapter's 128x128): cropped, resized, recorded."""
+    from PIL import Image
+
+    np.save(tmp_path / "scan.npy", body_cloud.astype(np.float32))
+    Image.fromarray(np.full((200, 256, 3), 90, np.uint8)).save(tmp_path / "front.png")
+    save_adapter(tmp_path / "ad.safetensors", pipe.adapter, {"name": "test"})
+    rc = main(["fit", "scan", str(tmp_path / "scan.npy"), "--checkpoint", str(SHIPPED), "--adapter", str(tmp_path / "ad.safetensors"),
+               "--points", "2000", "--image", str(tmp_path / "front.png"), "--out", str(tmp_path / "o")])
+    assert rc in (0, 3), capsys.readouterr().err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["images_resized"] == [f"image 0: 256x200 pixels cropped to the centred 200x200 and resized to "
+                                         f"{pipe.adapter.config.image_size}x{pipe.adapter.config.image_size} (the adapter's size; the camera follows)"]

@@ -39,6 +39,28 @@ def read_image(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.uint8)
 
 
+def fit_view(image: np.ndarray, cam: dict[str, Any], size: int) -> tuple[np.ndarray, dict[str, Any], str | None]:
+    """An image and its checked camera brought to the adapter's ``size x size``: the centred square crop of a non-square
+    image, resized (Lanczos); the camera follows (:func:`~omnifit_model.net.camera.cropped_camera`). Returns (image,
+    camera, a note saying what was done, None when nothing was)."""
+    from PIL import Image
+
+    from omnifit_model.net.camera import cropped_camera
+
+    H, W = image.shape[:2]
+    if tuple(cam["resolution"]) != (H, W):
+        raise ValueError(f"an image is {H}x{W} pixels but its camera's resolution is {cam['resolution'][0]}x{cam['resolution'][1]}")
+    if (H, W) == (size, size):
+        return image, cam, None
+    side = min(H, W)
+    top, left = (H - side) // 2, (W - side) // 2
+    crop = image[top : top + side, left : left + side]
+    out = np.asarray(Image.fromarray(crop).resize((size, size), Image.LANCZOS), dtype=np.uint8)
+    note = (f"{W}x{H} pixels" + (f" cropped to the centred {side}x{side}" if side != max(H, W) else "")
+            + f" and resized to {size}x{size} (the adapter's size; the camera follows)")
+    return out, cropped_camera(cam, top, left, side, size), note
+
+
 def read_camera(path: str | Path) -> dict[str, Any]:
     """The camera dict of a JSON file, checked (:func:`~omnifit_model.net.camera.check_camera`, errors name the file)."""
     from omnifit_model.net.camera import check_camera

@@ -368,6 +368,17 @@ def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None],
             report["bridge"] = q
     on_stage("predicting landmarks, fitting SMPL-X with their confidences")
     images, cameras = views if views else (None, None)
+    if views and pipe.adapter is not None:  # images of another size: cropped to a square and resized, the camera following
+        from omnifit_model.viewfiles import fit_view
+
+        size = pipe.adapter.config.image_size
+        fitted = [fit_view(img, cam, size) for img, cam in zip(images, cameras)]
+        images, cameras = [f[0] for f in fitted], [f[1] for f in fitted]
+        notes = [f"image {k}: {f[2]}" for k, f in enumerate(fitted) if f[2]]
+        for n in notes:
+            on_stage(n)
+        if report is not None and notes:
+            report["images_resized"] = notes
     res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry, refine=refine)
     if refine != "off":
         on_stage(f"refined against the cloud ({res.timings['refine']:.1f} s)")

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ORTHO_KEYS", "PINHOLE_KEYS", "check_camera", "scaled_camera", "patch_rays", "view_vector", "VIEW_VECTOR_DIM"]
+__all__ = ["ORTHO_KEYS", "PINHOLE_KEYS", "check_camera", "cropped_camera", "scaled_camera", "patch_rays", "view_vector", "VIEW_VECTOR_DIM"]
 
 ORTHO_KEYS = ("center", "half_extent", "direction", "up", "resolution")
 PINHOLE_KEYS = ("position", "direction", "up", "focal", "principal", "resolution")
@@ -90,6 +90,29 @@ def scaled_camera(cam: Mapping[str, Any], factor: float) -> dict[str, Any]:
         out["center"], out["half_extent"] = cam["center"] * factor, cam["half_extent"] * factor
     else:
         out["position"] = cam["position"] * factor
+    return out
+
+
+def cropped_camera(cam: Mapping[str, Any], top: int, left: int, side: int, size: int) -> dict[str, Any]:
+    """The camera of a checked camera's image cropped to the square ``[top, top + side) x [left, left + side)`` (pixels)
+    and resized to ``size x size``: orthographic ``center`` moves to the crop's centre and ``half_extent`` follows the
+    crop's height; pinhole ``principal`` shifts by the crop's corner; both scale their pixel quantities by
+    ``size / side``."""
+    H, W = cam["resolution"]
+    out = dict(cam)
+    f = size / side
+    if cam["model"] == "orthographic":
+        half = cam["half_extent"]
+        B = _basis(cam)
+        rc, cc = top + side / 2.0, left + side / 2.0
+        x = (cc / W * 2.0 - 1.0) * half * W / H
+        y = (1.0 - rc / H * 2.0) * half
+        out["center"] = cam["center"] + x * B[0] + y * B[1]
+        out["half_extent"] = half * side / H
+    else:
+        out["principal"] = (np.asarray(cam["principal"], np.float64) - [left, top]) * f
+        out["focal"] = np.asarray(cam["focal"], np.float64) * f
+    out["resolution"] = (size, size)
     return out
 
 
