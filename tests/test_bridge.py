@@ -135,6 +135,7 @@ def test_bridge_accuracy_and_quality(open_model, standin, standin_model, the_bri
     q = the_bridge.quality
     assert q["joint_rms_m"] < 0.005 and q["surface_p95_m"] < 0.005 and q["normal_disagree_share"] < 0.05
     assert the_bridge.points.corners.max() < standin_model.num_vertices
+    assert standin_model.dtype == torch.float32  # the registration works on a copy: the caller's model is untouched
     assert the_bridge.source_checksum == open_model.checksum and the_bridge.target_checksum == standin_model.checksum
 
 

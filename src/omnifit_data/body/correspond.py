@@ -31,6 +31,7 @@ that model, so any fit of it can be scored against SMPL meshes (CAPE, ETCH's pro
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -223,7 +224,7 @@ def _fit_pose_shape(src: Template, model: BodyModel, steps: int, log, subset: in
 
     from omnifit_data.body.params import BodyParams
 
-    m = model.double() if model.dtype != torch.float64 else model
+    m = copy.deepcopy(model).double() if model.dtype != torch.float64 else model  # .double() works in place: a copy
     p = m.zero_params(1)
     jt = torch.as_tensor(src.joints)
     jid = torch.as_tensor(src.joint_ids)
