@@ -40,6 +40,11 @@ from omnifit_model.infer import OmniFitPipeline
 SPLITS = ("synth-cape-v1", "synth-cape-v1-partial", "synth-4ddress-v1", "synth-4ddress-v1-partial")
 ROOT = Path(__file__).resolve().parents[1]
 
+def portable(quality: dict) -> dict:
+    """A bridge's quality record with the model files named relative to the repository (no machine's paths)."""
+    return {k: (str(v).replace(f"{ROOT}/", "") if k in ("source", "target") else v) for k, v in quality.items()}
+
+
 def standin_params(st, params: dict, model: BodyModel):
     """The stand-in's parameters of an open-model sample's flat SMPL-X parameters."""
     q = model.zero_params(1)
@@ -79,7 +84,7 @@ def main() -> None:
     rest = sm.v_template.double().numpy()
     d_lm = 1000 * np.linalg.norm(br.at(lm_ids).points(rest) - truth[lm_ids], axis=1)
     d_all = 1000 * np.linalg.norm(br.carry(rest) - truth, axis=1)
-    data["bridge"] = {"compute_s": compute_s, "cache_load_s": load["median_s"], "quality": br.quality,
+    data["bridge"] = {"compute_s": compute_s, "cache_load_s": load["median_s"], "quality": portable(br.quality),
                       "landmarks_mm": {"median": float(np.median(d_lm)), "p95": float(np.percentile(d_lm, 95)), "max": float(d_lm.max())},
                       "all_vertices_mm": {"median": float(np.median(d_all)), "p95": float(np.percentile(d_all, 95))}}
     print(f"bridge: {compute_s:.1f} s, cache {1e3 * load['median_s']:.1f} ms, landmarks median {np.median(d_lm):.2f} mm, "
@@ -93,7 +98,7 @@ def main() -> None:
     t_b = time.perf_counter() - t0
     truth_b = truth + bump_field(truth, 0, 0.015)
     d_b = 1000 * np.linalg.norm(br_b.at(lm_ids).points(sm_b.v_template.double().numpy()) - truth_b[lm_ids], axis=1)
-    data["bridge_bumps"] = {"compute_s": t_b, "quality": br_b.quality, "landmarks_mm": {
+    data["bridge_bumps"] = {"compute_s": t_b, "quality": portable(br_b.quality), "landmarks_mm": {
         "median": float(np.median(d_b)), "p95": float(np.percentile(d_b, 95)), "max": float(d_b.max())}}
     print(f"bridge with bumps: landmarks median {np.median(d_b):.2f} mm, p95 {np.percentile(d_b, 95):.2f} mm", flush=True)
 
@@ -103,7 +108,7 @@ def main() -> None:
         tpl = Template.from_smpl_file(write_smpl_pkl(Path(tmp) / "basicmodel_m_lbs_10_207_0_v1.0.0.pkl", smpl_arrays(smpl_st, open_model)))
         t0 = time.perf_counter()
         smpl_br = bridge(tpl, open_model, cache=Path(tmp) / "cache")
-        data["smpl"] = {"vertices": len(tpl.vertices), "compute_s": time.perf_counter() - t0, "quality": smpl_br.quality}
+        data["smpl"] = {"vertices": len(tpl.vertices), "compute_s": time.perf_counter() - t0, "quality": portable(smpl_br.quality)}
 
     # -- per split: oracle, network, SMPL transfer -------------------------------------------------------------
     pipe_open = OmniFitPipeline.from_checkpoint("default", body_model=open_model)
