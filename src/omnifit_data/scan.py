@@ -34,12 +34,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["UNIT_SCALE", "SAMPLINGS", "MESH_SUFFIXES", "ScanCloud", "load_geometry", "clean_mesh", "sample_elimination",
+__all__ = ["UNIT_SCALE", "SAMPLINGS", "MESH_SUFFIXES", "SCAN_SUFFIXES", "ScanCloud", "load_geometry", "clean_mesh", "sample_elimination",
            "prepare_scan"]
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 SAMPLINGS = ("poisson", "area")
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".off", ".stl")
+#: every file suffix :func:`load_geometry` reads (a folder of scans is walked for these)
+SCAN_SUFFIXES = (*MESH_SUFFIXES, ".npz", ".npy", ".pkl")
 POISSON_OVERSAMPLE = 4
 
 
@@ -113,8 +115,7 @@ def load_geometry(source: Any) -> tuple[np.ndarray, np.ndarray | None, str]:
         elif suffix in MESH_SUFFIXES:
             v, f = _trimesh_load(path)
         else:
-            raise ValueError(f"{where}: unknown scan file type '{suffix}' (expected one of "
-                             f"{[*MESH_SUFFIXES, '.npz', '.npy', '.pkl']})")
+            raise ValueError(f"{where}: unknown scan file type '{suffix}' (expected one of {list(SCAN_SUFFIXES)})")
     elif isinstance(source, tuple | list) and len(source) == 2 and not np.isscalar(source[0]):
         where = "array"
         v, f = np.asarray(source[0]), (None if source[1] is None else np.asarray(source[1]))
