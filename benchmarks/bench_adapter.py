@@ -162,7 +162,7 @@ def render(data: dict) -> str:
             a, b = key.split(" | ")
             lo, hi = p["gain_ci95"]
             md.append(f"| {name} | {a} | {b} | {p['gain_mean']:+.3f} | [{lo:+.3f}, {hi:+.3f}] | {100 * p['share_better']:.0f} % |")
-    md += ["", "Against the acceptance of the scale-and-adapter issue (medians, with the paired interval beside):", ""]
+    md += ["", "Against the targets (medians, with the paired interval beside):", ""]
     md += verdicts(data)
     md += ["", "Speed at 5,000 points, batch 1 (ms, median of 5; read with the load average above):", "", "| stage | ms |",
            "|---|---:|"]

@@ -1,4 +1,4 @@
-"""SMPL-X fitting benchmark (issues 5 and 16): accuracy, robustness, speed and memory of the
+"""SMPL-X fitting benchmark: accuracy, robustness, speed and memory of the
 landmark fitters on exact and on predicted-like (noisy, outlier) landmarks, thread settings,
 and the scan-fitting baseline.
 
@@ -9,8 +9,8 @@ By default the process runs as a user's does, with no thread variables set (the 
 its own threads); ``--threads N`` pins torch and every BLAS of the main process to N threads.
 The predicted-landmark and thread tables run in two worker processes started by this one: one
 with the environment as given (a default process) and one pinned to a single thread
-(``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1``, the setting of the issue-5 figures).
-"Before" is the issue-5 solver, measured in the same run through options: least squares
+(``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1``).
+"Before" is the plain solver, measured in the same run through options: least squares
 (``robust="none"``), the old stopping tolerance ``tol=1e-6``, no priors, the process's threads.
 Test bodies: betas ~ N(0, I), expression ~ N(0, I), every joint a uniform random axis with an
 angle uniform in [0, 45 deg] (the synthesis pose prior is not used yet), eyes at rest (no
@@ -137,7 +137,7 @@ print(base, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 NO_PRIORS = Priors(noise_shape=0.0, noise_expression=0.0, noise_body=0.0, noise_face=0.0, noise_hands=0.0)
-# "before": the issue-5 solver (least squares, tol 1e-6, no priors, the process's threads); "after": the defaults
+# "before": the plain solver (least squares, tol 1e-6, no priors, the process's threads); "after": the defaults
 CONFIGS = {"before": {"options": LMOptions(robust="none", tol=1e-6, threads=None), "priors": NO_PRIORS}, "after": {}}
 CASES = [  # name, noise sigma per coordinate [m], fraction of landmarks moved 15 cm in a random direction
     ("exact", 0.0, 0.0), ("sigma 0.5 cm", 0.005, 0.0), ("sigma 1 cm", 0.01, 0.0), ("sigma 2 cm", 0.02, 0.0),
@@ -189,7 +189,7 @@ def worker(out_path: str, reps: int, only: str | None = None) -> int:
            "speed_probe_ms": [speed_probe()]}
     n = PRED_BODIES
     for name, *_ in CASES:
-        cfgs = {c: v for c, v in (CONFIGS if pinned else {"after": CONFIGS["after"]}).items() if c in configs}  # the issue's table was pinned: before there only
+        cfgs = {c: v for c, v in (CONFIGS if pinned else {"after": CONFIGS["after"]}).items() if c in configs}  # before: in the pinned process only
         x, row, times = inputs[name][:n], {}, {c: [] for c in cfgs}
         for r in range(reps):  # before and after alternate, so that both see the same drift of the machine
             for c, cfg in cfgs.items():
@@ -205,7 +205,7 @@ def worker(out_path: str, reps: int, only: str | None = None) -> int:
     for b in SPEED_BATCHES:
         count = max(b, 8)
         for name in ("exact", "sigma 1 cm"):
-            cfgs = {c: v for c, v in (CONFIGS if name == "exact" else {"after": CONFIGS["after"]}).items() if c in configs}  # the issue's thread table: exact input
+            cfgs = {c: v for c, v in (CONFIGS if name == "exact" else {"after": CONFIGS["after"]}).items() if c in configs}  # before: exact input only
             x, times = inputs[name][:count], {c: [] for c in cfgs}
             for _ in range(reps):
                 for c, cfg in cfgs.items():
@@ -240,7 +240,7 @@ def run_workers(reps: int) -> dict:
             print(f"predicted landmarks and batch sizes, {label} process, {only} ...", flush=True)
             with tempfile.TemporaryDirectory() as d:
                 path = os.path.join(d, "worker.json")
-                # before: the solver as the issue measured it (numpy, without the compiled kernels)
+                # before: the plain solver in numpy, without the compiled kernels
                 subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", path, "--reps", str(reps), "--only", only],
                                env={**env, "OMNIFIT_COMPILED": "0"} if only == "before" else env, check=True)
                 with open(path) as f:
@@ -278,13 +278,13 @@ def run_sweep(model, ids) -> dict:
 
 
 def predicted_markdown(data: dict) -> tuple[str, dict]:
-    """The issue-16 sections (predicted-landmark table, batch sizes and threads, sweep) and the acceptance checks."""
+    """The predicted-landmark sections (predicted-landmark table, batch sizes and threads, sweep) and the acceptance checks."""
     wd, wp = data["workers"]["default"], data["workers"]["pinned"]
-    lines = ["### Predicted landmarks: before against after (issue 16)", "",
+    lines = ["### Predicted landmarks: the plain solver (before) against the defaults (after)", "",
              f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
              "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
-             "*Before*: the issue-5 solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors), in numpy "
-             "as the issue measured it (`OMNIFIT_COMPILED=0`: without the compiled kernels); "
+             "*Before*: the plain solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors), in numpy "
+             "(`OMNIFIT_COMPILED=0`: without the compiled kernels); "
              "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 3e-2, one thread "
              "scoped inside the call, the compiled kernels of `omnifit_model.fitting.compiled`). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
@@ -299,9 +299,9 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
                      f"{b['iterations']} | {a['iterations']} | {b['ms_per_body']:.1f} | {a['ms_per_body']:.1f} | **{ad['ms_per_body']:.1f}** |")
     ex = wp["pred"]["exact"]
     lines += ["", f"Exact landmarks, V2V median [cm]: before {ex['before']['v2v']['median_cm']:.4f}, after {ex['after']['v2v']['median_cm']:.4f}.", "",
-              "### Batch size and thread settings (issue 16)", "",
+              "### Batch size and thread settings", "",
               "ms per body; batch 1: 8 bodies one at a time; batch 8 and 64: one call. The first bodies of the same set "
-              "(before: exact input only, as in the issue).", "",
+              "(before: exact input only).", "",
               "Speed probe (ms, start / end of each worker; about 30 in this machine's fast phases, 60 in its slow ones): "
               + "; ".join(f"{lab} {c}: {p[0]:.0f} / {p[1]:.0f}" for lab, w in (("default", wd), ("pinned", wp))
                           for c, p in w.get("speed_probe_ms_by_config", {}).items()) + ".", "",
@@ -311,7 +311,7 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
         d, p = wd["batches"][key], wp["batches"][key]
         bf = lambda r: f"{r['before']:.1f}" if "before" in r else "-"  # noqa: E731
         lines.append(f"| {b} | {name} | {bf(d)} | {bf(p)} | **{d['after']:.1f}** | {p['after']:.1f} |")
-    lines += ["", "### How the defaults were chosen (issue 16)", "",
+    lines += ["", "### How the defaults were chosen", "",
               f"The sweep: one setting changed at a time from the defaults (first row), the {PRED_BODIES} bodies above, batch {PRED_BODIES}, "
               "main process. Each cell: V2V mean [cm] / iterations (exact: V2V median).", "",
               "| setting | " + " | ".join(SWEEP_CASES) + " | ms per body, sigma 1 cm |", "|---|" + "---|" * (len(SWEEP_CASES) + 1)]
@@ -334,7 +334,7 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
         ref = wp["batches"][f"{b}|exact"]["before"]
         checks[f"exact, default process, batch {b}: <= 1.2 x the pinned before figure ({ref:.1f} ms)"] = (wd["batches"][f"{b}|exact"]["after"], 1.2 * ref)
     accept = {k: {"value": v, "limit": lim, "pass": bool(v <= lim)} for k, (v, lim) in checks.items()}
-    lines += ["", "Acceptance of issue 16 in this run:", ""]
+    lines += ["", "Targets, in this run:", ""]
     lines += [f"- {k}: {a['value']:.4g} ({'pass' if a['pass'] else 'FAIL'})" for k, a in accept.items()]
     return "\n".join(lines), accept
 
@@ -397,7 +397,7 @@ def main() -> int:
     data: dict = {"machine": mach, "bodies": n, "landmarks": int(len(ids)), "threads": args.threads or "default",
                   "thread_env": {v: os.environ.get(v) for v in THREAD_VARS}, "model": "open", "model_checksum": model.checksum}
 
-    # -- predicted landmarks (issue 16): before / after in a default and in a pinned process (first, while the
+    # -- predicted landmarks: before / after in a default and in a pinned process (first, while the
     # machine state is fresh), then the sweep that chose the defaults
     data["workers"] = run_workers(args.worker_reps)
     print("defaults sweep ...", flush=True)
@@ -529,14 +529,14 @@ The mean body is placed at the centroid without rotation, so it is also wrong in
 The scan fit's Chamfer terms use the landmark fitter's kernel (`omnifit_model.fitting.robust`, Geman-McClure at 5 cm);
 the least-squares row switches it off on the same clouds.
 """
-    md = f"""## SMPL-X fitting (issues 5 and 16)
+    md = f"""## SMPL-X fitting (`benchmarks/bench_fitting.py`)
 
 Machine: {machine_line(mach)}; main process: {"pinned to " + str(args.threads) + " thread(s)" if args.threads else "a default process (no thread variables set; `fast` scopes its own threads)"};
 load average at the start / end of the run: {data["loadavg_start_end"][0][0]:.1f} / {data["loadavg_start_end"][1][0]:.1f}; speed probe (`common.speed_probe`, a fixed pure-Python loop; lower is faster, this machine reads about 30 ms in its fast phases and 60 ms in its slow ones) at the start / end: {data["speed_probe_ms_start_end"][0]:.0f} / {data["speed_probe_ms_start_end"][1]:.0f} ms; the whole run took {data["wall_s"] / 60:.1f} min.
 
 {pred_md}
 
-### Exact landmarks, and the issue-5 figures (main process)
+### Exact landmarks: accuracy, speed, memory and the scan baseline (main process)
 Model: open SMPL-X-layout model, 600 landmarks (`model.landmarks(600)`). {n} test bodies: betas ~ N(0, I),
 expression ~ N(0, I), every joint a random axis with angle uniform in [0, 45 deg], eyes at rest (no landmark on an eyeball),
 random yaw and translation. Errors are per body (mean over vertices / joints, no alignment), then median / mean / p99 over bodies.
@@ -572,7 +572,7 @@ Peak memory, `fast` at batch 64 (fresh process, `ru_maxrss`): {mem['fit']['peak_
 
 {scan_md}
 """
-    data["acceptance_issue16"] = accept
+    data["predicted_targets"] = accept
     data["summary"] = {
         "fast_v2v_median_cm": o["fast"]["v2v"]["median_cm"], "fast_v2v_mean_cm": o["fast"]["v2v"]["mean_cm"],
         "fast_v2v_p99_cm": o["fast"]["v2v"]["p99_cm"], "fast_mpjpe_median_cm": o["fast"]["mpjpe"]["median_cm"],

@@ -120,8 +120,8 @@ def render(data: dict) -> str:
           f"Machine: {machine_line(m)}. Three sizes of the same design, the same shards, seed, optimiser and loss "
           "(commands in the script); only the sizes differ. Validation landmark error, All [cm], on 128 `val_compact` "
           "clouds, at equal samples seen and at equal wall time on this CPU (training throughput at batch 16 and "
-          "5,000 points from `bench_landmarks.py`; '-': the run had not got that far). The runs are stopped where the "
-          "session's CPU ran out, not converged.", "",
+          "5,000 points from `bench_landmarks.py`; '-': the run had not got that far). The runs are not converged: "
+          "each stopped at the samples seen in its row.", "",
           "| model | parameters | step [s] | samples/s | samples seen | best val [cm] | "
           + " | ".join(f"at {s // 1000}k" for s in AT_SAMPLES) + " | " + " | ".join(f"at {h:g} h" for h in AT_HOURS) + " |",
           "|---|---:|---:|---:|---:|---:|" + "---:|" * (len(AT_SAMPLES) + len(AT_HOURS))]
