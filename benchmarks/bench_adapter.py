@@ -1,6 +1,6 @@
 """The image adapter on the pinned held-out synthetic splits: with vs without images, 1 vs 2 vs 4 views, speed.
 
-Acceptance (issue 14, adapter), measured here in one run:
+Targets of the image adapter, measured here in one run:
 - V2V (All) with the front image improves over the same base model without it, and Hands and Head improve;
 - the gain on partial clouds (the ``-partial`` variants: one viewer's visible surface);
 - multi-view: 2 (front + back) and 4 (front, left, back, right) views improve over 1 (front);

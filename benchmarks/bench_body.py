@@ -1,6 +1,6 @@
 """Body-model forward speed: BodyModel vs the smplx package on the same file, and forward_subset.
 
-Acceptance (foundation issue): BodyModel forward at batch 32 (float32, CPU) is no slower than
+Target: BodyModel forward at batch 32 (float32, CPU) is no slower than
 smplx's on the same file; forward_subset for 600 vertices at batch 64 is >= 5x faster than
 the full forward. Both measured here in one run.
 """

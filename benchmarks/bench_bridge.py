@@ -5,7 +5,7 @@ topology (a quadric decimation to about 9,000 vertices, new faces), a mean shape
 randomly rotated shape basis; the bridge is computed from the two templates alone. The truth: the stand-in at
 coefficients Q (beta - beta0) equals the open body at beta on its (kept) vertices.
 
-Acceptance (body-model bridge issue), measured here in one run:
+Targets of the body-model bridge, measured here in one run:
 - bridged landmarks: median <= 3 mm, p95 <= 1 cm from their true counterparts;
 - oracle: the stand-in fitted to the true landmarks carried over the bridge: V2V <= 0.5 cm;
 - the network through the bridge on the pinned splits (200 each): the stand-in's V2V median within 0.3 cm of the

@@ -1,6 +1,6 @@
 """Fitting speed with bridged landmarks (surface points) against vertex ids, and vertex ids before and after the bridge.
 
-Acceptance (body-model bridge issue): fitting with vertex ids is as fast as before the bridge (the commit before it,
+Target: fitting with vertex ids is as fast as before the bridge (the commit before it,
 checked out in a worktree, against this tree: the same probe in a fresh default process each, alternated, no thread
 variables set), and fitting the stand-in SMPL-X to its bridged landmarks (surface points) is within 1.3x of fitting
 it to vertex ids (its own vertices nearest those points: the same problem size). Calls are interleaved (ids, points,

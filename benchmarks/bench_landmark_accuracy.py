@@ -1,6 +1,6 @@
 """Accuracy of a landmark checkpoint on the pinned held-out synthetic splits, against the scan baseline.
 
-Acceptance (landmark-predictor issue), measured here in one run:
+Targets of the landmark network, measured here in one run:
 - after fitting, V2V median <= 3.0 cm (synth-cape-v1) and <= 4.0 cm (synth-4ddress-v1) on full clouds;
   MPJPE and All / Hands / Head / Body beside it; partial clouds within 1.5x of full;
   with the pipeline's default yaw retries, and the same clouds without them;

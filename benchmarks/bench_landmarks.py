@@ -1,6 +1,6 @@
 """Landmark network speed: per-stage times (the paper's Table 10 layout), end to end, training throughput, model sizes.
 
-Acceptance (landmark-predictor issue): end to end at 5k points <= 300 ms per scan on this CPU;
+Target: end to end at 5k points <= 300 ms per scan on this CPU;
 a per-stage table (encoder, decoder, fitting) at 5k / 10k / 20k points, batch 1 and 16;
 training samples/s for the compact and the paper configs; step time of at least 3 model sizes.
 Measured in a default process (no thread variables set): what a user runs.

@@ -1,6 +1,6 @@
 """`prepare` of the full 4ddress-test-ratio10 split (1,943 frames of the 128 ETCH test takes) on a generated root.
 
-Acceptance (issue 27): preparing the 1,943-frame list from a full root takes under 10 minutes on this CPU,
+Target: preparing the 1,943-frame list from a full root takes under 10 minutes on this CPU,
 methods excluded. The root is generated in the shipped 4D-DRESS layout (basic_info.pkl with scan_frames and
 gender, Meshes_pkl, SMPLX fits with 12-component PCA hands, SMPL fits) for every frame of ETCH's list; the
 scans are small person-sized meshes (a 2,562-vertex ellipsoid), the SMPL-X files copies of the open model

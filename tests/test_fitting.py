@@ -565,7 +565,7 @@ def test_oracle_accuracy_200_bodies(open_model, open_ids):
 
 @pytest.mark.slow
 def test_fast_is_much_faster_than_paper_at_batch_1(open_model, open_ids, open_bodies):
-    """Regression guard only (CPU time, one body): the issue asks for 50x; benchmarks/bench_fitting.py
+    """Regression guard only (CPU time, one body): the target is 50x; benchmarks/bench_fitting.py
     measures the real ratio in back-to-back pairs (see BENCHMARKS.md)."""
     import time
 

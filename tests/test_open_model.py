@@ -1,4 +1,5 @@
-"""The shipped open SMPL-X-layout model: the foundation issue's acceptance checks."""
+"""The shipped open SMPL-X-layout model: topology and tree, the T-pose rest, loading in smplx, the shape space,
+regions, the joint regressor, the manifest and a reproducible rebuild."""
 
 from __future__ import annotations
 

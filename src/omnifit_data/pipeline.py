@@ -1,4 +1,5 @@
-"""Config -> many samples -> HDF5 shards, on a local process pool or a Ray cluster (DESIGN.md §3).
+"""Config -> many samples -> HDF5 shards, on a local process pool or a Ray cluster (README, "Command line";
+the cluster: docs/ray.md).
 
 A data config (YAML, see ``configs/data/``) holds::
 

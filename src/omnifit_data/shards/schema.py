@@ -1,4 +1,5 @@
-"""The declared shard schema: every stored field's name, dtype and symbolic shape (DESIGN.md §3).
+"""The declared shard schema: every stored field's name, dtype and symbolic shape (the fields of
+a :class:`~omnifit_data.synth.sample.Sample`).
 
 A shard holds ``n`` samples; every field is one HDF5 dataset shaped ``[n, *shape]`` where
 ``shape`` may use the symbolic sizes below. A size is fixed inside one shard (it is recorded

@@ -1,4 +1,5 @@
-"""One synthetic sample from one integer seed (DESIGN.md §3).
+"""One synthetic sample from one integer seed (its fields: :class:`Sample`; stored in shards as
+:mod:`omnifit_data.shards.schema` declares).
 
 ``make_sample(seed, config, body_model) -> Sample`` is a pure function of the seed
 and the config: the same inputs give bitwise-identical arrays in any process.

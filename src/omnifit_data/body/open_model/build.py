@@ -92,7 +92,7 @@ def _mapped_joint(bone: str) -> str | None:
     return None
 
 
-#: documented mapping (DESIGN.md §2); computed per bone by :func:`_mapped_joint`
+#: the bone -> SMPL-X joint mapping of step 2 above (README, "The open body model"); computed per bone by :func:`_mapped_joint`
 BONE_MAP = _mapped_joint
 
 # Joints whose location is not the head of their first bone.
