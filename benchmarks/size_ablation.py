@@ -2,7 +2,7 @@
 
 Three sizes of the same design, trained by the same command on the same shards (``data/train_compact``), the
 same seed and the compact config's optimiser and schedule (3,200 cosine steps; the compact run's own schedule
-changes are in docs/model_card.md); only the sizes differ:
+is in its checkpoint's metadata, ``schedule_changes``, and docs/model_card.md); only the sizes differ:
 
     omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact \\
         --out runs/ablation-small --set model.dim=96 --set model.encoder_depth=2 --set model.decoder_depth=1 \\
