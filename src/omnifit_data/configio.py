@@ -1,12 +1,59 @@
-"""Reading YAML config files and applying dotted ``key.sub=value`` overrides (shared by every config kind)."""
+"""Reading YAML config files, checking their fields and applying dotted ``key.sub=value`` overrides (shared by
+every config kind: data, synthesis, network, training).
+
+:func:`check_fields` is the one "unknown field(s)" check; :func:`dataclass_from_dict` builds a config dataclass
+from a mapping through it. Errors are one line that starts with the ``source`` the caller names (a file, a
+file and a section).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import os
+from collections.abc import Collection, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-__all__ = ["read_yaml_mapping", "set_dotted", "parse_value"]
+__all__ = ["read_yaml_mapping", "set_dotted", "parse_value", "check_fields", "dataclass_from_dict"]
+
+T = TypeVar("T")
+
+
+def _field_names(cls: type) -> list[str]:
+    """The field names of dataclass ``cls``, in declaration order."""
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+def check_fields(d: Mapping[str, Any] | None, known: Collection[str] | type, source: str) -> dict[str, Any]:
+    """``d`` as a new dict (None: ``{}``) whose keys all lie in ``known`` (names, or a dataclass: its fields).
+
+    Raises ValueError ``"{source}: must be a mapping, got list"`` or
+    ``"{source}: unknown field(s) ['colour']; valid: [...]"`` (both lists sorted).
+    """
+    names = _field_names(known) if isinstance(known, type) and dataclasses.is_dataclass(known) else list(known)
+    if d is None:
+        return {}
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{source}: must be a mapping, got {type(d).__name__}")
+    unknown = sorted((k for k in d if k not in names), key=str)
+    if unknown:
+        raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(names)}")
+    return dict(d)
+
+
+def dataclass_from_dict(cls: type[T], d: Mapping[str, Any] | None, source: str, tuples: Iterable[str] = ()) -> T:
+    """``cls(**d)`` for a config dataclass: fields checked by :func:`check_fields`, the list values of the fields
+    named in ``tuples`` turned into tuples (YAML has no tuples); a TypeError or ValueError of the constructor (its
+    own validation) becomes one ValueError that starts with ``source``."""
+    vals = check_fields(d, cls, source)
+    for k in tuples:
+        if isinstance(vals.get(k), list):
+            vals[k] = tuple(vals[k])
+    try:
+        return cls(**vals)
+    except (TypeError, ValueError) as e:
+        msg = str(e)
+        raise ValueError(msg if msg.startswith(source) else f"{source}: {msg}") from None
 
 
 def read_yaml_mapping(path: str | os.PathLike, what: str = "config") -> dict[str, Any]:

@@ -49,7 +49,7 @@ import numpy as np
 import yaml
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
-from omnifit_data.configio import read_yaml_mapping, set_dotted
+from omnifit_data.configio import check_fields, read_yaml_mapping, set_dotted
 from omnifit_data.shards.manifest import (
     FORMAT,
     MANIFEST,
@@ -89,17 +89,14 @@ def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] =
     """Defaults + ``raw`` + ``key.sub=value`` overrides (values parsed as YAML), checked."""
     if not isinstance(raw, dict):
         raise ValueError(f"{source}: a data config must be a mapping, got {type(raw).__name__}")
-    unknown = sorted(set(raw) - set(DEFAULTS))
-    if unknown:
-        raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(DEFAULTS)}")
+    check_fields(raw, DEFAULTS, source)
     cfg = copy.deepcopy(DEFAULTS)
     cfg.update(copy.deepcopy(raw))
     for ov in overrides:
         if "=" not in ov:
             raise ValueError(f"override '{ov}' must look like key=value (e.g. num_samples=100, synth.image_size=128)")
         k, v = ov.split("=", 1)
-        if k.split(".")[0] not in DEFAULTS:
-            raise ValueError(f"override '{ov}': unknown field '{k.split('.')[0]}'")
+        check_fields({k.split(".")[0]: v}, DEFAULTS, f"override '{ov}'")
         set_dotted(cfg, k, yaml.safe_load(v))
     for key in ("num_samples", "samples_per_shard", "seed"):
         v = cfg[key]

@@ -34,10 +34,10 @@ def load_eval_config(path: str | Path | None = None) -> dict:
         raw = yaml.safe_load(p.read_text()) or {}
         if not isinstance(raw, dict):
             raise ValueError(f"{p}: an eval config must be a mapping, got {type(raw).__name__}")
-        unknown = set(raw) - {"name", "db", "work", "alignment", "workers", "executor", "plausibility", "methods", "splits",
-                              "root", "address"}
-        if unknown:
-            raise ValueError(f"{p}: unknown field(s) {sorted(unknown)}")
+        from omnifit_data.configio import check_fields
+
+        check_fields(raw, ("name", "db", "work", "alignment", "workers", "executor", "plausibility", "methods", "splits",
+                           "root", "address"), str(p))
         splits = raw.get("splits") or {}
         if not isinstance(splits, dict) or not all(isinstance(v, dict | type(None)) for v in splits.values()):
             raise ValueError(f"{p}: field 'splits' must map a source (4ddress, cape) or split name to reader options")

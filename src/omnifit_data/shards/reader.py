@@ -34,6 +34,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from omnifit_data.body.fileio import sha256_file
+from omnifit_data.configio import check_fields
 from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.schema import FIELD_BY_NAME, PARAM_KEYS, check_shard_schema
 from omnifit_data.shards.verify import open_shard
@@ -167,9 +168,7 @@ class ShardDataset(Dataset):
                              "finish it with `omnifit data generate` or pass allow_incomplete=True")
         if partial_ratio is None:
             partial_ratio = float((self.manifest.get("reader") or {}).get("partial_ratio", 0.5))
-        unknown = [f for f in fields if f not in READER_FIELDS]
-        if unknown:
-            raise ValueError(f"unknown field(s) {unknown}; valid: {list(READER_FIELDS)}")
+        check_fields(dict.fromkeys(fields), READER_FIELDS, "ShardDataset fields")
         if not 0.0 <= partial_ratio <= 1.0:
             raise ValueError(f"partial_ratio must be in [0, 1], got {partial_ratio}")
         if partial_ratio > 0 and ({"normals", "colors"} & set(fields)):

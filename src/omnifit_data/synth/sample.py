@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from omnifit_data.body.geometry import vertex_normals
+from omnifit_data.configio import dataclass_from_dict
 from omnifit_data.synth.mesh import ClothedMesh
 
 __all__ = ["GENERATOR_VERSION", "PRESETS", "STAGE_KEYS", "Sample", "SynthConfig", "load_synth_config",
@@ -216,18 +217,7 @@ class SynthConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, source: str = "synth config") -> SynthConfig:
         """Build from a mapping (e.g. YAML); unknown keys and bad values raise ValueError naming ``source``."""
-        d = dict(d or {})
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = [k for k in d if k not in names]
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {names}")
-        for k in ("garments", "scale_distortion"):
-            if isinstance(d.get(k), list):
-                d[k] = tuple(d[k])
-        try:
-            return cls(**d)
-        except ValueError as e:
-            raise ValueError(f"{source}: {e}") from None
+        return dataclass_from_dict(cls, d, source, tuples=("garments", "scale_distortion"))
 
     @classmethod
     def from_yaml(cls, path) -> SynthConfig:

@@ -46,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from omnifit_data.configio import dataclass_from_dict
 from omnifit_model.net.blocks import Attention
 from omnifit_model.net.camera import VIEW_VECTOR_DIM, check_camera, patch_rays, view_vector
 from omnifit_model.net.image_encoder import DinoViTConfig, build_image_encoder
@@ -129,11 +130,7 @@ class AdapterConfig:
             return DinoViTConfig(**DINOV2_ARCHS[name])
         if not isinstance(d, dict):
             raise ValueError(f"adapter.dinov2 must be an architecture name or a mapping, got {type(d).__name__}")
-        known = {f.name for f in dataclasses.fields(DinoViTConfig)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"adapter.dinov2: unknown field(s) {bad}; valid: {sorted(known)}")
-        return DinoViTConfig(**d)
+        return dataclass_from_dict(DinoViTConfig, d, "adapter.dinov2")
 
     @property
     def frozen_encoder(self) -> bool:
@@ -141,15 +138,7 @@ class AdapterConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, source: str = "adapter") -> AdapterConfig:
-        d = dict(d or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
-        try:
-            return cls(**d)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{source}: {e}") from None
+        return dataclass_from_dict(cls, d, source)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

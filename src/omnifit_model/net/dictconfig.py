@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from omnifit_data.configio import dataclass_from_dict
+
 __all__ = ["DictConfig"]
 
 
@@ -13,11 +15,7 @@ class DictConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "model"):
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
-        return cls(**d)
+        return dataclass_from_dict(cls, d, source)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

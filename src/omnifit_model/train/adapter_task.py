@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from omnifit_data.body.regions import REGION_NAMES
+from omnifit_data.configio import check_fields
 from omnifit_model.net.adapter import ADAPTER_FORMAT, AdapterConfig, ViewBatch, base_provenance
 from omnifit_model.train.config import (
     DataConfig,
@@ -41,7 +42,6 @@ from omnifit_model.train.config import (
     OptimConfig,
     ScheduleConfig,
     _check_data,
-    _check_fields,
     _check_optim,
     _check_schedule,
     _from_sections,
@@ -107,7 +107,7 @@ class AdapterTrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> AdapterTrainConfig:
-        d = dict(_check_fields(cls, d, source))
+        d = check_fields(d, cls, source)
         scalars = {k: d[k] for k in ("base", "encoder_weights") if k in d}
         if isinstance((d.get("adapter") or {}).get("cnn_widths"), list):
             d["adapter"] = {**d["adapter"], "cnn_widths": tuple(d["adapter"]["cnn_widths"])}

@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from omnifit_data.configio import check_fields, dataclass_from_dict
 from omnifit_model.net.landmark_net import LandmarkNetConfig
 from omnifit_model.net.scale_net import ScaleNetConfig
 from omnifit_model.train.augment import LandmarkAugmentConfig
@@ -26,18 +27,6 @@ from omnifit_model.train.augment import LandmarkAugmentConfig
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
            "ScaleTrainConfig", "ScaleLossConfig", "ScaleAugmentConfig", "load_config", "load_scale_config",
            "apply_overrides"]
-
-
-def _check_fields(cls, d: Any, source: str) -> dict:
-    if d is None:
-        return {}
-    if not isinstance(d, dict):
-        raise ValueError(f"{source}: must be a mapping, got {type(d).__name__}")
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - known)
-    if unknown:
-        raise ValueError(f"{source}: unknown field(s) {unknown}; valid: {sorted(known)}")
-    return d
 
 
 def _positive(source: str, name: str, v: Any, integer: bool = True, zero: bool = False) -> None:
@@ -145,20 +134,16 @@ def _check_schedule(s: str, sc: ScheduleConfig) -> None:
         _positive(f"{s}.schedule", k, getattr(sc, k))
 
 
+#: per section, the fields a YAML list is read into as a tuple
+_TUPLE_FIELDS = {"data": ("num_points",), "optim": ("betas",)}
+
+
 def _from_sections(cls, d: dict[str, Any], source: str, sections: dict[str, type]):
     """``cls(**kw)`` from a nested dict: scalar fields as they are, each section through its dataclass."""
-    d = _check_fields(cls, d, source)
+    d = check_fields(d, cls, source)
     kw: dict[str, Any] = {k: d[k] for k in ("name", "body_model") if k in d}
     for key, sub in sections.items():
-        vals = dict(_check_fields(sub, d.get(key), f"{source}: {key}"))
-        if key == "data" and isinstance(vals.get("num_points"), list):
-            vals["num_points"] = tuple(vals["num_points"])
-        if key == "optim" and isinstance(vals.get("betas"), list):
-            vals["betas"] = tuple(vals["betas"])
-        try:
-            kw[key] = sub(**vals)
-        except TypeError as e:
-            raise ValueError(f"{source}: {key}: {e}") from None
+        kw[key] = dataclass_from_dict(sub, d.get(key), f"{source}: {key}", tuples=_TUPLE_FIELDS.get(key, ()))
     return cls(**kw)
 
 
