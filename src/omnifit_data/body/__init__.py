@@ -1,14 +1,16 @@
 """SMPL-X-layout body models: parameters, skinning, regions, landmarks.
 
-This package depends on nothing else of OmniFit. Its names load on first use (PEP 562), so
-importing a torch-free part (``fileio``, ``modelfile``, ``registry.resolve_model_path``) or a
-command-line module does not import torch.
+This package depends on nothing else of OmniFit (but :mod:`omnifit_data.lazy`, which imports only the
+standard library and builds this front). Its names load on first use (PEP 562), so importing a
+torch-free part (``fileio``, ``modelfile``, ``registry.resolve_model_path``) or a command-line module
+does not import torch.
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from omnifit_data.lazy import lazy_front
 
 _LAZY = {
     "LandmarkSet": "landmarks",
@@ -48,15 +50,4 @@ if TYPE_CHECKING:
     from omnifit_data.body.registry import OPEN_MODEL_PATH, load_body_model
     from omnifit_data.body.skeleton import JOINT_NAMES, PARENTS
 
-
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'omnifit_data.body' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"omnifit_data.body.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_front(__name__, _LAZY)

@@ -16,10 +16,11 @@ caller's thread settings afterwards.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-# names load on first use (PEP 562): the command-line module imports this package without torch
+from omnifit_data.lazy import lazy_front
+
+# names load on first use (PEP 562, omnifit_data.lazy): the command-line module imports this package without torch
 _LAZY = {
     "FitResult": "result",
     "LMOptions": "lm",
@@ -64,15 +65,4 @@ if TYPE_CHECKING:
     from omnifit_model.fitting.result import FitResult
     from omnifit_model.fitting.scan import ScanOptions, fit_to_points, mean_body_at_centroid
 
-
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'omnifit_model.fitting' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"omnifit_model.fitting.{mod}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_front(__name__, _LAZY)
