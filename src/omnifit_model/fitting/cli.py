@@ -12,7 +12,6 @@ written, flagged, and the command exits with 3 so that a script notices.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 import time
@@ -22,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from omnifit_model.batch import EXIT_FAILED, write_outputs
 from omnifit_model.fitting.plausibility import (
     MIN_LANDMARKS,
     MIN_SCAN_POINTS,
@@ -34,7 +34,7 @@ from omnifit_model.fitting.plausibility import (
     rms_m,
 )
 
-__all__ = ["register", "read_landmarks", "read_ids", "write_outputs", "SCAN_METHODS", "EXIT_IMPLAUSIBLE"]
+__all__ = ["register", "read_landmarks", "read_ids", "write_outputs", "SCAN_METHODS", "EXIT_IMPLAUSIBLE", "EXIT_FAILED"]
 
 EXIT_IMPLAUSIBLE = 3
 PAPER_NOTE = ("'paper' is the reference, not a fitter to use: the paper's stated Adam schedule from a zero start, "
@@ -70,10 +70,19 @@ def register(subparsers) -> None:
     lm.set_defaults(func=_run_landmarks)
 
     sc = subparsers.add_parser(
-        "scan", help="fit SMPL-X to a (clothed) scan or point cloud",
-        description="Fit SMPL-X to a scan mesh or a point cloud.",
-        epilog=f"Exit codes: 0 fitted, 2 bad input, 3 fitted but implausible (rms > {RMS_LIMIT_M['scan'] * 100:.0f} cm).")
-    sc.add_argument("scan_file", metavar="SCAN", help="scan mesh or point cloud (.ply, .obj, .glb, .off, .stl, .npz, .npy, .pkl)")
+        "scan", help="fit SMPL-X to (clothed) scans or point clouds: one file, several, folders or globs",
+        description="Fit SMPL-X to a scan mesh or a point cloud. With several files, a folder (walked recursively) or "
+                    "a glob, every scan is fitted in batches into its own folder under --out (named after its path "
+                    "relative to the folder or the glob's fixed part), with fits.csv and fits.json listing them all; a "
+                    "rerun skips the scans already done under the same options.",
+        epilog=f"Exit codes: 0 fitted, 2 bad input (a single scan) or bad options, 3 fitted but implausible (rms > "
+               f"{RMS_LIMIT_M['scan'] * 100:.0f} cm) for a scan, {EXIT_FAILED} some of several scans failed (their "
+               "rows in fits.csv say why; the others are fitted), 130 Ctrl-C, 143 SIGTERM (rerun to resume).")
+    sc.add_argument("scan_files", metavar="SCAN", nargs="+",
+                    help="scan meshes or point clouds (.ply, .obj, .glb, .gltf, .off, .stl, .npz, .npy, .pkl), folders "
+                         "of them or globs (quote them: 'scans/**/*.ply')")
+    sc.add_argument("--batch-size", type=int, default=16, metavar="N",
+                    help="clouds per network and fitter batch when fitting several scans (default 16)")
     sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
                     help="omnifit (default): the landmark network, then the fast fit with its confidences; icp: the "
                          "optimisation baseline (Chamfer, coarse to fine)")
@@ -217,26 +226,6 @@ def read_ids(path: str | Path, model) -> np.ndarray:
 # ----------------------------------------------------------------------------- writing
 
 
-def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
-    """params.npz and body.obj (or body_000.obj, ...) into ``out_dir``, atomically."""
-    import trimesh
-
-    from omnifit_data.body.fileio import atomic_write
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [result.params.save_npz(out / "params.npz")]
-    verts = result.vertices.detach().cpu().double().numpy()
-    for b in range(verts.shape[0]):
-        name = "body.obj" if verts.shape[0] == 1 else f"body_{b:03d}.obj"
-        mesh = trimesh.Trimesh(vertices=verts[b].astype(np.float32), faces=faces, process=False)
-        text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False)
-        with atomic_write(out / name, "w") as f:
-            f.write(text)
-        written.append(out / name)
-    return written
-
-
 def _say(text: str) -> None:
     print(text, flush=True)
 
@@ -344,12 +333,6 @@ def _run_landmarks(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- scan
 
 
-def _fit_icp(model, points: np.ndarray, up, on_stage: Callable[[str], None]):
-    from omnifit_model.fitting.scan import fit_to_points
-
-    return fit_to_points(model, points, up=up, on_stage=on_stage)
-
-
 def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
                  views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None,
                  yaw_retry: str = "auto", refine: str = "off"):
@@ -424,8 +407,8 @@ def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | 
     return images, cameras
 
 
-#: scan fitting methods: name -> fit(model, points [N,3] metres, up or None, on_stage) -> FitResult
-SCAN_METHODS: dict[str, Callable[..., Any]] = {"omnifit": _fit_omnifit, "icp": _fit_icp}
+#: scan fitting methods: the landmark network and the optimisation baseline (omnifit_model.fitting.scan)
+SCAN_METHODS = ("omnifit", "icp")
 
 
 #: The default of ``fit scan``: the shipped landmark network, which beats the optimisation baseline on both
@@ -474,7 +457,9 @@ def _scan_scale(args, pts: np.ndarray, up, src: str) -> tuple[np.ndarray, str | 
 
 
 def _run_scan(args: argparse.Namespace) -> int:
+    """One scan as before (``--out`` gets its files); several, a folder or a glob: the batch (:func:`_run_batch`)."""
     from omnifit_data.paths import output_folder
+    from omnifit_model.batch import find_scans
     from omnifit_model.infer import parse_scale
 
     output_folder(args.out)
@@ -490,17 +475,179 @@ def _run_scan(args: argparse.Namespace) -> int:
     up = _parse_up(args.up)
     if args.points < MIN_SCAN_POINTS:
         raise ValueError(f"--points must be >= {MIN_SCAN_POINTS}, got {args.points}")
-    src = str(args.scan_file)
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    single = len(args.scan_files) == 1 and not Path(args.scan_files[0]).is_dir() and not (set("*?[") & set(args.scan_files[0]))
+    if args.cameras and not args.images:
+        raise ValueError(f"--camera given {len(args.cameras)} time(s) without --image")
+    if args.images:
+        if not single:
+            raise ValueError("--image goes with a single scan file (its views), not with several scans")
+        return _run_scan_views(args, up)
+    inputs = find_scans(args.scan_files)
+    options = _batch_options(args, up)
+    if single:
+        return _run_single(args, inputs[0], options)
+    return _run_batch(args, inputs, options)
+
+
+def _batch_options(args, up):
+    from omnifit_model.batch import BatchOptions
+
+    return BatchOptions(method=args.method, checkpoint=args.checkpoint, model=args.model, units=args.units,
+                        up=None if up is None else tuple(up), scale=args.scale, scale_checkpoint=args.scale_checkpoint,
+                        yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off", points=args.points,
+                        skip_extent_check=args.skip_extent_check)
+
+
+def _stage_logger(t0: float) -> Callable[[str], None]:
+    def on_stage(text: str) -> None:
+        _say(f"  {text} ({time.perf_counter() - t0:.1f} s)")
+
+    return on_stage
+
+
+def _run_single(args, inp, options) -> int:
+    """``fit scan FILE``: the batch's steps on one file, its outputs in ``--out`` itself."""
+    import dataclasses
+
+    from omnifit_model.batch import fit_files, prepare, write_scan
+
+    t0 = time.perf_counter()
+    _say(f"[1/4] loading {inp.path}")
+    scan = prepare(inp, options)
+    how = f"{options.units} -> m" + ("" if options.scale == "metric" else f", --scale {args.scale}")
+    _say(f"[2/4] {len(scan.points)} points ({'sampled from the cleaned mesh' if scan.points_from == 'mesh' else 'of the cloud'}), "
+         f"extent {scan.extent_m:.3f} m ({how})")
+    _say(f"[3/4] fitting ({options.method})")
+    log = _stage_logger(t0)
+    pipe, model = _fit_engine(options, log)
+    if pipe is not None and pipe.bridge is not None:
+        q = pipe.bridge.summary()
+        log(f"body model {pipe.body_model.source}: the network's landmarks carried over the bridge from the open model "
+            f"({'cached' if pipe.bridge.cached else 'computed once, now cached'}; registration: surface p95 "
+            f"{q['surface_p95_cm']:.2f} cm, joints rms {q['joint_rms_cm']:.2f} cm)")
+    item = next(fit_files([dataclasses.replace(scan, input=dataclasses.replace(inp, name=""))], options, pipeline=pipe,
+                          model=model, batch_size=1))
+    if item.error:
+        raise ValueError(item.error)
+    s = item.summary
+    if s.get("yaw_retry", {}).get("retried"):
+        log(f"yaw retries: kept the {s['yaw_retry']['kept_yaw_deg']:.0f} degree turn (the fitted body "
+            f"{s['yaw_retry']['cloud_distance_cm']:.1f} cm from the cloud on average)")
+    if options.refine != "off":
+        log(f"refined against the cloud ({s['refine']['seconds']:.1f} s)")
+    _say(f"[4/4] writing {args.out}")
+    written = write_scan(args.out, item, (pipe.body_model if pipe is not None else model).faces, options.digest())
+    return _report_scan(s, item.fit, [Path(args.out) / n for n in s["outputs"]] or [written])
+
+
+def _report_scan(summary: dict, fit, written: list[Path]) -> int:
+    res = summary["residual_cm"]
+    _say(f"fit scan ({summary['method']}): {fit.batch_size} body(ies), {fit.iterations} iterations, {fit.wall_time:.2f} s")
+    _say(f"  residual [cm]: rms {res['rms']:.4f}  mean {res['mean']:.4f}  median {res['median']:.4f}  max {res['max']:.4f}")
+    for w in summary["warnings"]:
+        _warn(w)
+    _say("wrote " + ", ".join(str(p) for p in written))
+    return EXIT_IMPLAUSIBLE if summary["implausible"] else 0
+
+
+def _fit_engine(options, log):
+    """(the pipeline or None, the body model or None) that :func:`omnifit_model.batch.fit_files` runs with."""
+    if options.method == "icp":
+        from omnifit_data.body.cli import load_model
+
+        return None, load_model(options.model)
+    from omnifit_data.body.cli import load_model
+    from omnifit_model.infer import OmniFitPipeline
+
+    log(f"landmark network: {options.checkpoint}")
+    pipe = OmniFitPipeline.from_checkpoint(options.checkpoint, load_model(options.model), scale=options.scale,
+                                           scale_checkpoint=options.scale_checkpoint, yaw_retry=options.yaw_retry,
+                                           refine=options.refine, log=log)
+    return pipe, None
+
+
+def _run_batch(args, inputs, options) -> int:
+    """Several scans: batched, resumable, one folder each under ``--out``, ``fits.csv`` / ``fits.json`` beside them."""
+    import dataclasses
+
+    from omnifit_data.progress import progress
+    from omnifit_model.batch import completed_row, fit_files, row_of, write_scan, write_tables
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    digest = options.digest()
+    header = {"schema": 1, "command": "omnifit fit scan", "options": dataclasses.asdict(options), "options_hash": digest}
+    rows: dict[int, dict] = {}
+    for k, inp in enumerate(inputs):
+        r = completed_row(out, inp, digest)
+        if r is not None:
+            rows[k] = r
+    index = {inp: k for k, inp in enumerate(inputs)}
+    _say(f"fit scan: {len(inputs)} scans -> {out}" + (f" ({len(rows)} already fitted under the same options: reused)"
+                                                       if rows else ""))
+    log = _stage_logger(t0)
+    timings: dict[str, float] = {}
+    todo = [inp for k, inp in enumerate(inputs) if k not in rows]
+    pipe = model = None
+    if todo:
+        pipe, model = _fit_engine(options, log)
+    faces = (pipe.body_model if pipe is not None else model).faces if todo else None
+
+    def table() -> None:
+        write_tables(out, [rows[k] for k in sorted(rows)], header)
+
+    written = 0
+    try:
+        with progress(len(inputs), completed=len(rows), label=f"fit scan -> {out}", unit="scans") as advance:
+            for item in fit_files(todo, options, pipeline=pipe, model=model, batch_size=args.batch_size, log=log,
+                                  timings=timings):
+                k = index[item.input]
+                if item.error:
+                    rows[k] = row_of(item.input, {"options_hash": digest}, None, item.error, item.seconds)
+                    _warn(item.error)
+                else:
+                    write_scan(out / item.input.name, item, faces, digest)
+                    rows[k] = row_of(item.input, item.summary, item.review, "", item.seconds)
+                written += 1
+                advance(1)
+                if written % args.batch_size == 0:
+                    table()
+    except KeyboardInterrupt:
+        table()
+        print(f"omnifit: stopped after {len(rows)} of {len(inputs)} scans (every written file is complete); run the "
+              "same command again to fit the rest", file=sys.stderr, flush=True)
+        raise
+    table()
+    failed = [r for r in rows.values() if r["status"] == "failed"]
+    implausible = [r for r in rows.values() if r["implausible"]]
+    reused = sum(bool(r["reused"]) for r in rows.values())
+    wall = time.perf_counter() - t0
+    _say(f"fitted {len(rows) - len(failed)} of {len(inputs)} scans ({reused} reused), {len(failed)} failed, "
+         f"{len(implausible)} implausible, {wall:.1f} s; stages [s]: " +
+         ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
+    _say(f"wrote {out / 'fits.csv'}, {out / 'fits.json'}")
+    if failed:
+        return EXIT_FAILED
+    return EXIT_IMPLAUSIBLE if implausible else 0
+
+
+def _run_scan_views(args: argparse.Namespace, up) -> int:
+    """``fit scan FILE --image ...``: one scan with its views, through the image adapter."""
+    from omnifit_data.paths import output_folder
+
+    output_folder(args.out)
+    src = str(args.scan_files[0])
     t0 = time.perf_counter()
     _say(f"[1/4] loading {src}")
     from omnifit_data.scan import prepare_scan
 
-    scan = prepare_scan(args.scan_file, num_points=args.points, seed=0, units=args.units, sampling="area")
+    scan = prepare_scan(src, num_points=args.points, seed=0, units=args.units, sampling="area")
     pts = scan.points.astype(np.float64)
     kind = "mesh" if scan.mesh is not None else "cloud"
     check_count(len(pts), MIN_SCAN_POINTS, src, "points")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError(f"{src}: the scan holds NaN or infinite coordinates")
     pts, scale_mode, factor, warnings = _scan_scale(args, pts, up, src)
     diag = extent_m(pts) if args.skip_extent_check or scale_mode == "predict" else check_extent(
         pts, src, args.units, "scan's points", hint="; if its size is unknown, `--scale predict`")
@@ -513,22 +660,14 @@ def _run_scan(args: argparse.Namespace) -> int:
     views = _scan_views(args, pts, up, UNIT_SCALE[args.units] * factor)
     model = load_model(args.model)
     _say(f"[3/4] fitting ({args.method})")
-
-    def on_stage(text: str) -> None:
-        _say(f"  {text} ({time.perf_counter() - t0:.1f} s)")
-
-    fit = SCAN_METHODS[args.method]
     report: dict[str, Any] = {}
-    if args.method == "omnifit":
-        fit = functools.partial(fit, checkpoint=args.checkpoint, views=views, adapter=args.adapter, report=report,
-                                yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off")
-    res = fit(model, pts, up, on_stage)
+    res = _fit_omnifit(model, pts, up, _stage_logger(t0), checkpoint=args.checkpoint, views=views, adapter=args.adapter,
+                       report=report, yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off")
     summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
                "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
                "scale": {"mode": scale_mode if isinstance(scale_mode, str) else "factor", "factor": round(factor, 6),
                          "note": "outputs are metric: input (after --units) x factor"},
                "warnings": warnings + report.pop("warnings", []), **report}
-    if views:
-        summary["images"] = {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
-                             "adapter": args.adapter}
+    summary["images"] = {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
+                         "adapter": args.adapter}
     return _finish(args, "scan", res, model, summary)
