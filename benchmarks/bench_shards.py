@@ -257,8 +257,8 @@ def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
 _CEILING_CHILD = """
 import json, os, sys, time
 sys.path.insert(0, {src!r})
-from omnifit_data.pipeline import _SINGLE_THREAD_ENV
-os.environ.update(_SINGLE_THREAD_ENV)
+from omnifit_data.workers import SINGLE_THREAD_ENV
+os.environ.update(SINGLE_THREAD_ENV)
 from omnifit_data.pipeline import _context, load_config
 gen, synth, body = _context(load_config({cfg!r}))
 for i in range(2):

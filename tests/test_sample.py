@@ -307,12 +307,12 @@ def test_pool_preload_warms_without_leaving_threads():
     """The fork server's warm-up succeeds and leaves a single-threaded process (safe to fork)."""
     import os
 
-    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+    from omnifit_data.workers import SINGLE_THREAD_ENV
 
     code = ("import glob\n"
             "from omnifit_data import pool_preload\n"
             "print(pool_preload.STATUS, len(glob.glob('/proc/self/task/*')))")
-    env = {**os.environ, **_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"}  # the fork server's environment
+    env = {**os.environ, **SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"}  # the fork server's environment
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     status, threads = r.stdout.split()

@@ -78,9 +78,6 @@ DEFAULTS: dict[str, Any] = {
     "reader": {},
 }
 CONFIG_COPY = "config.yaml"
-_SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                      "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "BLOSC_NTHREADS": "1",
-                      "LP_NUM_THREADS": "0"}  # LP_: Mesa llvmpipe (OSMesa) renders in the calling thread
 
 
 # ----------------------------------------------------------------------------- config
@@ -292,17 +289,15 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
 
 
 def _init_pool_worker() -> None:
-    os.environ.update(_SINGLE_THREAD_ENV)
+    from omnifit_data.workers import SINGLE_THREAD_ENV
+
+    os.environ.update(SINGLE_THREAD_ENV)
 
 
 def _pool_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
     from omnifit_data.workers import report
 
     return generate_shard(config, out, shard, on_sample=lambda: report(1))
-
-
-def _ray_task(config: dict[str, Any], out: str, shard: int) -> dict[str, Any]:
-    return generate_shard(config, out, shard)
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -475,54 +470,21 @@ def _run_pool(config, out, todo, workers, finished, advance) -> None:
     (:mod:`omnifit_data.pool_preload`: imports, body model, clothing caches), so each worker starts
     in well under a second instead of ~2.5 s; every process runs single-threaded.
     """
-    from omnifit_data.workers import run_pool
+    from omnifit_data.workers import SINGLE_THREAD_ENV, run_pool
 
     run_pool(_pool_task, [(config, str(out), k) for k in todo], workers,
              on_result=lambda i, entry: finished(entry), on_message=advance,
              initializer=_init_pool_worker, preload=["omnifit_data.pipeline", "omnifit_data.pool_preload"],
-             env={**_SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"})
+             env={**SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"})
 
 
 def _run_ray(config, out, todo, workers, address, finished, advance) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'omnifit[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
-        if address:
-            host, _, port = address.removeprefix("ray://").rpartition(":")
-            if address != "auto" and host and port.isdigit():  # fail fast instead of Ray's long reconnect loop
-                try:
-                    socket.create_connection((host, int(port)), timeout=5).close()
-                except OSError as e:
-                    raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with "
-                                     "`ray start --head` or leave --address out to run a local Ray instance") from None
-            try:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
-            except ConnectionError as e:
-                raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with `ray start --head` "
-                                 "or leave --address out to run a local Ray instance") from None
-        else:
-            ray.init(num_cpus=max(1, workers), runtime_env=env, include_dashboard=False, log_to_driver=False)
-        started = True
-    try:
-        task = ray.remote(num_cpus=1, max_retries=2)(_ray_task)
-        refs = {task.remote(config, str(out.resolve()), k): k for k in todo}
-        try:
-            while refs:
-                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
-                for r in done:
-                    entry = ray.get(r)
-                    refs.pop(r)
-                    finished(entry)
-                    advance(entry["count"])
-        except BaseException:  # Ctrl-C, SIGTERM or a failed task: the queued and running tasks go too
-            for r in refs:
-                with contextlib.suppress(Exception):
-                    ray.cancel(r, force=True)
-            raise
-    finally:
-        if started:
-            ray.shutdown()
+    """The shards ``todo`` as one Ray task each (:func:`omnifit_data.workers.run_ray`), single-threaded."""
+    from omnifit_data.workers import SINGLE_THREAD_ENV, run_ray
+
+    def done(_i: int, entry: dict[str, Any]) -> None:
+        finished(entry)
+        advance(entry["count"])
+
+    run_ray(generate_shard, [(config, str(out.resolve()), k) for k in todo], workers, done, address=address,
+            env=SINGLE_THREAD_ENV)

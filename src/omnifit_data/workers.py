@@ -1,8 +1,13 @@
-"""A local process pool that stops when asked, and whose workers never outlive their driver.
+"""A local process pool that stops when asked, and whose workers never outlive their driver; the Ray
+driver beside it.
 
 :func:`run_pool` runs ``fn(*args)`` for every task on ``workers`` processes and hands each result
 to ``on_result`` in the driver as it arrives. It is the one pool of the project (shard generation,
-evaluation runs):
+evaluation runs); :func:`run_ray` does the same on a Ray cluster. Both run their workers in
+:data:`SINGLE_THREAD_ENV` when the caller passes it (every caller does: results must not depend on
+thread counts, and a machine's cores are shared by the workers, not by each worker's threads).
+
+The pool:
 
 * **Ctrl-C / SIGTERM** in the driver (a ``KeyboardInterrupt``, or :class:`Interrupted` raised by
   the command line's SIGTERM handler): queued tasks are dropped, running workers are terminated
@@ -29,15 +34,23 @@ import contextlib
 import os
 import queue as queue_mod
 import signal
+import socket
 import threading
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
-__all__ = ["Interrupted", "report", "run_pool", "deferred_signals"]
+__all__ = ["Interrupted", "SINGLE_THREAD_ENV", "report", "run_pool", "run_ray", "deferred_signals"]
 
 #: exit status of a worker whose driver went away
 EXIT_ORPHANED = 75
+
+#: the environment of a worker process: one thread for OpenMP (torch), every BLAS, numexpr and blosc;
+#: ``LP_NUM_THREADS=0``: Mesa's llvmpipe (OSMesa) renders in the calling thread
+SINGLE_THREAD_ENV: Mapping[str, str] = {
+    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1", "BLOSC_NTHREADS": "1", "LP_NUM_THREADS": "0",
+}
 
 
 class Interrupted(KeyboardInterrupt):
@@ -311,3 +324,80 @@ def run_pool(
                 q.close()
             watch_w.close()
             watch_r.close()
+
+
+def _check_address(address: str) -> None:
+    """A ``HOST:PORT`` (or ``ray://HOST:PORT``) address must accept a connection within 5 s: fail at once with
+    one line instead of Ray's long reconnect loop. ``"auto"`` is left to Ray."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if address != "auto" and host and port.isdigit():
+        try:
+            socket.create_connection((host, int(port)), timeout=5).close()
+        except OSError as e:
+            raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with "
+                             "`ray start --head` or leave --address out to run a local Ray instance") from None
+
+
+def run_ray(
+    fn: Callable[..., Any],
+    tasks: Iterable[tuple],
+    workers: int,
+    on_result: Callable[[int, Any], None],
+    *,
+    address: str | None = None,
+    env: Mapping[str, str] | None = None,
+    max_retries: int = 2,
+    poll: float = 1.0,
+) -> None:
+    """Run ``fn(*args)`` for each ``args`` of ``tasks`` as Ray tasks of one CPU each.
+
+    Args:
+        fn: a module-level function (Ray pickles it by reference).
+        tasks: argument tuples; task *i* is the *i*-th tuple.
+        workers: CPUs of the local Ray instance started when ``address`` is None (at least 1).
+        on_result: ``on_result(i, result)`` in the driver, in completion order.
+        address: a Ray cluster to join: ``"auto"``, ``HOST:PORT`` or ``ray://HOST:PORT`` (checked to be reachable
+            first). None starts a local instance. A Ray already initialised in this process is used as it is
+            and left running; one started here is shut down at the end.
+        env: environment variables of the tasks' processes (Ray's ``runtime_env``), e.g. :data:`SINGLE_THREAD_ENV`.
+        max_retries: times Ray reruns a task whose worker died.
+        poll: seconds between checks, so that a signal in the driver is handled within this long.
+    Raises:
+        ValueError (one line) when Ray is not installed or the cluster is not reachable; the first exception of
+        a task, ``KeyboardInterrupt`` or :class:`Interrupted`: the queued and running tasks are cancelled first.
+    """
+    todo = list(tasks)
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'omnifit[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        runtime_env = {"env_vars": dict(env or {})}
+        if address:
+            _check_address(address)
+            try:
+                ray.init(address=address, runtime_env=runtime_env, log_to_driver=False)
+            except ConnectionError as e:
+                raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with `ray start --head` "
+                                 "or leave --address out to run a local Ray instance") from None
+        else:
+            ray.init(num_cpus=max(1, workers), runtime_env=runtime_env, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=max_retries)(fn)
+        refs = {remote.remote(*args): i for i, args in enumerate(todo)}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=poll)
+                for r in done:
+                    result = ray.get(r)
+                    on_result(refs.pop(r), result)
+        except BaseException:  # Ctrl-C, SIGTERM or a failed task: the queued and running tasks go too
+            for r in refs:
+                with contextlib.suppress(Exception):
+                    ray.cancel(r, force=True)
+            raise
+    finally:
+        if started:
+            ray.shutdown()

@@ -14,7 +14,6 @@ Samples are planned in fixed chunks of the method's ``batch_size`` (chunk *k* = 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -151,53 +150,19 @@ def _run_pool(task: RunTask, chunks: list[list[int]], workers: int, advance: Cal
     """The chunks on ``workers`` local processes of :func:`omnifit_data.workers.run_pool` (single-threaded).
 
     Ctrl-C / SIGTERM stop the workers (finished sample files stay); a worker never outlives the driver."""
-    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
-    from omnifit_data.workers import run_pool
+    from omnifit_data.workers import SINGLE_THREAD_ENV, run_pool
 
     run_pool(run_chunk, [(task, c) for c in chunks], workers, lambda i, _res: advance(len(chunks[i])),
-             preload=["omnifit_eval.runner"], env=_SINGLE_THREAD_ENV)
-
-
-def _ray_chunk(task: RunTask, indices: list[int]) -> list[int]:
-    return run_chunk(task, indices)
+             preload=["omnifit_eval.runner"], env=SINGLE_THREAD_ENV)
 
 
 def _run_ray(task: RunTask, chunks: list[list[int]], workers: int, address: str | None,
              advance: Callable[[int], None]) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("the Ray executor needs the 'ray' extra: pip install 'omnifit[ray]'") from None
-    from omnifit_data.pipeline import _SINGLE_THREAD_ENV
+    """The chunks as one Ray task each (:func:`omnifit_data.workers.run_ray`), single-threaded."""
+    from omnifit_data.workers import SINGLE_THREAD_ENV, run_ray
 
-    started = False
-    if not ray.is_initialized():
-        env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
-        if address:
-            try:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
-            except ConnectionError as e:
-                raise ValueError(f"--address {address}: no Ray cluster reachable ({e}); start one with `ray start --head`") from None
-        else:
-            ray.init(num_cpus=max(1, workers), runtime_env=env, include_dashboard=False, log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1, max_retries=2)(_ray_chunk)
-        refs = {remote.remote(task, c): c for c in chunks}
-        try:
-            while refs:
-                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
-                for r in done:
-                    ray.get(r)
-                    advance(len(refs.pop(r)))
-        except BaseException:
-            for r in refs:
-                with contextlib.suppress(Exception):
-                    ray.cancel(r, force=True)
-            raise
-    finally:
-        if started:
-            ray.shutdown()
+    run_ray(run_chunk, [(task, c) for c in chunks], workers, lambda i, _res: advance(len(chunks[i])),
+            address=address, env=SINGLE_THREAD_ENV)
 
 
 # -- scoring -------------------------------------------------------------------------------------
