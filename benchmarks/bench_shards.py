@@ -60,7 +60,7 @@ def naked_sample(seed: int, config, body_model):
 
 def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
     from omnifit_data.pipeline import _context, load_config
-    from omnifit_data.shards.manifest import sample_seed
+    from omnifit_data.seeds import sample_seed
     from omnifit_data.shards.schema import sample_to_record
 
     cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml")
@@ -113,7 +113,8 @@ def bench_filters(recs: list[dict], tmp: Path) -> list[dict]:
 
 
 def _folder(recs: list[dict], n_total: int, per_shard: int, filt: str, out: Path) -> Path:
-    from omnifit_data.shards.manifest import FORMAT, SEED_RULE, write_manifest
+    from omnifit_data.seeds import SEED_RULE
+    from omnifit_data.shards.manifest import FORMAT, write_manifest
     from omnifit_data.shards.schema import SCHEMA_VERSION
     from omnifit_data.shards.writer import ShardWriter, shard_name
 

@@ -1,7 +1,7 @@
 """What a shard folder holds: samples per mix component, pose family, garment and rest-stature band.
 
 Reads every sample's stored ``meta`` (pose family and key poses, garments, stature, the ``shape`` mode)
-and the mix component of each index (``omnifit_data.pipeline.component_of``), so the counts are of the
+and the mix component of each index (``omnifit_data.seeds.component_of``), so the counts are of the
 data itself, not of the config's weights. A folder still being generated is counted as far as its
 manifest lists shards.
 
@@ -30,7 +30,7 @@ STATURE_BANDS = (0.0, 1.3, 1.45, 1.6, 1.75, 1.9, 2.05, 2.2, 9.9)
 
 
 def count_folder(root: Path) -> dict:
-    from omnifit_data.pipeline import component_of
+    from omnifit_data.seeds import component_of
     from omnifit_data.shards.reader import ShardDataset
 
     ds = ShardDataset(root, fields=("meta",), num_points=16, partial_ratio=0.0, rotate=None, allow_incomplete=True)

@@ -224,7 +224,7 @@ def test_mini_files_are_the_first_files_of_the_full_family(synth_cape_mini, open
 
 
 def test_eval_seeds_are_disjoint_from_training_seeds():
-    from omnifit_data.shards.manifest import sample_seed
+    from omnifit_data.seeds import sample_seed
 
     ev = [synthetic.eval_seed(p, i) for p in ("cape_like", "4ddress_like") for i in range(200)]
     assert len(set(ev)) == 400 and min(ev) >= 2**63 and max(ev) < 2**64

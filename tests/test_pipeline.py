@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 import yaml
 
-from omnifit_data.pipeline import component_of, generate, load_config, plan_shards, resolve_config
+from omnifit_data.pipeline import generate, load_config, plan_shards, resolve_config
+from omnifit_data.seeds import component_of
 from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.verify import verify_dir
 from shards_helpers import ROOT, SMOKE, copy_dir, fake_config, flip_in_chunk, shas, smoke_config

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from omnifit_data.body import load_body_model
-from omnifit_data.shards.manifest import load_manifest, sample_seed
+from omnifit_data.seeds import sample_seed
+from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.reader import ShardDataset
 from omnifit_data.shards.schema import (
     FIELDS,

@@ -6,7 +6,7 @@ A data config (YAML, see ``configs/data/``) holds::
     name: cape_like            # free text
     num_samples: 1000          # total samples
     samples_per_shard: 64      # samples per shard file (the last one may hold fewer)
-    seed: 0                    # root seed; sample i gets sample_seed(seed, i), nothing else
+    seed: 0                    # root seed; sample i gets sample_seed(seed, i), nothing else (omnifit_data.seeds)
     body_model: open           # a load_body_model spec (its checksum goes into the manifest)
     generator: omnifit_data.synth.sample:make_sample   # "module:function" or "path/to/file.py:function"
     filter: auto               # shard compression filter (omnifit_data.shards.writer.FILTERS)
@@ -45,24 +45,22 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
 from omnifit_data.configio import check_fields, read_yaml_mapping, set_dotted
+from omnifit_data.seeds import component_of, sample_seed, seed_rule
 from omnifit_data.shards.manifest import (
     FORMAT,
     MANIFEST,
-    SEED_RULE,
     config_hash,
     load_manifest,
-    sample_seed,
     write_manifest,
 )
 from omnifit_data.shards.schema import SCHEMA_VERSION, sample_to_record
 from omnifit_data.shards.writer import DEFAULT_FILTER, ShardWriter, filter_options, shard_name
 
-__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "component_of", "generate_shard", "generate", "resolve_generator"]
+__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "generate_shard", "generate", "resolve_generator"]
 
 DEFAULTS: dict[str, Any] = {
     "name": "unnamed",
@@ -126,13 +124,6 @@ def resolve_config(raw: dict[str, Any], overrides: list[str] | tuple[str, ...] =
 def load_config(path: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
     """Read a data-config YAML file and resolve it (see :func:`resolve_config`)."""
     return resolve_config(read_yaml_mapping(path, "data config"), overrides, source=str(path))
-
-
-def component_of(root_seed: int, index: int, weights: list[float]) -> int:
-    """Mix component of sample ``index``: from (root seed, index) only (SeedSequence([root, index, 1]))."""
-    u = np.random.default_rng(np.random.SeedSequence([int(root_seed), int(index), 1])).random()
-    c = np.cumsum(np.asarray(weights, dtype=np.float64))
-    return int(min(np.searchsorted(c / c[-1], u, side="right"), len(c) - 1))
 
 
 def plan_shards(config: dict[str, Any]) -> list[tuple[int, int, int]]:
@@ -324,9 +315,7 @@ def _new_manifest(config: dict[str, Any], body_checksum: str, gen_version: str) 
         "config_hash": config_hash(config),
         "body_model": {"spec": config["body_model"], "checksum": body_checksum},
         "generator": {"function": config["generator"], "version": gen_version},
-        "seed_rule": SEED_RULE + ("; mix component_i = component_of(root_seed, i, weights): "
-                                  "the first c with u < cumsum(w)/sum(w), u = default_rng(SeedSequence([root_seed, i, 1])).random()"
-                                  if config.get("mix") else ""),
+        "seed_rule": seed_rule(bool(config.get("mix"))),
         "reader": config.get("reader", {}),
         "root_seed": config["seed"],
         "num_samples": config["num_samples"],

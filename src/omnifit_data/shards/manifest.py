@@ -5,7 +5,7 @@ Keys: ``format``, ``schema_version``, ``config`` (the resolved config) and ``con
 and ``root_seed``, ``num_samples``, ``samples_per_shard``, ``filter``, and ``shards``: one entry
 per finished shard (``file, shard, start, count, sha256, bytes, dims``), sorted by shard.
 
-The seed rule (:func:`sample_seed`) makes sample *i* depend on (root seed, *i*) only, so any
+The seed rule (:mod:`omnifit_data.seeds`) makes sample *i* depend on (root seed, *i*) only, so any
 number of workers, in any order, on any machine, produce the same samples.
 """
 
@@ -17,25 +17,13 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from omnifit_data.body.fileio import write_json
 from omnifit_data.shards.schema import SUPPORTED_VERSIONS, SchemaError, encode_json
 
-__all__ = ["MANIFEST", "FORMAT", "SEED_RULE", "sample_seed", "config_hash", "load_manifest", "write_manifest"]
+__all__ = ["MANIFEST", "FORMAT", "config_hash", "load_manifest", "write_manifest"]
 
 MANIFEST = "manifest.json"
 FORMAT = "omnifit-shards"
-SEED_RULE = ("seed_i = SeedSequence([root_seed, i]).generate_state(1, uint64)[0] >> 1 "
-             "(numpy.random.SeedSequence; a 63-bit int that depends on (root_seed, i) only)")
-
-
-def sample_seed(root_seed: int, index: int) -> int:
-    """Seed of sample ``index`` under root seed ``root_seed`` (see :data:`SEED_RULE`)."""
-    if root_seed < 0 or index < 0:
-        raise ValueError(f"seed rule needs root_seed >= 0 and index >= 0, got {root_seed}, {index}")
-    state = np.random.SeedSequence([int(root_seed), int(index)]).generate_state(1, np.uint64)[0]
-    return int(state) >> 1
 
 
 def config_hash(config: dict[str, Any]) -> str:

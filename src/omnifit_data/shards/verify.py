@@ -24,7 +24,8 @@ import hdf5plugin  # noqa: F401  (registers the compression filters)
 import numpy as np
 
 from omnifit_data.body.fileio import sha256_file
-from omnifit_data.shards.manifest import MANIFEST, load_manifest, sample_seed
+from omnifit_data.seeds import sample_seed
+from omnifit_data.shards.manifest import MANIFEST, load_manifest
 from omnifit_data.shards.schema import check_shard_schema, present_fields
 
 __all__ = ["Problem", "verify_checksums", "verify_shard", "verify_dir", "open_shard"]
