@@ -14,7 +14,12 @@ import pytest
 
 from omnifit_data.body import BodyParams
 from omnifit_data.body.fileio import sha256_arrays
-from omnifit_data.synth.sample import SynthConfig, landmark_indices, sample_clothed
+from omnifit_data.synth.sample import (
+    MIN_CLOUD_POINTS,
+    SynthConfig,
+    landmark_indices,
+    sample_clothed,
+)
 from synth_standin import model, naked, posed_params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +66,12 @@ def test_config_defaults_and_round_trip():
         ({"preset": "bedlam"}, r"unknown preset 'bedlam'; valid: \['cape_like', '4ddress_like'\]"),
         ({"pose_preset": "yoga"}, r"valid: \['daily', 'diverse', 'hard'\]"),
         ({"shape": "giant"}, r"unknown shape mode 'giant'; valid: \['adult', 'wide'\]"),
-        ({"num_points": 0}, r"num_points=0 is out of range; valid: \[1, 2000000\]"),
+        ({"num_points": 0}, r"num_points=0 is out of range; valid: \[500, 2000000\]"),
+        ({"num_points": 1}, r"SynthConfig.num_points=1 is out of range; valid: \[500, 2000000\]"),
+        ({"num_points": 1000, "num_partial": 499}, r"SynthConfig.num_partial=499 is out of range; valid: \[500, 1000000\]"),
+        ({"num_points": 1000, "num_partial": 1001}, r"SynthConfig.num_partial=1001 is more than num_points=1000"),
+        ({"num_points": 5000}, r"num_partial=10000 is more than num_points=5000"),  # the default num_partial
+        ({"num_landmarks": -1}, r"SynthConfig.num_landmarks=-1 is out of range; valid: \[0, 100000\]"),
         ({"image_size": 100000}, r"image_size=100000 is out of range"),
         ({"num_points": 12.5}, r"must be an integer"),
         ({"view_elevation_max_deg": 120}, r"valid: \[0.0, 90.0\]"),
@@ -79,6 +89,28 @@ def test_config_errors_list_valid_choices(bad, match):
         SynthConfig.from_dict(bad, source="cfg.yaml")
 
 
+def test_synth_counts_that_make_no_sense_are_refused_naming_file_and_field(tmp_path, capsys):
+    """Clouds of at least the fewest points a scan fit takes; no more partial points than full ones."""
+    import yaml
+
+    from omnifit.cli import main
+    from omnifit_model.fitting.plausibility import MIN_SCAN_POINTS
+
+    assert MIN_CLOUD_POINTS == MIN_SCAN_POINTS
+    edge = SynthConfig(num_points=MIN_CLOUD_POINTS, num_partial=MIN_CLOUD_POINTS)  # the edges are allowed
+    assert (edge.num_points, edge.num_partial) == (500, 500)
+    for synth, want in (({"num_points": 1, "num_partial": 1}, "SynthConfig.num_points=1 is out of range"),
+                        ({"num_points": 1000, "num_partial": 2000}, "SynthConfig.num_partial=2000 is more than num_points=1000"),
+                        ({"num_points": 1000, "num_partial": -5}, "SynthConfig.num_partial=-5 is out of range")):
+        cfg = tmp_path / "d.yaml"
+        cfg.write_text(yaml.safe_dump({"name": "x", "num_samples": 2, "synth": synth}))
+        rc = main(["data", "generate", "--config", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert err[0].startswith(f"omnifit: error: {cfg}: field 'synth': ") and want in err[0], err[0]
+        assert not (tmp_path / "o").exists()
+
+
 @needs_clothing
 def test_unknown_garment_lists_valid_ones():
     with pytest.raises(ValueError, match=r"unknown garment\(s\) \['toga'\]; valid: \["):
@@ -87,7 +119,7 @@ def test_unknown_garment_lists_valid_ones():
 
 def test_yaml_config(tmp_path):
     p = tmp_path / "synth.yaml"
-    p.write_text("preset: 4ddress_like\nnum_points: 5000\nscale_distortion: [0.5, 2.0]\n")
+    p.write_text("preset: 4ddress_like\nnum_points: 5000\nnum_partial: 2500\nscale_distortion: [0.5, 2.0]\n")
     c = SynthConfig.from_yaml(p)
     assert c.preset == "4ddress_like" and c.num_points == 5000 and c.scale_distortion == (0.5, 2.0)
     p.write_text("num_points: -3\n")

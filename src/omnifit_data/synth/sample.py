@@ -29,7 +29,7 @@ from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.configio import dataclass_from_dict
 from omnifit_data.synth.mesh import ClothedMesh
 
-__all__ = ["GENERATOR_VERSION", "PRESETS", "STAGE_KEYS", "Sample", "SynthConfig", "load_synth_config",
+__all__ = ["GENERATOR_VERSION", "MIN_CLOUD_POINTS", "PRESETS", "STAGE_KEYS", "Sample", "SynthConfig", "load_synth_config",
            "DressedBody", "dressed_body", "make_sample", "sample_clothed", "stage_rng", "body_forward", "landmark_indices"]
 
 GENERATOR_VERSION = "omnifit-synth/1"
@@ -101,10 +101,14 @@ class Sample:
 # ---------------------------------------------------------------------------------------------
 # configuration
 # ---------------------------------------------------------------------------------------------
+#: the fewest points a synthetic cloud (full or partial) holds: the fewest ``omnifit fit scan`` takes of a scan
+#: (``omnifit_model.fitting.plausibility.MIN_SCAN_POINTS``: fewer fit a wrong body with a small residual; a test
+#: keeps the two equal), so that every sample can be fitted as it is
+MIN_CLOUD_POINTS = 500
 #: numeric ranges (inclusive) of the config fields
 RANGES: dict[str, tuple[float, float]] = {
-    "num_points": (1, 2_000_000),
-    "num_partial": (1, 1_000_000),
+    "num_points": (MIN_CLOUD_POINTS, 2_000_000),
+    "num_partial": (MIN_CLOUD_POINTS, 1_000_000),
     "image_size": (16, 2048),
     "view_elevation_max_deg": (0.0, 90.0),
     "depth_distance": (0.5, 50.0),
@@ -123,8 +127,12 @@ class SynthConfig:
         preset: "cape_like" (tight daily clothing) or "4ddress_like" (loose: skirts, dresses, coats).
         pose_preset: "daily" or "diverse"; None = the preset's default (cape_like: daily, 4ddress_like: diverse).
         garments: explicit garment names instead of a sampled outfit (None = sample from the preset).
-        num_points: N points of the full cloud.
-        num_partial: Np points of the partial cloud.
+        num_points: N points of the full cloud, at least :data:`MIN_CLOUD_POINTS` (500).
+        num_partial: Np points of the partial cloud, from :data:`MIN_CLOUD_POINTS` to ``num_points``: the partial
+            cloud is the part of the same surface one sensor sees from one side (about half of its area), so it
+            holds no more points than the cloud of the whole surface. (The samplers themselves would supply any
+            count: the view mode draws area-uniform on the visible surface until it has ``num_partial`` points, the
+            depth mode refines its pixel grid until enough pixels hit; the rule is about what a partial scan is.)
         image_size: side of the square front render, pixels.
         render: False skips the front render (image and mask are then all zero).
         partial_mode: "view" (area-uniform on the visible surface) or "depth" (perspective depth sensor).
@@ -189,6 +197,9 @@ class SynthConfig:
             if not (lo <= val <= hi) or (isinstance(val, float) and not math.isfinite(val)):
                 raise ValueError(f"SynthConfig.{name}={val!r} is out of range; valid: [{lo}, {hi}]")
             object.__setattr__(self, name, int(val) if is_int else float(val))
+        if self.num_partial > self.num_points:
+            raise ValueError(f"SynthConfig.num_partial={self.num_partial} is more than num_points={self.num_points}: a "
+                             "partial cloud sees part of the surface the full cloud covers, so it holds at most as many points")
         if self.partial_mode not in PARTIAL_MODES:
             raise ValueError(f"SynthConfig.partial_mode: unknown mode {self.partial_mode!r}; valid: {list(PARTIAL_MODES)}")
         from omnifit_data.synth.shapes import SHAPE_MODES
