@@ -724,7 +724,7 @@ def rotations_from_cov(cov: np.ndarray) -> np.ndarray:
 
 def warm() -> float:
     """Compile every kernel (numba caches the machine code beside this module, or in the user's cache
-    directory where that is read-only), so that the first fit of a session does not pay the
+    directory where that is read-only), so that the first fit after installing does not pay the
     compilation (tens of seconds); returns the seconds it took. ``make`` runs it once after installing."""
     import time
 
