@@ -38,13 +38,15 @@ from typing import Any
 
 import numpy as np
 
+from omnifit_model.batch import FAR_M
+
 __all__ = ["MEASURES", "DISTANCE_SCALE_CM", "OCCLUSION_M", "review_order", "measure_ranks", "read_fits", "read_obj",
            "fit_views", "distance_colors", "colour_bar", "build_review"]
 
 #: the three measures of the order: (row key, label with its unit); each ranks descending (larger = worse)
 MEASURES: tuple[tuple[str, str], ...] = (
     ("residual_rms_cm", "residual rms [cm]"),
-    ("cloud_far_share", "cloud far share (> 5 cm)"),
+    ("cloud_far_share", f"cloud far share (> {FAR_M * 100:g} cm)"),
     ("spread_median_cm", "spread median [cm]"),
 )
 #: the distance colour scale: 0 cm (dark blue) to this many cm and beyond (dark red), matplotlib's turbo
@@ -56,7 +58,7 @@ PANEL = (240, 176)
 VIEW_TITLES = ("front", "left")
 ORDER_TEXT = ("Order: failed rows first; then each fitted scan by the mean of its three ranks (each measure ranked "
               "descending, rank 1 = worst): residual rms [cm], cloud far share (share of review points farther than "
-              "5 cm from the body), spread median [cm]. Ties share their mean rank; a missing measure is left out of "
+              f"{FAR_M * 100:g} cm from the body), spread median [cm]. Ties share their mean rank; a missing measure is left out of "
               "the mean; a fit with no measure at all comes right after the failed rows; equal means keep the input order.")
 
 
@@ -368,11 +370,10 @@ def _fmt(v: Any, digits: int = 2) -> str:
 #: the summary row's fields on the page: (key, label with unit, digits)
 ROW_FIELDS: tuple[tuple[str, str, int], ...] = (
     ("residual_rms_cm", "residual rms [cm]", 2), ("residual_median_cm", "residual median [cm]", 2),
-    ("cloud_far_share", "cloud far share (> 5 cm)", 3), ("cloud_distance_median_cm", "cloud distance median [cm]", 2),
-    ("spread_median_cm", "spread median [cm]", 2), ("units", "units", 0), ("extent_m", "extent [m]", 3),
+    ("cloud_far_share", f"cloud far share (> {FAR_M * 100:g} cm)", 3), ("cloud_distance_median_cm", "cloud distance median [cm]", 2),
+    ("spread_median_cm", "spread median [cm]", 2), ("units", "units", 0), ("extent_m", "extent (diagonal) [m]", 3),
     ("points", "points", 0), ("points_from", "points from", 0), ("retried", "retried", 0), ("refined", "refined", 0),
     ("implausible", "implausible", 0), ("seconds", "seconds [s]", 2), ("reused", "reused", 0),
-    ("input_sha256", "input sha256", 0), ("warnings", "warnings", 0),
 )
 
 _CSS = """body{font-family:system-ui,Arial,sans-serif;margin:20px;color:#222}h1{margin:0 0 6px}
@@ -409,21 +410,36 @@ def _data(v: Any) -> str:
     return "" if f is None or not isinstance(f, (int, float)) or not math.isfinite(float(f)) else repr(float(f))
 
 
-def _entry(i: int, pos: int, row: dict, rank: float | None, img_uri: str | None, note: str | None) -> str:
-    name = html.escape(str(row.get("input", "")))
-    out = html.escape(str(row.get("output", "")))
-    flags = []
-    if row.get("implausible"):
-        flags.append("<span class='bad'>implausible</span>")
-    head = (f"<h3>#{pos + 1} {name}{' · ' + ' · '.join(flags) if flags else ''}</h3>"
-            f"<div class='note'>combined rank {_fmt(rank, 1)} · output <a href='{out}/summary.json'>{out}/</a></div>")
+def _display_names(rows: Sequence[dict]) -> tuple[list[str], str]:
+    """(each row's input relative to the inputs' common folder, that folder; "" when there is none)."""
+    inputs = [str(r.get("input", "")) for r in rows]
+    try:
+        root = os.path.commonpath([os.path.dirname(x) for x in inputs]) if len(inputs) > 1 else os.path.dirname(inputs[0])
+    except (ValueError, IndexError):  # absolute and relative inputs mixed, or no rows
+        return inputs, ""
+    if not root:
+        return inputs, ""
+    return [os.path.relpath(x, root) for x in inputs], root
+
+
+def _entry(i: int, pos: int, row: dict, name: str, rank: float | None, img_uri: str | None, note: str | None) -> str:
+    from urllib.parse import quote
+
+    name = html.escape(name)
+    out = str(row.get("output", ""))
+    flags = "<span class='bad'> · implausible</span>" if row.get("implausible") else ""
+    head = (f"<h3>#{pos + 1} {name}{flags}</h3><div class='note'>combined rank {_fmt(rank, 1)} · output "
+            f"<a href='{html.escape(quote(out))}/summary.json'>{html.escape(out)}/</a></div>")
+    long = ("input", "warnings", "input_sha256")
     pairs = [f"<th>{html.escape(label)}</th><td>{html.escape(_fmt(row.get(key), digits))}</td>"
-             for key, label, digits in ROW_FIELDS if key not in ("warnings", "input_sha256")]
+             for key, label, digits in ROW_FIELDS if key not in long]
     cells = "".join(f"<tr>{''.join(pairs[k : k + 2])}</tr>" for k in range(0, len(pairs), 2))
-    for key, label, digits in ROW_FIELDS:
-        if key in ("warnings", "input_sha256"):
-            cells += (f"<tr><th>{html.escape(label)}</th><td colspan='3' class='long'>"
-                      f"{html.escape(_fmt(row.get(key), digits))}</td></tr>")
+    warnings = row.get("warnings") or []
+    texts = {"input": html.escape(str(row.get("input", ""))), "input_sha256": html.escape(_fmt(row.get("input_sha256"))),
+             "warnings": "<br>".join(html.escape(str(w)) for w in warnings) if isinstance(warnings, list) and warnings
+             else html.escape(_fmt(warnings) if warnings else "none")}
+    for key, label in (("input", "input"), ("warnings", "warnings"), ("input_sha256", "input sha256")):
+        cells += f"<tr><th>{label}</th><td colspan='3' class='long'>{texts[key]}</td></tr>"
     pic = (f"<img alt='front and left views of {name}' src='{img_uri}'>" if img_uri
            else f"<div class='note' style='width:360px'>{html.escape(note or 'no views')}</div>")
     attrs = (f"data-row='{i}' data-order='{pos}' data-rank='{_data(rank)}' data-rms='{_data(row.get('residual_rms_cm'))}' "
@@ -512,11 +528,13 @@ def build_review(out_dir: str | os.PathLike, *, sheet_columns: int = 6, sheet_co
             log(f"review: {k + 1}/{min(budget, len(fitted))} fits drawn ({time.perf_counter() - t0:.1f} s)")
     sheet_ids = list(views_of)
     n_impl = sum(1 for r in rows if r.get("implausible"))
+    names, root = _display_names(rows)
     now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     body = [f"<h1>OmniFit review: {len(rows)} scans</h1>",
             f"<p class='note'>generated {now} from <code>{html.escape(str(out))}</code>; {len(fitted)} fitted, "
             f"{len(failed)} failed, {n_impl} implausible; options hash <code>{html.escape(str(data.get('options_hash', '–')))}</code>"
-            f"{'; command <code>' + html.escape(str(data['command'])) + '</code>' if data.get('command') else ''}</p>",
+            f"{'; command <code>' + html.escape(str(data['command'])) + '</code>' if data.get('command') else ''}"
+            f"{'; inputs under <code>' + html.escape(root) + '</code>' if root else ''}</p>",
             f"<p class='note'>{html.escape(ORDER_TEXT)}</p>",
             f"<p class='note'>The contact sheet <code>review.png</code> beside this page holds the worst {len(sheet_ids)} "
             f"fits in this order.</p>"]
@@ -540,7 +558,7 @@ def build_review(out_dir: str | os.PathLike, *, sheet_columns: int = 6, sheet_co
                 "<button data-key='input' onclick=\"sortFits('input')\">input name</button></div><div id='fits'>")
     for pos, i in enumerate(fitted):
         uri = _uri(images[i]) if i in images else None
-        body.append(_entry(i, pos, rows[i], ranks[i], uri, problems.get(i)))
+        body.append(_entry(i, pos, rows[i], names[i], ranks[i], uri, problems.get(i)))
     body.append("</div>")
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>OmniFit review: {len(rows)} scans</title>"
             f"<style>{_CSS}</style></head><body data-sorted='combined'>{''.join(body)}{_JS}</body></html>")
@@ -551,7 +569,7 @@ def build_review(out_dir: str | os.PathLike, *, sheet_columns: int = 6, sheet_co
     for pos, i in enumerate(fitted):
         if i in views_of:
             r = rows[i]
-            tiles.append((f"#{pos + 1} {_short(str(r.get('input', '')), 44)}\nrms {_fmt(_value(r, 'residual_rms_cm'))} cm  "
+            tiles.append((f"#{pos + 1} {_short(names[i], 44)}\nrms {_fmt(_value(r, 'residual_rms_cm'))} cm  "
                           f"far {_fmt(_value(r, 'cloud_far_share'), 3)}  spread {_fmt(_value(r, 'spread_median_cm'))} cm",
                           views_of[i]))
     if tiles:
