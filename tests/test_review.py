@@ -270,3 +270,45 @@ def test_review_of_200_fits_is_fast(open_model, tmp_path):
     print(f"review of 200 fits: {seconds:.1f} s, page {res['html'].stat().st_size / 1e6:.1f} MB")
     assert len(res["drawn"]) == 200 and not res["problems"]
     assert seconds < 60, seconds
+
+
+@pytest.mark.slow
+def test_review_of_the_batch_commands_output(open_model, tmp_path):
+    """The page of a real `omnifit fit scan DIR --out OUT` run: open-model scans, one of two people side by side
+    (a fit that cannot explain half the cloud) and an unreadable file; the two people come first, the file is listed."""
+    import torch
+    import trimesh
+
+    from omnifit.cli import main
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    faces = np.asarray(open_model.faces)
+
+    def body(seed):
+        rng = np.random.default_rng(seed)
+        p = open_model.zero_params(1)
+        p.betas = torch.as_tensor(rng.normal(0, 0.8, (1, p.betas.shape[1])), dtype=p.betas.dtype)
+        p.body_pose = p.body_pose + torch.as_tensor(rng.normal(0, 0.08, p.body_pose.shape), dtype=p.body_pose.dtype)
+        with torch.no_grad():
+            return open_model(p).vertices[0].double().numpy()
+
+    for k in range(3):
+        trimesh.Trimesh(body(k), faces, process=False).export(scans / f"person_{k}.ply")
+    a, b = body(7), body(8) + [0.7, 0.0, 0.0]
+    trimesh.Trimesh(np.concatenate([a, b]), np.concatenate([faces, faces + len(a)]), process=False).export(
+        scans / "two_people.ply")
+    (scans / "broken.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n0 0")
+    out = tmp_path / "out"
+    main(["fit", "scan", str(scans), "--out", str(out), "--points", "3000"])
+    res = build_review(out)
+    rows = read_fits(out)["rows"]
+    assert [Path(rows[i]["input"]).name for i in res["failed"]] == ["broken.ply"]
+    fitted = [i for i in res["order"] if rows[i]["status"] == "ok"]
+    assert Path(rows[fitted[0]]["input"]).name == "two_people.ply" and len(fitted) == 4
+    assert res["drawn"] == fitted and not res["problems"]
+    page = res["html"].read_text()
+    assert [int(m) for m in re.findall(r"<div class='fit' data-row='(\d+)'", page)] == fitted
+    assert "broken.ply: cannot read" in page
+    for b64 in _uris(page):
+        assert _decode(b64).size > 0
