@@ -27,6 +27,7 @@ SIGTERM or SIGKILL leaves only whole files; the next run finishes the rest.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import glob
@@ -55,7 +56,7 @@ from omnifit_model.fitting.plausibility import (
 
 __all__ = ["BatchOptions", "ScanInput", "PreparedScan", "ScanFit", "ROW_FIELDS", "FAR_M", "REVIEW_POINTS",
            "find_scans", "prepare", "fit_files", "scan_summary", "row_of", "write_scan", "write_tables",
-           "completed_row", "write_outputs", "review_arrays", "EXIT_FAILED"]
+           "completed_row", "remove_temporaries", "write_outputs", "review_arrays", "EXIT_FAILED"]
 
 #: exit code of a batch in which some inputs failed (unreadable, wrong units, too few points): their rows say why
 EXIT_FAILED = 4
@@ -326,8 +327,9 @@ def _loaded(inputs: list[ScanInput | PreparedScan], options: BatchOptions, ahead
             if isinstance(item, BaseException):  # pragma: no cover
                 raise item
             yield item
-    finally:
+    finally:  # the thread must be gone before the interpreter exits (a native library still running aborts it)
         stop.set()
+        th.join()
 
 
 # ----------------------------------------------------------------------------- fitting
@@ -369,17 +371,14 @@ def fit_files(files: Iterable[str | Path | ScanInput | PreparedScan], options: B
         yield from sorted([*outs, *failed], key=lambda s: order[s.input])
         failed.clear()
 
-    for item in _loaded(items, options, ahead=batch_size):
-        if isinstance(item, ScanFit):
+    with contextlib.closing(_loaded(items, options, ahead=batch_size)) as loaded:
+        for item in loaded:
             timings["load"] += item.seconds
-            failed.append(item)
-        else:
-            timings["load"] += item.seconds
-            pending.append(item)
-        if len(pending) + len(failed) >= batch_size:
-            yield from flush(pending)
-            pending = []
-    yield from flush(pending)
+            (failed if isinstance(item, ScanFit) else pending).append(item)
+            if len(pending) + len(failed) >= batch_size:
+                yield from flush(pending)
+                pending = []
+        yield from flush(pending)
 
 
 class _Fitter:
@@ -560,6 +559,7 @@ def write_scan(out_dir: str | Path, item: ScanFit, faces: np.ndarray, options_ha
     from omnifit_data.body.fileio import atomic_write, write_json
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out)
     write_outputs(out, item.fit, faces)
     buf = io.BytesIO()
     np.savez(buf, **item.review)
@@ -567,6 +567,16 @@ def write_scan(out_dir: str | Path, item: ScanFit, faces: np.ndarray, options_ha
         f.write(buf.getvalue())
     item.summary["options_hash"] = options_hash
     return write_json(out / "summary.json", item.summary)
+
+
+def remove_temporaries(folder: str | Path) -> int:
+    """Delete the temporary files that a killed run's atomic writes left in ``folder``; returns how many."""
+    n = 0
+    for stale in Path(folder).glob(".*.tmp"):
+        if any(stale.name.startswith(f".{name}.") for name in (*_OUTPUTS, "fits.json", "fits.csv")):
+            stale.unlink(missing_ok=True)
+            n += 1
+    return n
 
 
 def completed_row(out_dir: str | Path, inp: ScanInput, options_hash: str) -> dict | None:

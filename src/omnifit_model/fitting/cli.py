@@ -12,6 +12,7 @@ written, flagged, and the command exits with 3 so that a script notices.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -83,6 +84,9 @@ def register(subparsers) -> None:
                          "of them or globs (quote them: 'scans/**/*.ply')")
     sc.add_argument("--batch-size", type=int, default=16, metavar="N",
                     help="clouds per network and fitter batch when fitting several scans (default 16)")
+    sc.add_argument("--review", action="store_true",
+                    help="with several scans: also write OUT/review.html and the contact sheet OUT/review.png, worst "
+                         "fits first (as `omnifit fit review OUT`)")
     sc.add_argument("--method", choices=tuple(SCAN_METHODS), default=None,
                     help="omnifit (default): the landmark network, then the fast fit with its confidences; icp: the "
                          "optimisation baseline (Chamfer, coarse to fine)")
@@ -116,6 +120,19 @@ def register(subparsers) -> None:
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
     sc.set_defaults(func=_run_scan)
+
+    rv = subparsers.add_parser(
+        "review", help="the review page of a folder of fits (review.html and a contact sheet), worst first",
+        description="Write OUT/review.html (self-contained, opens offline) and OUT/review.png for the fits that "
+                    "`omnifit fit scan FOLDER --out OUT` wrote: each scan's cloud over its fitted body from the front "
+                    "and the side, coloured by its distance to the body, with its summary row; failed scans first, "
+                    "then the fits by their mean rank over residual, far-point share and landmark spread.",
+        epilog="Exit codes: 0 written, 2 not a folder of fits.")
+    rv.add_argument("out", metavar="OUT", help="the --out folder of a `fit scan` run over several scans (holds fits.json)")
+    rv.add_argument("--limit", type=int, default=None, metavar="N",
+                    help="draw views for the worst N fits only (every scan keeps its row); default: all")
+    rv.add_argument("--sheet", type=int, default=24, metavar="N", help="fits on the contact sheet (default 24)")
+    rv.set_defaults(func=_run_review)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -480,6 +497,8 @@ def _run_scan(args: argparse.Namespace) -> int:
     single = len(args.scan_files) == 1 and not Path(args.scan_files[0]).is_dir() and not (set("*?[") & set(args.scan_files[0]))
     if args.cameras and not args.images:
         raise ValueError(f"--camera given {len(args.cameras)} time(s) without --image")
+    if args.review and single:
+        raise ValueError("--review goes with several scans (files, a folder or a glob): it pages through fits.json")
     if args.images:
         if not single:
             raise ValueError("--image goes with a single scan file (its views), not with several scans")
@@ -573,11 +592,19 @@ def _run_batch(args, inputs, options) -> int:
     import dataclasses
 
     from omnifit_data.progress import progress
-    from omnifit_model.batch import completed_row, fit_files, row_of, write_scan, write_tables
+    from omnifit_model.batch import (
+        completed_row,
+        fit_files,
+        remove_temporaries,
+        row_of,
+        write_scan,
+        write_tables,
+    )
 
     t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out)
     digest = options.digest()
     header = {"schema": 1, "command": "omnifit fit scan", "options": dataclasses.asdict(options), "options_hash": digest}
     rows: dict[int, dict] = {}
@@ -601,9 +628,10 @@ def _run_batch(args, inputs, options) -> int:
 
     written = 0
     try:
-        with progress(len(inputs), completed=len(rows), label=f"fit scan -> {out}", unit="scans") as advance:
-            for item in fit_files(todo, options, pipeline=pipe, model=model, batch_size=args.batch_size, log=log,
-                                  timings=timings):
+        fits = fit_files(todo, options, pipeline=pipe, model=model, batch_size=args.batch_size, log=log, timings=timings)
+        with progress(len(inputs), completed=len(rows), label=f"fit scan -> {out}", unit="scans") as advance, \
+                contextlib.closing(fits):
+            for item in fits:
                 k = index[item.input]
                 if item.error:
                     rows[k] = row_of(item.input, {"options_hash": digest}, None, item.error, item.seconds)
@@ -629,9 +657,28 @@ def _run_batch(args, inputs, options) -> int:
          f"{len(implausible)} implausible, {wall:.1f} s; stages [s]: " +
          ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     _say(f"wrote {out / 'fits.csv'}, {out / 'fits.json'}")
+    if args.review:
+        _review(out, None, 24)
     if failed:
         return EXIT_FAILED
     return EXIT_IMPLAUSIBLE if implausible else 0
+
+
+def _review(out: Path, limit: int | None, sheet: int) -> None:
+    from omnifit_model.review import build_review
+
+    res = build_review(out, sheet_count=sheet, limit=limit, log=_say)
+    _say(f"wrote {res['html']} and {res['png']} (contact sheet: the worst {len(res['sheet'])} fits; "
+         f"{res['seconds']:.1f} s)")
+
+
+def _run_review(args: argparse.Namespace) -> int:
+    if args.limit is not None and args.limit < 1:
+        raise ValueError(f"--limit must be >= 1, got {args.limit}")
+    if args.sheet < 1:
+        raise ValueError(f"--sheet must be >= 1, got {args.sheet}")
+    _review(Path(args.out), args.limit, args.sheet)
+    return 0
 
 
 def _run_scan_views(args: argparse.Namespace, up) -> int:
