@@ -34,6 +34,18 @@ from typing import Any
 
 import numpy as np
 
+from omnifit_data.fps import farthest_point_sampling_grid
+from omnifit_data.meshclean import clean_mesh_fast
+from omnifit_data.scanformats import (
+    Geometry,
+    as_faces,
+    as_points,
+    check_not_empty,
+    read_obj,
+    read_ply,
+    read_trimesh,
+)
+
 __all__ = ["UNIT_SCALE", "SAMPLINGS", "MESH_SUFFIXES", "SCAN_SUFFIXES", "ScanCloud", "load_geometry", "clean_mesh", "sample_elimination",
            "prepare_scan"]
 
@@ -73,93 +85,113 @@ class ScanCloud:
 # ---------------------------------------------------------------------------------------------
 # loading
 # ---------------------------------------------------------------------------------------------
-_VERTEX_KEYS = ("vertices", "verts", "v", "points", "v_posed")
+_VERTEX_KEYS = ("vertices", "verts", "v", "points", "v_posed", "xyz")
 _FACE_KEYS = ("faces", "f", "triangles")
+_NORMAL_KEYS = ("normals", "vertex_normals")
 
 
-def _from_mapping(d: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray | None]:
+def _from_mapping(d: dict[str, Any], where: str) -> Geometry:
     vk = next((k for k in _VERTEX_KEYS if k in d), None)
     if vk is None:
         raise ValueError(f"{where}: no vertex field (looked for {list(_VERTEX_KEYS)}; found {sorted(d)})")
     fk = next((k for k in _FACE_KEYS if k in d and d[k] is not None), None)
-    return np.asarray(d[vk]), (np.asarray(d[fk]) if fk is not None else None)
+    v, normals, info = as_points(d[vk], where, vk)
+    faces = None
+    if fk is not None:
+        faces, finfo = as_faces(d[fk], len(v), where)
+        info.update(finfo)
+    nk = next((k for k in _NORMAL_KEYS if k in d and d[k] is not None), None)
+    if faces is None and normals is None and nk is not None and np.shape(d[nk]) == v.shape:
+        normals = np.asarray(d[nk], np.float64)
+    return Geometry(v, faces, normals, info)
 
 
-def load_geometry(source: Any) -> tuple[np.ndarray, np.ndarray | None, str]:
-    """``(vertices [V,3] float64, faces [F,3] int64 or None, source name)`` of a path, pair or array.
-
-    Raises FileNotFoundError for a missing file and ValueError (naming the file and field) for an
-    unreadable one.
-    """
+def _load(source: Any) -> tuple[Geometry, str]:
+    """The :class:`~omnifit_data.scanformats.Geometry` of a path, pair or array, and its name."""
     if isinstance(source, str | os.PathLike):
         path = Path(source)
         if not path.is_file():
             raise FileNotFoundError(f"scan not found: {path}")
         suffix = path.suffix.lower()
         where = str(path)
+        if suffix in SCAN_SUFFIXES:
+            check_not_empty(path)
         if suffix == ".npz":
             from omnifit_data.npz import read_npz
 
-            v, f = _from_mapping(read_npz(path), where)
+            g = _from_mapping(read_npz(path), where)
+            g.info["format"] = "npz"
         elif suffix == ".npy":
             from omnifit_data.npz import read_npy
 
-            v, f = read_npy(path), None
+            v, normals, info = as_points(read_npy(path), where)
+            g = Geometry(v, None, normals, {"format": "npy", **info})
         elif suffix == ".pkl":
             from omnifit_data.body.modelfile import read_pickle
 
             d = read_pickle(path)
             if not isinstance(d, dict):
                 raise ValueError(f"{where}: expected a dict with vertices (and faces), got {type(d).__name__}")
-            v, f = _from_mapping(d, where)
+            g = _from_mapping(d, where)
+            g.info["format"] = "pkl"
+        elif suffix == ".obj":
+            g = read_obj(path)
+        elif suffix == ".ply":
+            g = read_ply(path)
         elif suffix in MESH_SUFFIXES:
-            v, f = _trimesh_load(path)
+            g = read_trimesh(path)
         else:
             raise ValueError(f"{where}: unknown scan file type '{suffix}' (expected one of {list(SCAN_SUFFIXES)})")
     elif isinstance(source, tuple | list) and len(source) == 2 and not np.isscalar(source[0]):
         where = "array"
-        v, f = np.asarray(source[0]), (None if source[1] is None else np.asarray(source[1]))
+        v, normals, info = as_points(source[0], where, "vertices")
+        faces = None
+        if source[1] is not None:
+            faces, finfo = as_faces(source[1], len(v), where)
+            info.update(finfo)
+        g = Geometry(v, faces, normals if faces is None else None, info)
     else:
         where = "array"
-        v, f = np.asarray(source), None
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise ValueError(f"{where}: vertices/points must be [N,3] with N > 0, got shape {list(v.shape)}")
-    v = v.astype(np.float64)
-    if not np.isfinite(v).all():
-        raise ValueError(f"{where}: vertices/points hold {int((~np.isfinite(v)).any(1).sum())} non-finite rows")
-    if f is not None:
-        if f.size == 0:
-            f = None
-        elif f.ndim != 2 or f.shape[1] != 3:
-            raise ValueError(f"{where}: faces must be [F,3] triangles, got shape {list(f.shape)}")
-        elif f.min() < 0 or f.max() >= len(v):
-            raise ValueError(f"{where}: faces index vertices outside [0, {len(v) - 1}]")
-        else:
-            f = f.astype(np.int64)
-    return v, f, where
+        v, normals, info = as_points(source, where)
+        g = Geometry(v, None, normals, info)
+    return _drop_non_finite(g, where), where
 
 
-def _trimesh_load(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    import trimesh
+def _drop_non_finite(g: Geometry, where: str) -> Geometry:
+    """Drop vertices with a NaN or infinite coordinate (a depth sensor's missing returns) and the faces on them."""
+    v = g.vertices
+    if len(v) == 0:
+        raise ValueError(f"{where}: no vertices/points")
+    ok = np.isfinite(v).all(1)
+    if g.normals is not None:
+        n = np.linalg.norm(g.normals, axis=1, keepdims=True)
+        good = np.isfinite(n[:, 0]) & (n[:, 0] > 0)
+        g.normals = np.divide(g.normals, n, out=np.zeros_like(g.normals), where=good[:, None]) if good.all() else None
+    if ok.all():
+        return g
+    if not ok.any():
+        raise ValueError(f"{where}: every one of the {len(v)} vertices/points has a non-finite coordinate")
+    g.info["non_finite_dropped"] = int((~ok).sum())
+    if g.faces is not None:
+        keep_f = ok[g.faces].all(1)
+        g.info["non_finite_faces_dropped"] = int((~keep_f).sum())
+        new = np.cumsum(ok) - 1
+        g.faces = new[g.faces[keep_f]] if keep_f.any() else None
+    g.vertices = v[ok]
+    if g.normals is not None:
+        g.normals = g.normals[ok]
+    return g
 
-    try:
-        obj = trimesh.load(str(path), process=False)
-    except Exception as e:  # trimesh raises many types for broken files
-        raise ValueError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
-    if isinstance(obj, trimesh.Scene):
-        if not obj.geometry:
-            raise ValueError(f"{path}: the scene holds no geometry")
-        meshes = [g for g in obj.dump() if isinstance(g, trimesh.Trimesh)]  # transforms applied
-        if meshes:
-            m = trimesh.util.concatenate(meshes)
-            return np.asarray(m.vertices), np.asarray(m.faces)
-        pts = [np.asarray(g.vertices) for g in obj.dump()]
-        return np.concatenate(pts), None
-    if isinstance(obj, trimesh.Trimesh):
-        return np.asarray(obj.vertices), (np.asarray(obj.faces) if len(obj.faces) else None)
-    if hasattr(obj, "vertices"):  # PointCloud
-        return np.asarray(obj.vertices), None
-    raise ValueError(f"{path}: holds a {type(obj).__name__}, not a mesh or a point cloud")
+
+def load_geometry(source: Any) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """``(vertices [V,3] float64, faces [F,3] int64 or None, source name)`` of a path, pair or array
+    (module doc, step 1; the readers: :mod:`omnifit_data.scanformats`).
+
+    Raises FileNotFoundError for a missing file and ValueError (one line naming the file and what is
+    wrong) for an unreadable one.
+    """
+    g, where = _load(source)
+    return g.vertices, g.faces, where
 
 
 # ---------------------------------------------------------------------------------------------
@@ -167,7 +199,10 @@ def _trimesh_load(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 # ---------------------------------------------------------------------------------------------
 def clean_mesh(vertices: np.ndarray, faces: np.ndarray, merge_distance: float = 1e-5,
                debris: float = 0.05) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    """Clean a triangle mesh with pymeshlab (module doc, step 3). Metres in, metres out.
+    """Clean a triangle mesh as MeshLab's filters do (module doc, step 3). Metres in, metres out.
+
+    The filters' results, computed in numpy (:func:`omnifit_data.meshclean.clean_mesh_fast`: the same
+    vertices, faces and counts as the pymeshlab chain, about 6x faster; a 1M-vertex scan in seconds).
 
     Args:
         vertices: Vx3 float positions, metres. faces: Fx3 int triangles.
@@ -176,45 +211,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, merge_distance: float = 
     Returns:
         (vertices [V',3] float64, faces [F',3] int64, report dict of counts).
     """
-    import pymeshlab
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(vertices, np.float64), face_matrix=np.asarray(faces, np.int32)))
-    rep: dict[str, int] = {"vertices_in": int(len(vertices)), "faces_in": int(len(faces))}
-
-    def counts() -> tuple[int, int]:
-        m = ms.current_mesh()
-        return m.vertex_number(), m.face_number()
-
-    v0, _ = counts()
-    if merge_distance > 0:
-        ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(float(merge_distance)))
-    v1, f1 = counts()
-    rep["merged_vertices"] = v0 - v1
-    ms.meshing_remove_duplicate_faces()
-    v2, f2 = counts()
-    rep["duplicate_faces"] = f1 - f2
-    ms.meshing_remove_null_faces()
-    v3, f3 = counts()
-    rep["null_faces"] = f2 - f3
-    ms.meshing_remove_unreferenced_vertices()
-    v4, f4 = counts()
-    rep["unreferenced_vertices"] = v3 - v4
-    before = _components(ms)
-    if debris > 0 and f4 > 0:
-        ms.meshing_remove_connected_component_by_diameter(mincomponentdiag=pymeshlab.PercentageValue(100.0 * debris),
-                                                          removeunref=True)
-    v5, f5 = counts()
-    after = _components(ms)
-    rep.update(debris_components=before - after, debris_faces=f4 - f5, vertices_out=v5, faces_out=f5, components_out=after)
-    m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64), rep
-
-
-def _components(ms) -> int:
-    if ms.current_mesh().face_number() == 0:
-        return 0
-    return int(ms.get_topological_measures()["connected_components_number"])
+    return clean_mesh_fast(vertices, faces, merge_distance=merge_distance, debris=debris)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,22 +296,22 @@ def prepare_scan(source: Any, num_points: int = 5000, seed: int = 0, units: str 
         raise ValueError(f"sampling must be one of {list(SAMPLINGS)}, got {sampling!r}")
     if isinstance(num_points, bool) or not isinstance(num_points, int | np.integer) or num_points < 1:
         raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
-    v, f, where = load_geometry(source)
-    v = v * UNIT_SCALE[units]
+    g, where = _load(source)
+    v, f = g.vertices * UNIT_SCALE[units], g.faces
     rng = np.random.default_rng(seed)
-    report: dict[str, Any] = {"units": units, "sampling": sampling, "seed": int(seed), "num_points": int(num_points)}
+    report: dict[str, Any] = {"units": units, "sampling": sampling, "seed": int(seed), "num_points": int(num_points),
+                              **g.info}
     if f is None:
-        report.update(vertices_in=int(len(v)), faces_in=0)
+        report.update(vertices_in=int(len(v)), faces_in=0, normals_from_file=g.normals is not None)
         if len(v) <= num_points:
-            pts = v
+            keep = np.arange(len(v))
         elif sampling == "area":
-            pts = v[np.sort(rng.choice(len(v), num_points, replace=False))]
+            keep = np.sort(rng.choice(len(v), num_points, replace=False))
         else:  # Poisson-disk-like subset of a cloud: FPS (no surface area to size the disks by)
-            from omnifit_data.body.landmarks import farthest_point_sampling
-
-            pts = v[np.sort(farthest_point_sampling(v, num_points, seed=int(rng.integers(2**63))))]
-        return ScanCloud(points=pts.astype(np.float32), normals=None, mesh=None, units=units, source=where,
-                         report=report)
+            keep = np.sort(farthest_point_sampling_grid(v, num_points, seed=int(rng.integers(2**63))))
+        return ScanCloud(points=v[keep].astype(np.float32),
+                         normals=None if g.normals is None else g.normals[keep].astype(np.float32), mesh=None,
+                         units=units, source=where, report=report)
     if clean:
         v, f, rep = clean_mesh(v, f, merge_distance=merge_distance, debris=debris)
         report.update(rep)
