@@ -93,7 +93,7 @@ def test_batch_rows_units_and_bad_files(scans, tmp_path, capsys):
         folder = out / r["output"]
         assert sorted(p.name for p in folder.iterdir()) == ["body.obj", "params.npz", "review.npz", "summary.json"]
         with np.load(folder / "review.npz") as z:
-            assert z["points"].shape == (3000, 3) and np.median(z["distance"]) < 0.02
+            assert z["points"].shape == (2048, 3) and np.median(z["distance"]) < 0.02
     assert rows["s0.obj"]["output"] == "sub/s0"
     assert rows["cm.npy"]["status"] == "failed" and "--units cm" in rows["cm.npy"]["error"]
     assert rows["broken.ply"]["status"] == "failed" and "broken.ply" in rows["broken.ply"]["error"]

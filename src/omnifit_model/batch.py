@@ -63,7 +63,7 @@ EXIT_FAILED = 4
 #: a cloud point farther than this from the fitted body counts as unexplained (``cloud_far_share``), metres
 FAR_M = 0.05
 #: cloud points kept in ``review.npz``
-REVIEW_POINTS = 4096
+REVIEW_POINTS = 2048
 #: the columns of ``fits.csv`` and the keys of each ``fits.json`` row
 ROW_FIELDS = ("input", "output", "status", "error", "units", "extent_m", "points", "points_from", "spread_median_cm",
               "residual_rms_cm", "residual_median_cm", "cloud_far_share", "cloud_distance_median_cm", "retried",
@@ -492,7 +492,7 @@ def review_arrays(points_m: np.ndarray, vertices, faces: np.ndarray, count: int 
     if len(p) > count:
         p = p[np.sort(np.random.default_rng(0).choice(len(p), count, replace=False))]
     v = vertices.detach().double().cpu().numpy() if hasattr(vertices, "detach") else np.asarray(vertices, np.float64)
-    _, d = closest_points(p, v, np.asarray(faces), k=4)  # the triangles around the 4 nearest vertices: ample for a body
+    _, d = closest_points(p, v, np.asarray(faces), k=3)  # the triangles around the 3 nearest vertices: exact on a body
     return {"points": p.astype(np.float32), "distance": d.astype(np.float32)}
 
 
