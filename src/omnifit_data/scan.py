@@ -3,24 +3,32 @@
 One function, :func:`prepare_scan`, serves the CAPE and 4D-DRESS adapters, ``omnifit fit scan`` and
 the landmark pipeline:
 
-1. **Load**: a path (``.ply``, ``.obj``, ``.glb``/``.gltf``, ``.off``, ``.stl`` through trimesh, a
-   scene's meshes joined with their transforms; ``.npz`` with ``vertices``/``faces`` or ``points``;
+1. **Load** (:mod:`omnifit_data.scanformats`): a path (``.obj`` by our own reader: one mesh from the whole
+   file, polygons fan-triangulated, relative negative indices, materials and textures read over;
+   ``.ply`` meshes and point clouds; ``.glb``/``.gltf``, ``.off``, ``.stl`` through trimesh, a scene's
+   meshes joined with their node transforms; ``.npz`` with ``vertices``/``faces`` or ``points``;
    ``.npy`` points; ``.pkl`` with ``vertices``/``faces`` read by the restricted unpickler, e.g. a
-   4D-DRESS ``Meshes_pkl`` file), a ``(vertices, faces)`` pair, or an Nx3 points array.
+   4D-DRESS ``Meshes_pkl`` file), a ``(vertices, faces)`` pair, or an Nx3 points array. An Nx6 cloud is
+   xyz followed by colours or normals: xyz is taken (and the report says which the rest looked like);
+   a cloud's normals are kept where the file names them (PLY ``nx ny nz``, ``.npz`` ``normals``).
+   Vertices with a NaN or infinite coordinate (a depth sensor's missing returns) are dropped with the
+   faces on them. A bad file is one ``ValueError`` line naming the file and what is wrong.
 2. **Units**: ``units`` (``m``, ``cm``, ``mm``: CAPE's raw scans are millimetres) scales to metres
    first, so every threshold below is in metres.
-3. **Clean** (meshes, with pymeshlab): merge vertices closer than ``merge_distance`` (duplicated
-   seam vertices), remove duplicate faces, zero-area faces and unreferenced vertices, then remove
-   *debris*: connected components whose bounding-box diagonal is below ``debris`` times the whole
-   mesh's (a floating fragment, scanner noise). Components as large as a shoe or a garment stay,
-   so generated meshes made of several overlapping, non-manifold pieces keep all of them.
-   Nothing is re-triangulated or re-oriented.
+3. **Clean** (meshes: MeshLab's filters, computed in numpy by :mod:`omnifit_data.meshclean` with the same
+   results as the pymeshlab chain, a 1M-vertex scan in seconds): merge vertices closer than
+   ``merge_distance`` (duplicated seam vertices), remove duplicate faces, zero-area faces and
+   unreferenced vertices, then remove *debris*: connected components whose bounding-box diagonal is
+   below ``debris`` times the whole mesh's (a floating fragment, scanner noise). Components as large as
+   a shoe or a garment stay, so generated meshes made of several overlapping, non-manifold pieces keep
+   all of them. Nothing is re-triangulated or re-oriented.
 4. **Sample** ``num_points`` points from ``numpy.random.default_rng(seed)``:
    ``"area"``: i.i.d. area-uniform (:func:`omnifit_data.synth.surface.sample_surface`, as a
    synthetic sample's cloud); ``"poisson"``: a Poisson-disk set, evenly spread: weighted sample
    elimination (:func:`sample_elimination`) of ``4 * num_points`` area-uniform candidates. A point
    cloud input is subsampled (``area``: a seeded random subset; ``poisson``: farthest-point
-   sampling); with fewer points than asked it is returned whole.
+   sampling, :func:`omnifit_data.fps.farthest_point_sampling_grid`, exact and fast on millions of
+   points); with fewer points than asked it is returned whole.
 
 The same source, settings and seed give the same points, bit for bit.
 """
@@ -63,15 +71,28 @@ class ScanCloud:
 
     Attributes:
         points: Nx3 float32 points, metres.
-        normals: Nx3 float32 unit normals (interpolated vertex normals of the mesh), or None for a cloud input
-            without normals.
+        normals: Nx3 float32 unit normals (interpolated vertex normals of the mesh; a cloud's own normals
+            where its file has them), or None for a cloud input without normals.
         mesh: the cleaned mesh ``(vertices [V,3] float32 m, faces [F,3] int64)``, or None for a cloud.
         units: the units the source was in.
         source: where the scan came from (a path, or ``"array"``).
-        report: what loading and cleaning did: counts before/after each step (``vertices_in``,
-            ``merged_vertices``, ``duplicate_faces``, ``null_faces``, ``unreferenced_vertices``,
-            ``debris_components``, ``debris_faces``, ``vertices_out``, ``faces_out``, ``components_out``)
-            and the sampling (``sampling``, ``seed``, ``num_points``).
+        report: what loading and cleaning did (JSON values):
+
+            - the request: ``units``, ``sampling``, ``seed``, ``num_points``;
+            - what the file held (keys present only where they apply): ``format`` (``obj``, ``ply``,
+              ``glb``, ``npz``, ... ; absent for arrays), ``vertex_colors`` / ``vertex_normals``
+              (the file has them; colours are not used), ``materials`` (an OBJ's distinct ``usemtl``
+              names; textures are never read), ``meshes_joined`` (a scene's meshes, instances
+              counted, joined into one), ``polygons_triangulated`` (quads / polygons split into
+              triangles), ``relative_indices`` (an OBJ with negative indices), ``xyz_of_columns``
+              (6: xyz taken from an Nx6 array) with ``extra_columns`` (``normals``, used as the
+              cloud's normals; ``colors``; ``unknown``), ``xyz_from_fields`` (a table with x/y/z
+              fields), ``non_finite_dropped`` / ``non_finite_faces_dropped``; for a cloud
+              ``normals_from_file``;
+            - counts before/after each cleaning step (``vertices_in``, ``faces_in``,
+              ``merged_vertices``, ``duplicate_faces``, ``null_faces``, ``unreferenced_vertices``,
+              ``debris_components``, ``debris_faces``, ``vertices_out``, ``faces_out``,
+              ``components_out``; a cloud: ``vertices_in`` and ``faces_in`` = 0).
     """
 
     points: np.ndarray
@@ -136,10 +157,11 @@ def _load(source: Any) -> tuple[Geometry, str]:
             g.info["format"] = "pkl"
         elif suffix == ".obj":
             g = read_obj(path)
-        elif suffix == ".ply":
-            g = read_ply(path)
         elif suffix in MESH_SUFFIXES:
-            g = read_trimesh(path)
+            g = read_ply(path) if suffix == ".ply" else read_trimesh(path)
+            if g.faces is not None:
+                g.faces, finfo = as_faces(g.faces, len(g.vertices), where)
+                g.info.update(finfo)
         else:
             raise ValueError(f"{where}: unknown scan file type '{suffix}' (expected one of {list(SCAN_SUFFIXES)})")
     elif isinstance(source, tuple | list) and len(source) == 2 and not np.isscalar(source[0]):

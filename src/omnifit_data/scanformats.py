@@ -87,11 +87,14 @@ def _select_lines(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, which: 
     return text, off
 
 
-def _parse(text: bytes, dtype: type) -> np.ndarray:
-    """Every whitespace-separated number of ``text`` (stops at the first unreadable one)."""
+def _parse(text: bytes, dtype: type) -> np.ndarray | None:
+    """Every whitespace-separated number of ``text``, or None where one cannot be read."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # "could not be read to its end": we check the count
-        return np.fromstring(text, dtype=dtype, sep=" ")
+        warnings.simplefilter("error", DeprecationWarning)  # numpy < 2.3 only warns on unreadable text
+        try:
+            return np.fromstring(text, dtype=dtype, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
 
 
 def _first_bad_line(path: Path, lines: list[tuple[int, bytes]], kind: str, parse) -> str:
@@ -140,7 +143,7 @@ def read_obj(path: str | Path) -> Geometry:
         voff = np.concatenate([[0], np.flatnonzero(vbytes == 10)[:-1] + 1])
     vcount = _token_counts(np.frombuffer(vtext, np.uint8), voff)
     values = _parse(vtext, np.float64) if vcount.sum() else np.zeros(0)
-    if len(values) != vcount.sum() or (vcount < 3).any():
+    if values is None or len(values) != vcount.sum() or (vcount < 3).any():
         bad = np.flatnonzero(vcount < 3)
         if len(bad):
             raise ValueError(f"{path}: line {line_no[bad[0]] + 1}: a vertex with {vcount[bad[0]]} coordinates (expected x y z)")
@@ -170,7 +173,7 @@ def read_obj(path: str | Path) -> Geometry:
     foff = np.concatenate([[0], np.flatnonzero(fbytes == 10)[:-1] + 1])
     fcount = _token_counts(fbytes, foff)
     idx = _parse(ftext, np.int64) if fcount.sum() else np.zeros(0, np.int64)
-    if len(idx) != fcount.sum() or (fcount < 3).any():
+    if idx is None or len(idx) != fcount.sum() or (fcount < 3).any():
         bad = np.flatnonzero(fcount < 3)
         if len(bad):
             raise ValueError(f"{path}: line {f_no[bad[0]] + 1}: a face with {fcount[bad[0]]} vertices (at least 3)")
@@ -241,6 +244,16 @@ def _ply_header(path: Path) -> tuple[str, dict[str, int], dict[str, list[str]]]:
     return fmt, counts, props
 
 
+def _rows(element: dict | None) -> int | None:
+    """Rows trimesh read for a PLY element (its data: a record array, or a dict of columns from ASCII)."""
+    if not element or element.get("data") is None:
+        return None
+    data = element["data"]
+    if isinstance(data, dict):
+        return min((len(c) for c in data.values()), default=0)
+    return len(data)
+
+
 def read_ply(path: str | Path) -> Geometry:
     """A PLY mesh or point cloud (module doc)."""
     import trimesh
@@ -259,8 +272,9 @@ def read_ply(path: str | Path) -> Geometry:
             raise ValueError(f"{path}: truncated or damaged {fmt.replace('_', ' ')} PLY ({what})") from None
         raise ValueError(f"{path}: cannot read this PLY ({type(e).__name__}: {e})") from None
     raw = getattr(obj, "metadata", {}).get("_ply_raw", {})
-    got_v = len(raw["vertex"]["data"]) if "vertex" in raw and raw["vertex"].get("data") is not None else len(obj.vertices)
-    got_f = len(raw["face"]["data"]) if "face" in raw and raw["face"].get("data") is not None else None
+    got_v = _rows(raw.get("vertex"))
+    got_v = len(obj.vertices) if got_v is None else got_v
+    got_f = _rows(raw.get("face"))
     if got_v != nv or (got_f is not None and got_f != nf):
         raise ValueError(f"{path}: truncated PLY ({what}, but holds {got_v} vertices"
                          f"{'' if got_f is None else f' and {got_f} faces'})")
@@ -271,7 +285,7 @@ def read_ply(path: str | Path) -> Geometry:
     faces = np.asarray(obj.faces, np.int64) if isinstance(obj, trimesh.Trimesh) and len(obj.faces) else None
     normals = None
     if faces is None and info["vertex_normals"] and "vertex" in raw:
-        d = raw["vertex"]["data"]
+        d = raw["vertex"]["data"]  # a record array (binary) or a dict of columns (ASCII)
         normals = np.stack([np.asarray(d[k], np.float64).reshape(-1) for k in ("nx", "ny", "nz")], axis=1)
     return Geometry(v, faces, normals, info)
 
