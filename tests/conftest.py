@@ -88,7 +88,7 @@ def tiny_landmark_checkpoint(open_model, tmp_path_factory):
 
     from omnifit_model.net.build import build_landmark_net, provenance
     from omnifit_model.net.landmark_net import LandmarkNetConfig
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     cfg = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1,
                             decoder_depth=1, tokenizer_hidden=16)

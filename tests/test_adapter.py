@@ -108,7 +108,7 @@ def test_legacy_files_read_as_tokens(shipped, tmp_path):
     """A file written before AdapterConfig.values existed (adapter-v1/v2: no 'values' in its config) loads as
     "tokens"; an unknown mode is a one-line error."""
     from omnifit_model.net.adapter import ADAPTER_FORMAT, base_provenance
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     base, _ = shipped
     net = AdapterNet(base, AdapterConfig(cnn_widths=(8, 8, 16, 16), values="tokens"))
@@ -243,7 +243,7 @@ def test_save_load_refuses_another_base(shipped, tmp_path, cloud):
     other = type(base)(base.config, base.template.clone())
     with pytest.raises(ValueError, match="field 'base_checksum' is .* trained on another base model"):
         load_adapter(tmp_path / "a.safetensors", other)
-    from omnifit_model.train.checkpoint import read_weights
+    from omnifit_model.net.weights import read_weights
 
     with pytest.raises(ValueError, match="metadata field 'format' is 'omnifit-image-adapter/1'"):
         read_weights(tmp_path / "a.safetensors")  # not a landmark network
@@ -257,7 +257,7 @@ def tiny_base(tmp_path_factory, open_model):
     """A tiny random landmark network saved like a trained one (the adapter trains on any base)."""
     from omnifit_model.net.build import build_landmark_net, provenance
     from omnifit_model.net.landmark_net import LandmarkNetConfig
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     cfg = LandmarkNetConfig(num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, decoder_depth=1, tokenizer_hidden=16)
     lset = open_model.landmarks(600)

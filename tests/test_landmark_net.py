@@ -15,7 +15,7 @@ from omnifit_model.net.build import (
 from omnifit_model.net.landmark_net import LandmarkNet, LandmarkNetConfig
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.tokenizer import farthest_point_sample, knn_group
-from omnifit_model.train.checkpoint import save_weights
+from omnifit_model.net.weights import save_weights
 
 TINY = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, decoder_depth=1,
                          tokenizer_hidden=16)
@@ -126,13 +126,13 @@ def test_weights_round_trip_and_refusals(open_model, tiny_npz, tmp_path):
     meta_bad = tmp_path / "o.safetensors"
     with pytest.raises(ValueError, match="another landmark set|landmarks.indices"):
         # the file claims seed 5, which gives other indices than those recorded: change the recorded seed to 0
-        from omnifit_model.train.checkpoint import read_weights
+        from omnifit_model.net.weights import read_weights
         t, m = read_weights(p_other)
         m["landmarks"]["seed"] = 0
         m.pop("format")
         load_landmark_net(save_weights(meta_bad, t, m), open_model)
     # another architecture
-    t, m = __import__("omnifit_model.train.checkpoint", fromlist=["read_weights"]).read_weights(path)
+    t, m = __import__("omnifit_model.net.weights", fromlist=["read_weights"]).read_weights(path)
     m["model"]["dim"] = 64
     m.pop("format")
     with pytest.raises(ValueError, match="do not match the architecture"):

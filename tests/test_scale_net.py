@@ -13,7 +13,8 @@ import torch
 from omnifit_model.net.normalize import normalize_cloud
 from omnifit_model.net.scale_build import load_scale_net, scale_provenance
 from omnifit_model.net.scale_net import ScaleNet, ScaleNetConfig
-from omnifit_model.train.checkpoint import SCALE_FORMAT, load_state, save_weights
+from omnifit_model.net.weights import SCALE_FORMAT, save_weights
+from omnifit_model.train.checkpoint import load_state
 from omnifit_model.train.config import load_scale_config
 from omnifit_model.train.loop import train
 
@@ -73,7 +74,7 @@ def test_compact_v1_is_unchanged_by_the_shared_encoder(open_model):
     from omnifit_model.net.build import load_landmark_net
 
     net, _, _ = load_landmark_net(ROOT / "src/omnifit_model/checkpoints/compact-v1.safetensors", open_model)
-    from omnifit_model.train.checkpoint import read_weights
+    from omnifit_model.net.weights import read_weights
 
     keys = list(net.state_dict())
     assert sorted(keys) == sorted(read_weights(ROOT / "src/omnifit_model/checkpoints/compact-v1.safetensors")[0])
@@ -141,7 +142,8 @@ def test_trainer_runs_and_resumes_bitwise(fake_shards, tmp_path):
     assert meta["task"] == "scale" and meta["input_points"] == 128 and net.config == cfg.model
     assert (tmp_path / "full" / "best.safetensors").is_file()
     # a run folder of another task (here: a landmark run's state) is not resumed
-    from omnifit_model.train.checkpoint import FORMAT, save_state
+    from omnifit_model.net.weights import FORMAT
+    from omnifit_model.train.checkpoint import save_state
 
     (tmp_path / "other").mkdir()
     save_state(tmp_path / "other" / "ckpt-last.pt", {**a, "format": FORMAT})

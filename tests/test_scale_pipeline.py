@@ -14,7 +14,7 @@ from omnifit_model.net.build import build_landmark_net, provenance
 from omnifit_model.net.landmark_net import LandmarkNetConfig
 from omnifit_model.net.scale_build import scale_provenance
 from omnifit_model.net.scale_net import ScaleNet, ScaleNetConfig
-from omnifit_model.train.checkpoint import SCALE_FORMAT, save_weights
+from omnifit_model.net.weights import SCALE_FORMAT, save_weights
 
 TINY_LM = LandmarkNetConfig(num_landmarks=600, num_tokens=16, group_size=8, dim=32, heads=2, encoder_depth=1, decoder_depth=1,
                             tokenizer_hidden=16)

@@ -184,7 +184,7 @@ def test_cli_train_export_curve(tiny_shards, tmp_path):
 
 def test_init_from_weights(tiny_shards, tmp_path):
     """A new run can start from exported weights (fresh optimizer); another architecture is refused."""
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     cfg = _cfg("schedule.steps=3", "optim.lr=1e-6", "optim.warmup_steps=0")
     train(cfg, tiny_shards, tmp_path / "a", progress=False)
@@ -295,7 +295,7 @@ def test_exact_resume_with_augmentations_and_recipe_change(tiny_shards, tmp_path
 
 
 def test_init_from_in_the_config(tiny_shards, tmp_path):
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     train(_cfg("schedule.steps=2"), tiny_shards, tmp_path / "a", progress=False)
     st = load_state(tmp_path / "a" / "ckpt-last.pt")

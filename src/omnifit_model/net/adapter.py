@@ -51,7 +51,7 @@ from omnifit_model.net.blocks import Attention
 from omnifit_model.net.camera import VIEW_VECTOR_DIM, check_camera, patch_rays, view_vector
 from omnifit_model.net.image_encoder import DinoViTConfig, build_image_encoder
 from omnifit_model.net.landmark_net import LandmarkNet, LandmarkOutput
-from omnifit_model.train.checkpoint import ADAPTER_FORMAT
+from omnifit_model.net.weights import ADAPTER_FORMAT
 
 __all__ = ["AdapterConfig", "AdapterNet", "ViewBatch", "prepare_views", "weights_checksum", "base_provenance",
            "ADAPTER_FORMAT", "save_adapter", "load_adapter"]
@@ -380,7 +380,7 @@ class AdapterNet(nn.Module):
 
 def save_adapter(path: str | Path, net: AdapterNet, meta: dict[str, Any], half: bool = True) -> Path:
     """The adapter's own weights and ``meta`` (with its config and the base's checksum) as one safetensors file."""
-    from omnifit_model.train.checkpoint import save_weights
+    from omnifit_model.net.weights import save_weights
 
     full = {**meta, "adapter": net.config.to_dict(), **base_provenance(net.base)}
     return save_weights(path, net.state_dict(), full, half=half, format=ADAPTER_FORMAT)
@@ -393,7 +393,7 @@ def base_provenance(base: LandmarkNet) -> dict[str, Any]:
 
 def load_adapter(path: str | Path, base: LandmarkNet) -> tuple[AdapterNet, dict[str, Any]]:
     """(adapter in eval mode on ``base``, its metadata); refuses a file trained on another base."""
-    from omnifit_model.train.checkpoint import read_weights
+    from omnifit_model.net.weights import read_weights
 
     tensors, meta = read_weights(path, format=ADAPTER_FORMAT)
     want = meta.get("base_checksum")

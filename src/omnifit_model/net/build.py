@@ -47,7 +47,7 @@ def checkpoint_body_checksum(path: str | Path) -> str:
         with safe_open(str(path), "pt") as f:
             meta = json.loads((f.metadata() or {}).get("omnifit") or "{}")
     except Exception as e:  # a damaged or foreign file: the weights reader's own check names what is wrong
-        from omnifit_model.train.checkpoint import read_weights
+        from omnifit_model.net.weights import read_weights
 
         read_weights(path)
         raise ValueError(f"{path}: not a readable OmniFit checkpoint ({type(e).__name__}: {e})") from None
@@ -61,7 +61,7 @@ def load_landmark_net(path: str | Path, body_model: BodyModel) -> tuple[Landmark
 
     Refuses a file made for another body model or landmark set, or for another architecture.
     """
-    from omnifit_model.train.checkpoint import read_weights
+    from omnifit_model.net.weights import read_weights
 
     tensors, meta = read_weights(path)
     if meta.get("body_model_checksum") != body_model.checksum:

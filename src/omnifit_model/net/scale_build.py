@@ -23,7 +23,7 @@ def load_scale_net(path: str | Path) -> tuple[ScaleNet, dict[str, Any]]:
     not match the architecture in the metadata.
     """
     from omnifit_model.net.build import load_matching
-    from omnifit_model.train.checkpoint import SCALE_FORMAT, read_weights
+    from omnifit_model.net.weights import SCALE_FORMAT, read_weights
 
     tensors, meta = read_weights(path, SCALE_FORMAT)
     if "model" not in meta:

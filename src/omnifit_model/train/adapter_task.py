@@ -36,6 +36,7 @@ import torch
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_data.configio import check_fields
 from omnifit_model.net.adapter import ADAPTER_FORMAT, AdapterConfig, ViewBatch, base_provenance
+from omnifit_model.train.batches import batch_generator, landmark_targets, open_shards
 from omnifit_model.train.config import (
     DataConfig,
     LossConfig,
@@ -47,7 +48,7 @@ from omnifit_model.train.config import (
     _from_sections,
     _positive,
 )
-from omnifit_model.train.tasks import LandmarkTask, _landmark_targets, _shards
+from omnifit_model.train.tasks import LandmarkTask
 
 __all__ = ["ViewSamplingConfig", "AdapterTrainConfig", "AdapterTask", "load_adapter_config", "shards_have_views",
            "batch_views"]
@@ -200,7 +201,7 @@ class AdapterTask(LandmarkTask):
         self._check_landmarks(data)
         fields, self.train_views = self._fields(data)
         self.ids = None
-        return _shards(data, fields, self.cfg, self.cfg.data.num_points, self.cfg.schedule.seed)
+        return open_shards(data, fields, self.cfg, self.cfg.data.num_points, self.cfg.schedule.seed)
 
     def _check_landmarks(self, data) -> None:
         from omnifit_data.shards.manifest import load_manifest
@@ -214,7 +215,7 @@ class AdapterTask(LandmarkTask):
     def val_dataset(self, val):
         fields, self.val_views = self._fields(val)
         self._check_landmarks(val)
-        return _shards(val, fields, self.cfg, self.cfg.data.val_points, 12345, train=False)
+        return open_shards(val, fields, self.cfg, self.cfg.data.val_points, 12345, train=False)
 
     def build(self):
         from omnifit_model.net.adapter import AdapterNet
@@ -242,13 +243,11 @@ class AdapterTask(LandmarkTask):
         return meta
 
     def _generator(self, batch: dict[str, Any]) -> torch.Generator:
-        """The batch's own random stream (:func:`~omnifit_model.train.tasks.batch_generator`): a resumed run draws the same views."""
-        from omnifit_model.train.tasks import batch_generator
-
+        """The batch's own random stream (:func:`~omnifit_model.train.batches.batch_generator`): a resumed run draws the same views."""
         return batch_generator(self.cfg.schedule.seed, batch)
 
     def batch(self, batch: dict[str, Any], device: torch.device):
-        x, y, c, s = _landmark_targets(batch, None, device)
+        x, y, c, s = landmark_targets(batch, None, device)
         if not getattr(self, "train_views", False):
             return (x, batch_views(batch, c, s, None)), y
         gen = self._generator(batch)
@@ -266,7 +265,7 @@ class AdapterTask(LandmarkTask):
         net.eval()
         errs: dict[str, list[torch.Tensor]] = {"front": [], "base": [], "views": []}
         for batch in loader:
-            x, y, c, s = _landmark_targets(batch, None, device)
+            x, y, c, s = landmark_targets(batch, None, device)
             runs = {"front": batch_views(batch, c, s, None), "base": None}
             if getattr(self, "val_views", False):
                 runs["views"] = batch_views(batch, c, s, min(self.cfg.views.max_views, batch["views"].shape[1]))

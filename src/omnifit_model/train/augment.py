@@ -11,7 +11,7 @@ clouds lack.
 
 The landmark targets stay where the body is: the network has to predict a hand it does not see.
 Removed points are replaced by copies of random kept points, so a batch keeps one point count. Every
-draw comes from the batch's own :class:`torch.Generator` (:func:`omnifit_model.train.tasks.batch_generator`:
+draw comes from the batch's own :class:`torch.Generator` (:func:`omnifit_model.train.batches.batch_generator`:
 the run seed and what the reader drew), so a resumed run draws the same, and so does any ``num_workers``.
 Everything is in metres, before the cloud's normalisation.
 """

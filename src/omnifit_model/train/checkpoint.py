@@ -1,32 +1,25 @@
-"""Checkpoints: the full training state (exact resume) and the shipped weights (safetensors).
+"""Training checkpoints: the full training state (exact resume).
 
 * Training state, ``ckpt-last.pt`` / ``ckpt-best.pt``: model, optimizer, scheduler, step,
   data position (epoch, batch within the epoch), torch RNG state, the resolved config and the
   provenance (landmark ids, body-model checksum, training-data manifest hash). Written
   atomically (temp file, fsync, rename), so a kill never leaves half a checkpoint.
-* Weights, ``*.safetensors``: the model's tensors (fp16 or fp32) with the provenance as JSON in
-  the file's metadata (key ``omnifit``), self-contained; :func:`load_weights` refuses a file for
-  another architecture, landmark set or body model, and names a truncated file.
+
+The shipped weights (``*.safetensors``) are the networks' own file format: :mod:`omnifit_model.net.weights`.
 """
 
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from omnifit_data.body.fileio import atomic_write
+from omnifit_model.net.weights import FORMATS
 
-__all__ = ["save_state", "load_state", "save_weights", "read_weights", "FORMAT", "SCALE_FORMAT", "ADAPTER_FORMAT", "FORMATS"]
-
-FORMAT = "omnifit-landmark-net/1"
-SCALE_FORMAT = "omnifit-scale-net/1"
-ADAPTER_FORMAT = "omnifit-image-adapter/1"
-#: every format the trainer writes (landmark network, scale predictor, image adapter)
-FORMATS = (FORMAT, SCALE_FORMAT, ADAPTER_FORMAT)
+__all__ = ["save_state", "load_state"]
 
 
 def save_state(path: str | Path, state: dict[str, Any]) -> Path:
@@ -51,43 +44,3 @@ def load_state(path: str | Path) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("format") not in FORMATS:
         raise ValueError(f"{path}: field 'format' must be one of {list(FORMATS)} (not an OmniFit training checkpoint)")
     return state
-
-
-def save_weights(path: str | Path, model_state: dict[str, torch.Tensor], meta: dict[str, Any], half: bool = True,
-                 format: str = FORMAT) -> Path:
-    """Write ``model_state`` (fp16 when ``half``) and ``meta`` (JSON) as one safetensors file, atomically;
-    ``format`` names the network (:data:`FORMAT`: landmarks, :data:`SCALE_FORMAT`: scale)."""
-    from safetensors.torch import save
-
-    tensors = {}
-    for k, v in model_state.items():
-        v = v.detach().cpu().contiguous()
-        tensors[k] = v.half() if half and v.is_floating_point() else v
-    blob = save(tensors, metadata={"omnifit": json.dumps({**meta, "format": format}, sort_keys=True)})
-    path = Path(path)
-    with atomic_write(path, "wb") as f:
-        f.write(blob)
-    return path
-
-
-def read_weights(path: str | Path, format: str = FORMAT) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """(float32 tensors, provenance) of a safetensors file written by :func:`save_weights` for ``format``."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    data = path.read_bytes()
-    try:
-        tensors = load(data)
-        header_len = int.from_bytes(data[:8], "little")
-        meta_raw = json.loads(data[8 : 8 + header_len]).get("__metadata__", {}).get("omnifit")
-    except (SafetensorError, ValueError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a readable safetensors checkpoint (truncated or damaged: {e})") from None
-    if meta_raw is None:
-        raise ValueError(f"{path}: metadata field 'omnifit' is missing (not an OmniFit checkpoint)")
-    meta = json.loads(meta_raw)
-    if meta.get("format") != format:
-        raise ValueError(f"{path}: metadata field 'format' is {meta.get('format')!r}, expected {format!r}")
-    return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}, meta

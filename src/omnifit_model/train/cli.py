@@ -93,7 +93,8 @@ def _adapter(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from omnifit_model.train.checkpoint import load_state, save_weights
+    from omnifit_model.net.weights import save_weights
+    from omnifit_model.train.checkpoint import load_state
 
     run = Path(args.run)
     st = load_state(run / "ckpt-last.pt")

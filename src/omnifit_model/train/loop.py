@@ -46,10 +46,11 @@ from typing import Any
 import torch
 
 from omnifit_data.body.fileio import atomic_write, sha256_file
-from omnifit_model.train.checkpoint import load_state, save_state, save_weights
+from omnifit_model.net.weights import save_weights
+from omnifit_model.train.checkpoint import load_state, save_state
 from omnifit_model.train.config import ScaleTrainConfig, TrainConfig
+from omnifit_model.train.tasks import LandmarkTask, ScaleTask
 from omnifit_model.train.tasks import evaluate_landmarks as evaluate
-from omnifit_model.train.tasks import task_for
 
 __all__ = ["train", "TrainResult", "evaluate", "lr_at"]
 
@@ -223,6 +224,20 @@ def data_id(manifest: dict[str, Any]) -> str:
 
     body = {"config_hash": manifest.get("config_hash"), "shards": [s["sha256"] for s in manifest["shards"]]}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def task_for(cfg):
+    """The task of a resolved config: :class:`TrainConfig` -> landmarks, :class:`ScaleTrainConfig` -> scale,
+    ``AdapterTrainConfig`` -> the image adapter (:mod:`omnifit_model.train.adapter_task`)."""
+    from omnifit_model.train.adapter_task import AdapterTask, AdapterTrainConfig
+
+    if isinstance(cfg, ScaleTrainConfig):
+        return ScaleTask(cfg)
+    if isinstance(cfg, TrainConfig):
+        return LandmarkTask(cfg)
+    if isinstance(cfg, AdapterTrainConfig):
+        return AdapterTask(cfg)
+    raise TypeError(f"no training task for a {type(cfg).__name__}")
 
 
 def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,

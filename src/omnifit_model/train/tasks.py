@@ -8,7 +8,6 @@ of a batch, the loss, the validation metrics and which of them picks the best ch
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -17,40 +16,15 @@ import torch
 
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_model.net.normalize import normalize_cloud
+from omnifit_model.net.weights import FORMAT, SCALE_FORMAT
 from omnifit_model.train import losses
-from omnifit_model.train.checkpoint import FORMAT, SCALE_FORMAT
+from omnifit_model.train.batches import batch_generator, landmark_targets, open_shards
 from omnifit_model.train.config import ScaleTrainConfig, TrainConfig
 
-__all__ = ["LandmarkTask", "ScaleTask", "task_for", "evaluate_landmarks", "evaluate_scale", "scale_errors_pct"]
-
-
-def _shards(root, fields: tuple[str, ...], cfg, num_points, seed: int, train: bool = True, allow_incomplete: bool = False):
-    """A :class:`ShardDataset`; validation (``train=False``) takes the manifest's own partial ratio."""
-    from omnifit_data.shards.reader import ShardDataset
-
-    return ShardDataset(root, fields=fields, num_points=num_points, partial_ratio=cfg.data.partial_ratio if train else None,
-                        rotate=cfg.data.rotate, seed=seed, allow_incomplete=allow_incomplete)
-
-
-def batch_generator(seed: int, batch: dict[str, Any]) -> torch.Generator:
-    """A batch's own random stream: from the run seed and what the reader drew for these samples
-    (indices, rotations, full/partial), so that a resumed run draws the same. (Not the global torch
-    RNG: every DataLoader iterator draws from it, and a resumed run makes one more iterator.)"""
-    h = hashlib.sha256(str(seed).encode())
-    for k in ("index", "rotation", "is_partial"):
-        if k in batch:
-            h.update(batch[k].numpy().tobytes())
-    return torch.Generator().manual_seed(int.from_bytes(h.digest()[:7], "little"))
+__all__ = ["LandmarkTask", "ScaleTask", "evaluate_landmarks", "evaluate_scale", "scale_errors_pct"]
 
 
 # ----------------------------------------------------------------------------- landmarks
-
-
-def _landmark_targets(batch: dict[str, Any], ids: torch.Tensor | None, device: torch.device):
-    pts = batch["points"].to(device, torch.float32)
-    tgt = batch["landmarks"] if ids is None else batch["vertices"].index_select(1, ids)
-    x, c, s = normalize_cloud(pts)
-    return x, (tgt.to(device, torch.float32) - c[:, None]) / s[:, None, None], c, s
 
 
 @torch.no_grad()
@@ -60,7 +34,7 @@ def evaluate_landmarks(net, loader, ids, region: np.ndarray, device: torch.devic
     net.eval()
     errs = []
     for batch in loader:
-        x, y, c, s = _landmark_targets(batch, ids, device)
+        x, y, c, s = landmark_targets(batch, ids, device)
         pred = net(x).landmarks
         errs.append(((pred - y).norm(dim=-1) * s[:, None]).cpu())
     net.train(was)
@@ -97,7 +71,7 @@ class LandmarkTask:
         self.body = body = load_body_model(cfg.body_model)
         self.lset = lset = body.landmarks(cfg.landmarks.count, cfg.landmarks.allocation, cfg.landmarks.seed)
         self.extremities = extremity_landmarks(body, lset.indices)
-        ds = _shards(data, ("points", "landmarks"), cfg, cfg.data.num_points, cfg.schedule.seed, allow_incomplete=allow_incomplete)
+        ds = open_shards(data, ("points", "landmarks"), cfg, cfg.data.num_points, cfg.schedule.seed, allow_incomplete=allow_incomplete)
         man_body = (ds.manifest.get("body_model") or {}).get("checksum")
         if man_body is not None and man_body != body.checksum:
             raise ValueError(f"{data / 'manifest.json'}: field 'body_model.checksum' {man_body[:12]}... differs from the "
@@ -106,13 +80,13 @@ class LandmarkTask:
         same_set = stored == lset.count and np.array_equal(lset.indices, body.landmarks(stored).indices)
         self.ids = None
         if not same_set:  # another landmark set: read the ground-truth vertices and take its ids
-            ds = _shards(data, ("points", "vertices"), cfg, cfg.data.num_points, cfg.schedule.seed,
+            ds = open_shards(data, ("points", "vertices"), cfg, cfg.data.num_points, cfg.schedule.seed,
                          allow_incomplete=allow_incomplete)
             self.ids = torch.as_tensor(lset.indices, dtype=torch.long)
         return ds
 
     def val_dataset(self, val):
-        return _shards(val, ("points", "landmarks") if self.ids is None else ("points", "vertices"), self.cfg,
+        return open_shards(val, ("points", "landmarks") if self.ids is None else ("points", "vertices"), self.cfg,
                        self.cfg.data.val_points, 12345, train=False)
 
     def build(self):
@@ -145,9 +119,9 @@ class LandmarkTask:
             pts, tgt = augment_batch(batch["points"].float(), tgt.float(), aug, batch_generator(self.cfg.schedule.seed + 1, batch),
                                      self.extremities)
             batch = {**batch, "points": pts, "landmarks": tgt}
-            x, y, _, _ = _landmark_targets(batch, None, device)
+            x, y, _, _ = landmark_targets(batch, None, device)
             return x, y
-        x, y, _, _ = _landmark_targets(batch, self.ids, device)
+        x, y, _, _ = landmark_targets(batch, self.ids, device)
         return x, y
 
     def loss(self, net, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -231,10 +205,10 @@ class ScaleTask:
         self.cfg = cfg
 
     def dataset(self, data: Path):
-        return _shards(data, ("points",), self.cfg, self.cfg.data.num_points, self.cfg.schedule.seed)
+        return open_shards(data, ("points",), self.cfg, self.cfg.data.num_points, self.cfg.schedule.seed)
 
     def val_dataset(self, val):
-        return _shards(val, ("points",), self.cfg, self.cfg.data.val_points, 12345, train=False)
+        return open_shards(val, ("points",), self.cfg, self.cfg.data.val_points, 12345, train=False)
 
     def build(self):
         from omnifit_model.net.scale_net import ScaleNet
@@ -281,17 +255,3 @@ class ScaleTask:
     @staticmethod
     def describe(vals: dict[str, float]) -> str:
         return "scale error [%] " + "  ".join(f"{k.removesuffix('_pct')} {v:.2f}" for k, v in vals.items())
-
-
-def task_for(cfg):
-    """The task of a resolved config: :class:`TrainConfig` -> landmarks, :class:`ScaleTrainConfig` -> scale,
-    ``AdapterTrainConfig`` -> the image adapter (:mod:`omnifit_model.train.adapter_task`)."""
-    if isinstance(cfg, ScaleTrainConfig):
-        return ScaleTask(cfg)
-    if isinstance(cfg, TrainConfig):
-        return LandmarkTask(cfg)
-    from omnifit_model.train.adapter_task import AdapterTask, AdapterTrainConfig
-
-    if isinstance(cfg, AdapterTrainConfig):
-        return AdapterTask(cfg)
-    raise TypeError(f"no training task for a {type(cfg).__name__}")
