@@ -14,8 +14,9 @@ from scipy.spatial.transform import Rotation
 from omnifit_data.body.modelfile import UnsafeModelFileError
 from omnifit_eval.datasets import cape as cape_mod
 from omnifit_eval.datasets import dress4d, etch, load_split, prepare_split
-from omnifit_eval.datasets.real import selection_digest, selection_sha256
+from omnifit_eval.datasets.real import selection_sha256
 from omnifit_eval.datasets.registry import SPLITS, pinned
+from omnifit_eval.datasets.selection import selection_digest
 
 TAKES = {"00122_Inner_Take5": range(1, 146), "00122_Inner_Take8": range(11, 161)}
 TRANSL = np.array([0.3, 0.9, -0.4])

@@ -415,7 +415,7 @@ def make_split(name: str, root: Path, variant: str, takes: list[str] | None = No
     """
     from omnifit_eval.datasets import bodyfiles
     from omnifit_eval.datasets.protocols import PROTOCOL_TEXT, PROTOCOLS, bridge_available
-    from omnifit_eval.datasets.real import selection_digest
+    from omnifit_eval.datasets.selection import selection_digest
     from omnifit_eval.datasets.units import UNIT_SCALE
 
     root = Path(root)

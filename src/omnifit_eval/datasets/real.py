@@ -1,7 +1,7 @@
 """The real datasets (CAPE, 4D-DRESS) behind ``load_split`` / ``prepare_split``.
 
 Real data cannot be regenerated, so a real split's hash is the sha256 of its **frame selection**
-(:func:`selection_digest`, the canonical JSON list of its frame ids). ETCH's fixed ratio-10
+(:func:`~omnifit_eval.datasets.selection.selection_digest`, the canonical JSON list of its frame ids). ETCH's fixed ratio-10
 4D-DRESS list is pinned in ``pinned.json``; the selections enumerated from a download
 (``4ddress-test``, ``cape-test*``) report their digest, and a partial selection (``takes=`` /
 ``subjects=``) says so in its notes. Loading checks that every selected frame's files exist and
@@ -11,21 +11,15 @@ genders, model files) before it calls a split ready.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 from typing import Any
 
 from omnifit_eval.datasets.registry import SplitSpec, default_root, pinned
-from omnifit_eval.datasets.store import canonical_json
+from omnifit_eval.datasets.selection import selection_digest
 from omnifit_eval.datasets.types import Split
 
-__all__ = ["selection_digest", "selection_sha256", "load_real", "prepare_real"]
-
-
-def selection_digest(ids: list[str]) -> str:
-    """sha256 of the canonical JSON list of frame ids."""
-    return hashlib.sha256(canonical_json(list(ids))).hexdigest()
+__all__ = ["selection_sha256", "load_real", "prepare_real"]
 
 
 def selection_sha256(spec: SplitSpec) -> str:
