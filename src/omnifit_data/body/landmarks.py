@@ -16,7 +16,7 @@ import dataclasses
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -24,11 +24,9 @@ from omnifit_data.body.fileio import write_json
 from omnifit_data.body.geometry import vertex_normals
 from omnifit_data.body.regions import REGION_NAMES
 
-if TYPE_CHECKING:
-    from omnifit_data.body.model import BodyModel
-
 __all__ = [
     "DEFAULT_ALLOCATION",
+    "LandmarkModel",
     "LandmarkSet",
     "farthest_point_sampling",
     "fibonacci_sphere",
@@ -38,6 +36,27 @@ __all__ = [
 
 DEFAULT_ALLOCATION: dict[str, int] = {"head": 120, "body": 300, "hands": 180}
 SCHEMA = "omnifit.landmarks/1"
+
+
+class LandmarkModel(Protocol):
+    """What choosing and checking a landmark set reads of a body model: a
+    :class:`~omnifit_data.body.model.BodyModel` (which calls :func:`select_landmarks`, so this module
+    does not import it back)."""
+
+    @property
+    def checksum(self) -> str: ...
+    @property
+    def source(self) -> str: ...
+    @property
+    def num_vertices(self) -> int: ...
+    @property
+    def faces(self) -> np.ndarray: ...  # [F, 3] int
+    @property
+    def v_template(self) -> Any: ...  # torch.Tensor [V, 3], metres
+    @property
+    def regions(self) -> Any: ...  # .vertex: [V] region codes (REGION_NAMES order)
+    @property
+    def extra(self) -> dict[str, np.ndarray]: ...  # "omnifit_outer_surface": a stored outer-surface mask [V]
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -139,7 +158,7 @@ class LandmarkSet:
         return write_json(path, self.to_json())
 
     @classmethod
-    def load_json(cls, path: str | os.PathLike, model: BodyModel | None = None) -> LandmarkSet:
+    def load_json(cls, path: str | os.PathLike, model: LandmarkModel | None = None) -> LandmarkSet:
         """Read a set; with ``model``, refuse a set made for another model."""
         path = Path(path)
         try:
@@ -168,7 +187,7 @@ class LandmarkSet:
 
 
 def select_landmarks(
-    model: BodyModel, count: int = 600, allocation: dict[str, int] | None = None, seed: int = 0
+    model: LandmarkModel, count: int = 600, allocation: dict[str, int] | None = None, seed: int = 0
 ) -> LandmarkSet:
     """Choose ``count`` landmarks on ``model``'s rest template.
 
@@ -210,7 +229,7 @@ def select_landmarks(
     )
 
 
-def _outer_mask_cached(model: BodyModel, verts: np.ndarray) -> np.ndarray:
+def _outer_mask_cached(model: LandmarkModel, verts: np.ndarray) -> np.ndarray:
     cached = getattr(model, "_outer_mask", None)
     if cached is None:
         stored = model.extra.get("omnifit_outer_surface")
