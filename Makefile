@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q $(TORCH_PIN)
 	$(BIN)/python -m pip install -q -e '.[dev,ray]'
 	@# compile the fitter's numba kernels once (cached on disk), not in the first fit of a session
-	$(BIN)/python -m omnifit_model.fitting.compiled
+	$(BIN)/python -m omnifit_model.fitting.warm
 	@touch $(STAMP)
 
 venv: system-libs $(STAMP)

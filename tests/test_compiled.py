@@ -86,7 +86,7 @@ def test_compiled_fit_equals_numpy_fit(model, ids):
         gt = model(p)
     lm = perturb_landmarks(gt.vertices[:, ids].double(), torch.Generator().manual_seed(10), 0.01, 0.05, 0.15)
     a = fit_to_landmarks(model, lm, ids)
-    from omnifit_model.fitting import api
+    from omnifit_model.fitting import fixed_scale
 
     cache = model.__dict__.get("_omnifit_fit_kin", {})
     key = torch.as_tensor(ids).numpy().tobytes()
@@ -99,7 +99,7 @@ def test_compiled_fit_equals_numpy_fit(model, ids):
             cache.pop(key, None)
         else:
             cache[key] = saved
-    assert api._kinematics(model, torch.as_tensor(ids)).compiled
+    assert fixed_scale._kinematics(model, torch.as_tensor(ids)).compiled
     assert a.iterations == b.iterations
     assert float((a.vertices - b.vertices).abs().max()) < 1e-4  # metres
     assert float(v2v(a.vertices, gt.vertices).mean()) < 0.01
@@ -129,12 +129,12 @@ def test_environment_switch_runs_the_numpy_solver():
     code = (
         "import torch\n"
         "from omnifit_data.body import load_body_model\n"
-        "from omnifit_model.fitting import compiled, fit_to_landmarks, rigid\n"
-        "from omnifit_model.fitting.api import _kinematics\n"
+        "from omnifit_model.fitting import compiled, fit_to_landmarks, so3\n"
+        "from omnifit_model.fitting.fixed_scale import _kinematics\n"
         "m = load_body_model('open'); ids = m.landmarks(600).indices\n"
         "lm = m(m.zero_params(1)).vertices[:, ids].detach()\n"
         "fit = fit_to_landmarks(m, lm, ids)\n"
-        "assert not compiled.AVAILABLE and not rigid.COMPILED\n"
+        "assert not compiled.AVAILABLE and not so3.COMPILED\n"
         "assert not _kinematics(m, torch.as_tensor(ids)).compiled\n"
         "print(float(fit.residuals.mean()))\n"
     )

@@ -22,19 +22,20 @@ from omnifit_model.fitting import (
     fit_to_points,
     mean_body_at_centroid,
     mpjpe,
-    rigid,
+    so3,
     v2v,
 )
 from omnifit_model.fitting.init import rigid_alignment, segment_init_with_state
-from omnifit_model.fitting.jacobian import (
-    SubsetKinematics,
+from omnifit_model.fitting.jacobian import SubsetKinematics, pack_params, unpack_params
+from omnifit_model.fitting.so3 import (
+    det3,
     inverse_left_jacobian_so3,
+    kabsch,
     left_jacobian_so3,
-    pack_params,
+    matrix_to_axis_angle,
+    rotation_from_cov,
     skew,
-    unpack_params,
 )
-from omnifit_model.fitting.rigid import det3, kabsch, matrix_to_axis_angle, rotation_from_cov
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,10 +141,10 @@ def test_rotation_from_cov_is_the_best_proper_rotation(path, monkeypatch):
     """Every path: reflected and degenerate covariances still give det +1 rotations, each at least as
     good (tr R^T C) as any of 2000 random rotations, and equal to the SVD form of Kabsch where that is
     unique; det3 equals LAPACK's determinant."""
-    if path == "small-compiled" and not rigid.COMPILED:
+    if path == "small-compiled" and not so3.COMPILED:
         pytest.skip("numba is not installed")
-    monkeypatch.setattr(rigid, "SMALL_BATCH", 0 if path == "eigh" else 1000)
-    monkeypatch.setattr(rigid, "COMPILED", path == "small-compiled")
+    monkeypatch.setattr(so3, "SMALL_BATCH", 0 if path == "eigh" else 1000)
+    monkeypatch.setattr(so3, "COMPILED", path == "small-compiled")
     g = torch.Generator().manual_seed(6)
     C = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
     C[:10] = -C[:10]
@@ -209,7 +210,7 @@ def test_pointer_jumping_fk_equals_lbs(open_model, open_ids):
 
 
 def test_host_rodrigues_equals_lbs():
-    from omnifit_model.fitting.jacobian import rodrigues
+    from omnifit_model.fitting.so3 import rodrigues
 
     g = torch.Generator().manual_seed(12)
     r = torch.randn(200, 3, generator=g, dtype=torch.float64) * 2
@@ -409,7 +410,7 @@ def test_weak_joint_refinement_improves_the_start(open_model, open_ids):
 
 
 def test_better_start_keeps_the_better_of_segment_and_rigid(open_model, open_ids, open_bodies):
-    from omnifit_model.fitting.api import _better_start
+    from omnifit_model.fitting.fixed_scale import _better_start
 
     lm = open_bodies[2][:4]
     kin = SubsetKinematics(open_model, open_ids)

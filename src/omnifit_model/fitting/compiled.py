@@ -12,7 +12,7 @@
 
 The numpy and torch forms stay the references (tests check the kernels against them) and the
 fallback where numba is absent. Every kernel treats each body on its own, so a body's result does
-not depend on the batch it came in. ``python -m omnifit_model.fitting.compiled`` compiles them
+not depend on the batch it came in. ``python -m omnifit_model.fitting.warm`` compiles them
 into numba's on-disk cache (``make`` does it once after installing).
 
 Per landmark ``i`` with cover joint ``c`` (the deepest joint whose subtree holds all its
@@ -43,7 +43,7 @@ if AVAILABLE:
 if not AVAILABLE:
     numba = None
 
-__all__ = ["AVAILABLE", "KernelLayout", "SkinLayout", "kernel_layout", "normal_equations", "pose", "rotations_from_cov", "skin", "skin_layout", "warm"]
+__all__ = ["AVAILABLE", "KernelLayout", "SkinLayout", "kernel_layout", "normal_equations", "pose", "rotations_from_cov", "skin", "skin_layout"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -409,7 +409,7 @@ def _ne(x, P, R, rel, t, verts, targets, sw, dirs, J_dirs, parent, cover, s_row,
                 for r_ in range(r0_, min(r0_ + 16, n_)):
                     for c_ in range(c0_, min(c0_ + 16, r_)):
                         Hb[r_, c_] = Hb[c_, r_]
-        # the step map Minv_k = J_l(theta_k)^-1 R_par(k)^T (jacobian.inverse_left_jacobian_so3, the same expansion)
+        # the step map Minv_k = J_l(theta_k)^-1 R_par(k)^T (so3.inverse_left_jacobian_so3, the same expansion)
         for k in range(J):
             r0, r1, r2 = x[b, 3 + 3 * k], x[b, 4 + 3 * k], x[b, 5 + 3 * k]
             a2 = r0 * r0 + r1 * r1 + r2 * r2
@@ -454,7 +454,7 @@ def _pose(x, rot_in, has_rot, J_template, J_dirs, v_template, dirs, parent, infl
                 for a in range(3):
                     for q in range(3):
                         rot[b, k, a, q] = rot_in[b, k, a, q]
-            else:  # Rodrigues, with the small-angle expansion of jacobian.rodrigues
+            else:  # Rodrigues, with the small-angle expansion of so3.rodrigues
                 a2 = r0 * r0 + r1 * r1 + r2 * r2
                 if a2 < 1e-16:
                     sa = 1.0 - a2 / 6.0
@@ -720,27 +720,3 @@ def rotations_from_cov(cov: np.ndarray) -> np.ndarray:
     out = np.empty_like(flat)
     _rotations_compiled(flat, out)
     return out.reshape(cov.shape)
-
-
-def warm() -> float:
-    """Compile every kernel (numba caches the machine code beside this module, or in the user's cache
-    directory where that is read-only), so that the first fit after installing does not pay the
-    compilation (tens of seconds); returns the seconds it took. ``make`` runs it once after installing."""
-    import time
-
-    import torch
-
-    from omnifit_data.body import load_body_model
-    from omnifit_model.fitting.api import fit_to_landmarks
-
-    t = time.perf_counter()
-    model = load_body_model("open")
-    ids = model.landmarks(600).indices
-    with torch.no_grad():
-        lm = model(model.zero_params(1)).vertices[:, ids]
-    fit_to_landmarks(model, lm, ids)
-    return time.perf_counter() - t
-
-
-if __name__ == "__main__":
-    print(f"omnifit: the fitting kernels are compiled and cached ({warm():.1f} s)" if AVAILABLE else "omnifit: numba is not installed; the fitter runs in numpy")

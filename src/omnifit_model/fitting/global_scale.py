@@ -13,7 +13,7 @@ log s). :func:`fit_with_global_scale` minimises it over ``u = log s`` with batch
 coarse grid around a start from the landmarks' spread (which assumes the template's T-pose: a
 crouching body starts too small), moved along while a body's best point is on the grid's edge,
 a parabola through the best three points, then a fine grid around that vertex and a second
-parabola. Every stage is one batched call of :func:`~omnifit_model.fitting.api.fit_to_landmarks`
+parabola. Every stage is one batched call of :func:`~omnifit_model.fitting.fixed_scale.fit_fixed_scale`
 (bodies x grid points), so it costs about three plain fits of a batch ``grid`` times larger.
 """
 
@@ -27,6 +27,8 @@ import torch
 
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.surface import points_at
+from omnifit_model.fitting.fixed_scale import fit_fixed_scale
+from omnifit_model.fitting.inputs import check_landmark_inputs
 from omnifit_model.fitting.result import FitResult
 
 __all__ = ["GlobalScaleOptions", "fit_with_global_scale", "spread_scale", "parabola_vertex"]
@@ -97,13 +99,11 @@ def parabola_vertex(u: np.ndarray, j: np.ndarray) -> np.ndarray:
 
 def _profile(model, targets, ids, w, u: np.ndarray, fit_kwargs) -> tuple[np.ndarray, FitResult]:
     """J at ``u`` [B,K] (log s per body and grid point) and the batched fit of the B*K bodies."""
-    from omnifit_model.fitting.api import fit_to_landmarks
-
     B, K = u.shape
     s = torch.from_numpy(np.exp(u)).to(targets.dtype)  # [B,K]
     tg = (targets[:, None] / s[..., None, None]).reshape(B * K, *targets.shape[1:])
     ww = w[:, None].expand(B, K, -1).reshape(B * K, -1)
-    fit = fit_to_landmarks(model, tg, ids, weights=ww, **fit_kwargs)
+    fit = fit_fixed_scale(model, tg, ids, ww, **fit_kwargs)
     r = fit.residuals.detach().cpu().to(targets.dtype).reshape(B, K, -1)  # metres, in the body's frame
     j = (r.square() * w[:, None].cpu()).sum(-1) / w.cpu().sum(-1)[:, None] * s.square()  # input units^2
     return j.numpy(), fit
@@ -117,7 +117,7 @@ def fit_with_global_scale(body_model: BodyModel, landmarks, landmark_ids, weight
         body_model, landmarks (BxMx3 or Mx3, any units), landmark_ids, weights: as
             :func:`~omnifit_model.fitting.api.fit_to_landmarks`.
         options: the search (:class:`GlobalScaleOptions`).
-        fit_kwargs: passed to every inner :func:`fit_to_landmarks` call (``method``, ``priors``,
+        fit_kwargs: passed to every inner :func:`~omnifit_model.fitting.fixed_scale.fit_fixed_scale` call (``method``, ``priors``,
             ``options``, ``init``).
     Returns:
         The :class:`FitResult` of the fit to ``landmarks / s``: params, vertices and joints in the body's
@@ -125,8 +125,6 @@ def fit_with_global_scale(body_model: BodyModel, landmarks, landmark_ids, weight
         and ``scale`` [B] float64, the factor ``s``; ``iterations`` and ``wall_time`` cover all stages.
     """
     import time
-
-    from omnifit_model.fitting.api import check_landmark_inputs
 
     opt = options or GlobalScaleOptions()
     t0 = time.perf_counter()

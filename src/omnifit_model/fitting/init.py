@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics
-from omnifit_model.fitting.rigid import kabsch, matrix_to_axis_angle, rotation_from_cov
+from omnifit_model.fitting.so3 import kabsch, matrix_to_axis_angle, rotation_from_cov
 
 __all__ = ["rigid_init", "rigid_alignment", "rigid_params", "segment_init", "segment_init_with_state"]
 

@@ -32,7 +32,7 @@ from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
 from omnifit_model.fitting import robust as rk
 from omnifit_model.fitting.result import FitResult
-from omnifit_model.fitting.rigid import matrix_to_axis_angle
+from omnifit_model.fitting.so3 import matrix_to_axis_angle
 
 __all__ = ["ScanOptions", "fit_to_points", "check_points", "mean_body_at_centroid"]
 

@@ -44,7 +44,7 @@ def random_bodies(
         eye_max_angle: separate bound for the two eye joints (default: ``max_angle``).
     """
     from omnifit_data.body.lbs import batch_rodrigues
-    from omnifit_model.fitting.rigid import matrix_to_axis_angle
+    from omnifit_model.fitting.so3 import matrix_to_axis_angle
 
     g = generator
     f64 = torch.float64

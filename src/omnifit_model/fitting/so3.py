@@ -1,4 +1,11 @@
-"""Closed-form rigid alignment (weighted Kabsch) and rotation <-> axis-angle helpers."""
+"""Rotations (SO(3)), below the solver (:mod:`~omnifit_model.fitting.jacobian`) and the entry points.
+
+Axis-angle <-> matrix (:func:`rodrigues`, :func:`matrix_to_axis_angle`), cross-product matrices
+(:func:`skew`), the left Jacobian of the exponential and its inverse (:func:`left_jacobian_so3`,
+:func:`inverse_left_jacobian_so3`), and the closed-form best rotation of a cross-covariance
+(:func:`rotation_from_cov`; weighted Kabsch, :func:`kabsch`). Each takes numpy arrays or tensors where
+its docstring says so; the compiled kernels (:mod:`~omnifit_model.fitting.compiled`) are the only import.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +14,8 @@ import torch
 
 from omnifit_model.fitting import compiled as kernels
 
-__all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov"]
+__all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov", "rodrigues", "skew", "left_jacobian_so3",
+           "inverse_left_jacobian_so3"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -135,4 +143,69 @@ def matrix_to_axis_angle(R):
         sign = np.sign((axis * vee).sum(-1, keepdims=True))
         sign = np.where(sign == 0, 1.0, sign)
         out = np.where(near_pi[..., None], axis * sign * angle[..., None], out)
+    return out
+
+
+def rodrigues(r: np.ndarray) -> np.ndarray:
+    """(numpy) ...x3 axis-angles to ...x3x3 rotations: the host-side twin of
+    :func:`omnifit_data.body.lbs.batch_rodrigues` (same formula and small-angle expansion; a test
+    checks they agree)."""
+    a2 = (r * r).sum(-1)[..., None, None]
+    eps2 = 1e-16
+    small = a2 < eps2
+    a = np.sqrt(np.maximum(a2, eps2))
+    s = np.where(small, 1.0 - a2 / 6.0, np.sin(a) / a)
+    c = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(a)) / (a * a))
+    K = skew(r)
+    out = s * K + c * (K @ K)
+    out[..., [0, 1, 2], [0, 1, 2]] += 1.0
+    return out
+
+
+_SKEW = np.zeros((3, 9))
+_SKEW[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]  # row-major [[0,-z,y],[z,0,-x],[-y,x,0]]
+_SKEW_CACHE: dict = {}
+
+
+def skew(v):
+    """...x3 vectors (numpy array or tensor) to ...x3x3 cross-product matrices ``[v]x`` of the same
+    kind (one small GEMM)."""
+    if isinstance(v, np.ndarray):
+        return (v @ _SKEW).reshape(*v.shape, 3)
+    key = (v.dtype, v.device)
+    E = _SKEW_CACHE.get(key)
+    if E is None:
+        with torch.inference_mode(False):  # a cache that outlives the call: plain tensors
+            E = _SKEW_CACHE[key] = torch.as_tensor(_SKEW, dtype=v.dtype, device=v.device)
+    return (v @ E).view(*v.shape, 3)
+
+
+def left_jacobian_so3(r: torch.Tensor) -> torch.Tensor:
+    """Left Jacobian of the SO(3) exponential at axis-angle ...x3 ``r``: ...x3x3.
+
+    ``exp([r + d]x) ~ exp([J_l(r) d]x) exp([r]x)`` for small ``d``.
+    """
+    a2 = (r * r).sum(-1, keepdim=True).unsqueeze(-1)
+    a = torch.sqrt(a2.clamp_min(1e-24))
+    small = a2 < 1e-8
+    c1 = torch.where(small, 0.5 - a2 / 24.0, (1.0 - torch.cos(a)) / a2.clamp_min(1e-24))
+    c2 = torch.where(small, 1.0 / 6.0 - a2 / 120.0, (a - torch.sin(a)) / (a2 * a).clamp_min(1e-36))
+    K = skew(r)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    return eye + c1 * K + c2 * (K @ K)
+
+
+def inverse_left_jacobian_so3(r):
+    """Inverse of :func:`left_jacobian_so3` at axis-angle ...x3 ``r`` (angle below 2 pi; numpy array or
+    tensor, computed in numpy): ...x3x3, ``I - [r]x / 2 + c [r]x^2`` with
+    ``c = (1 - (a / 2) cot(a / 2)) / a^2``, ``a = |r|``, written as ``(1 - c a^2) I - [r]x / 2 + c r r^T``
+    (``[r]x^2 = r r^T - a^2 I``)."""
+    if isinstance(r, torch.Tensor):
+        return torch.from_numpy(inverse_left_jacobian_so3(r.detach().cpu().numpy())).to(r)
+    a2 = (r * r).sum(-1)[..., None]
+    half = 0.5 * np.sqrt(a2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(a2 < 1e-6, 1.0 / 12.0 + a2 / 720.0, (1.0 - half / np.tan(half)) / np.maximum(a2, 1e-12))
+    out = (c * r)[..., :, None] * r[..., None, :] - 0.5 * skew(r)
+    out[..., [0, 1, 2], [0, 1, 2]] += 1.0 - c * a2
     return out
