@@ -124,7 +124,7 @@ def test_ddp_two_processes_match_one_with_double_batch(tiny_shards, tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_"))}
     env["OMP_NUM_THREADS"] = "1"
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-                        "-m", "omnifit_model.train", "landmarks", "--config", str(tmp_path / "two.yaml"),
+                        "-m", "omnifit", "train", "landmarks", "--config", str(tmp_path / "two.yaml"),
                         "--data", str(tiny_shards), "--out", str(tmp_path / "two")],
                        capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]

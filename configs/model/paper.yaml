@@ -1,6 +1,6 @@
 # The paper's sizes: a 16-block PointBERT encoder (384-d, 6 heads) and a 24-block Perceiver decoder,
 # AdamW at 5e-5, batch 20 per GPU, [5k, 20k] points, 50 % partial clouds; for GPU users.
-#   torchrun --nproc_per_node 8 -m omnifit_model.train landmarks --config configs/model/paper.yaml --data DATA --val VAL --out runs/paper
+#   torchrun --nproc_per_node 8 -m omnifit train landmarks --config configs/model/paper.yaml --data DATA --val VAL --out runs/paper
 name: paper
 body_model: open
 model:

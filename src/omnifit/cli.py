@@ -1,15 +1,15 @@
-"""The ``omnifit`` command: one entry point, subcommands contributed by each package.
+"""The ``omnifit`` command: one entry point, the subcommands in :mod:`omnifit.commands`.
 
 Each module listed in ``GROUPS`` exposes ``register(subparsers)`` (or the function named
-after a colon, ``"pkg.cli:register_other"``), which adds its commands to the group's
-sub-parser and sets ``func`` on each; the function gets the parsed arguments and returns an
+after a colon, ``"omnifit.commands.eval:register_leaderboard"``), which adds its commands to the
+group's sub-parser and sets ``func`` on each; the function gets the parsed arguments and returns an
 exit code. This module is the only place that knows all packages.
 
 Start-up stays well under a second because nothing heavy is imported to build the parser:
 
 * only the group named on the command line is imported (``omnifit --help`` imports no group);
 * a group whose module does not exist (a part not built yet) is left out, found without importing it;
-* a ``cli.py`` module imports torch, trimesh, h5py, pyrender, ray, scipy and matplotlib inside its
+* a command module imports torch, trimesh, h5py, pyrender, ray, scipy and matplotlib inside its
   handlers, never at module level (``tests/test_cli_startup.py`` holds every group to it).
 
 Errors take one path (:func:`main`): an expected failure (a ``ValueError``, a missing or
@@ -29,14 +29,15 @@ import sys
 from pathlib import Path
 
 #: group -> (help, modules). A module is "pkg.mod" (its ``register``) or "pkg.mod:function".
+#: ``fit`` moves to omnifit.commands.fit; until then it is the fitting package's own command module.
 #: Adding a group is one line here; a group whose modules are all absent does not appear.
 GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "body": ("body models: info, export, landmarks, build-open", ("omnifit_data.body.cli",)),
-    "data": ("synthetic samples and HDF5 shards", ("omnifit_data.synth.cli", "omnifit_data.shards.cli")),
+    "body": ("body models: info, export, landmarks, build-open", ("omnifit.commands.body",)),
+    "data": ("synthetic samples and HDF5 shards", ("omnifit.commands.data",)),
     "fit": ("fit SMPL-X to landmarks or scans", ("omnifit_model.fitting.cli",)),
-    "train": ("train the landmark network", ("omnifit_model.train.cli",)),
-    "eval": ("standardized evaluation runs", ("omnifit_eval.cli",)),
-    "leaderboard": ("the store of evaluation runs", ("omnifit_eval.cli:register_leaderboard",)),
+    "train": ("train the landmark network", ("omnifit.commands.train",)),
+    "eval": ("standardized evaluation runs", ("omnifit.commands.eval",)),
+    "leaderboard": ("the store of evaluation runs", ("omnifit.commands.eval:register_leaderboard",)),
 }
 
 #: exit codes
@@ -124,7 +125,7 @@ def _sigterm(signum, frame) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from omnifit.errors import EXPECTED, describe
+    from omnifit_data.errors import EXPECTED, describe
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)

@@ -6,10 +6,14 @@ Specs:
 * ``"smplx"`` (or ``"smplx-male"``, ``"smplx-female"``): a real SMPL-X file at
   ``$OMNIFIT_BODY_MODELS/smplx/SMPLX_NEUTRAL.npz`` (or ``.pkl``; the smplx package's layout);
 * a path to any SMPL-X-layout ``.npz`` / ``.pkl`` file (or a folder holding ``SMPLX_NEUTRAL.*``).
+
+For the commands: :func:`load_model` (a damaged file is one line naming it) and :func:`model_info`
+(``BodyModel.info()`` cached by the file's sha256, so a repeated ``omnifit body info`` needs no torch).
 """
 
 from __future__ import annotations
 
+import json
 import os
 from functools import lru_cache
 from pathlib import Path
@@ -18,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # imported where a model is built: resolving a path needs no torch
     from omnifit_data.body.model import BodyModel
 
-__all__ = ["OPEN_MODEL_PATH", "resolve_model_path", "load_body_model"]
+__all__ = ["OPEN_MODEL_PATH", "resolve_model_path", "load_body_model", "load_model", "model_info"]
 
 OPEN_MODEL_PATH = Path(__file__).parent / "open_model" / "omnifit_open_smplx.npz"
 ENV_VAR = "OMNIFIT_BODY_MODELS"
@@ -84,3 +88,50 @@ def load_body_model(spec: str | os.PathLike = "open", cache: bool = True, **kwar
 
         return BodyModel.from_file(path, **kwargs)
     return _load_cached(str(path), path.stat().st_mtime, tuple(sorted(kwargs.items())))
+
+
+INFO_VERSION = 1  # bump when BodyModel.info() changes what it reports
+
+
+def _cache_dir() -> Path:
+    """Where ``body info`` keeps its per-file results: $OMNIFIT_CACHE_DIR, else $XDG_CACHE_HOME/omnifit."""
+    root = os.environ.get("OMNIFIT_CACHE_DIR")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "omnifit"
+
+
+def model_info(spec: str) -> dict:
+    """``BodyModel.info()`` of a spec, cached by the model file's sha256 (a hit needs no torch).
+
+    Loading a model imports torch (seconds); the cache makes a repeated ``body info`` of the
+    same file start in a fraction of a second. The key is the file's content, so an edited file
+    is a miss; the cache is best effort (an unwritable cache folder only costs the speed-up).
+    """
+    from omnifit_data.body.fileio import sha256_file, write_json
+
+    path = resolve_model_path(spec)
+    cached = _cache_dir() / "body_info" / f"{sha256_file(path)}-v{INFO_VERSION}.json"
+    try:
+        info = json.loads(cached.read_text())
+        if isinstance(info, dict) and "checksum" in info:
+            info["source"] = str(path)
+            return info
+    except (OSError, ValueError):
+        pass
+    info = load_model(spec).info()
+    try:
+        write_json(cached, info)
+    except OSError:
+        pass
+    return info
+
+
+def load_model(spec: str) -> BodyModel:
+    """``load_body_model(spec)`` for a command: a truncated or damaged archive is a ``ValueError`` naming its file."""
+    import zipfile
+
+    try:
+        return load_body_model(spec)
+    except (zipfile.BadZipFile, EOFError) as e:
+        raise ValueError(f"{resolve_model_path(spec)}: not a readable model file (truncated or damaged: {e})") from e

@@ -3,7 +3,7 @@
 ```bash
 omnifit train landmarks --config configs/model/compact.yaml --data data/train_compact --val data/val_compact --out runs/compact
 omnifit train scale --config configs/model/scale.yaml --data data/train_compact --val data/val_compact --out runs/scale
-torchrun --nproc_per_node 8 -m omnifit_model.train landmarks --config configs/model/paper.yaml --data ... --out ...
+torchrun --nproc_per_node 8 -m omnifit train landmarks --config configs/model/paper.yaml --data ... --out ...
 ```
 
 One loop serves every task (:mod:`omnifit_model.train.tasks`: the landmark network, the scale

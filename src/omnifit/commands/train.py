@@ -1,5 +1,5 @@
 """``omnifit train landmarks`` / ``scale`` / ``adapter``: train or resume the landmark network, the scale
-predictor or the image adapter (also under ``torchrun``); ``export`` and ``curve`` for any of them."""
+predictor or the image adapter (also under ``torchrun -m omnifit train ...``); ``export`` and ``curve`` for any of them."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def _train_parser(sub: argparse._SubParsersAction, name: str, what: str, config:
     p = sub.add_parser(name, help=f"train (or resume) {what} on shards",
                        description=f"Train {what} on HDF5 shards. Rerunning the same command with the same "
                                    "--out resumes exactly from its last checkpoint. Runs under torchrun for DDP "
-                                   f"(`torchrun --nproc_per_node N -m omnifit_model.train {name} ...`).")
+                                   f"(`torchrun --nproc_per_node N -m omnifit train {name} ...`).")
     p.add_argument("--config", default=config, help=f"model/training YAML (default: {config})")
     p.add_argument("--data", required=True, help="training shard folder (from `omnifit data generate`)")
     p.add_argument("--val", default=None, help=f"validation shard folder (optional; enables {val_what} and best.safetensors)")

@@ -1,4 +1,8 @@
-"""``omnifit body ...``: info, export, landmarks, build-open."""
+"""``omnifit body ...``: info, export, landmarks, build-open.
+
+Model loading for every command (a damaged file named, ``body info``'s cache) is
+:func:`omnifit_data.body.registry.load_model` / :func:`~omnifit_data.body.registry.model_info`.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-__all__ = ["register", "export_mesh", "load_model", "model_info"]
+__all__ = ["register", "export_mesh"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,59 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_build_open)
 
 
-INFO_VERSION = 1  # bump when BodyModel.info() changes what it reports
-
-
-def _cache_dir() -> Path:
-    """Where ``body info`` keeps its per-file results: $OMNIFIT_CACHE_DIR, else $XDG_CACHE_HOME/omnifit."""
-    import os
-
-    root = os.environ.get("OMNIFIT_CACHE_DIR")
-    if root:
-        return Path(root)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "omnifit"
-
-
-def model_info(spec: str) -> dict:
-    """``BodyModel.info()`` of a spec, cached by the model file's sha256 (a hit needs no torch).
-
-    Loading a model imports torch (seconds); the cache makes a repeated ``body info`` of the
-    same file start in a fraction of a second. The key is the file's content, so an edited file
-    is a miss; the cache is best effort (an unwritable cache folder only costs the speed-up).
-    """
-    from omnifit_data.body.fileio import sha256_file, write_json
-    from omnifit_data.body.registry import resolve_model_path
-
-    path = resolve_model_path(spec)
-    cached = _cache_dir() / "body_info" / f"{sha256_file(path)}-v{INFO_VERSION}.json"
-    try:
-        info = json.loads(cached.read_text())
-        if isinstance(info, dict) and "checksum" in info:
-            info["source"] = str(path)
-            return info
-    except (OSError, ValueError):
-        pass
-    info = load_model(spec).info()
-    try:
-        write_json(cached, info)
-    except OSError:
-        pass
-    return info
-
-
-def load_model(spec: str):
-    """``load_body_model(spec)``, with a truncated or damaged archive reported against its file."""
-    import zipfile
-
-    from omnifit_data.body.registry import load_body_model, resolve_model_path
-
-    try:
-        return load_body_model(spec)
-    except (zipfile.BadZipFile, EOFError) as e:
-        raise ValueError(f"{resolve_model_path(spec)}: not a readable model file (truncated or damaged: {e})") from e
-
-
 def _info(args: argparse.Namespace) -> int:
+    from omnifit_data.body.registry import model_info
+
     info = model_info(args.spec)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -122,6 +76,7 @@ def _export(args: argparse.Namespace) -> int:
     import torch
 
     from omnifit_data.body.params import BodyParams
+    from omnifit_data.body.registry import load_model
 
     model = load_model(args.spec)
     params = BodyParams.load_npz(args.params, num_betas=model.num_betas, num_expression=model.num_expression)
@@ -143,6 +98,8 @@ def _export(args: argparse.Namespace) -> int:
 def _landmarks(args: argparse.Namespace) -> int:
     if args.count < 1:
         raise ValueError(f"--count must be >= 1, got {args.count}")
+    from omnifit_data.body.registry import load_model
+
     model = load_model(args.spec)
     allocation = None
     if args.allocation:
@@ -160,11 +117,12 @@ def _build_open(args: argparse.Namespace) -> int:
     import dataclasses
 
     from omnifit_data.body.open_model.build import BuildConfig, write_open_model
+    from omnifit_data.body.registry import OPEN_MODEL_PATH
 
     cfg = BuildConfig()
     if args.samples:
         cfg = dataclasses.replace(cfg, num_samples=args.samples)
-    out = Path(args.out) if args.out else Path(__file__).parent / "open_model"
+    out = Path(args.out) if args.out else OPEN_MODEL_PATH.parent
     path = write_open_model(out, cfg)
     print(f"wrote {path}")
     return 0

@@ -1,4 +1,6 @@
-"""What the ``omnifit`` command treats as an expected failure, and its one-line description.
+"""What the ``omnifit`` command treats as an expected failure, and its one-line description
+(the lowest layer, so that the command and the library code that records failures, such as a batch of
+scan fits, share one rule).
 
 An expected failure is bad input or a bad environment, not a bug: the command prints
 ``omnifit: error: <describe(e)>`` and exits with 2. Anything else is a bug and keeps its
