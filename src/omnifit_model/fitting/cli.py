@@ -311,7 +311,7 @@ def _run_landmarks(args: argparse.Namespace) -> int:
 
     import torch
 
-    from omnifit_data.body.cli import load_model
+    from omnifit_data.body.registry import load_model
     from omnifit_model.fitting.api import fit_to_landmarks
 
     model = load_model(args.model)
@@ -574,10 +574,10 @@ def _report_scan(summary: dict, fit, written: list[Path]) -> int:
 def _fit_engine(options, log):
     """(the pipeline or None, the body model or None) that :func:`omnifit_model.batch.fit_files` runs with."""
     if options.method == "icp":
-        from omnifit_data.body.cli import load_model
+        from omnifit_data.body.registry import load_model
 
         return None, load_model(options.model)
-    from omnifit_data.body.cli import load_model
+    from omnifit_data.body.registry import load_model
     from omnifit_model.infer import OmniFitPipeline
 
     log(f"landmark network: {options.checkpoint}")
@@ -702,7 +702,7 @@ def _run_scan_views(args: argparse.Namespace, up) -> int:
     _say(f"[2/4] {len(pts)} points ({'sampled from the cleaned mesh' if kind == 'mesh' else 'of the cloud'}), "
          f"extent {diag:.3f} m ({how})")
 
-    from omnifit_data.body.cli import load_model
+    from omnifit_data.body.registry import load_model
 
     views = _scan_views(args, pts, up, UNIT_SCALE[args.units] * factor)
     model = load_model(args.model)
