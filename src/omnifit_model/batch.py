@@ -280,7 +280,7 @@ def prepare(inp: ScanInput, options: BatchOptions) -> PreparedScan:
 
 
 def _prepare_or_error(inp: ScanInput, options: BatchOptions) -> PreparedScan | ScanFit:
-    from omnifit.errors import EXPECTED, describe
+    from omnifit_data.errors import EXPECTED, describe
 
     t0 = time.perf_counter()
     try:
