@@ -299,6 +299,8 @@ def read_trimesh(path: str | Path) -> Geometry:
     check_not_empty(path)
     try:
         obj = trimesh.load(str(path), process=False)
+    except FileNotFoundError as e:  # a .gltf's external buffer
+        raise ValueError(f"{path}: cannot read: a file it refers to is missing ({e})") from None
     except Exception as e:  # trimesh raises many types for broken files
         raise ValueError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
     fmt = path.suffix.lower().lstrip(".")
