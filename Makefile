@@ -26,6 +26,8 @@ demo: venv
 	PYOPENGL_PLATFORM=osmesa $(BIN)/omnifit demo --out runs/demo
 
 test: venv
+	@# the architecture contract first (pyproject.toml [tool.importlinter], docs/architecture.md): about a second
+	$(BIN)/lint-imports --no-cache --no-logo
 	PYOPENGL_PLATFORM=osmesa $(BIN)/python -m pytest -q -m "not slow"
 
 test-all: venv
@@ -36,6 +38,7 @@ bench: venv
 
 lint: venv
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports --no-cache --no-logo
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
