@@ -65,7 +65,7 @@ def main() -> None:
         *rows,
         f"| `omnifit body info`, cold (first run for a model file: loads the model, imports torch) | {cold[0]:.3f} | | {cold[1]:.3f} |",
         "",
-        "Only the group named on the command line is imported, and `cli.py` modules import torch, trimesh, h5py, "
+        "Only the group named on the command line is imported, and command modules import torch, trimesh, h5py, "
         "pyrender, ray, scipy and matplotlib inside their handlers; `body info` serves a model file's summary "
         "from a cache keyed by the file's sha256 after its first run.",
     ])

@@ -1,6 +1,6 @@
 """Start-up time: ``omnifit --help`` and ``omnifit body info`` import none of the heavy libraries.
 
-The rule (CONTRIBUTING.md): a ``cli.py`` module imports torch, trimesh, h5py, pyrender, ray, scipy
+The rule (CONTRIBUTING.md): a command module imports torch, trimesh, h5py, pyrender, ray, scipy
 and matplotlib inside its handlers, never at module level, and building the parser imports nothing
 heavy. Checked by the modules a fresh interpreter holds afterwards (exact, load-independent), plus
 a wall-time bound that is generous for a busy 2-core machine (measured: benchmarks/results/bench_cli.md).
