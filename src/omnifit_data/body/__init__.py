@@ -1,9 +1,9 @@
 """SMPL-X-layout body models: parameters, skinning, regions, landmarks.
 
 This package depends on nothing else of OmniFit (but :mod:`omnifit_data.lazy`, which imports only the
-standard library and builds this front). Its names load on first use (PEP 562), so importing a
-torch-free part (``fileio``, ``modelfile``, ``registry.resolve_model_path``) or a command-line module
-does not import torch.
+standard library and builds this front; docs/architecture.md, checked by ``lint-imports``). Its names
+load on first use (PEP 562), so importing a torch-free part (``fileio``, ``modelfile``,
+``registry.resolve_model_path``) or a command module does not import torch.
 """
 
 from __future__ import annotations
