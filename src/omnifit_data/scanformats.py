@@ -197,7 +197,7 @@ def read_obj(path: str | Path) -> Geometry:
         k = int(np.flatnonzero(out)[0])
         which = (f"{int(limit[k])} vertices read before it" if neg[k] else f"{nv} vertices")
         raise ValueError(f"{path}: line {f_no[corner_line[k]] + 1}: a face points past the {which} "
-                         f"(index {int(written[k])}; {int(out.sum())} such corners)")
+                         f"(index {int(written[k])}; {int(out.sum())} corner{'s' if out.sum() > 1 else ''} out of range in the file)")
     if (fcount == 3).all():
         faces = idx.reshape(-1, 3)
     else:  # polygons: a fan from each one's first corner
