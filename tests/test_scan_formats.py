@@ -434,7 +434,7 @@ def test_million_vertex_scan_and_two_million_point_cloud(tmp_path):
         s = prepare_scan(path, num_points=5000, seed=0, sampling=sampling)
         cpu = time.process_time() - t
         assert s.points.shape == (5000, 3) and s.report["faces_out"] > 1_990_000 and s.report["components_out"] == 1
-        assert cpu < 30.0, (sampling, cpu)  # pymeshlab's filters alone took ~23 s here
+        assert cpu < 30.0, (sampling, cpu)  # pymeshlab's filters alone took ~12 CPU-seconds here
     ref = clean_mesh_meshlab(v, f)
     fast = clean_mesh_fast(v, f)
     assert ref[2] == fast[2] and np.array_equal(ref[0], fast[0]) and np.array_equal(ref[1], fast[1])
@@ -449,4 +449,4 @@ def test_million_vertex_scan_and_two_million_point_cloud(tmp_path):
         c = prepare_scan(tmp_path / "cloud.npy", num_points=5000, seed=0, sampling=sampling)
         cpu = time.process_time() - t
         assert c.points.shape == (5000, 3) and c.mesh is None
-        assert cpu < 30.0, (sampling, cpu)  # the plain farthest-point loop: ~25 minutes
+        assert cpu < 30.0, (sampling, cpu)  # the plain farthest-point loop: ~7 CPU-minutes

@@ -1,14 +1,15 @@
 """Farthest-point sampling of large clouds: :func:`omnifit_data.body.landmarks.farthest_point_sampling`'s
 indices, bit for bit, without touching every point at every step.
 
-The plain loop updates all N distances for each of the k picks (N k work: about 25 minutes for
-5,000 of 2M points). A pick at distance D from the chosen set can only lower the distance of points
-closer to it than D (every point's distance is at most D, the maximum), so here the points are
-bucketed in a uniform grid and each pick updates only the cells within D of it (plus one cell of
-margin for rounding); while D is large the update is the whole cloud, as in the plain loop. The
+The plain loop updates all N distances for each of the k picks (N k work: about 7 CPU-minutes for
+5,000 of 2M points; this takes about 3 CPU-seconds). A pick p at distance D from the chosen set can
+only lower the distance of a point q closer to p than q's own distance (at most D, the maximum). So
+the points are bucketed in a uniform grid, every cell keeps its largest distance, and a pick updates
+only the cells within D of it (one cell of margin for rounding) whose box is nearer to p than the
+cell's largest distance; when those hold most of the cloud, the whole cloud, as the plain loop. The
 distances are computed by the same expression, so they are the same floats, and the next pick is
 the same: the largest distance, ties going to the lowest original index (``np.argmax``'s rule),
-found through per-block maxima.
+found through the cells' maxima.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """The scan cleaning of :func:`omnifit_data.scan.clean_mesh`, vectorised: MeshLab's filters, same results.
 
-:func:`omnifit_data.scan.clean_mesh` runs five MeshLab (VCG) filters. Through pymeshlab they cost
-about 20 s on a 1M-vertex / 2M-face scan (``add_mesh`` 2 s, the vertex merge 6.5 s, each
-topological count 4 s, the component removal 3.5 s), so this module does the same steps in numpy /
-scipy, following the VCG code (``vcg/complex/algorithms/clean.h``) and pymeshlab's parameter handling
+:func:`omnifit_data.scan.clean_mesh` runs five MeshLab (VCG) filters. Through pymeshlab they take about
+12 CPU-seconds on a 1M-vertex / 2M-face scan (the vertex merge, the two topological counts and the
+component removal the largest steps; ``add_mesh`` alone copies for a second or two), so this module
+does the same steps in numpy / scipy (about 3 CPU-seconds there), following the VCG code
+(``vcg/complex/algorithms/clean.h``) and pymeshlab's parameter handling
 step by step so that the output is the same, vertex for vertex and face for face:
 
 1. :func:`merge_close_vertices` (``meshing_merge_close_vertices``; VCG ``ClusterVertex`` then

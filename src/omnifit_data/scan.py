@@ -16,7 +16,7 @@ the landmark pipeline:
 2. **Units**: ``units`` (``m``, ``cm``, ``mm``: CAPE's raw scans are millimetres) scales to metres
    first, so every threshold below is in metres.
 3. **Clean** (meshes: MeshLab's filters, computed in numpy by :mod:`omnifit_data.meshclean` with the same
-   results as the pymeshlab chain, a 1M-vertex scan in seconds): merge vertices closer than
+   results as the pymeshlab chain, a 1M-vertex scan in about 3 CPU-seconds): merge vertices closer than
    ``merge_distance`` (duplicated seam vertices), remove duplicate faces, zero-area faces and
    unreferenced vertices, then remove *debris*: connected components whose bounding-box diagonal is
    below ``debris`` times the whole mesh's (a floating fragment, scanner noise). Components as large as
@@ -224,7 +224,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, merge_distance: float = 
     """Clean a triangle mesh as MeshLab's filters do (module doc, step 3). Metres in, metres out.
 
     The filters' results, computed in numpy (:func:`omnifit_data.meshclean.clean_mesh_fast`: the same
-    vertices, faces and counts as the pymeshlab chain, about 6x faster; a 1M-vertex scan in seconds).
+    vertices, faces and counts as the pymeshlab chain, in about a quarter of its CPU time).
 
     Args:
         vertices: Vx3 float positions, metres. faces: Fx3 int triangles.
