@@ -80,33 +80,36 @@ def test_textured_obj_from_trimesh_with_mtl_and_png_and_without_them(tmp_path):
 def test_hand_written_obj_groups_polygons_corner_forms_and_relative_indices(tmp_path):
     """An OBJ as exporters write it: mtllib to a missing file, o/g/usemtl/s lines, comments, vt and vn,
     corners as v, v/vt, v//vn and v/vt/vn, quads and 12-gon caps, CRLF line ends, a continuation line,
-    and each object's faces in negative indices after its own vertices (so -1 is not the file's last
-    vertex: trimesh reads these wrong)."""
+    and objects whose faces use negative indices right after their own vertices, followed by more
+    vertices (so -1 is the last vertex read so far, not the file's last: trimesh reads these wrong)."""
     v, quads, caps = _cylinder_quads()
     head = _cylinder_quads()[0] * 0.4 + [0, 0, 1.9]
-    lines = ["# exported by ScanStudio 3.2", "mtllib missing.mtl", "o torso"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
-    lines += ["vt 0.5 0.5", "vt 0.25 0.75", "vn 0 0 1", "g sides", "usemtl skin", "s 1"]
-    forms = ["{a}", "{a}/1", "{a}//1", "{a}/2/1"]
-    for k, q in enumerate(quads):  # absolute indices
-        lines.append("f " + " ".join(forms[(k + i) % 4].format(a=a + 1) for i, a in enumerate(q)))
-    lines += ["g caps", "usemtl cloth", "f " + " ".join(str(a + 1) for a in caps[0]),
-              "f " + " ".join(f"{a + 1}/1/1" for a in caps[1][:6]) + " \\",
-              " ".join(f"{a + 1}/1/1" for a in caps[1][6:])]
-    lines += ["o head"] + [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in head]
+    hand = _cylinder_quads()[0] * 0.2 + [0.5, 0, 1.0]
     n = len(head)
+    lines = ["# exported by ScanStudio 3.2", "mtllib missing.mtl", "o head"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in head]
+    lines += ["vt 0.5 0.5", "vt 0.25 0.75", "vn 0 0 1", "usemtl skin"]
     for q in quads:  # relative indices: -n is the head's first vertex
         lines.append("f " + " ".join(f"{a - n}//1" for a in q))
+    lines += ["o torso"] + [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v] + ["g sides", "s 1"]
+    forms = ["{a}", "{a}/1", "{a}//1", "{a}/2/1"]
+    for k, q in enumerate(quads):  # absolute indices, after the head's n vertices
+        lines.append("f " + " ".join(forms[(k + i) % 4].format(a=n + a + 1) for i, a in enumerate(q)))
+    lines += ["g caps", "usemtl cloth", "f " + " ".join(str(n + a + 1) for a in caps[0]),
+              "f " + " ".join(f"{n + a + 1}/1/1" for a in caps[1][:6]) + " \\",
+              " ".join(f"{n + a + 1}/1/1" for a in caps[1][6:])]
+    lines += ["o hand"] + [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in hand]
+    lines += ["f " + " ".join(f"{a - n}/2/1" for a in q) for q in quads]
     path = tmp_path / "scan.obj"
     path.write_bytes(("\r\n".join(lines) + "\r\n").encode())
 
     g, f, _ = load_geometry(path)
     tri_body = _fan(quads + caps)
-    assert _tri_set(g, f) == _tri_set(v, tri_body) | _tri_set(head, _fan(quads))
-    assert len(f) == len(tri_body) + 2 * len(quads)
+    assert _tri_set(g, f) == _tri_set(v, tri_body) | _tri_set(head, _fan(quads)) | _tri_set(hand, _fan(quads))
+    assert len(f) == len(tri_body) + 4 * len(quads)
     rep = prepare_scan(path, num_points=500).report
-    assert rep["relative_indices"] and rep["materials"] == 2
-    assert rep["polygons_triangulated"] == 2 * len(quads) + 2 and rep["vertex_colors"] is False
+    assert rep["relative_indices"] and rep["materials"] == 2 and rep["components_out"] == 3
+    assert rep["polygons_triangulated"] == 3 * len(quads) + 2 and rep["vertex_colors"] is False
 
 
 def test_obj_vertex_colours_and_point_cloud_obj(tmp_path):
