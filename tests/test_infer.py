@@ -54,7 +54,7 @@ def test_call_batches_and_fits(tiny_pipe, open_model):
     # a list of clouds of different sizes is one batch too
     lst = pipe.predict_landmarks([a, b[:500]])[0]
     assert lst.shape == (2, 600, 3)
-    assert set(res.timings) == {"prepare", "scale", "network", "fit", "retry", "refine"} and res.scale.tolist() == [1.0, 1.0]
+    assert set(res.timings) == {"prepare", "scale", "network", "fit", "up", "retry", "refine", "human"} and res.scale.tolist() == [1.0, 1.0]
 
 
 def test_subsampling_is_seeded(tiny_pipe, open_model):

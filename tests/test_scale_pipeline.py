@@ -113,7 +113,7 @@ def test_pipeline_scale_modes(ckpts, open_model):
     metric = OmniFitPipeline.from_checkpoint(lm, open_model, num_points=400)
     assert metric.scale == "metric" and metric.scale_net is None
     r1 = metric(cloud)
-    assert r1.scale.tolist() == [1.0] and set(r1.timings) == {"prepare", "scale", "network", "fit", "retry", "refine"}
+    assert r1.scale.tolist() == [1.0] and set(r1.timings) == {"prepare", "scale", "network", "fit", "up", "retry", "refine", "human"}
     # a factor: the input in centimetres times 0.01 is the metric cloud, and gives the same fit
     r2 = metric(cloud * 100.0, scale=0.01)
     assert r2.scale.tolist() == [0.01]

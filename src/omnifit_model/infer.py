@@ -56,11 +56,18 @@ import torch
 from omnifit_data.body.landmarks import LandmarkSet
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
+from omnifit_data.body.skeleton import JOINT_NAMES
 from omnifit_model.fitting import FitResult, fit_to_landmarks
+from omnifit_model.fitting.plausibility import (
+    body_part_masks,
+    not_human_measures,
+    not_human_reasons,
+)
 from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
 from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
+from omnifit_model.upright import check_up, choice_score, gate_passes, up_candidates
 from omnifit_model.yaw_retry import (
     DEFAULT_YAWS,
     check_mode,
@@ -169,14 +176,23 @@ class PipelineResult:
         landmarks: [B,M,3] predicted landmarks; spread: [B,M] their predicted error scale (metres);
         confidence: [B,M] the weights the fitter used.
         fit: the full :class:`FitResult` (residuals, iterations, ...).
-        timings: seconds per stage: prepare, scale, network, fit, retry (the yaw retries' networks and fits),
-            refine (the cloud refinement, 0 when off).
+        timings: seconds per stage: prepare, scale, network, fit (of each cloud's first look), up (``up="auto"``:
+            the other candidates' networks and fits and the choice, 0 otherwise), retry (the yaw retries' networks and
+            fits), refine (the cloud refinement, 0 when off), human (the not-a-human measures).
         scale: [B] float64, the factor applied to the input: everything above is in the frame input * scale
             (metres); 1 for ``scale="metric"``.
         retried: [B] bools, the clouds that got yaw retries (:mod:`omnifit_model.yaw_retry`).
         yaw: [B] float64, the yaw turn (radians, about the upright axis) whose prediction was kept (0: the first look).
         cloud_distance: [B] float64, the kept fit's :func:`~omnifit_model.yaw_retry.cloud_to_body_distance`
-            (metres) where a cloud was retried, NaN elsewhere.
+            (metres) where a cloud was retried or its up axis chosen (``up="auto"``), NaN elsewhere.
+        up: [B,3] float64 unit vectors, the up axis each cloud was turned upright by (the input frame; +Y where
+            ``up`` was None).
+        up_tried: [B] int64, the up candidates predicted and fitted for each cloud (``up="auto"``,
+            :mod:`omnifit_model.upright`; 0 where ``up`` was given).
+        human: the not-a-human measures of each fit (:func:`~omnifit_model.fitting.plausibility.not_human_measures`),
+            name -> [B] float64 (``head_uncovered`` NaN where the cloud is not a full scan); None when not checked.
+        not_human: [B] bools, a measure above its limit (:data:`~omnifit_model.fitting.plausibility.NOT_HUMAN_LIMITS`):
+            the cloud is likely not one human (an object, two people); :meth:`not_human_reasons` says which.
     """
 
     params: BodyParams
@@ -191,6 +207,17 @@ class PipelineResult:
     retried: torch.Tensor | None = None
     yaw: torch.Tensor | None = None
     cloud_distance: torch.Tensor | None = None
+    up: torch.Tensor | None = None
+    up_tried: torch.Tensor | None = None
+    human: dict[str, torch.Tensor] | None = None
+    not_human: torch.Tensor | None = None
+
+    def not_human_reasons(self, b: int = 0) -> list[str]:
+        """Cloud ``b``'s not-a-human findings, one line per measure above its limit, each naming the measure
+        (empty: a plausible human, or not checked)."""
+        if self.human is None:
+            return []
+        return not_human_reasons({k: float(v[b]) for k, v in self.human.items()})
 
     @property
     def median_spread(self) -> torch.Tensor:
@@ -259,25 +286,38 @@ def predict_scale_factor(scale_net: ScaleNet, x: torch.Tensor, up=None, max_poin
     if n > max_points:
         x = x[:, torch.randperm(n, generator=torch.Generator().manual_seed(seed))[:max_points]]
     R = _to_y_up(up)  # the predictor saw upright (+Y) bodies under any yaw
-    xd = x.double() if R is None else x.double() @ R.T
+    xd = x.double() if R is None else x.double() @ R.transpose(-1, -2)
     xn, _, s_box = normalize_cloud(xd)
     return scale_net.eval()(xn.float()).scale.double() / s_box
 
 
 def _to_y_up(up) -> torch.Tensor | None:
-    """The rotation [3,3] float64 taking ``up`` to +Y (None when ``up`` is None or already +Y)."""
+    """The rotation [3,3] float64 taking ``up`` (3,) to +Y, or [B,3,3] for one ``up`` per cloud [B,3] (the
+    identity for a +Y row); None when ``up`` is None or +Y everywhere."""
     if up is None:
         return None
-    u = np.asarray(up, dtype=np.float64).reshape(-1)
+    u = np.asarray(up.detach().cpu() if isinstance(up, torch.Tensor) else up, dtype=np.float64)
+    if u.ndim == 2 and u.shape[-1] == 3:
+        rots = [_y_up_matrix(row, up) for row in u]
+        if all(r is None for r in rots):
+            return None
+        return torch.from_numpy(np.stack([np.eye(3) if r is None else r for r in rots]))
+    R = _y_up_matrix(u.reshape(-1), up)
+    return None if R is None else torch.from_numpy(R)
+
+
+def _y_up_matrix(u: np.ndarray, given) -> np.ndarray | None:
+    """The rotation [3,3] taking the 3-vector ``u`` to +Y (None for +Y itself); ``given``: for the error."""
     if u.shape != (3,) or not np.isfinite(u).all() or not np.linalg.norm(u) > 0:
-        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
+        raise ValueError(f"up must be a finite non-zero 3-vector, got {given!r}")
     u = u / np.linalg.norm(u)
     if np.allclose(u, [0.0, 1.0, 0.0]):
         return None
+    if np.allclose(u, [0.0, -1.0, 0.0]):  # upside down (a camera's Y-down frame): the half turn about X
+        return np.diag([1.0, -1.0, -1.0])
     from scipy.spatial.transform import Rotation
 
-    R = Rotation.align_vectors([[0.0, 1.0, 0.0]], [u])[0].as_matrix()
-    return torch.from_numpy(R)
+    return Rotation.align_vectors([[0.0, 1.0, 0.0]], [u])[0].as_matrix()
 
 
 class OmniFitPipeline:
@@ -287,7 +327,7 @@ class OmniFitPipeline:
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
                  scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
                  adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS, refine: str = "off",
-                 refine_options: RefineOptions | None = None, bridge=None) -> None:
+                 refine_options: RefineOptions | None = None, bridge=None, up=None, check_human: bool = True) -> None:
         if adapter is not None and adapter.base is not net:
             raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
         self.adapter = None if adapter is None else adapter.eval()
@@ -310,6 +350,9 @@ class OmniFitPipeline:
         self.yaw_retry, self.retry_yaws = check_mode(yaw_retry, retry_yaws)
         self.refine = check_refine(refine)
         self.refine_options = refine_options
+        self.up = check_up(up, 1) if up is None or isinstance(up, str) else tuple(float(v) for v in check_up(up, 1)[0])
+        self.check_human = bool(check_human)
+        self._head, self._upper = body_part_masks(body_model.weights.detach().cpu().numpy(), JOINT_NAMES[: body_model.weights.shape[1]])
 
     def _check_scale(self, value, option: str) -> str | float:
         mode = parse_scale(value, option)
@@ -378,7 +421,7 @@ class OmniFitPipeline:
         if self.scale_net is None:
             raise ValueError("predict_scale needs a scale predictor (from_checkpoint(..., scale='predict') or scale_net=)")
         x = _as_batch(points, self.num_points, self.min_points, self.seed)
-        return self._predict_scale(x, up)
+        return self._predict_scale(x, _fixed_up(up, len(x), "predict_scale"))
 
     def _predict_scale(self, x: torch.Tensor, up=None) -> torch.Tensor:
         return predict_scale_factor(self.scale_net, x, up, self.scale_points, self.seed + 1)
@@ -392,9 +435,10 @@ class OmniFitPipeline:
 
     @torch.no_grad()
     def predict_landmarks(self, points, up=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(landmarks [B,M,3], spread [B,M]) in the input frame, metres. ``up``: see :meth:`__call__`."""
+        """(landmarks [B,M,3], spread [B,M]) in the input frame, metres. ``up``: a (3,) or [B,3] up (see
+        :meth:`__call__`; ``"auto"`` needs the fit, so only :meth:`__call__` takes it)."""
         x = _as_batch(points, self.num_points, self.min_points, self.seed)
-        return self._predict(x, up)
+        return self._predict(x, _fixed_up(up, len(x), "predict_landmarks"))
 
     def _views(self, images, cameras, c, s, R, factor):
         """The adapter's :class:`~omnifit_model.net.adapter.ViewBatch` of a call's images and cameras (None: none)."""
@@ -440,8 +484,10 @@ class OmniFitPipeline:
     def __call__(self, points, weights=None, up=None, scale=None, images=None, cameras=None,
                  yaw_retry: str | None = None, refine: str | None = None) -> PipelineResult:
         """Fit B clouds. ``weights``: optional [B,M] or [M] factors on the confidences; ``up``: the
-        input's up direction (3,) when it is not +Y (the network sees the cloud rotated upright; the
-        landmarks and the fit come back in the input frame, times the scale); ``scale``: this call's
+        input's up direction, (3,) for every cloud or [B,3] one per cloud, when it is not +Y (the network sees
+        each cloud rotated upright; the landmarks and the fit come back in the input frame, times the scale), or
+        ``"auto"``: found per cloud from its principal axes and the fit (:mod:`omnifit_model.upright`), for a
+        cloud in any upright convention (None: the pipeline's ``up``, by default +Y); ``scale``: this call's
         scale mode (``"metric"``, ``"predict"`` or a factor; None: the pipeline's); ``images``, ``cameras``: K views
         of the cloud (or B lists of them) for the image adapter (see the module docstring); ``yaw_retry``:
         this call's retry mode (None: the pipeline's); ``refine``: this call's refinement (``"off"`` or ``"cloud"``,
@@ -450,30 +496,43 @@ class OmniFitPipeline:
         refine = self.refine if refine is None else check_refine(refine)
         t0 = time.perf_counter()
         x = _as_batch(points, self.num_points, self.min_points, self.seed)
+        B = len(x)
+        up = check_up(self.up if up is None else up, B)
         t1 = time.perf_counter()
-        factor = self._factor(x, scale, up)
-        if not bool((factor == 1.0).all()):
-            x = x.double() * factor[:, None, None]
-        ts = time.perf_counter()
-        lm, spread = self._predict(x, up, images, cameras, factor)
-        t2 = time.perf_counter()
-        conf, fit = self._fit(lm, spread, weights)
-        t3 = time.perf_counter()
-        res = PipelineResult(fit.params, fit.vertices, fit.joints, lm, spread, conf, fit,
-                             {"prepare": t1 - t0, "scale": ts - t1, "network": t2 - ts, "fit": t3 - t2, "retry": 0.0,
-                              "refine": 0.0}, factor,
-                             torch.zeros(len(x), dtype=torch.bool), torch.zeros(len(x), dtype=torch.float64),
-                             torch.full((len(x),), float("nan"), dtype=torch.float64))
+        every = torch.arange(B)
+        dist = torch.full((B,), float("nan"), dtype=torch.float64)
+        tried = torch.zeros(B, dtype=torch.long)
+        if isinstance(up, str):  # "auto": the first candidate of every cloud, then the others where it is not clearly right
+            look, up, d, n = self._auto_up(x, scale, images, cameras, weights)
+            dist, tried = torch.from_numpy(d), torch.from_numpy(n)
+        else:
+            look = self._look(x, every, up, scale, images, cameras, weights)
+        x, factor = look.x, look.factor  # x: the fits' frame from here on (metres, the scale factor applied)
+        fit = look.fit
+        ups = torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64).expand(B, 3).clone() if up is None else torch.from_numpy(np.array(up))
+        timings = {"prepare": t1 - t0, "up": 0.0, **look.timings, "retry": 0.0, "refine": 0.0, "human": 0.0}
+        res = PipelineResult(fit.params, fit.vertices, fit.joints, look.landmarks, look.spread, look.confidence, fit,
+                             timings, factor, torch.zeros(B, dtype=torch.bool), torch.zeros(B, dtype=torch.float64),
+                             dist, ups, tried)
         todo = {"off": torch.zeros_like(res.retried), "auto": res.low_confidence, "always": torch.ones_like(res.retried)}[retry]
         if bool(todo.any()):
+            t3 = time.perf_counter()
             res = self._retry(res, x, torch.nonzero(todo).flatten(), weights, up, images, cameras, factor)
             res.timings["retry"] = time.perf_counter() - t3
-        if refine == "cloud":  # x is in the fits' frame (metres, the scale factor applied)
+        if refine == "cloud":
             t4 = time.perf_counter()
             fit = refine_to_cloud(self.body_model, res.fit, res.landmarks, self.ids, res.confidence, x, self.refine_options,
                                   seed=self.seed)
             res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit)
             res.timings["refine"] = time.perf_counter() - t4
+        if self.check_human:
+            t5 = time.perf_counter()
+            rms = _rms(res.fit.residuals)
+            found = [not_human_measures(x[b].double().numpy(), res.vertices[b].double().numpy(), self._head, self._upper,
+                                        float(rms[b])) for b in range(B)]
+            res.human = {k: torch.tensor([f[k] for f in found], dtype=torch.float64) for k in found[0]}
+            res.not_human = torch.tensor([bool(not_human_reasons(f)) for f in found])
+            res.timings["human"] = time.perf_counter() - t5
         return res
 
     def _fit(self, lm: torch.Tensor, spread: torch.Tensor, weights=None) -> tuple[torch.Tensor, FitResult]:
@@ -483,49 +542,162 @@ class OmniFitPipeline:
             conf = conf * torch.as_tensor(weights, dtype=conf.dtype)
         return conf, fit_to_landmarks(self.body_model, lm, self.ids, weights=conf, options=self.fit_options)
 
+    def _look(self, x: torch.Tensor, rows: torch.Tensor, up, scale, images, cameras, weights) -> _Look:
+        """Scale, predict and fit the clouds ``x[rows]`` [n], cloud ``rows[j]`` turned upright by ``up[j]`` (an [n,3]
+        array; None: +Y); ``images``, ``cameras``, ``weights``: the call's, for the B clouds of ``x``."""
+        identity = len(rows) == len(x) and bool((rows == torch.arange(len(x))).all())
+        t0 = time.perf_counter()
+        xs = x if identity else x[rows]
+        factor = self._factor(xs, scale, up)
+        if not bool((factor == 1.0).all()):
+            xs = xs.double() * factor[:, None, None]
+        t1 = time.perf_counter()
+        if identity:
+            imgs, cams, w = images, cameras, weights
+        else:
+            imgs, cams = _views_of_rows(images, cameras, rows)
+            w = _weights_of_rows(weights, rows)
+        lm, spread = self._predict(xs, up, imgs, cams, factor)
+        t2 = time.perf_counter()
+        conf, fit = self._fit(lm, spread, w)
+        return _Look(xs, factor, lm, spread, conf, fit, {"scale": t1 - t0, "network": t2 - t1, "fit": time.perf_counter() - t2})
+
+    def _auto_up(self, x: torch.Tensor, scale, images, cameras, weights) -> tuple[_Look, np.ndarray, np.ndarray, np.ndarray]:
+        """(the look kept per cloud, its up [B,3], its cloud distance [B] (metres), the candidates tried [B]) for
+        ``up="auto"``: each cloud's first candidate (:func:`~omnifit_model.upright.up_candidates`) is kept where
+        :func:`~omnifit_model.upright.gate_passes`; elsewhere every candidate is predicted and fitted and the
+        smallest :func:`~omnifit_model.upright.choice_score` wins (the first on ties). Per cloud, nothing depends
+        on the other clouds of the batch."""
+        B = len(x)
+        cands = [up_candidates(c.double().numpy()) for c in x]
+        up = np.stack([c.axes[0] for c in cands])
+        look = self._look(x, torch.arange(B), up, scale, images, cameras, weights)
+        t0 = time.perf_counter()
+        rms = _rms(look.fit.residuals)
+        dist = cloud_to_body_distance(look.x, look.fit.vertices, seed=self.seed)
+        tried = np.ones(B, dtype=np.int64)
+        todo = [b for b in range(B) if cands[b].ambiguous or not bool(gate_passes(rms[b], dist[b]))]
+        if todo:
+            rows = torch.tensor([b for b in todo for _ in cands[b].axes[1:]], dtype=torch.long)
+            more = self._look(x, rows, np.concatenate([cands[b].axes[1:] for b in todo]), scale, images, cameras, weights)
+            rms2 = _rms(more.fit.residuals)
+            dist2 = cloud_to_body_distance(more.x, more.fit.vertices, seed=self.seed)
+            score = choice_score(rms, dist, look.factor.numpy())
+            score2 = choice_score(rms2, dist2, more.factor.numpy())
+            dst, src, j = [], [], 0
+            for b in todo:
+                k = len(cands[b].axes) - 1
+                best = j + int(np.argmin(score2[j : j + k]))
+                if score2[best] < score[b]:
+                    dst.append(b)
+                    src.append(best)
+                    up[b], dist[b] = cands[b].axes[1 + best - j], dist2[best]
+                tried[b] = k + 1
+                j += k
+            look = look.merged(more, torch.tensor(dst, dtype=torch.long), torch.tensor(src, dtype=torch.long))
+        look.timings["up"] = time.perf_counter() - t0
+        return look, up, dist, tried
+
     def _retry(self, res: PipelineResult, x: torch.Tensor, idx: torch.Tensor, weights, up, images, cameras,
                factor: torch.Tensor) -> PipelineResult:
         """``res`` with the clouds ``idx`` [n] predicted and fitted again at every yaw turn; per cloud the fit
-        closest to the cloud (:func:`~omnifit_model.yaw_retry.cloud_to_body_distance`) is kept."""
+        closest to the cloud (:func:`~omnifit_model.yaw_retry.cloud_to_body_distance`) is kept. ``up``: None, or
+        one [B,3] up per cloud."""
         angles = yaw_angles(self.retry_yaws)  # [K]
         n, K = len(idx), len(angles)
         rows = idx.repeat_interleave(K)  # candidate j: cloud rows[j] turned by angles[j % K]
         yaw = angles.repeat(n)
         xs = x[rows]
-        imgs = cams = None
-        if images is not None:  # the same views for every turn (the cameras follow the turn)
-            nested = len(images) > 0 and isinstance(images[0], list | tuple)
-            imgs = [(images if nested else [images])[int(r)] for r in rows]
-            cams = [(cameras if nested else [cameras])[int(r)] for r in rows]
-        lm, spread = self._predict(xs, up, imgs, cams, factor[rows], yaw)
-        w = None
-        if weights is not None:
-            w = torch.as_tensor(weights, dtype=spread.dtype)
-            w = w[rows] if w.ndim == 2 else w
-        conf, fit = self._fit(lm, spread, w)
+        imgs, cams = _views_of_rows(images, cameras, rows)  # the same views for every turn (the cameras follow the turn)
+        up_rows = None if up is None else np.asarray(up)[rows.numpy()]
+        lm, spread = self._predict(xs, up_rows, imgs, cams, factor[rows], yaw)
+        conf, fit = self._fit(lm, spread, _weights_of_rows(weights, rows))
         # x is already in the fits' frame (metres, the scale factor applied)
         d0 = cloud_to_body_distance(x[idx], res.vertices[idx], seed=self.seed)  # [n], the first looks
         d = cloud_to_body_distance(xs, fit.vertices, seed=self.seed).reshape(n, K)
         best = d.argmin(1)
         better = torch.from_numpy(d[np.arange(n), best] < d0)  # ties keep the first look
         dst, src = idx[better], torch.from_numpy(np.arange(n) * K + best)[better]  # rows of res <- candidate rows
-
-        def keep(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-            out = a.clone()
-            out[dst] = b[src].to(a.dtype)
-            return out
-
-        f0 = res.fit
-        params = BodyParams(**{f.name: keep(getattr(res.params, f.name), getattr(fit.params, f.name))
-                               for f in dataclasses.fields(BodyParams)})
-        kept = FitResult(params, keep(f0.vertices, fit.vertices), keep(f0.joints, fit.joints), keep(f0.residuals, fit.residuals),
-                         max(f0.iterations, fit.iterations), f0.wall_time + fit.wall_time, f0.method,
-                         None if f0.converged is None else keep(f0.converged, fit.converged))
+        kept = _merge_fit(res.fit, fit, dst, src)
         retried = res.retried.clone()
         retried[idx] = True
         yaw_kept = res.yaw.clone()
         yaw_kept[dst] = yaw[src]
         dist = res.cloud_distance.clone()
         dist[idx] = torch.from_numpy(np.minimum(d.min(1), d0))
-        return PipelineResult(kept.params, kept.vertices, kept.joints, keep(res.landmarks, lm), keep(res.spread, spread),
-                              keep(res.confidence, conf), kept, res.timings, res.scale, retried, yaw_kept, dist)
+        return dataclasses.replace(res, params=kept.params, vertices=kept.vertices, joints=kept.joints,
+                                   landmarks=_put(res.landmarks, lm, dst, src), spread=_put(res.spread, spread, dst, src),
+                                   confidence=_put(res.confidence, conf, dst, src), fit=kept, retried=retried, yaw=yaw_kept,
+                                   cloud_distance=dist)
+
+
+@dataclasses.dataclass
+class _Look:
+    """One prediction and fit of n clouds: ``x`` [n,N,3] in the fits' frame (the scale ``factor`` [n] applied),
+    landmarks [n,M,3], spread and confidence [n,M], the fit, seconds per stage."""
+
+    x: torch.Tensor
+    factor: torch.Tensor
+    landmarks: torch.Tensor
+    spread: torch.Tensor
+    confidence: torch.Tensor
+    fit: FitResult
+    timings: dict[str, float]
+
+    def merged(self, other: _Look, dst: torch.Tensor, src: torch.Tensor) -> _Look:
+        """This look with its rows ``dst`` replaced by ``other``'s rows ``src``."""
+        if len(dst) == 0:
+            return self
+        return _Look(_put(self.x, other.x, dst, src), _put(self.factor, other.factor, dst, src),
+                     _put(self.landmarks, other.landmarks, dst, src), _put(self.spread, other.spread, dst, src),
+                     _put(self.confidence, other.confidence, dst, src), _merge_fit(self.fit, other.fit, dst, src),
+                     self.timings)
+
+
+def _fixed_up(up, batch: int, what: str) -> np.ndarray | None:
+    """A given ``up`` ([B,3] or None) for the calls that do not fit (``"auto"`` is refused)."""
+    u = check_up(up, batch)
+    if isinstance(u, str):
+        raise ValueError(f"{what}: up='auto' chooses the up axis by the fit; call the pipeline itself, or give the up axis")
+    return u
+
+
+def _put(a: torch.Tensor, b: torch.Tensor, dst: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+    """A copy of ``a`` with its rows ``dst`` taken from ``b``'s rows ``src`` (floats in the wider of the two dtypes)."""
+    dt = torch.promote_types(a.dtype, b.dtype) if a.is_floating_point() and b.is_floating_point() else a.dtype
+    out = a.to(dt, copy=True)
+    out[dst] = b[src].to(dt)
+    return out
+
+
+def _merge_fit(f0: FitResult, f1: FitResult, dst: torch.Tensor, src: torch.Tensor) -> FitResult:
+    """``f0`` with its bodies ``dst`` replaced by ``f1``'s bodies ``src``."""
+    params = BodyParams(**{f.name: _put(getattr(f0.params, f.name), getattr(f1.params, f.name), dst, src)
+                           for f in dataclasses.fields(BodyParams)})
+    return FitResult(params, _put(f0.vertices, f1.vertices, dst, src), _put(f0.joints, f1.joints, dst, src),
+                     _put(f0.residuals, f1.residuals, dst, src), max(f0.iterations, f1.iterations),
+                     f0.wall_time + f1.wall_time, f0.method,
+                     None if f0.converged is None or f1.converged is None else _put(f0.converged, f1.converged, dst, src))
+
+
+def _views_of_rows(images, cameras, rows: torch.Tensor) -> tuple[list | None, list | None]:
+    """The call's views (one cloud's list, or B lists) repeated for the candidate rows (cloud ``rows[j]``)."""
+    if images is None:
+        return None, None
+    nested = len(images) > 0 and isinstance(images[0], list | tuple)
+    imgs = [(images if nested else [images])[int(r)] for r in rows]
+    cams = [(cameras if nested else [cameras])[int(r)] for r in rows]
+    return imgs, cams
+
+
+def _weights_of_rows(weights, rows: torch.Tensor):
+    """The call's ``weights`` ([B,M] or [M]) for the candidate rows."""
+    if weights is None:
+        return None
+    w = torch.as_tensor(weights)
+    return w[rows] if w.ndim == 2 else w
+
+
+def _rms(residuals: torch.Tensor) -> np.ndarray:
+    """[B] float64 root-mean-square of each body's landmark residuals [B,M] (metres)."""
+    return residuals.detach().double().square().mean(1).sqrt().cpu().numpy()
