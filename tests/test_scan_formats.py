@@ -113,7 +113,8 @@ def test_hand_written_obj_groups_polygons_corner_forms_and_relative_indices(tmp_
 
 
 def test_obj_vertex_colours_and_point_cloud_obj(tmp_path):
-    (tmp_path / "c.obj").write_text("v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nf 1 2 3\n")
+    # vertex colours, and a byte-order mark before the first vertex (as some Windows tools write)
+    (tmp_path / "c.obj").write_bytes(b"\xef\xbb\xbfv 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nf 1 2 3\n")
     s = prepare_scan(tmp_path / "c.obj", num_points=50)
     assert s.report["vertex_colors"] is True and len(s.mesh[1]) == 1
     pts = np.random.default_rng(0).random((300, 3))

@@ -8,7 +8,8 @@ wrong with it.
   vertex colours), ``f`` lines with ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` corners, polygons
   (fan-triangulated), negative indices relative to the vertices read so far (as the OBJ spec says;
   trimesh resolves them from the end of the file, which breaks files that write each object's
-  vertices before its faces), ``\\`` line continuations, CRLF line ends, comments. ``vt``/``vn``,
+  vertices before its faces), ``\\`` line continuations, CRLF line ends, a UTF-8 byte-order mark,
+  comments. ``vt``/``vn``,
   materials (``mtllib``/``usemtl``), groups and objects are read over: one mesh comes out of the whole
   file, so a missing ``.mtl`` or texture image never matters and no texture is decoded. An index 0, or
   one past the vertices, is an error naming the line.
@@ -113,6 +114,8 @@ def read_obj(path: str | Path) -> Geometry:
     data = path.read_bytes()
     if b"\0" in data[:65536]:
         raise ValueError(f"{path}: not a text OBJ file (it holds binary data)")
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark (Windows tools)
+        data = data[3:]
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
     if b"\\\n" in data or b"\\ \n" in data:
