@@ -178,3 +178,21 @@ def test_the_pipeline_default_and_bad_values(pipe, body):
         pipe(cloud, up=[0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"one per cloud \(\[1, 3\]\)"):
         pipe(cloud, up=[[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def test_auto_up_carries_the_images_along(open_model, body):
+    """With the image adapter: the cameras follow the chosen up, so a Z-up cloud and its camera (turned with it)
+    give the upright fit, turned."""
+    from omnifit_model.net.camera import check_camera
+    from omnifit_model.viewfiles import default_front_camera
+
+    pipe = OmniFitPipeline.from_checkpoint("default", open_model, adapter="default", check_human=False)
+    cloud = body[0]
+    img = np.random.default_rng(0).integers(0, 255, size=(128, 128, 3), dtype=np.uint8)
+    cam = check_camera(default_front_camera(cloud, img.shape[:2]), "camera")
+    R = CONVENTIONS["z-up"]
+    cam_z = {**cam, **{k: np.asarray(cam[k], dtype=np.float64) @ R.T for k in ("center", "direction", "up")}}
+    ref = pipe(cloud, images=[img], cameras=[cam], yaw_retry="off")
+    res = pipe(cloud @ R.T, images=[img], cameras=[cam_z], up="auto", yaw_retry="off")
+    assert np.allclose(res.up[0].numpy(), [0.0, 0.0, 1.0])
+    assert torch.allclose(res.landmarks[0].double(), ref.landmarks[0].double() @ torch.from_numpy(R).T, atol=1e-3)

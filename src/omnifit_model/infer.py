@@ -38,6 +38,17 @@ Yaw retries (``yaw_retry=``, on the pipeline or per call; :mod:`omnifit_model.ya
 at ``retry_yaws - 1`` further yaw turns of the cloud and keeps the fit whose body lies closest to the
 cloud (``res.retried``, ``res.yaw``: the turn kept). ``"always"`` retries every cloud, ``"off"`` none.
 
+Up axis (``up=``, on the pipeline or per call): the network sees every cloud upright (+Y). ``None`` (the
+pipeline's default): the input is Y-up; a 3-vector, or one per cloud ([B,3]): the input's up; ``"auto"``: found
+per cloud (:mod:`omnifit_model.upright`): the box axes ranked by the cloud's principal axes, the first kept where
+its fit is clearly good, else every candidate predicted and fitted and the one with the smallest landmark rms x
+cloud distance kept (``res.up``: the up used, ``res.up_tried``: the candidates fitted). Everything comes back in the
+input frame.
+
+Not a human (on by default, ``check_human=False`` to skip; tens of ms per cloud): every fit gets the measures of
+:func:`~omnifit_model.fitting.plausibility.not_human_measures` (``res.human``) and ``res.not_human`` [B], true where
+one exceeds its limit (a cylinder, a box, a chair, two people); ``res.not_human_reasons(b)`` names them.
+
 Cloud refinement (``refine="cloud"``, on the pipeline or per call; off by default, about 1 s per cloud on
 2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and surface together
 (:func:`~omnifit_model.fitting.refine.refine_to_cloud`); it gains most on full clouds in tight clothing
