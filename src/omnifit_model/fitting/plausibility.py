@@ -31,7 +31,6 @@ the 400 partial ones (``benchmarks/bench_upright.py`` measures both, with the ob
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from omnifit_data.scan import UNIT_SCALE  # metres per unit of the input coordinates (``--units``)
 
@@ -149,6 +148,8 @@ def convex_share(points: np.ndarray, tol: float = HULL_TOL_M, probe: np.ndarray 
     """The share of a cloud's points [N,3] (or of ``probe`` [K,3], some of them) within ``tol`` (metres) of the
     cloud's convex hull's surface: 1.0 for a cloud on a box or a cylinder, and for a flat or degenerate cloud,
     whose hull has no inside."""
+    from scipy.spatial import ConvexHull, QhullError
+
     p = np.asarray(points, dtype=np.float64)
     q = p if probe is None else np.asarray(probe, dtype=np.float64)
     try:
@@ -204,6 +205,8 @@ def not_human_measures(points: np.ndarray, vertices: np.ndarray, head: np.ndarra
         max_points: the shares of cloud points are counted on a seeded subset of this many (the hull, the
             single-view test and the head's cover use every point).
     """
+    from scipy.spatial import cKDTree
+
     p = np.asarray(points, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
     probe = p if len(p) <= max_points else p[np.random.default_rng(seed).choice(len(p), max_points, replace=False)]
