@@ -101,9 +101,8 @@ def test_no_import_cycle_among_project_modules(graph):
 
 
 def test_no_command_module_in_the_library(graph):
-    """Every command lives in omnifit.commands (the fit commands follow when fitting/cli.py moves)."""
-    stray = sorted(m for m in graph.modules if m.endswith(".cli") and not m.startswith("omnifit.")
-                   and m != "omnifit_model.fitting.cli")
+    """Every command lives in omnifit.commands."""
+    stray = sorted(m for m in graph.modules if m.endswith(".cli") and not m.startswith("omnifit."))
     assert stray == []
 
 

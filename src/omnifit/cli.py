@@ -34,7 +34,7 @@ from pathlib import Path
 GROUPS: dict[str, tuple[str, tuple[str, ...]]] = {
     "body": ("body models: info, export, landmarks, build-open", ("omnifit.commands.body",)),
     "data": ("synthetic samples and HDF5 shards", ("omnifit.commands.data",)),
-    "fit": ("fit SMPL-X to landmarks or scans", ("omnifit_model.fitting.cli",)),
+    "fit": ("fit SMPL-X to landmarks or scans", ("omnifit.commands.fit",)),
     "train": ("train the landmark network", ("omnifit.commands.train",)),
     "eval": ("standardized evaluation runs", ("omnifit.commands.eval",)),
     "leaderboard": ("the store of evaluation runs", ("omnifit.commands.eval:register_leaderboard",)),

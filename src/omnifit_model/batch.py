@@ -56,7 +56,7 @@ from omnifit_model.fitting.plausibility import (
 
 __all__ = ["BatchOptions", "ScanInput", "PreparedScan", "ScanFit", "ROW_FIELDS", "FAR_M", "REVIEW_POINTS",
            "find_scans", "prepare", "fit_files", "scan_summary", "row_of", "write_scan", "write_tables",
-           "completed_row", "remove_temporaries", "write_outputs", "review_arrays", "EXIT_FAILED"]
+           "completed_row", "pipeline_fit", "remove_temporaries", "write_outputs", "review_arrays", "EXIT_FAILED"]
 
 #: exit code of a batch in which some inputs failed (unreadable, wrong units, too few points): their rows say why
 EXIT_FAILED = 4
@@ -67,7 +67,7 @@ REVIEW_POINTS = 2048
 #: the columns of ``fits.csv`` and the keys of each ``fits.json`` row
 ROW_FIELDS = ("input", "output", "status", "error", "units", "extent_m", "points", "points_from", "spread_median_cm",
               "residual_rms_cm", "residual_median_cm", "cloud_far_share", "cloud_distance_median_cm", "retried",
-              "refined", "implausible", "warnings", "seconds", "input_sha256", "options_hash", "reused")
+              "refined", "implausible", "not_human", "up", "warnings", "seconds", "input_sha256", "options_hash", "reused")
 _OUTPUTS = ("params.npz", "body.obj", "review.npz", "summary.json")
 
 
@@ -80,7 +80,8 @@ class BatchOptions:
         checkpoint, scale_checkpoint: the landmark network and scale predictor (shipped names or paths).
         model: the body model (``"open"``, ``"smplx"`` or a file).
         units: the inputs' units (``m``, ``cm``, ``mm``).
-        up: the world's up axis (3 floats) or None (+Y).
+        up: the world's up axis (3 floats), ``"auto"`` (found per scan from its principal axes and the fit,
+            :mod:`omnifit_model.upright`: any upright convention) or None (+Y).
         scale: ``"metric"``, ``"predict"`` or a factor (see :func:`omnifit_model.infer.parse_scale`).
         yaw_retry, refine: the pipeline's modes.
         points: points sampled from a mesh (area-uniform, seed 0) or kept of a cloud.
@@ -91,7 +92,7 @@ class BatchOptions:
     checkpoint: str = "default"
     model: str = "open"
     units: str = "m"
-    up: tuple[float, float, float] | None = None
+    up: tuple[float, float, float] | str | None = "auto"
     scale: str | float = "metric"
     scale_checkpoint: str = "default"
     yaw_retry: str = "auto"
@@ -109,7 +110,10 @@ class BatchOptions:
         if isinstance(self.points, bool) or not isinstance(self.points, int) or self.points < MIN_SCAN_POINTS:
             raise ValueError(f"points must be an integer >= {MIN_SCAN_POINTS}, got {self.points!r}")
         object.__setattr__(self, "scale", parse_scale(self.scale, "scale"))
-        if self.up is not None:
+        if isinstance(self.up, str):
+            if self.up != "auto":
+                raise ValueError(f"up must be 'auto', None or 3 numbers, got {self.up!r}")
+        elif self.up is not None:
             object.__setattr__(self, "up", tuple(float(v) for v in self.up))
 
     def digest(self) -> str:
@@ -418,46 +422,18 @@ class _Fitter:
         return out
 
     def _omnifit(self, group: list[PreparedScan], timings: dict[str, float]) -> list[ScanFit]:
-        from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M
-
         t0 = time.perf_counter()
         res = self.pipe([s.points for s in group], up=self.options.up)
         wall = time.perf_counter() - t0
         timings["network"] += res.timings["network"] + res.timings["scale"] + res.timings["prepare"]
-        timings["fit"] += res.timings["fit"] + res.timings["retry"] + res.timings["refine"]
+        timings["fit"] += sum(v for k, v in res.timings.items() if k not in ("network", "scale", "prepare"))
         out = []
         for b, s in enumerate(group):
             t1 = time.perf_counter()
-            fit = _take(res.fit, b)
-            factor = float(res.scale[b])
-            med = float(res.median_spread[b])
-            retried = bool(res.retried[b])
-            warnings = list(s.warnings)
-            if self.options.scale == "predict":
-                w = metric_size_warning(s.points * factor, f"{s.input.path} (x {factor:.4g} by --scale predict)")
-                warnings += [w] if w else []
-            report: dict[str, Any] = {
-                "landmark_spread_cm": {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100},
-                "yaw_retry": {"mode": self.options.yaw_retry, "retried": retried,
-                              "kept_yaw_deg": round(float(np.degrees(float(res.yaw[b]))), 1)},
-                "refine": {"mode": self.options.refine, "seconds": round(res.timings["refine"] / len(group), 3)},
-            }
-            if retried:
-                report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[b]) * 100, 3)
-            if bool(res.low_confidence[b]):
-                warnings.append(
-                    f"low confidence: the landmarks' median predicted spread is {med * 100:.1f} cm (above "
-                    f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm, where most of the network's failures lie): check the fit "
-                    "(an unusual pose or a loose garment)" + (" even after the yaw retries" if retried else "")
-                    + "; --method icp is the optimisation baseline")
-            if self.pipe.bridge is not None:
-                report["bridge"] = self.pipe.bridge.summary()
-            share = wall / len(group)
-            summary = scan_summary(s, fit, self.options, factor, warnings, report, share)
-            review = review_arrays(s.points * factor, fit.vertices[0], self.model.faces)
+            item = pipeline_fit(s, res, b, self.options, self.pipe, wall / len(group))
             timings["review"] += time.perf_counter() - t1
-            out.append(ScanFit(s.input, scan=s, fit=fit, summary=summary, review=review,
-                               seconds=share + s.seconds + time.perf_counter() - t1))
+            item.seconds += time.perf_counter() - t1
+            out.append(item)
         return out
 
     def _icp(self, s: PreparedScan, timings: dict[str, float]) -> ScanFit:
@@ -465,15 +441,65 @@ class _Fitter:
 
         t0 = time.perf_counter()
         factor = 1.0 if self.options.scale in ("metric", "predict") else float(self.options.scale)
-        fit = fit_to_points(self.model, s.points * factor, up=self.options.up)
+        fit = fit_to_points(self.model, s.points * factor, up=self.options.up if isinstance(self.options.up, tuple) else None)
         wall = time.perf_counter() - t0
         timings["fit"] += wall
         t1 = time.perf_counter()
-        summary = scan_summary(s, fit, self.options, factor, list(s.warnings), {}, wall)
+        up = self.options.up if isinstance(self.options.up, tuple) else None  # the baseline finds its own up axis
+        summary = scan_summary(s, fit, self.options, factor, list(s.warnings), {}, wall, up=up)
         review = review_arrays(s.points * factor, fit.vertices[0], self.model.faces)
         timings["review"] += time.perf_counter() - t1
         return ScanFit(s.input, scan=s, fit=fit, summary=summary, review=review,
                        seconds=wall + s.seconds + time.perf_counter() - t1)
+
+
+def pipeline_fit(s: PreparedScan, res, b: int, options: BatchOptions, pipe, seconds: float,
+                 report: dict[str, Any] | None = None) -> ScanFit:
+    """The :class:`ScanFit` of cloud ``b`` of a pipeline call (``res``, a :class:`~omnifit_model.infer.PipelineResult`)
+    on prepared scans: its summary (spread, yaw retry, up axis, refinement, not-a-human measures and warnings) and
+    review arrays. ``seconds``: this scan's share of the call; ``report``: extra summary keys."""
+    from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M
+
+    fit = _take(res.fit, b)
+    factor = float(res.scale[b])
+    med = float(res.median_spread[b])
+    retried = bool(res.retried[b])
+    warnings = list(s.warnings)
+    if options.scale == "predict":
+        w = metric_size_warning(s.points * factor, f"{s.input.path} (x {factor:.4g} by --scale predict)")
+        warnings += [w] if w else []
+    up = [round(float(v), 6) for v in res.up[b]] if res.up is not None else [0.0, 1.0, 0.0]
+    report = dict(report or {})
+    report.update({
+        "landmark_spread_cm": {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100},
+        "yaw_retry": {"mode": options.yaw_retry, "retried": retried,
+                      "kept_yaw_deg": round(float(np.degrees(float(res.yaw[b]))), 1)},
+        "up_axis": {"mode": "auto" if options.up == "auto" else ("given" if options.up is not None else "+Y"),
+                    "used": up, "candidates_fitted": int(res.up_tried[b]) if res.up_tried is not None else 1},
+        "refine": {"mode": options.refine, "seconds": round(res.timings["refine"] / len(res.scale), 3)},
+    })
+    if retried:
+        report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[b]) * 100, 3)
+    if bool(res.low_confidence[b]):
+        warnings.append(
+            f"low confidence: the landmarks' median predicted spread is {med * 100:.1f} cm (above "
+            f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm, where most of the network's failures lie): check the fit "
+            "(an unusual pose or a loose garment)" + (" even after the yaw retries" if retried else "")
+            + "; --method icp is the optimisation baseline")
+    not_human = False
+    if res.human is not None:
+        report["human"] = {k: round(float(v[b]), 4) for k, v in res.human.items()}
+        reasons = res.not_human_reasons(b)
+        not_human = bool(reasons)
+        warnings += [f"not a human? {r}" for r in reasons]
+    report["not_human"] = not_human
+    if pipe.bridge is not None:
+        report["bridge"] = pipe.bridge.summary()
+    summary = scan_summary(s, fit, options, factor, warnings, report, seconds, up=up)
+    if not_human:
+        summary["implausible"] = True
+    review = review_arrays(s.points * factor, fit.vertices[0], pipe.body_model.faces)
+    return ScanFit(s.input, scan=s, fit=fit, summary=summary, review=review, seconds=seconds + s.seconds)
 
 
 def _take(fit, b: int):
@@ -521,7 +547,7 @@ def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
 
 
 def scan_summary(s: PreparedScan, fit, options: BatchOptions, factor: float, warnings: list[str],
-                 report: dict[str, Any], seconds: float) -> dict[str, Any]:
+                 report: dict[str, Any], seconds: float, up=None) -> dict[str, Any]:
     """The scan's ``summary.json`` (the single-file command's layout): input, preparation, scale, residuals,
     warnings, ``implausible`` and, for resuming, ``input_sha256`` and ``options_hash`` (set by the caller)."""
     r = fit.residuals.detach().cpu().double().numpy()
@@ -537,7 +563,7 @@ def scan_summary(s: PreparedScan, fit, options: BatchOptions, factor: float, war
     return {
         "input": str(s.input.path), "kind": "scan", "units": options.units, "extent_m": round(s.extent_m, 4),
         "points": len(s.points), "points_from": s.points_from, "model": options.model,
-        "up": None if options.up is None else list(options.up), "preparation": s.preparation,
+        "up": None if up is None else [float(v) for v in up], "preparation": s.preparation,
         "scale": {"mode": mode if isinstance(mode, str) else "factor", "factor": round(factor, 6),
                   "note": "outputs are metric: input (after --units) x factor"},
         **report,
@@ -621,7 +647,9 @@ def row_of(inp: ScanInput, summary: dict, review: dict | None, error: str, secon
         cloud_distance_median_cm=None if d is None else round(float(np.median(d)) * 100, 3),
         retried=summary.get("yaw_retry", {}).get("retried"),
         refined=summary.get("refine", {}).get("mode", "off") != "off" if "refine" in summary else False,
-        implausible=summary.get("implausible"), warnings=list(summary.get("warnings", [])),
+        implausible=summary.get("implausible"), not_human=summary.get("not_human"),
+        up=" ".join(f"{v:g}" for v in summary["up"]) if summary.get("up") else None,
+        warnings=list(summary.get("warnings", [])),
         seconds=summary.get("seconds") if seconds is None else round(seconds, 3),
         input_sha256=summary.get("input_sha256"))
     return row

@@ -1,5 +1,5 @@
 """Every ``omnifit`` subcommand, one module per group: ``body``, ``data``, ``train``, ``eval``
-(with ``leaderboard``). The ``fit`` group is still ``omnifit_model.fitting.cli``.
+(with ``leaderboard``), ``fit``.
 
 Each module has ``register(subparsers)`` (``eval`` also ``register_leaderboard``), which adds its
 commands and sets ``func`` on each; :mod:`omnifit.cli` imports only the module of the group named on

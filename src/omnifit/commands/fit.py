@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 import time
@@ -31,7 +32,6 @@ from omnifit_model.fitting.plausibility import (
     check_count,
     check_extent,
     extent_m,
-    metric_size_warning,
     rms_m,
 )
 
@@ -77,7 +77,7 @@ def register(subparsers) -> None:
                     "relative to the folder or the glob's fixed part), with fits.csv and fits.json listing them all; a "
                     "rerun skips the scans already done under the same options.",
         epilog=f"Exit codes: 0 fitted, 2 bad input (a single scan) or bad options, 3 fitted but implausible (rms > "
-               f"{RMS_LIMIT_M['scan'] * 100:.0f} cm) for a scan, {EXIT_FAILED} some of several scans failed (their "
+               f"{RMS_LIMIT_M['scan'] * 100:.0f} cm, or not a human: a warning names the measure) for a scan, {EXIT_FAILED} some of several scans failed (their "
                "rows in fits.csv say why; the others are fitted), 130 Ctrl-C, 143 SIGTERM (rerun to resume).")
     sc.add_argument("scan_files", metavar="SCAN", nargs="+",
                     help="scan meshes or point clouds (.ply, .obj, .glb, .gltf, .off, .stl, .npz, .npy, .pkl), folders "
@@ -93,7 +93,9 @@ def register(subparsers) -> None:
     sc.add_argument("--checkpoint", default="default", metavar="PATH",
                     help="landmark network for --method omnifit: a .safetensors file (omnifit train export) or a shipped "
                          "name (default: compact-v2)")
-    sc.add_argument("--up", default=None, help="world up axis if known, e.g. '0,1,0' (default: from the principal axes)")
+    sc.add_argument("--up", default="auto", metavar="auto|X,Y,Z",
+                    help="world up axis if known, e.g. '0,1,0' or '0,0,1'; default auto: found per scan (the principal "
+                         "axes propose, the network and the fit to the cloud choose; omnifit_model.upright)")
     sc.add_argument("--scale", default="metric", metavar="predict|metric|FACTOR",
                     help="size of the input: metric (default: metres after --units), predict (the shipped scale "
                          "predictor scale-v1 estimates the metric size: for clouds of unknown size or units, e.g. "
@@ -350,57 +352,6 @@ def _run_landmarks(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- scan
 
 
-def _fit_omnifit(model, points: np.ndarray, up, on_stage: Callable[[str], None], checkpoint: str = "default",
-                 views: tuple[list, list] | None = None, adapter: str = "default", report: dict | None = None,
-                 yaw_retry: str = "auto", refine: str = "off"):
-    """The landmark network's fit; ``report`` (when given) gets ``landmark_spread_cm``, ``yaw_retry`` and, for an
-    unsure network, a warning in ``warnings``."""
-    from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M, OmniFitPipeline
-
-    on_stage(f"landmark network: {checkpoint}" + (f", image adapter: {adapter} ({len(views[0])} view(s))" if views else ""))
-    pipe = OmniFitPipeline.from_checkpoint(checkpoint, model, adapter=adapter if views else None, log=on_stage)
-    if pipe.bridge is not None:
-        q = pipe.bridge.summary()
-        on_stage(f"body model {model.source}: the network's landmarks carried over the bridge from the open model "
-                 f"({'cached' if pipe.bridge.cached else 'computed once, now cached'}; registration: surface p95 "
-                 f"{q['surface_p95_cm']:.2f} cm, joints rms {q['joint_rms_cm']:.2f} cm)")
-        if report is not None:
-            report["bridge"] = q
-    on_stage("predicting landmarks, fitting SMPL-X with their confidences")
-    images, cameras = views if views else (None, None)
-    if views and pipe.adapter is not None:  # images of another size: cropped to a square and resized, the camera following
-        from omnifit_model.viewfiles import fit_view
-
-        size = pipe.adapter.config.image_size
-        fitted = [fit_view(img, cam, size) for img, cam in zip(images, cameras)]
-        images, cameras = [f[0] for f in fitted], [f[1] for f in fitted]
-        notes = [f"image {k}: {f[2]}" for k, f in enumerate(fitted) if f[2]]
-        for n in notes:
-            on_stage(n)
-        if report is not None and notes:
-            report["images_resized"] = notes
-    res = pipe(points, up=up, images=images, cameras=cameras, yaw_retry=yaw_retry, refine=refine)
-    if refine != "off":
-        on_stage(f"refined against the cloud ({res.timings['refine']:.1f} s)")
-    med = float(res.median_spread[0])
-    if bool(res.retried[0]):
-        on_stage(f"yaw retries: kept the {np.degrees(float(res.yaw[0])):.0f} degree turn "
-                 f"(the fitted body {float(res.cloud_distance[0]) * 100:.1f} cm from the cloud on average)")
-    if report is not None:
-        report["landmark_spread_cm"] = {"median": round(med * 100, 3), "low_confidence_above": LOW_CONFIDENCE_SPREAD_M * 100}
-        report["yaw_retry"] = {"mode": yaw_retry, "retried": bool(res.retried[0]), "kept_yaw_deg": round(float(np.degrees(float(res.yaw[0]))), 1)}
-        report["refine"] = {"mode": refine, "seconds": round(res.timings["refine"], 3)}
-        if bool(res.retried[0]):
-            report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[0]) * 100, 3)
-        if bool(res.low_confidence[0]):
-            report.setdefault("warnings", []).append(
-                f"low confidence: the landmarks' median predicted spread is {med * 100:.1f} cm (above "
-                f"{LOW_CONFIDENCE_SPREAD_M * 100:.0f} cm, where most of the network's failures lie): check the fit "
-                "(an unusual pose or a loose garment)" + (" even after the yaw retries" if bool(res.retried[0]) else "")
-                + "; --method icp is the optimisation baseline")
-    return res.fit
-
-
 def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | None:
     """(images, cameras) of ``--image`` / ``--camera`` (cameras in metres, like the points), or None."""
     from omnifit_model.net.camera import check_camera, scaled_camera
@@ -418,7 +369,7 @@ def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | 
     if args.cameras:
         cameras = [scaled_camera(read_camera(p), units) if units != 1.0 else read_camera(p) for p in args.cameras]
     else:
-        if up is not None and not np.allclose(np.asarray(up, float) / np.linalg.norm(up), [0.0, 1.0, 0.0]):
+        if isinstance(up, tuple | list) and not np.allclose(np.asarray(up, float) / np.linalg.norm(up), [0.0, 1.0, 0.0]):
             raise ValueError("--image without --camera assumes a Y-up scan facing +Z; give --camera for --up other than 0,1,0")
         cameras = [check_camera(default_front_camera(pts, images[0].shape[:2]), "default front camera")]
     return images, cameras
@@ -438,9 +389,9 @@ def default_scan_method() -> str:
     return DEFAULT_SCAN_METHOD
 
 
-def _parse_up(text: str | None) -> list[float] | None:
-    if not text:
-        return None
+def _parse_up(text: str | None) -> list[float] | str:
+    if not text or text == "auto":
+        return "auto"
     try:
         up = [float(v) for v in text.split(",")]
     except ValueError as e:
@@ -448,29 +399,6 @@ def _parse_up(text: str | None) -> list[float] | None:
     if len(up) != 3 or not np.all(np.isfinite(up)) or not any(up):
         raise ValueError(f"--up must be three comma-separated numbers, not all zero, got {text!r}")
     return up
-
-
-def _scan_scale(args, pts: np.ndarray, up, src: str) -> tuple[np.ndarray, str | float, float, list[str]]:
-    """(points in metres, the scale mode, its factor, warnings) for ``--scale``."""
-    from omnifit_model.infer import parse_scale
-
-    mode = parse_scale(args.scale, "--scale")
-    if mode == "metric":
-        w = metric_size_warning(pts, src)
-        return pts, mode, 1.0, [w] if w else []
-    if mode == "predict":
-        import torch
-
-        from omnifit_model.infer import predict_scale_factor, scale_checkpoint_path
-        from omnifit_model.net.scale_build import load_scale_net
-
-        net, meta = load_scale_net(scale_checkpoint_path(args.scale_checkpoint))
-        factor = float(predict_scale_factor(net, torch.from_numpy(pts)[None], up, int(meta.get("input_points", 2048)))[0])
-    else:
-        factor = float(mode)
-    pts = pts * factor
-    w = metric_size_warning(pts, f"{src} (x {factor:.4g} by --scale {args.scale})")
-    return pts, mode, factor, [w] if w else []
 
 
 def _run_scan(args: argparse.Namespace) -> int:
@@ -499,12 +427,12 @@ def _run_scan(args: argparse.Namespace) -> int:
         raise ValueError(f"--camera given {len(args.cameras)} time(s) without --image")
     if args.review and single:
         raise ValueError("--review goes with several scans (files, a folder or a glob): it pages through fits.json")
-    if args.images:
-        if not single:
-            raise ValueError("--image goes with a single scan file (its views), not with several scans")
-        return _run_scan_views(args, up)
+    if args.images and not single:
+        raise ValueError("--image goes with a single scan file (its views), not with several scans")
     inputs = find_scans(args.scan_files)
     options = _batch_options(args, up)
+    if args.images:
+        return _run_scan_views(args, inputs[0], options)
     if single:
         return _run_single(args, inputs[0], options)
     return _run_batch(args, inputs, options)
@@ -514,7 +442,7 @@ def _batch_options(args, up):
     from omnifit_model.batch import BatchOptions
 
     return BatchOptions(method=args.method, checkpoint=args.checkpoint, model=args.model, units=args.units,
-                        up=None if up is None else tuple(up), scale=args.scale, scale_checkpoint=args.scale_checkpoint,
+                        up=up if isinstance(up, str) else tuple(up), scale=args.scale, scale_checkpoint=args.scale_checkpoint,
                         yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off", points=args.points,
                         skip_extent_check=args.skip_extent_check)
 
@@ -528,8 +456,6 @@ def _stage_logger(t0: float) -> Callable[[str], None]:
 
 def _run_single(args, inp, options) -> int:
     """``fit scan FILE``: the batch's steps on one file, its outputs in ``--out`` itself."""
-    import dataclasses
-
     from omnifit_model.batch import fit_files, prepare, write_scan
 
     t0 = time.perf_counter()
@@ -589,8 +515,6 @@ def _fit_engine(options, log):
 
 def _run_batch(args, inputs, options) -> int:
     """Several scans: batched, resumable, one folder each under ``--out``, ``fits.csv`` / ``fits.json`` beside them."""
-    import dataclasses
-
     from omnifit_data.progress import progress
     from omnifit_model.batch import (
         completed_row,
@@ -681,40 +605,39 @@ def _run_review(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_scan_views(args: argparse.Namespace, up) -> int:
+def _run_scan_views(args: argparse.Namespace, inp, options) -> int:
     """``fit scan FILE --image ...``: one scan with its views, through the image adapter."""
-    from omnifit_data.paths import output_folder
-
-    output_folder(args.out)
-    src = str(args.scan_files[0])
-    t0 = time.perf_counter()
-    _say(f"[1/4] loading {src}")
-    from omnifit_data.scan import prepare_scan
-
-    scan = prepare_scan(src, num_points=args.points, seed=0, units=args.units, sampling="area")
-    pts = scan.points.astype(np.float64)
-    kind = "mesh" if scan.mesh is not None else "cloud"
-    check_count(len(pts), MIN_SCAN_POINTS, src, "points")
-    pts, scale_mode, factor, warnings = _scan_scale(args, pts, up, src)
-    diag = extent_m(pts) if args.skip_extent_check or scale_mode == "predict" else check_extent(
-        pts, src, args.units, "scan's points", hint="; if its size is unknown, `--scale predict`")
-    how = f"{args.units} -> m" + ("" if scale_mode == "metric" else f", x {factor:.4g} by --scale {args.scale}")
-    _say(f"[2/4] {len(pts)} points ({'sampled from the cleaned mesh' if kind == 'mesh' else 'of the cloud'}), "
-         f"extent {diag:.3f} m ({how})")
-
     from omnifit_data.body.registry import load_model
+    from omnifit_model.batch import pipeline_fit, prepare, write_scan
+    from omnifit_model.infer import OmniFitPipeline
+    from omnifit_model.viewfiles import fit_view
 
-    views = _scan_views(args, pts, up, UNIT_SCALE[args.units] * factor)
-    model = load_model(args.model)
-    _say(f"[3/4] fitting ({args.method})")
-    report: dict[str, Any] = {}
-    res = _fit_omnifit(model, pts, up, _stage_logger(t0), checkpoint=args.checkpoint, views=views, adapter=args.adapter,
-                       report=report, yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off")
-    summary = {"input": src, "kind": "scan", "units": args.units, "extent_m": round(diag, 4), "points": len(pts),
-               "points_from": kind, "model": args.model, "up": up, "preparation": scan.report,
-               "scale": {"mode": scale_mode if isinstance(scale_mode, str) else "factor", "factor": round(factor, 6),
-                         "note": "outputs are metric: input (after --units) x factor"},
-               "warnings": warnings + report.pop("warnings", []), **report}
-    summary["images"] = {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
-                         "adapter": args.adapter}
-    return _finish(args, "scan", res, model, summary)
+    t0 = time.perf_counter()
+    _say(f"[1/4] loading {inp.path}")
+    scan = prepare(inp, options)
+    _say(f"[2/4] {len(scan.points)} points ({'sampled from the cleaned mesh' if scan.points_from == 'mesh' else 'of the cloud'}), "
+         f"extent {scan.extent_m:.3f} m ({options.units} -> m)")
+    images, cameras = _scan_views(args, scan.points, options.up, UNIT_SCALE[options.units])
+    _say(f"[3/4] fitting ({options.method})")
+    log = _stage_logger(t0)
+    log(f"landmark network: {options.checkpoint}, image adapter: {args.adapter} ({len(images)} view(s))")
+    pipe = OmniFitPipeline.from_checkpoint(options.checkpoint, load_model(options.model), adapter=args.adapter,
+                                           scale=options.scale, scale_checkpoint=options.scale_checkpoint,
+                                           yaw_retry=options.yaw_retry, refine=options.refine, log=log)
+    size = pipe.adapter.config.image_size  # images of another size: cropped to a square and resized, the camera following
+    fitted = [fit_view(img, cam, size) for img, cam in zip(images, cameras)]
+    images, cameras = [f[0] for f in fitted], [f[1] for f in fitted]
+    notes = [f"image {k}: {f[2]}" for k, f in enumerate(fitted) if f[2]]
+    for n in notes:
+        log(n)
+    t1 = time.perf_counter()
+    res = pipe(scan.points, up=options.up, images=images, cameras=cameras)
+    report: dict[str, Any] = {"images": {"files": list(args.images), "cameras": list(args.cameras) or ["default front camera"],
+                                         "adapter": args.adapter}}
+    if notes:
+        report["images_resized"] = notes
+    item = pipeline_fit(dataclasses.replace(scan, input=dataclasses.replace(inp, name="")), res, 0, options, pipe,
+                        time.perf_counter() - t1, report)
+    _say(f"[4/4] writing {args.out}")
+    write_scan(args.out, item, pipe.body_model.faces, options.digest())
+    return _report_scan(item.summary, item.fit, [Path(args.out) / n for n in item.summary["outputs"]])
