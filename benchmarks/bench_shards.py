@@ -59,7 +59,7 @@ def naked_sample(seed: int, config, body_model):
 
 
 def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
-    from omnifit_data.pipeline import _context, load_config
+    from omnifit_data.generation import _context, load_config
     from omnifit_data.seeds import sample_seed
     from omnifit_data.shards.schema import sample_to_record
 
@@ -180,7 +180,7 @@ def bench_reader(root: Path, fields: tuple[str, ...], n_points: int, workers: in
 
 
 def bench_generation(n: int, workers: int, per_shard: int, tmp: Path) -> dict:
-    from omnifit_data.pipeline import generate, load_config
+    from omnifit_data.generation import generate, load_config
 
     cfg = load_config(ROOT / "configs" / "data" / "smoke.yaml", [f"num_samples={n}", f"samples_per_shard={per_shard}"])
     out = tmp / f"gen-w{workers}"
@@ -241,7 +241,7 @@ def steady_rate(man: dict, key: str = "seconds") -> float:
 def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
     """Steady-state samples/s of one process for a shipped config: the generator context is built
     (and one sample made) first, then ``n`` samples are generated and written into a shard."""
-    from omnifit_data.pipeline import _context, generate_shard, load_config
+    from omnifit_data.generation import _context, generate_shard, load_config
 
     cfg = load_config(ROOT / "configs" / "data" / f"{config_name}.yaml", [f"num_samples={n}", f"samples_per_shard={n}"])
     gen, synth, body = _context(cfg)
@@ -260,7 +260,7 @@ import json, os, sys, time
 sys.path.insert(0, {src!r})
 from omnifit_data.workers import SINGLE_THREAD_ENV
 os.environ.update(SINGLE_THREAD_ENV)
-from omnifit_data.pipeline import _context, load_config
+from omnifit_data.generation import _context, load_config
 gen, synth, body = _context(load_config({cfg!r}))
 for i in range(2):
     gen(10**6 + i, synth, body)
@@ -303,7 +303,7 @@ def generator_ceiling(n: int = 24) -> dict:
 
 def _real_generator_works() -> bool:
     try:
-        from omnifit_data.pipeline import _context, load_config
+        from omnifit_data.generation import _context, load_config
 
         gen, synth, body = _context(load_config(ROOT / "configs" / "data" / "smoke.yaml"))
         gen(0, synth, body)

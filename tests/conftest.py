@@ -33,7 +33,7 @@ def tiny_pkl() -> Path:
 @pytest.fixture(scope="session")
 def fake_shards(tmp_path_factory):
     """Shards (10 samples, 3 files) from the light fake generator, made in-process (shard tests)."""
-    from omnifit_data.pipeline import generate
+    from omnifit_data.generation import generate
     from shards_helpers import fake_config
 
     out = tmp_path_factory.mktemp("shards") / "fake"
@@ -43,8 +43,8 @@ def fake_shards(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def smoke_shards(tmp_path_factory):
-    """configs/data/smoke.yaml generated with the real make_sample by a 1-worker pool (pipeline tests)."""
-    from omnifit_data.pipeline import generate
+    """configs/data/smoke.yaml generated with the real make_sample by a 1-worker pool (generation tests)."""
+    from omnifit_data.generation import generate
     from shards_helpers import smoke_config
 
     out = tmp_path_factory.mktemp("smoke") / "w1"
@@ -69,7 +69,7 @@ def synth_cape_mini(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def view_shards(tmp_path_factory):
     """2 real samples with 4 extra 32-pixel views each (render_views; schema-2 shards; views and adapter tests)."""
-    from omnifit_data.pipeline import generate, resolve_config
+    from omnifit_data.generation import generate, resolve_config
 
     cfg = {"name": "views4", "num_samples": 2, "samples_per_shard": 2, "seed": 5, "body_model": "open",
            "generator": "omnifit_data.synth.sample:make_sample",

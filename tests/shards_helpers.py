@@ -1,4 +1,4 @@
-"""Helpers shared by the shard and pipeline tests (configs, folder copies, byte flips)."""
+"""Helpers shared by the shard and generation tests (configs, folder copies, byte flips)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import h5py
 
-from omnifit_data.pipeline import load_config, resolve_config
+from omnifit_data.generation import load_config, resolve_config
 
 TESTS = Path(__file__).parent
 ROOT = TESTS.parent

@@ -48,7 +48,7 @@ def test_dataclass_from_dict_builds_converts_and_prefixes_errors():
 
 def test_every_config_kind_uses_the_one_check():
     """The five config readers (data, synth, network, training, adapter) word the error the same way."""
-    from omnifit_data.pipeline import resolve_config
+    from omnifit_data.generation import resolve_config
     from omnifit_data.synth.sample import SynthConfig
     from omnifit_model.net.adapter import AdapterConfig
     from omnifit_model.net.landmark_net import LandmarkNetConfig

@@ -25,7 +25,6 @@ from omnifit_model.fitting import (
     so3,
     v2v,
 )
-from omnifit_model.fitting.init import rigid_alignment, segment_init_with_state
 from omnifit_model.fitting.jacobian import SubsetKinematics, pack_params, unpack_params
 from omnifit_model.fitting.so3 import (
     det3,
@@ -36,6 +35,7 @@ from omnifit_model.fitting.so3 import (
     rotation_from_cov,
     skew,
 )
+from omnifit_model.fitting.starts import rigid_alignment, segment_init_with_state
 from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -422,7 +422,7 @@ def test_better_start_keeps_the_better_of_segment_and_rigid(open_model, open_ids
     bad[:2, 3:168] = 2.0  # two wildly wrong segment starts
     x1, st1 = _better_start(kin, lm, w, bad, kin.pose_state(bad))
     R, t, _ = rigid_alignment(kin, lm[:2], w[:2])
-    from omnifit_model.fitting.init import rigid_params
+    from omnifit_model.fitting.starts import rigid_params
 
     torch.testing.assert_close(x1[:2], rigid_params(kin, R, t))
     assert torch.equal(x1[2:], bad[2:])

@@ -31,7 +31,7 @@ TINY = ["model.num_tokens=16", "model.group_size=8", "model.dim=32", "model.head
 def tiny_shards(tmp_path_factory):
     """8 real samples (4ddress_like: varied sizes; small clouds, no render), one shard (the slow overfit test;
     the fast ones train on the light ``fake_shards``: ellipsoids of random size)."""
-    from omnifit_data.pipeline import generate, resolve_config
+    from omnifit_data.generation import generate, resolve_config
 
     out = tmp_path_factory.mktemp("scaleshards") / "tiny8"
     cfg = resolve_config({"name": "tiny8s", "num_samples": 8, "samples_per_shard": 8, "seed": 7, "body_model": "open",

@@ -15,7 +15,7 @@ from PIL import Image
 from omnifit_data.body.landmarks import farthest_point_sampling
 from omnifit_data.fps import farthest_point_sampling_grid
 from omnifit_data.meshclean import clean_mesh_fast, clean_mesh_meshlab
-from omnifit_data.scan import load_geometry, prepare_scan
+from omnifit_data.scanprep import load_geometry, prepare_scan
 
 
 def _tri_set(v: np.ndarray, f: np.ndarray) -> set[tuple]:

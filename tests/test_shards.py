@@ -2,7 +2,7 @@
 
 Records come from ``tests/shards_fake_generator.py`` (seeded, declared shapes): a storage
 layer's tests need correct shapes and dtypes, not real synthesis. Real-sample checks are in
-``test_pipeline.py``.
+``test_generation.py``.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from omnifit_data.body import load_body_model
-from omnifit_data.pipeline import generate
+from omnifit_data.generation import generate
 from omnifit_data.shards.reader import (
     ShardBatchSampler,
     ShardDataset,

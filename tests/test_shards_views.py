@@ -64,12 +64,12 @@ def test_synth_config_hides_default_views():
 
 
 def test_version_1_shard_still_reads(tmp_path, monkeypatch):
-    from omnifit_data import pipeline
-    from omnifit_data.pipeline import generate, resolve_config
+    from omnifit_data import generation
+    from omnifit_data.generation import generate, resolve_config
     from omnifit_data.shards import writer
 
     monkeypatch.setattr(writer, "SCHEMA_VERSION", 1)  # what the previous OmniFit wrote: no optional fields
-    monkeypatch.setattr(pipeline, "SCHEMA_VERSION", 1)
+    monkeypatch.setattr(generation, "SCHEMA_VERSION", 1)
     cfg = {**VIEWS_CFG, "name": "v1", "num_samples": 2, "samples_per_shard": 2,
            "synth": {**VIEWS_CFG["synth"], "render_views": 0, "render": False}}
     generate(resolve_config(cfg), tmp_path / "v1", workers=0, progress=False)

@@ -116,7 +116,7 @@ except ValueError as e:
 def test_generate_signals_then_rerun(sig, smoke_shards, tmp_path):
     """The acceptance check: a real signal to `omnifit data generate --workers 2` (smoke config)."""
     from omnifit_data.body.fileio import sha256_file
-    from omnifit_data.pipeline import generate
+    from omnifit_data.generation import generate
     from omnifit_data.shards.manifest import load_manifest
     from omnifit_data.shards.verify import verify_dir
 

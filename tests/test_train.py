@@ -25,7 +25,7 @@ TINY = ["model.num_tokens=16", "model.group_size=8", "model.dim=32", "model.head
 
 def _tiny8(out: Path, **extra) -> Path:
     """8 real samples (cape_like, small clouds, no render), one shard."""
-    from omnifit_data.pipeline import generate, resolve_config
+    from omnifit_data.generation import generate, resolve_config
 
     cfg = resolve_config({"name": "tiny8", "num_samples": 8, "samples_per_shard": 8, "seed": 99, "body_model": "open",
                           "generator": "omnifit_data.synth.sample:make_sample",

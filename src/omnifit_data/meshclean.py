@@ -1,6 +1,6 @@
-"""The scan cleaning of :func:`omnifit_data.scan.clean_mesh`, vectorised: MeshLab's filters, same results.
+"""The scan cleaning of :func:`omnifit_data.scanprep.clean_mesh`, vectorised: MeshLab's filters, same results.
 
-:func:`omnifit_data.scan.clean_mesh` runs five MeshLab (VCG) filters. Through pymeshlab they take about
+:func:`omnifit_data.scanprep.clean_mesh` runs five MeshLab (VCG) filters. Through pymeshlab they take about
 12 CPU-seconds on a 1M-vertex / 2M-face scan (the vertex merge, the two topological counts and the
 component removal the largest steps; ``add_mesh`` alone copies for a second or two), so this module
 does the same steps in numpy / scipy (about 3 CPU-seconds there), following the VCG code

@@ -1,4 +1,4 @@
-"""Readers of scan files as people have them, for :func:`omnifit_data.scan.load_geometry`.
+"""Readers of scan files as people have them, for :func:`omnifit_data.scanprep.load_geometry`.
 
 Each reader returns a :class:`Geometry` (vertices, triangles or None for a point cloud, the file's own
 normals of a cloud, and what it found), or raises one ``ValueError`` line naming the file and what is
@@ -47,7 +47,7 @@ class Geometry:
         vertices: Vx3 float64 positions (the file's units).
         faces: Fx3 int64 triangles, or None for a point cloud.
         normals: Vx3 float64 unit normals read from a point cloud file, or None.
-        info: what the reader found, for :attr:`omnifit_data.scan.ScanCloud.report` (JSON values).
+        info: what the reader found, for :attr:`omnifit_data.scanprep.ScanCloud.report` (JSON values).
     """
 
     vertices: np.ndarray

@@ -4,11 +4,11 @@
 steps as one ``fit scan`` per file, with the start-up paid once and the network and fitter run on batches:
 
 1. **Find** the inputs (:func:`find_scans`): a file as named, a folder walked recursively for the suffixes the scan
-   reader takes (:data:`omnifit_data.scan.SCAN_SUFFIXES`), a glob (``**`` recursive). Each scan's output folder is
+   reader takes (:data:`omnifit_data.scanprep.SCAN_SUFFIXES`), a glob (``**`` recursive). Each scan's output folder is
    its path relative to the folder or the glob's fixed prefix, without the suffix (``scans/a/b.ply`` ->
    ``OUT/a/b/``; two inputs that would share a folder keep their suffix: ``b_ply``, ``b_obj``).
 2. **Load** in a background thread, one batch ahead of the fit (:func:`prepare`): the file's sha256, then
-   :func:`omnifit_data.scan.prepare_scan` (area-uniform points, seed 0, as the single-file command) and the
+   :func:`omnifit_data.scanprep.prepare_scan` (area-uniform points, seed 0, as the single-file command) and the
    unit, extent and count checks. A file that fails any of them becomes a row with its error; the run goes on.
 3. **Fit** batches of ``batch_size`` clouds with :class:`~omnifit_model.infer.OmniFitPipeline` (or, for
    ``method="icp"``, the baseline, one cloud at a time). Every cloud's points, subset, yaw retries and fit
@@ -158,7 +158,7 @@ class PreparedScan:
         input: the file.
         points: [N,3] float64, metres (after ``units``; before a ``scale`` factor).
         points_from: ``"mesh"`` (sampled from the cleaned mesh) or ``"cloud"``.
-        preparation: :attr:`omnifit_data.scan.ScanCloud.report`.
+        preparation: :attr:`omnifit_data.scanprep.ScanCloud.report`.
         extent_m: the bounding-box diagonal, metres (after a fixed scale factor).
         sha256: of the input file.
         warnings: what the checks found but let through.
@@ -213,7 +213,7 @@ def find_scans(specs: Iterable[str | Path]) -> list[ScanInput]:
 
     A file is taken as named whatever its suffix (a wrong one gives its row an error); a folder and a glob
     contribute the files with a known suffix. A spec that names nothing raises ``ValueError``."""
-    from omnifit_data.scan import SCAN_SUFFIXES
+    from omnifit_data.scanprep import SCAN_SUFFIXES
 
     found: list[tuple[Path, str]] = []  # (file, relative name with suffix)
     seen: set[Path] = set()
@@ -259,7 +259,7 @@ def find_scans(specs: Iterable[str | Path]) -> list[ScanInput]:
 def prepare(inp: ScanInput, options: BatchOptions) -> PreparedScan:
     """Load and check one scan as ``fit scan`` does (raises ``ValueError``/``OSError`` naming the file and field)."""
     from omnifit_data.body.fileio import sha256_file
-    from omnifit_data.scan import prepare_scan
+    from omnifit_data.scanprep import prepare_scan
 
     t0 = time.perf_counter()
     src = str(inp.path)
@@ -437,7 +437,7 @@ class _Fitter:
         return out
 
     def _icp(self, s: PreparedScan, timings: dict[str, float]) -> ScanFit:
-        from omnifit_model.fitting.scan import fit_to_points
+        from omnifit_model.fitting.icp import fit_to_points
 
         t0 = time.perf_counter()
         factor = 1.0 if self.options.scale in ("metric", "predict") else float(self.options.scale)

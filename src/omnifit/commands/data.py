@@ -4,7 +4,7 @@
 files (:func:`write_sample`: ``clothed.ply``, ``body.obj``, the point clouds and landmarks as PLY,
 ``front.png``, ``mask.png``, ``params.npz``, ``sample.json``, ``contact_sheet.png``; every write atomic,
 meshes in their vertex order). ``generate`` writes resumable shards from a data config
-(:mod:`omnifit_data.pipeline`), ``verify`` checks them, ``inspect`` renders a stored sample's sheet and
+(:mod:`omnifit_data.generation`), ``verify`` checks them, ``inspect`` renders a stored sample's sheet and
 ``stats`` summarises the samples' meta.
 """
 
@@ -85,7 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _generate(args: argparse.Namespace) -> int:
     import shlex
 
-    from omnifit_data.pipeline import generate, load_config
+    from omnifit_data.generation import generate, load_config
 
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 = in this process), got {args.workers}")

@@ -375,7 +375,7 @@ def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | 
     return images, cameras
 
 
-#: scan fitting methods: the landmark network and the optimisation baseline (omnifit_model.fitting.scan)
+#: scan fitting methods: the landmark network and the optimisation baseline (omnifit_model.fitting.icp)
 SCAN_METHODS = ("omnifit", "icp")
 
 

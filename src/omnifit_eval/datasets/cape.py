@@ -247,7 +247,7 @@ class _Reader:
         return m
 
     def load(self, frame_id: str, with_input: bool = True) -> EvalSample:
-        from omnifit_data.scan import prepare_scan
+        from omnifit_data.scanprep import prepare_scan
         from omnifit_eval.datasets.dress4d import frame_seed
         from omnifit_eval.datasets.units import check_person_extent
 
@@ -285,7 +285,7 @@ class _Reader:
                           landmarks=None, params=params, surface=surface, meta=meta)
 
     def check(self, frame_id: str) -> list[str]:
-        from omnifit_data.scan import load_geometry
+        from omnifit_data.scanprep import load_geometry
         from omnifit_eval.datasets.units import UNIT_SCALE, check_person_extent
 
         subj, seq, i = _parse(frame_id)

@@ -28,7 +28,7 @@ or path takes that one model for every take (a warning when the takes' genders d
 ground truth. Methods fit ``SMPLX_NEUTRAL`` of the folder (the topology the ground truth shares).
 
 **Protocols** (:mod:`~omnifit_eval.datasets.protocols`): ``paper`` gives 5,000 Poisson-disk points
-of the cleaned scan (:func:`omnifit_data.scan.prepare_scan`, seeded by the frame id) and SMPL-X ground
+of the cleaned scan (:func:`omnifit_data.scanprep.prepare_scan`, seeded by the frame id) and SMPL-X ground
 truth; ``etch`` gives ETCH's points and SMPL ground truth. Scan and body are zero-translated by the
 fit's ``transl`` in both (``zero_transl=False`` keeps the capture frame under ``paper``).
 
@@ -347,7 +347,7 @@ class _Reader:
         return v - t - info_transl, f, str(d / MESH_FILE.format(frame=frame))
 
     def load(self, frame_id: str, with_input: bool = True) -> EvalSample:
-        from omnifit_data.scan import prepare_scan
+        from omnifit_data.scanprep import prepare_scan
         from omnifit_eval.datasets.protocols import etch_points
 
         take, frame = etch.split_frame_id(frame_id)

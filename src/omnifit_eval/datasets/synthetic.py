@@ -24,7 +24,7 @@ with ``partial_mode`` view / depth on the same clothed mesh, i.e. exactly the ``
 :func:`~omnifit_data.synth.sample.make_sample` gives for either mode).
 
 **Seeds: a namespace disjoint from every training config.** Training data comes from
-:func:`omnifit_data.pipeline.generate`, whose sample seeds are
+:func:`omnifit_data.generation.generate`, whose sample seeds are
 ``sample_seed(root, i) = SeedSequence([root, i]).generate_state(1, uint64)[0] >> 1``: the right
 shift makes every training seed, for *any* root seed and index, an integer in ``[0, 2**63)``.
 Evaluation sample *i* of a preset gets ``eval_seed = 2**63 + preset_slot * 2**32 + i``

@@ -27,15 +27,15 @@ _LAZY = {
     "PAPER_SCHEDULE": "paper",
     "Priors": "priors",
     "RefineOptions": "refine",
-    "ScanOptions": "scan",
+    "ScanOptions": "icp",
     "check_landmark_inputs": "api",
     "fit_to_landmarks": "api",
-    "fit_to_points": "scan",
-    "mean_body_at_centroid": "scan",
-    "mpjpe": "errors",
-    "per_vertex_error": "errors",
+    "fit_to_points": "icp",
+    "mean_body_at_centroid": "icp",
+    "mpjpe": "metrics",
+    "per_vertex_error": "metrics",
     "refine_to_cloud": "refine",
-    "v2v": "errors",
+    "v2v": "metrics",
 }
 
 __all__ = [
@@ -57,12 +57,12 @@ __all__ = [
 
 if TYPE_CHECKING:
     from omnifit_model.fitting.api import check_landmark_inputs, fit_to_landmarks
-    from omnifit_model.fitting.errors import mpjpe, per_vertex_error, v2v
+    from omnifit_model.fitting.icp import ScanOptions, fit_to_points, mean_body_at_centroid
     from omnifit_model.fitting.lm import LMOptions
+    from omnifit_model.fitting.metrics import mpjpe, per_vertex_error, v2v
     from omnifit_model.fitting.paper import PAPER_SCHEDULE
     from omnifit_model.fitting.priors import Priors
     from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
     from omnifit_model.fitting.result import FitResult
-    from omnifit_model.fitting.scan import ScanOptions, fit_to_points, mean_body_at_centroid
 
 __getattr__, __dir__ = lazy_front(__name__, _LAZY)

@@ -16,13 +16,13 @@ from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyOutput, BodyParams
 from omnifit_data.body.surface import SurfacePoints, points_at
 from omnifit_model.fitting import compiled as kernels
-from omnifit_model.fitting.init import rigid_alignment, rigid_params, segment_init_with_state
 from omnifit_model.fitting.inputs import check_landmark_inputs
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
 from omnifit_model.fitting.paper import fit_paper
 from omnifit_model.fitting.priors import Priors
 from omnifit_model.fitting.result import FitResult
+from omnifit_model.fitting.starts import rigid_alignment, rigid_params, segment_init_with_state
 from omnifit_model.fitting.threads import scoped_threads
 
 __all__ = ["METHODS", "fit_fixed_scale"]

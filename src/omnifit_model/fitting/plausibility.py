@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnifit_data.scan import UNIT_SCALE  # metres per unit of the input coordinates (``--units``)
+from omnifit_data.scanprep import (
+    UNIT_SCALE,  # metres per unit of the input coordinates (``--units``)
+)
 
 __all__ = ["UNIT_SCALE", "EXTENT_RANGE_M", "METRIC_SIDE_RANGE_M", "MIN_LANDMARKS", "MIN_SCAN_POINTS", "RMS_LIMIT_M",
            "extent_m", "longest_side_m", "guess_units", "check_extent", "check_count", "rms_m", "metric_size_warning",

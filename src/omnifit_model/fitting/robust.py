@@ -15,7 +15,7 @@ kernel              ``rho(r2)``                    IRLS weight ``rho'(r2)``
 Iteratively reweighted least squares (IRLS) minimises ``sum_i w_i rho(r2_i)`` by solving weighted
 least-squares problems with the weights ``w_i rho'(r2_i)``: the gradient of both is the same at the
 current point. The Levenberg-Marquardt fitter (:mod:`omnifit_model.fitting.lm`) and the scan baseline
-(:mod:`omnifit_model.fitting.scan`) take their kernels from here.
+(:mod:`omnifit_model.fitting.icp`) take their kernels from here.
 
 The functions accept numpy arrays and torch tensors (autograd flows through :func:`rho`).
 """

@@ -1,4 +1,4 @@
-"""Generation pipeline: config resolution, determinism across executors, resume, SIGKILL crash safety.
+"""Shard generation: config resolution, determinism across executors, resume, SIGKILL crash safety.
 
 The acceptance checks (``--workers 1`` == ``--workers 2`` == Ray, SIGKILL mid-shard) use the real
 ``make_sample`` with ``configs/data/smoke.yaml``; resume and mixing use the light fake generator.
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from omnifit_data.pipeline import generate, load_config, plan_shards, resolve_config
+from omnifit_data.generation import generate, load_config, plan_shards, resolve_config
 from omnifit_data.seeds import component_of
 from omnifit_data.shards.manifest import load_manifest
 from omnifit_data.shards.verify import verify_dir

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from omnifit_data.body.modelfile import UnsafeModelFileError
-from omnifit_data.scan import UNIT_SCALE, prepare_scan, sample_elimination
+from omnifit_data.scanprep import UNIT_SCALE, prepare_scan, sample_elimination
 
 R_MM = 800.0  # a body-sized sphere, in millimetres
 
@@ -142,3 +142,15 @@ def test_generated_non_manifold_clothed_mesh_keeps_its_garments(synth_cape_mini)
     assert s.report["merged_vertices"] == 0 and s.report["duplicate_faces"] == 0
     lo, hi = s.mesh[0].min(0), s.mesh[0].max(0)
     assert np.allclose(lo, v.min(0), atol=1e-6) and np.allclose(hi, v.max(0), atol=1e-6)
+
+
+def test_the_old_module_path_warns_and_gives_the_same_objects():
+    """``omnifit_data.scan`` (the path the README used to show) still imports, with a DeprecationWarning."""
+    import importlib
+    import sys
+
+    sys.modules.pop("omnifit_data.scan", None)
+    with pytest.warns(DeprecationWarning, match="omnifit_data.scanprep"):
+        old = importlib.import_module("omnifit_data.scan")
+    assert old.prepare_scan is prepare_scan and old.UNIT_SCALE is UNIT_SCALE
+    assert set(old.__all__) == set(importlib.import_module("omnifit_data.scanprep").__all__)

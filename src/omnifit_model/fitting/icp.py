@@ -1,6 +1,7 @@
-"""Classical optimisation baseline: fit SMPL-X straight to a (clothed) point cloud.
+"""Classical optimisation baseline: fit SMPL-X straight to a (clothed) point cloud by closest points.
 
-This stands for the optimisation-based family in the benchmark tables.
+This is ``omnifit fit scan --method icp`` and the evaluation method ``scan-icp``; it stands for the
+optimisation-based family in the benchmark tables.
 
 1. **Initialisation** from the cloud's centroid and principal axes: the body's up
    axis is the major axis (or ``up`` when the caller knows it), and because a

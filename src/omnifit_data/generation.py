@@ -463,7 +463,7 @@ def _run_pool(config, out, todo, workers, finished, advance) -> None:
 
     run_pool(_pool_task, [(config, str(out), k) for k in todo], workers,
              on_result=lambda i, entry: finished(entry), on_message=advance,
-             initializer=_init_pool_worker, preload=["omnifit_data.pipeline", "omnifit_data.pool_preload"],
+             initializer=_init_pool_worker, preload=["omnifit_data.generation", "omnifit_data.pool_preload"],
              env={**SINGLE_THREAD_ENV, "OMNIFIT_POOL_PRELOAD": "1"})
 
 

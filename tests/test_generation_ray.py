@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from omnifit_data.pipeline import generate
+from omnifit_data.generation import generate
 from omnifit_data.shards.verify import verify_dir
 from shards_helpers import shas, smoke_config
 

@@ -1,4 +1,4 @@
-"""Pure error functions between bodies (metres in, metres out).
+"""Error metrics between corresponding bodies: per-vertex error, V2V, MPJPE (metres in, metres out).
 
 ``omnifit_eval.metrics`` builds region splits and alignment variants on top of these.
 """
