@@ -82,11 +82,11 @@ class Template:
     @classmethod
     def from_model(cls, model: BodyModel) -> Template:
         """The rest template (zero shape, zero pose) of an SMPL-X-layout model, with its 55 joints."""
-        from omnifit_data.body.landmarks import _outer_mask_cached
+        from omnifit_data.body.landmarks import model_outer_mask
 
         v = model.v_template.detach().cpu().double().numpy()
         return cls(v, np.asarray(model.faces, np.int64), model.J_template.detach().cpu().double().numpy(), np.arange(55),
-                   model.checksum, model.source, _outer_mask_cached(model, v))
+                   model.checksum, model.source, model_outer_mask(model, v))
 
     @classmethod
     def from_arrays(cls, vertices, faces, joints, joint_ids=None, source: str = "<arrays>") -> Template:

@@ -29,6 +29,7 @@ __all__ = [
     "LandmarkModel",
     "LandmarkSet",
     "farthest_point_sampling",
+    "model_outer_mask",
     "fibonacci_sphere",
     "outer_surface_mask",
     "select_landmarks",
@@ -209,7 +210,7 @@ def select_landmarks(
     if any(v < 0 for v in allocation.values()):
         raise ValueError(f"allocation {allocation} has negative entries")
     verts = model.v_template.detach().cpu().double().numpy()
-    outer = _outer_mask_cached(model, verts)
+    outer = model_outer_mask(model, verts)
     regions = model.regions.vertex
     idx_all, reg_all = [], []
     for code, name in enumerate(REGION_NAMES):
@@ -229,7 +230,9 @@ def select_landmarks(
     )
 
 
-def _outer_mask_cached(model: LandmarkModel, verts: np.ndarray) -> np.ndarray:
+def model_outer_mask(model: LandmarkModel, verts: np.ndarray) -> np.ndarray:
+    """V bool outer-surface mask of ``model`` (vertices ``verts``, Vx3 metres): the model file's stored mask
+    (``omnifit_outer_surface``) or :func:`outer_surface_mask`, computed once and kept on the model."""
     cached = getattr(model, "_outer_mask", None)
     if cached is None:
         stored = model.extra.get("omnifit_outer_surface")

@@ -42,11 +42,11 @@ from omnifit_model.train.config import (
     LossConfig,
     OptimConfig,
     ScheduleConfig,
-    _check_data,
-    _check_optim,
-    _check_schedule,
-    _from_sections,
-    _positive,
+    check_data,
+    check_optim,
+    check_positive,
+    check_schedule,
+    from_sections,
 )
 from omnifit_model.train.tasks import LandmarkTask
 
@@ -94,14 +94,14 @@ class AdapterTrainConfig:
         s = "config"
         if not isinstance(self.base, str) or not self.base:
             raise ValueError(f"{s}.base must be the path of the base landmark checkpoint, got {self.base!r}")
-        _check_data(s, self.data, 1, 1)
-        _check_optim(s, self.optim)
+        check_data(s, self.data, 1, 1)
+        check_optim(s, self.optim)
         for k in ("l1", "anchor", "vote", "spread"):
-            _positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
-        _positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
-        _check_schedule(s, self.schedule)
-        _positive(f"{s}.views", "min_views", self.views.min_views)
-        _positive(f"{s}.views", "max_views", self.views.max_views)
+            check_positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
+        check_positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
+        check_schedule(s, self.schedule)
+        check_positive(f"{s}.views", "min_views", self.views.min_views)
+        check_positive(f"{s}.views", "max_views", self.views.max_views)
         if self.views.min_views > self.views.max_views or self.views.max_views > self.adapter.max_views:
             raise ValueError(f"{s}.views: need 1 <= min_views <= max_views <= adapter.max_views ({self.adapter.max_views}), "
                              f"got {self.views.min_views}..{self.views.max_views}")
@@ -112,7 +112,7 @@ class AdapterTrainConfig:
         scalars = {k: d[k] for k in ("base", "encoder_weights") if k in d}
         if isinstance((d.get("adapter") or {}).get("cnn_widths"), list):
             d["adapter"] = {**d["adapter"], "cnn_widths": tuple(d["adapter"]["cnn_widths"])}
-        cfg = _from_sections(cls, {k: v for k, v in d.items() if k not in scalars}, source,
+        cfg = from_sections(cls, {k: v for k, v in d.items() if k not in scalars}, source,
                              {"adapter": AdapterConfig, "views": ViewSamplingConfig, "data": DataConfig,
                               "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig})
         return dataclasses.replace(cfg, **scalars)

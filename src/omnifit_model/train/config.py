@@ -26,10 +26,11 @@ from omnifit_model.train.augment import LandmarkAugmentConfig
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
            "ScaleTrainConfig", "ScaleLossConfig", "ScaleAugmentConfig", "load_config", "load_scale_config",
-           "apply_overrides"]
+           "apply_overrides", "check_positive", "check_data", "check_optim", "check_schedule", "from_sections"]
 
 
-def _positive(source: str, name: str, v: Any, integer: bool = True, zero: bool = False) -> None:
+def check_positive(source: str, name: str, v: Any, integer: bool = True, zero: bool = False) -> None:
+    """``{source}.{name}`` must be a positive (``zero``: non-negative) integer (``integer=False``: number)."""
     ok_type = (isinstance(v, int) and not isinstance(v, bool)) if integer else (isinstance(v, int | float) and not isinstance(v, bool))
     if not ok_type or v < 0 or (v == 0 and not zero):
         raise ValueError(f"{source}.{name} must be a {'non-negative' if zero else 'positive'} {'integer' if integer else 'number'}, got {v!r}")
@@ -100,7 +101,8 @@ class ScheduleConfig:
     seed: int = 0
 
 
-def _check_data(s: str, data: DataConfig, num_tokens: int, group_size: int) -> None:
+def check_data(s: str, data: DataConfig, num_tokens: int, group_size: int) -> None:
+    """The ``data`` section of config ``s`` for a network reading ``num_tokens`` groups of ``group_size`` points."""
     np_ = data.num_points
     lo, hi = (np_, np_) if isinstance(np_, int) else tuple(np_)
     if not (isinstance(lo, int) and isinstance(hi, int) and 0 < lo <= hi):
@@ -112,33 +114,35 @@ def _check_data(s: str, data: DataConfig, num_tokens: int, group_size: int) -> N
         raise ValueError(f"{s}.data.partial_ratio must be in [0, 1] or null, got {data.partial_ratio!r}")
     if data.rotate not in ("yaw", "so3", None):
         raise ValueError(f"{s}.data.rotate must be 'yaw', 'so3' or null, got {data.rotate!r}")
-    _positive(f"{s}.data", "num_workers", data.num_workers, zero=True)
-    _positive(f"{s}.data", "val_samples", data.val_samples, zero=True)
-    _positive(f"{s}.data", "val_points", data.val_points)
+    check_positive(f"{s}.data", "num_workers", data.num_workers, zero=True)
+    check_positive(f"{s}.data", "val_samples", data.val_samples, zero=True)
+    check_positive(f"{s}.data", "val_points", data.val_points)
 
 
-def _check_optim(s: str, o: OptimConfig) -> None:
-    _positive(f"{s}.optim", "batch_size", o.batch_size)
-    _positive(f"{s}.optim", "lr", o.lr, integer=False)
-    _positive(f"{s}.optim", "weight_decay", o.weight_decay, integer=False, zero=True)
-    _positive(f"{s}.optim", "warmup_steps", o.warmup_steps, zero=True)
-    _positive(f"{s}.optim", "grad_clip", o.grad_clip, integer=False, zero=True)
+def check_optim(s: str, o: OptimConfig) -> None:
+    """The ``optim`` section of config ``s``."""
+    check_positive(f"{s}.optim", "batch_size", o.batch_size)
+    check_positive(f"{s}.optim", "lr", o.lr, integer=False)
+    check_positive(f"{s}.optim", "weight_decay", o.weight_decay, integer=False, zero=True)
+    check_positive(f"{s}.optim", "warmup_steps", o.warmup_steps, zero=True)
+    check_positive(f"{s}.optim", "grad_clip", o.grad_clip, integer=False, zero=True)
     if not 0 <= o.min_lr_ratio <= 1:
         raise ValueError(f"{s}.optim.min_lr_ratio must be in [0, 1], got {o.min_lr_ratio!r}")
     if o.amp not in ("auto", "bf16", "fp16", "off"):
         raise ValueError(f"{s}.optim.amp must be auto, bf16, fp16 or off, got {o.amp!r}")
 
 
-def _check_schedule(s: str, sc: ScheduleConfig) -> None:
+def check_schedule(s: str, sc: ScheduleConfig) -> None:
+    """The ``schedule`` section of config ``s``: every count positive."""
     for k in ("steps", "log_every", "checkpoint_every", "val_every"):
-        _positive(f"{s}.schedule", k, getattr(sc, k))
+        check_positive(f"{s}.schedule", k, getattr(sc, k))
 
 
 #: per section, the fields a YAML list is read into as a tuple
 _TUPLE_FIELDS = {"data": ("num_points",), "optim": ("betas",)}
 
 
-def _from_sections(cls, d: dict[str, Any], source: str, sections: dict[str, type]):
+def from_sections(cls, d: dict[str, Any], source: str, sections: dict[str, type]):
     """``cls(**kw)`` from a nested dict: scalar fields as they are, each section through its dataclass."""
     d = check_fields(d, cls, source)
     kw: dict[str, Any] = {k: d[k] for k in ("name", "body_model") if k in d}
@@ -193,12 +197,12 @@ class TrainConfig(_Hashed):
             raise ValueError(f"{s}.init_from must be null or the path of a .safetensors file, got {self.init_from!r}")
         if self.model.num_landmarks != self.landmarks.count:
             raise ValueError(f"{s}: model.num_landmarks ({self.model.num_landmarks}) must equal landmarks.count ({self.landmarks.count})")
-        _check_data(s, self.data, self.model.num_tokens, self.model.group_size)
-        _check_optim(s, self.optim)
+        check_data(s, self.data, self.model.num_tokens, self.model.group_size)
+        check_optim(s, self.optim)
         for k in ("l1", "anchor", "vote", "spread"):
-            _positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
-        _positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
-        _check_schedule(s, self.schedule)
+            check_positive(f"{s}.loss", k, getattr(self.loss, k), integer=False, zero=True)
+        check_positive(f"{s}.loss", "anchor_sigma", self.loss.anchor_sigma, integer=False)
+        check_schedule(s, self.schedule)
         if self.model.head == "direct" and (self.loss.anchor > 0 or self.loss.vote > 0):
             raise ValueError(f"{s}.loss.anchor and loss.vote must be 0 for model.head='direct' (they supervise the attention and the votes)")
 
@@ -207,7 +211,7 @@ class TrainConfig(_Hashed):
         d = dict(d or {})
         init_from = d.pop("init_from", None)
         try:
-            cfg = _from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
+            cfg = from_sections(cls, d, source, {"model": LandmarkNetConfig, "landmarks": LandmarkConfig, "data": DataConfig,
                                                   "optim": OptimConfig, "loss": LossConfig, "schedule": ScheduleConfig,
                                                   "augment": LandmarkAugmentConfig})
             return dataclasses.replace(cfg, init_from=init_from) if init_from is not None else cfg
@@ -254,14 +258,14 @@ class ScaleTrainConfig(_Hashed):
 
     def __post_init__(self) -> None:
         s = "config"
-        _check_data(s, self.data, self.model.num_tokens, self.model.group_size)
-        _check_optim(s, self.optim)
-        _positive(f"{s}.loss", "huber_delta", self.loss.huber_delta, integer=False, zero=True)
+        check_data(s, self.data, self.model.num_tokens, self.model.group_size)
+        check_optim(s, self.optim)
+        check_positive(f"{s}.loss", "huber_delta", self.loss.huber_delta, integer=False, zero=True)
         ms = self.augment.metric_scale
         if ms is not None and not (isinstance(ms, tuple | list) and len(ms) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in ms)
                                    and 0 < ms[0] <= ms[1] and math.isfinite(ms[1])):
             raise ValueError(f"{s}.augment.metric_scale must be null or [lo, hi] with 0 < lo <= hi, got {ms!r}")
-        _check_schedule(s, self.schedule)
+        check_schedule(s, self.schedule)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> ScaleTrainConfig:
@@ -269,7 +273,7 @@ class ScaleTrainConfig(_Hashed):
         aug = d.get("augment")
         if isinstance(aug, dict) and isinstance(aug.get("metric_scale"), list):
             d["augment"] = {**aug, "metric_scale": tuple(aug["metric_scale"])}
-        return _from_sections(cls, d, source, {"model": ScaleNetConfig, "data": DataConfig, "optim": OptimConfig,
+        return from_sections(cls, d, source, {"model": ScaleNetConfig, "data": DataConfig, "optim": OptimConfig,
                                                "loss": ScaleLossConfig, "augment": ScaleAugmentConfig,
                                                "schedule": ScheduleConfig})
 
