@@ -1,4 +1,7 @@
-"""Atomic file writes and content hashes, shared by every writer in the project.
+"""Atomic file writes and content hashes: the body package's file helpers, which the layers above reuse.
+
+They live in ``omnifit_data.body`` because the body package writes files too and imports nothing else
+of the project (docs/architecture.md); every other writer of the project uses these rather than its own.
 
 A write goes to a temporary file in the destination folder, is flushed and
 fsync'ed, then renamed over the destination: readers see the old file or the

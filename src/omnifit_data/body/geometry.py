@@ -1,4 +1,4 @@
-"""Small mesh-geometry functions shared by the whole project (arrays in, arrays out)."""
+"""Small mesh-geometry functions of the body package (arrays in, arrays out), reused by synthesis and fitting."""
 
 from __future__ import annotations
 
