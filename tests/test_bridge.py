@@ -205,7 +205,7 @@ def test_smpl_topology_transfer(open_model, tmp_path):
 def test_landmark_ids_of_the_release_layout(open_model, tmp_path):
     """fit landmarks --ids reads the OmniFit release's JSON layout (key smplx_landmark_indices, no regions) and
     refuses ids beyond the model's vertices with one line naming the file and the field."""
-    from omnifit.commands.fit import read_ids
+    from omnifit_model.landmarkfiles import read_ids
 
     ids = open_model.landmarks(600).indices
     (tmp_path / "rel.json").write_text(json.dumps({"smplx_landmark_indices": ids.tolist()}))

@@ -12,8 +12,9 @@ import pytest
 import torch
 import yaml
 
+from omnifit_data.configio import apply_overrides
 from omnifit_model.train.checkpoint import load_state
-from omnifit_model.train.config import TrainConfig, apply_overrides, load_config
+from omnifit_model.train.config import TrainConfig, load_config
 from omnifit_model.train.loop import lr_at, train
 
 ROOT = Path(__file__).resolve().parents[1]

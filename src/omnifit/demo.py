@@ -57,7 +57,7 @@ def demo_bodies(model, seed: int = 0):
 
 
 def _config(path: Path | None) -> dict:
-    from omnifit.commands.eval import load_eval_config
+    from omnifit_eval.config import load_eval_config
 
     p = path if path is not None else DEMO_CONFIG
     if not p.is_file():  # run from elsewhere than the repository: the copy next to the package

@@ -9,12 +9,13 @@ file and a section).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Collection, Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["read_yaml_mapping", "set_dotted", "parse_value", "check_fields", "dataclass_from_dict"]
+__all__ = ["read_yaml_mapping", "set_dotted", "parse_value", "apply_overrides", "check_fields", "dataclass_from_dict"]
 
 T = TypeVar("T")
 
@@ -94,3 +95,15 @@ def set_dotted(cfg: dict[str, Any], key: str, value: Any) -> None:
         if not isinstance(d, dict):
             raise ValueError(f"override '{key}': '{p}' is not a section")
     d[parts[-1]] = value
+
+
+def apply_overrides(d: Mapping[str, Any], overrides: Iterable[str], example: str = "model.dim=192") -> dict[str, Any]:
+    """``["model.dim=192", "optim.lr=3e-4"]`` (``--set`` items) applied to a copy of nested dict ``d``, values
+    parsed by :func:`parse_value`; an item without ``=`` is an error that shows ``example``."""
+    out = json.loads(json.dumps(d))
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. {example}")
+        key, text = item.split("=", 1)
+        set_dotted(out, key, parse_value(text))
+    return out

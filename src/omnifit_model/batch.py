@@ -526,10 +526,8 @@ def review_arrays(points_m: np.ndarray, vertices, faces: np.ndarray, count: int 
 
 
 def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
-    """params.npz and body.obj (or body_000.obj, ...) into ``out_dir``, atomically."""
-    import trimesh
-
-    from omnifit_data.body.fileio import atomic_write
+    """params.npz and body.obj (or body_000.obj, ...; float32 vertices, metres) into ``out_dir``, atomically."""
+    from omnifit_data.meshfiles import write_mesh
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -537,11 +535,7 @@ def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
     verts = result.vertices.detach().cpu().double().numpy()
     for b in range(verts.shape[0]):
         name = "body.obj" if verts.shape[0] == 1 else f"body_{b:03d}.obj"
-        mesh = trimesh.Trimesh(vertices=verts[b].astype(np.float32), faces=faces, process=False)
-        text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False)
-        with atomic_write(out / name, "w") as f:
-            f.write(text)
-        written.append(out / name)
+        written.append(write_mesh(out / name, verts[b].astype(np.float32), faces))
     return written
 
 

@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-__all__ = ["register", "export_mesh"]
+__all__ = ["register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,28 +55,12 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
-def export_mesh(path: str | Path, vertices, faces) -> Path:
-    """Write a mesh (.obj / .ply) atomically, vertex order untouched."""
-    import trimesh
-
-    from omnifit_data.body.fileio import atomic_write
-
-    path = Path(path)
-    kind = path.suffix.lower().lstrip(".")
-    if kind not in ("obj", "ply"):
-        raise ValueError(f"{path}: mesh format must be .obj or .ply")
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    data = mesh.export(file_type=kind, **({"include_normals": False, "include_texture": False} if kind == "obj" else {}))
-    with atomic_write(path, "wb") as f:
-        f.write(data if isinstance(data, bytes) else data.encode())
-    return path
-
-
 def _export(args: argparse.Namespace) -> int:
     import torch
 
     from omnifit_data.body.params import BodyParams
     from omnifit_data.body.registry import load_model
+    from omnifit_data.meshfiles import write_mesh
 
     model = load_model(args.spec)
     params = BodyParams.load_npz(args.params, num_betas=model.num_betas, num_expression=model.num_expression)
@@ -85,12 +69,12 @@ def _export(args: argparse.Namespace) -> int:
     out_path = Path(args.out)
     verts = out.vertices.numpy()
     if len(verts) == 1:
-        export_mesh(out_path, verts[0], model.faces)
+        write_mesh(out_path, verts[0], model.faces)
         print(f"wrote {out_path}")
     else:
         for i, v in enumerate(verts):
             p = out_path.with_name(f"{out_path.stem}_{i:03d}{out_path.suffix}")
-            export_mesh(p, v, model.faces)
+            write_mesh(p, v, model.faces)
         print(f"wrote {len(verts)} meshes next to {out_path}")
     return 0
 

@@ -1,27 +1,21 @@
 """``omnifit data sample | generate | verify | inspect | stats``: one synthetic sample as files, HDF5 shards.
 
 ``omnifit data sample --preset cape_like --seed 7 --out runs/sample7/`` writes one sample as plain
-files (:func:`write_sample`: ``clothed.ply``, ``body.obj``, the point clouds and landmarks as PLY,
-``front.png``, ``mask.png``, ``params.npz``, ``sample.json``, ``contact_sheet.png``; every write atomic,
-meshes in their vertex order). ``generate`` writes resumable shards from a data config
-(:mod:`omnifit_data.generation`), ``verify`` checks them, ``inspect`` renders a stored sample's sheet and
-``stats`` summarises the samples' meta.
+files (:func:`omnifit_data.synth.files.write_sample`). ``generate`` writes resumable shards from a data
+config (:mod:`omnifit_data.generation`), ``verify`` checks them (:mod:`omnifit_data.shards.verify`),
+``inspect`` renders a stored sample's sheet (:mod:`omnifit_data.stored`) and ``stats`` summarises the
+samples' meta (:mod:`omnifit_data.shards.stats`).
 """
 
 from __future__ import annotations
 
 import argparse
-import io
-import json
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-__all__ = ["register", "write_sample", "write_point_ply", "load_sample", "meta_stats", "contact_sheet"]
+__all__ = ["register"]
 
 SAMPLE_DESCRIPTION = """\
 Generate one synthetic clothed human and write it as plain files:
@@ -86,6 +80,7 @@ def _generate(args: argparse.Namespace) -> int:
     import shlex
 
     from omnifit_data.generation import generate, load_config
+    from omnifit_data.shards.manifest import recorded_samples
 
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 = in this process), got {args.workers}")
@@ -95,7 +90,7 @@ def _generate(args: argparse.Namespace) -> int:
         man = generate(cfg, args.out, workers=args.workers, executor=args.executor, address=args.address,
                        progress=not args.no_progress, source=str(args.config))
     except KeyboardInterrupt as e:
-        done = _recorded_samples(args.out)
+        done = recorded_samples(args.out)
         again = " ".join(shlex.quote(a) for a in ["omnifit", "data", "generate", "--config", args.config, "--out", args.out,
                                                   "--workers", str(args.workers), *sum((["--set", o] for o in args.overrides), [])])
         print(f"omnifit: stopped; {done} of {cfg['num_samples']} samples are finished and recorded in "
@@ -108,13 +103,6 @@ def _generate(args: argparse.Namespace) -> int:
     print(f"{args.out}: {n} samples in {len(man['shards'])} shards, {size / 1e6:.1f} MB "
           f"({size / max(n, 1) / 1e3:.1f} kB/sample), {dt:.1f} s this run, complete={man['complete']}")
     return 0 if man["complete"] else 1
-
-
-def _recorded_samples(out: str) -> int:
-    try:
-        return sum(int(s["count"]) for s in json.loads((Path(out) / "manifest.json").read_text())["shards"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
 
 
 def _verify(args: argparse.Namespace) -> int:
@@ -134,21 +122,11 @@ def _verify(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- sample
 
-def _parse_overrides(items: list[str]) -> dict[str, Any]:
-    import yaml
-
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE (e.g. num_points=5000)")
-        k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
-
-
 def _cmd_sample(args: argparse.Namespace) -> int:
     from omnifit_data.body.registry import load_model
+    from omnifit_data.configio import apply_overrides
     from omnifit_data.paths import output_folder
+    from omnifit_data.synth.files import write_sample
     from omnifit_data.synth.sample import SynthConfig, make_sample
 
     output_folder(args.out)
@@ -157,7 +135,7 @@ def _cmd_sample(args: argparse.Namespace) -> int:
         from omnifit_data.configio import read_yaml_mapping
 
         d = read_yaml_mapping(args.config, "synth config")
-    d.update(_parse_overrides(args.set))
+    d = apply_overrides(d, args.set, example="num_points=5000")
     if args.preset is not None:
         d["preset"] = args.preset
     d["return_mesh"] = True
@@ -170,276 +148,30 @@ def _cmd_sample(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_point_ply(path, points: np.ndarray, normals: np.ndarray | None = None, colors: np.ndarray | None = None) -> Path:
-    """Binary little-endian PLY of a point cloud (float32 xyz, optional float32 normals, uint8 rgb), atomic."""
-    from omnifit_data.body.fileio import atomic_write
-
-    n = len(points)
-    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
-    if normals is not None:
-        fields += [("nx", "f4"), ("ny", "f4"), ("nz", "f4")]
-    if colors is not None:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    rec = np.empty(n, dtype=[(k, "<" + t) for k, t in fields])
-    for i, k in enumerate("xyz"):
-        rec[k] = points[:, i]
-    if normals is not None:
-        for i, k in enumerate(("nx", "ny", "nz")):
-            rec[k] = normals[:, i]
-    if colors is not None:
-        for i, k in enumerate(("red", "green", "blue")):
-            rec[k] = colors[:, i]
-    ply_t = {"f4": "float", "u1": "uchar"}
-    header = "ply\nformat binary_little_endian 1.0\n" + f"element vertex {n}\n"
-    header += "".join(f"property {ply_t[t]} {k}\n" for k, t in fields) + "end_header\n"
-    with atomic_write(path, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
-    return Path(path)
-
-
-def _write_bytes(path: Path, data: bytes) -> Path:
-    from omnifit_data.body.fileio import atomic_write
-
-    with atomic_write(path, "wb") as f:
-        f.write(data)
-    return path
-
-
-def _png(img: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def write_sample(out, sample, body_faces: np.ndarray, config: dict | None = None, sheet: bool = True) -> list[Path]:
-    """Write one sample's files into folder ``out`` (see module doc). Needs ``sample.clothed_mesh``."""
-    import trimesh
-
-    from omnifit_data.body import BodyParams
-    from omnifit_data.body.fileio import write_json
-    from omnifit_data.synth.sheet import compose_sheet, sample_panels
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if sample.clothed_mesh is None:
-        raise ValueError("write_sample needs the clothed mesh: generate with return_mesh=True")
-    cv, cf, cc = sample.clothed_mesh
-    files = []
-    clothed = trimesh.Trimesh(cv, cf, vertex_colors=cc, process=False)
-    files.append(_write_bytes(out / "clothed.ply", clothed.export(file_type="ply")))
-    body = trimesh.Trimesh(sample.vertices, body_faces, process=False)
-    obj = body.export(file_type="obj", include_normals=False, include_texture=False)
-    files.append(_write_bytes(out / "body.obj", obj.encode() if isinstance(obj, str) else obj))
-    files.append(write_point_ply(out / "points_full.ply", sample.points_full, sample.normals_full, sample.colors_full))
-    files.append(write_point_ply(out / "points_partial.ply", sample.points_partial))
-    files.append(write_point_ply(out / "landmarks.ply", sample.landmarks))
-    files.append(_write_bytes(out / "front.png", _png(sample.image)))
-    files.append(_write_bytes(out / "mask.png", _png(sample.mask.astype(np.uint8) * 255)))
-    files.append(BodyParams.from_numpy(sample.params).save_npz(out / "params.npz"))
-    info = {"meta": sample.meta, "camera": sample.camera, "view_dir": sample.view_dir.tolist(),
-            "norm_center": sample.norm_center.tolist(), "norm_scale": float(sample.norm_scale),
-            "config": config}
-    files.append(write_json(out / "sample.json", info))
-    if sheet:
-        panels = sample_panels(sample, cv, cf, cc, body_faces, size=160)
-        label = f"{sample.meta.get('id', '')}  {', '.join(sample.meta.get('garments', []))}"
-        png = compose_sheet([panels], labels=[label])
-        files.append(_write_bytes(out / "contact_sheet.png", png))
-    return files
-
-
-# ----------------------------------------------------------------------------- inspect
-
-def load_sample(root: str | Path, index: int):
-    """One stored sample as a :class:`~omnifit_data.synth.sample.Sample` (``clothed_mesh`` None), unrotated."""
-    from omnifit_data.shards.reader import READER_FIELDS, ShardDataset
-    from omnifit_data.synth.sample import Sample
-
-    fields = [f for f in READER_FIELDS if f not in ("points", "normals", "colors", "views")]
-    ds = ShardDataset(root, fields=fields, num_points=1, partial_ratio=0.0, rotate=None, allow_incomplete=True)
-    if not 0 <= index < len(ds):
-        raise ValueError(f"{root}: --index {index} is outside 0..{len(ds) - 1}")
-    d = ds[index]
-    k = next(i for i, s in enumerate(ds.shards) if s["start"] <= index < s["start"] + s["count"])
-    h = ds._shard(k)
-    j = index - ds.shards[k]["start"]
-    f = h["file"]
-    full = {name: f[name][j] for name in ("points_full", "normals_full", "colors_full", "points_partial")}
-    ds.close()
-    return Sample(points_full=full["points_full"], normals_full=full["normals_full"], colors_full=full["colors_full"],
-                  points_partial=full["points_partial"], view_dir=d["view_dir"].numpy(), image=d["image"].numpy(),
-                  mask=d["mask"].numpy(), camera=d["camera"], landmarks=d["landmarks"].numpy(), joints=d["joints"].numpy(),
-                  vertices=d["vertices"].numpy(), params={k: v.numpy() for k, v in d["params"].items()},
-                  norm_center=d["norm_center"].numpy(), norm_scale=np.float32(d["norm_scale"].item()), meta=d["meta"])
-
-
-def contact_sheet(sample: Any, out: str | Path, title: str = "") -> Path:
-    """A simple matplotlib sheet: image, full cloud, partial cloud + view direction, body with landmarks/joints."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from omnifit_data.body.fileio import atomic_write
-
-    fig, ax = plt.subplots(1, 4, figsize=(16, 4.6))
-    ax[0].imshow(sample.image)
-    ax[0].set_title(f"render {sample.image.shape[1]}x{sample.image.shape[0]}")
-    pf = sample.points_full
-    ax[1].scatter(pf[:, 0], pf[:, 1], s=0.3, c=sample.colors_full / 255.0)
-    ax[1].set_title(f"full cloud (N={len(pf)}), front")
-    pp = sample.points_partial
-    ax[2].scatter(pp[:, 2], pp[:, 1], s=0.3, c="tab:blue")
-    c = pp.mean(axis=0)
-    v = sample.view_dir
-    ax[2].annotate("", xy=(c[2] + 0.5 * v[2], c[1] + 0.5 * v[1]), xytext=(c[2], c[1]),
-                   arrowprops={"arrowstyle": "->", "color": "red"})
-    ax[2].set_title(f"partial (Np={len(pp)}), side; red = view_dir")
-    vv = sample.vertices
-    ax[3].scatter(vv[:, 0], vv[:, 1], s=0.2, c="0.75")
-    ax[3].scatter(sample.landmarks[:, 0], sample.landmarks[:, 1], s=2, c="tab:green", label="landmarks")
-    ax[3].scatter(sample.joints[:, 0], sample.joints[:, 1], s=8, c="tab:red", label="joints")
-    ax[3].legend(loc="lower right", fontsize=7)
-    ax[3].set_title("body (front): landmarks, joints")
-    for a in ax[1:]:
-        a.set_aspect("equal")
-        a.set_xticks([])
-        a.set_yticks([])
-    ax[0].axis("off")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    with atomic_write(out, "wb") as f:
-        fig.savefig(f, format=out.suffix.lstrip(".") or "png", dpi=110)
-    plt.close(fig)
-    return out
-
-
-STORED_TITLES = ("full front", "full left", "full back", "full right", "partial", "render", "body")
-
-
-def stored_sheet(sample: Any, body_faces: np.ndarray | None, out: str | Path, title: str = "", size: int = 192) -> Path:
-    """The synthesis contact sheet's layout (:mod:`omnifit_data.synth.sheet`) for a *stored* sample.
-
-    Shards keep no clothed mesh, so the four side views show the stored full cloud (splatted,
-    shaded by depth) instead of the mesh; then the partial cloud seen from 90 degrees beside its
-    viewer, the stored front render and the ground-truth body (rendered with the body model's
-    faces when an OpenGL context is available, else splatted).
-    """
-    import math
-
-    from omnifit_data.synth import render as rd
-    from omnifit_data.synth import sheet as sh
-
-    def yaw(d: np.ndarray, a: float) -> np.ndarray:
-        c, s_ = math.cos(a), math.sin(a)
-        return np.array([c * d[0] + s_ * d[2], d[1], -s_ * d[0] + c * d[2]])
-
-    front = np.asarray(sample.camera["direction"], dtype=np.float64)
-    pf = sample.points_full
-    panels = [sh.splat_points(pf, rd.front_camera(pf, yaw(front, k * math.pi / 2), size)) for k in range(4)]
-    side = yaw(np.asarray(sample.view_dir, dtype=np.float64), math.pi / 2)
-    side[1] = 0.0
-    side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else front
-    panels.append(sh.splat_points(sample.points_partial, rd.front_camera(sample.points_partial, side, size)))
-    from PIL import Image
-
-    img = sample.image.copy()
-    img[~sample.mask] = 255
-    panels.append(np.asarray(Image.fromarray(img).resize((size, size), Image.BILINEAR)))
-    cam = rd.front_camera(sample.vertices, front, size)
-    body = None
-    if body_faces is not None:
-        try:
-            im, mk = rd.render_mesh(sample.vertices, body_faces, None, cam)
-            body = im.copy()
-            body[~mk] = 255
-        except Exception:  # no OpenGL context here: fall back to points
-            body = None
-    panels.append(body if body is not None else sh.splat_points(sample.vertices, cam))
-    png = sh.compose_sheet([panels], labels=[title[:120]], title=None, titles=STORED_TITLES)
-    sh.write_sheet(out, png)
-    return Path(out)
-
-
 def _inspect(args: argparse.Namespace) -> int:
-    s = load_sample(args.dir, args.index)
-    meta = {k: s.meta[k] for k in ("id", "preset", "garments", "pose_family", "stature") if k in s.meta}
-    title = f"sample {args.index}: " + json.dumps(meta)
-    try:
-        import omnifit_data.synth.sheet  # noqa: F401
-    except ImportError:
-        contact_sheet(s, args.out, title=title)
-    else:
-        from omnifit_data.shards.manifest import load_manifest
+    from omnifit_data.stored import inspect_sheet
 
-        faces = None
-        try:
-            from omnifit_data.body import load_body_model
-
-            faces = load_body_model(load_manifest(args.dir)["body_model"]["spec"]).faces
-        except (FileNotFoundError, ValueError, KeyError):
-            pass
-        stored_sheet(s, faces, args.out, title=title)
+    inspect_sheet(args.dir, args.index, args.out)
     print(f"wrote {args.out}")
     return 0
 
 
 # ----------------------------------------------------------------------------- stats
 
-HEADLINE = {"stature": "stature [m]", "garments": "garments", "pose_family": "pose families", "visible_share": "visible share",
-            "preset": "preset", "pose_preset": "pose preset", "scale_distortion": "scale distortion",
-            "view_elevation_deg": "view elevation [deg]"}
-
-
-def meta_stats(metas: list[dict[str, Any]], nested: bool = True) -> dict[str, Any]:
-    """Summaries of every meta key: numbers -> mean/std/min/max, strings and string lists -> counts."""
-    keys: list[str] = []
-    for m in metas:
-        keys += [k for k in m if k not in keys]
-    out: dict[str, Any] = {}
-    for k in keys:
-        vals = [m[k] for m in metas if k in m]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
-            if k in ("seed", "index"):
-                continue
-            a = np.asarray(vals, dtype=np.float64)
-            out[k] = {"n": len(a), "mean": float(a.mean()), "std": float(a.std()), "min": float(a.min()), "max": float(a.max())}
-        elif all(isinstance(v, (str, bool)) for v in vals):
-            c = Counter(str(v) for v in vals)
-            if len(c) <= 50 and not (len(vals) > 1 and len(c) == len(vals)):  # skip per-sample ids
-                out[k] = dict(c.most_common())
-        elif all(isinstance(v, list) and all(isinstance(x, str) for x in v) for v in vals):
-            out[k] = dict(Counter(x for v in vals for x in v).most_common())
-        elif nested and all(isinstance(v, dict) for v in vals):
-            sub = meta_stats(vals)
-            for sk, sv in sub.items():
-                out[f"{k}.{sk}"] = sv
-    return out
-
-
 def _stats(args: argparse.Namespace) -> int:
-    import h5py
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
     from omnifit_data.shards.manifest import load_manifest
-    from omnifit_data.shards.verify import open_shard
+    from omnifit_data.shards.stats import headline, meta_stats, read_metas
 
     root = Path(args.dir)
     man = load_manifest(root)
-    metas: list[dict[str, Any]] = []
-    for s in man["shards"]:
-        with open_shard(root / s["file"], s["bytes"]) as f:
-            assert isinstance(f, h5py.File)
-            metas += [json.loads(b.decode("utf-8")) for b in f["meta"][()]]
+    metas = read_metas(root)
     st = meta_stats(metas, nested=args.all)
     if not args.all:
-        st = {HEADLINE[k]: st[k] for k in HEADLINE if k in st}
+        st = headline(st)
     con = Console()
     con.print(escape(f"{root}: {len(metas)} samples, {len(man['shards'])} shards, config '{man['config'].get('name')}'"))
     num = Table("meta key", "mean", "std", "min", "max", title="numeric")

@@ -1,7 +1,7 @@
 """``omnifit eval prepare|run|submit|report`` and ``omnifit leaderboard show``.
 
-Heavy libraries (torch, trimesh, ...) are imported inside the handlers only.
-Settings come from an eval config (``configs/eval/default.yaml`` unless ``--config``); command-line
+Heavy libraries (torch, trimesh, ...) are imported inside the handlers only. Settings come from an eval
+config (``configs/eval/default.yaml`` unless ``--config``, read by :mod:`omnifit_eval.config`); command-line
 flags override it. The real splits' reader options come from the config's ``splits:`` block (keyed by
 source, ``4ddress`` / ``cape``, or by split name, the more specific winning) and from the flags
 ``--root``, ``--body-models``, ``--smpl-model``, ``--smplx-fits``, ``--sampling``, ``--num-points``,
@@ -14,43 +14,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["register", "register_leaderboard", "load_eval_config", "DEFAULT_CONFIG"]
+from omnifit_eval.config import ALIGNMENTS, DEFAULT_CONFIG, load_eval_config, split_settings
 
-DEFAULT_CONFIG = Path("configs/eval/default.yaml")
-_BUILTIN = {"name": "builtin", "db": "runs/eval/leaderboard.sqlite", "work": "runs/eval/work", "alignment": "none",
-            "workers": 1, "executor": "local", "plausibility": True, "methods": {"scan-icp": {"up": [0, 1, 0]}}}
-ALIGNMENTS = ("none", "root", "procrustes")
-
-
-def load_eval_config(path: str | Path | None = None) -> dict:
-    """An eval config (YAML) over the built-in defaults; ``None``: configs/eval/default.yaml when present."""
-    import yaml
-
-    cfg = {**_BUILTIN, "methods": dict(_BUILTIN["methods"])}
-    p = Path(path) if path is not None else DEFAULT_CONFIG
-    if path is not None and not p.is_file():
-        raise FileNotFoundError(f"eval config not found: {p}")
-    if p.is_file():
-        raw = yaml.safe_load(p.read_text()) or {}
-        if not isinstance(raw, dict):
-            raise ValueError(f"{p}: an eval config must be a mapping, got {type(raw).__name__}")
-        from omnifit_data.configio import check_fields
-
-        check_fields(raw, ("name", "db", "work", "alignment", "workers", "executor", "plausibility", "methods", "splits",
-                           "root", "address"), str(p))
-        splits = raw.get("splits") or {}
-        if not isinstance(splits, dict) or not all(isinstance(v, dict | type(None)) for v in splits.values()):
-            raise ValueError(f"{p}: field 'splits' must map a source (4ddress, cape) or split name to reader options")
-        raw["splits"] = {str(k): {kk: vv for kk, vv in (v or {}).items() if vv is not None} for k, v in splits.items()}
-        methods = raw.pop("methods", None) or {}
-        if not isinstance(methods, dict):
-            raise ValueError(f"{p}: field 'methods' must map method names to option mappings")
-        cfg.update(raw)
-        cfg["methods"] = {k: dict(v or {}) for k, v in methods.items()}
-        cfg["source"] = str(p)
-    if cfg["alignment"] not in ALIGNMENTS:
-        raise ValueError(f"{p}: field 'alignment' must be one of {list(ALIGNMENTS)}, got {cfg['alignment']!r}")
-    return cfg
+__all__ = ["register", "register_leaderboard"]
 
 
 def _option(text: str) -> tuple[str, object]:
@@ -152,50 +118,12 @@ def _settings(args) -> dict:
     return cfg
 
 
-_FLAG_OPTIONS = {"body_models": "body_models", "smpl_model": "smpl_model", "smplx_fits": "smplx_fits",
-                 "sampling": "sampling", "num_points": "num_points"}
-
-
-def split_settings(cfg: dict, args, split: str) -> tuple[str, str | None, dict]:
-    """(split name with its protocol, root, reader options) of ``split``: the config's ``splits:`` block
-    (by source, then by split name), then the flags. Synthetic splits get the config's ``root`` and no options."""
-    from omnifit_eval.datasets.registry import SPLITS, get_spec, with_protocol
-    from omnifit_eval.toy import is_toy
-
-    if is_toy(split):
-        return split, getattr(args, "root", None) or cfg.get("root"), {}
-    name = with_protocol(split, getattr(args, "protocol", None))
-    spec = get_spec(name)
-    if spec.source == "synthetic":
-        extra = [k for k in (*_FLAG_OPTIONS, "split_option") if getattr(args, k, None)]
-        if extra:
-            raise ValueError(f"split {name}: synthetic splits take no reader options (got --{extra[0].replace('_', '-')})")
-        return name, getattr(args, "root", None) or cfg.get("root"), {}
-    opts: dict = {}
-    blocks = cfg.get("splits") or {}
-    for key in (spec.source, spec.family, name):
-        opts.update(blocks.get(key) or {})
-    known = {k for k in SPLITS} | {"4ddress", "cape"}
-    bad = sorted(set(blocks) - known)
-    if bad:
-        raise ValueError(f"{cfg.get('source', 'eval config')}: field 'splits' has unknown key(s) {bad}; "
-                         "use a source (4ddress, cape) or a split name")
-    root = opts.pop("root", None)
-    for flag, opt in _FLAG_OPTIONS.items():
-        v = getattr(args, flag, None)
-        if v is not None:
-            opts[opt] = v
-    opts.update(dict(getattr(args, "split_option", None) or []))
-    root = getattr(args, "root", None) or root
-    return name, root, opts
-
-
 def _prepare(args) -> int:
     from omnifit_eval.datasets import prepare_split
     from omnifit_eval.datasets.registry import get_spec
 
     cfg = load_eval_config(getattr(args, "config", None))
-    name, root, opts = split_settings(cfg, args, args.split)
+    name, root, opts = split_settings(cfg, args.split, vars(args))
     if get_spec(name).source == "synthetic":
         folder = prepare_split(name, root, progress=True, workers=args.workers)
     else:
@@ -210,7 +138,7 @@ def _run(args) -> int:
     cfg = _settings(args)
     options = dict(cfg["methods"].get(args.method, {}))
     options.update(dict(args.option))
-    name, root, opts = split_settings(cfg, args, args.split)
+    name, root, opts = split_settings(cfg, args.split, vars(args))
     res = run_eval(args.method, name, options=options, alignment=cfg["alignment"], root=root,
                    db=cfg["db"], work=cfg["work"], workers=int(cfg["workers"]), executor=cfg["executor"],
                    address=cfg.get("address"), plausibility=bool(cfg["plausibility"]) and not args.no_plausibility,
@@ -227,7 +155,7 @@ def _submit(args) -> int:
     from omnifit_eval.runner import run_eval
 
     cfg = _settings(args)
-    name, root, opts = split_settings(cfg, args, args.split)
+    name, root, opts = split_settings(cfg, args.split, vars(args))
     res = run_eval(f"external:{args.name}", name, options={"folder": args.pred_dir, "label": args.name},
                    alignment=cfg["alignment"], root=root, db=cfg["db"], work=cfg["work"], workers=1,
                    plausibility=bool(cfg["plausibility"]), split_options=opts)
@@ -241,7 +169,7 @@ def _report(args) -> int:
     cfg = _settings(args)
     splits = None if args.split is None else [_report_split(cfg, args, s) for s in args.split]
     paths = build_report(cfg["db"], args.out, splits=splits, alignment=cfg["alignment"], images=not args.no_images,
-                         root=cfg.get("root"), work=cfg["work"], split_settings=lambda s: split_settings(cfg, args, s)[1:])
+                         root=cfg.get("root"), work=cfg["work"], split_settings=lambda s: split_settings(cfg, s, vars(args))[1:])
     for p in paths.values():
         print(f"wrote {p}")
     return 0
@@ -250,7 +178,7 @@ def _report(args) -> int:
 def _report_split(cfg: dict, args, split: str) -> str:
     """The split name with its protocol; an unknown name is kept (the report says what the leaderboard holds)."""
     try:
-        return split_settings(cfg, args, split)[0]
+        return split_settings(cfg, split, vars(args))[0]
     except ValueError:
         return split
 

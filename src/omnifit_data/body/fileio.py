@@ -22,7 +22,7 @@ from typing import IO, Any
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
-__all__ = ["atomic_write", "write_json", "sha256_file", "sha256_arrays"]
+__all__ = ["atomic_write", "write_bytes", "write_json", "sha256_file", "sha256_arrays"]
 
 
 @contextlib.contextmanager
@@ -48,6 +48,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` (an encoded image, a mesh file's bytes, ...) atomically."""
+    with atomic_write(path, "wb") as f:
+        f.write(data)
+    return Path(path)
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:

@@ -20,7 +20,7 @@ from typing import Any
 from omnifit_data.body.fileio import write_json
 from omnifit_data.shards.schema import SUPPORTED_VERSIONS, SchemaError, encode_json
 
-__all__ = ["MANIFEST", "FORMAT", "config_hash", "load_manifest", "write_manifest"]
+__all__ = ["MANIFEST", "FORMAT", "config_hash", "load_manifest", "write_manifest", "recorded_samples"]
 
 MANIFEST = "manifest.json"
 FORMAT = "omnifit-shards"
@@ -63,3 +63,12 @@ def write_manifest(root: str | os.PathLike, man: dict[str, Any]) -> Path:
     man = dict(man)
     man["shards"] = sorted(man["shards"], key=lambda s: s["start"])
     return write_json(Path(root) / MANIFEST, man)
+
+
+def recorded_samples(root: str | os.PathLike) -> int:
+    """The samples of the finished shards that ``root/manifest.json`` records (0 where it is missing or unreadable,
+    e.g. for a message after an interrupted run)."""
+    try:
+        return sum(int(s["count"]) for s in json.loads((Path(root) / MANIFEST).read_text())["shards"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0

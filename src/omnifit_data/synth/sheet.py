@@ -110,10 +110,9 @@ def compose_sheet(rows: list[list[np.ndarray]], labels: list[str] | None = None,
 
 def write_sheet(path: str | os.PathLike, png: bytes) -> None:
     """Write PNG bytes atomically."""
-    from omnifit_data.body.fileio import atomic_write
+    from omnifit_data.body.fileio import write_bytes
 
-    with atomic_write(path, "wb") as f:
-        f.write(png)
+    write_bytes(path, png)
 
 
 def preset_sheet(body_model, preset: str, seeds, size: int = 112, config: dict | None = None) -> bytes:

@@ -128,8 +128,7 @@ class AdapterTrainConfig:
 
 def load_adapter_config(path: str | Path | None, overrides: list[str] | None = None) -> AdapterTrainConfig:
     """An :class:`AdapterTrainConfig` from a YAML file (None: defaults) and dotted overrides."""
-    from omnifit_data.configio import read_yaml_mapping
-    from omnifit_model.train.config import apply_overrides
+    from omnifit_data.configio import apply_overrides, read_yaml_mapping
 
     d: dict[str, Any] = read_yaml_mapping(path, "config file") if path is not None else {}
     if overrides:

@@ -19,14 +19,14 @@ import math
 from pathlib import Path
 from typing import Any
 
-from omnifit_data.configio import check_fields, dataclass_from_dict
+from omnifit_data.configio import apply_overrides, check_fields, dataclass_from_dict
 from omnifit_model.net.landmark_net import LandmarkNetConfig
 from omnifit_model.net.scale_net import ScaleNetConfig
 from omnifit_model.train.augment import LandmarkAugmentConfig
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "ScheduleConfig", "LandmarkConfig",
            "ScaleTrainConfig", "ScaleLossConfig", "ScaleAugmentConfig", "load_config", "load_scale_config",
-           "apply_overrides", "check_positive", "check_data", "check_optim", "check_schedule", "from_sections"]
+           "check_positive", "check_data", "check_optim", "check_schedule", "from_sections"]
 
 
 def check_positive(source: str, name: str, v: Any, integer: bool = True, zero: bool = False) -> None:
@@ -277,19 +277,6 @@ class ScaleTrainConfig(_Hashed):
                                                "loss": ScaleLossConfig, "augment": ScaleAugmentConfig,
                                                "schedule": ScheduleConfig})
 
-
-
-def apply_overrides(d: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """``["model.dim=192", "optim.lr=3e-4"]`` applied to a nested dict (a copy); values parsed as YAML."""
-    from omnifit_data.configio import parse_value, set_dotted
-
-    out = json.loads(json.dumps(d))
-    for item in overrides:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. model.dim=192")
-        key, text = item.split("=", 1)
-        set_dotted(out, key, parse_value(text))
-    return out
 
 
 def load_config(path: str | Path | None, overrides: list[str] | None = None, cls: type = TrainConfig):
