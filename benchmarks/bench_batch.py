@@ -13,7 +13,7 @@ fit, review arrays), the peak RSS, and the rows of the centimetre and unreadable
 scans one by one with the single-file command and compares their bodies with the batch's; and, with ``--memory N``,
 fits N small clouds (``.npy``) in one command and records the peak RSS.
 
-    python benchmarks/bench_batch.py [--scans 200] [--cm 4] [--check 5] [--memory 2000] [--work DIR] [--render]
+    python benchmarks/bench_batch.py [--scans 200] [--cm 4] [--check 5] [--memory 2000 [--memory-only]] [--work DIR] [--render]
 """
 
 from __future__ import annotations
@@ -161,7 +161,8 @@ def render(data: dict) -> str:
     if data.get("memory"):
         m = data["memory"]
         lines.append(f"- Memory: {m['clouds']:,} clouds (8,000 points each) in one command: peak RSS "
-                     f"{m['peak_rss_mb']:.0f} MB, {m['wall_s']:.0f} s, {m['fitted']:,} fitted.")
+                     f"{m['peak_rss_mb']:.0f} MB, {m['fitted']:,} fitted (its wall time, {m['wall_s']:.0f} s, is "
+                     "not a timing figure: it ran beside other jobs).")
     return "\n".join(lines)
 
 
@@ -171,11 +172,20 @@ def main() -> None:
     ap.add_argument("--cm", type=int, default=4)
     ap.add_argument("--check", type=int, default=5)
     ap.add_argument("--memory", type=int, default=0, help="also fit this many small clouds in one command (peak RSS)")
+    ap.add_argument("--memory-only", action="store_true",
+                    help="only the --memory run, added to the recorded results (it may run beside other jobs)")
     ap.add_argument("--work", type=Path, default=ROOT / "runs" / "bench_batch")
     ap.add_argument("--render", action="store_true", help="rewrite the Markdown from the recorded JSON")
     a = ap.parse_args()
     if a.render:
         rerender("batch", render)
+        return
+    if a.memory_only:
+        from common import RESULTS
+
+        data = json.loads((RESULTS / "batch.json").read_text())
+        data["memory"] = memory_run(a.work, a.memory)
+        write_result("batch", data, render(data))
         return
     info = write_scans(a.work, a.scans, a.cm)
     out = a.work / "out"
@@ -184,6 +194,8 @@ def main() -> None:
 
         shutil.rmtree(out)
     res = run_command(["fit", "scan", str(a.work / "scans"), "--out", str(out)])
+    if res["rc"] != 4 or not (out / "fits.json").is_file():
+        raise SystemExit(f"fit scan exited {res['rc']} (expected 4: some scans failed):\n{res['stderr'][-3000:]}")
     rows = json.loads((out / "fits.json").read_text())["rows"]
     by_name = {Path(r["input"]).name: r for r in rows}
     cm_rows = [by_name[n] for n in info["cm_files"]]

@@ -57,7 +57,7 @@ def check_page(chrome: str, page: Path, rows: list[dict]) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("out", type=Path, help="the batch command's --out folder (fits.json, one folder per scan)")
+    ap.add_argument("out", type=lambda s: Path(s).resolve(), help="the batch command's --out folder (fits.json, one folder per scan)")
     ap.add_argument("--shot", type=Path, default=Path("docs/review.png"), help="the screenshot to write")
     ap.add_argument("--size", default="1300x1600", help="browser window WIDTHxHEIGHT in pixels (the part shown)")
     ap.add_argument("--rebuild", action="store_true", help="rebuild review.html even when it is up to date")

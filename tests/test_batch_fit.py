@@ -109,9 +109,12 @@ def test_batch_equals_one_scan_in_any_order(scans, tmp_path, open_model):
     root, files = scans
     names = ["s1", "s2", "s3", "s4", "s0"]
     assert main(["fit", "scan", str(files["s3"]), "--out", str(tmp_path / "one"), *POINTS]) == 0
+    from omnifit_model.infer import OmniFitPipeline
+
     opts = BatchOptions(points=3000)
-    a = {f.input.path.stem: f for f in fit_files([files[n] for n in names], opts, batch_size=3)}
-    b = {f.input.path.stem: f for f in fit_files([files[n] for n in reversed(names)], opts, batch_size=4)}
+    pipe = OmniFitPipeline.from_options(opts)
+    a = {f.input.path.stem: f for f in fit_files([files[n] for n in names], opts, pipeline=pipe, batch_size=3)}
+    b = {f.input.path.stem: f for f in fit_files([files[n] for n in reversed(names)], opts, pipeline=pipe, batch_size=4)}
     for n in names:
         va, vb = a[n].fit.vertices.double().numpy(), b[n].fit.vertices.double().numpy()
         assert np.abs(va - vb).max() < 1e-4, n  # metres: a tenth of a millimetre
@@ -121,6 +124,32 @@ def test_batch_equals_one_scan_in_any_order(scans, tmp_path, open_model):
         assert np.allclose(one[k].reshape(v.shape), v, atol=1e-4), k
     assert a["s3"].summary["residual_cm"]["rms"] == pytest.approx(
         json.loads((tmp_path / "one" / "summary.json").read_text())["residual_cm"]["rms"], abs=1e-3)
+
+
+def test_pipeline_fit_files_is_a_generator_equal_to_the_batch(scans):
+    """OmniFitPipeline.fit_files: results one by one in input order, bad files as errors, the same fits as fit_files."""
+    import types
+
+    from omnifit_model.infer import OmniFitPipeline
+
+    root, files = scans
+    pipe = OmniFitPipeline.from_checkpoint("default")
+    names = ["s2", "broken", "s1", "cm"]
+    gen = pipe.fit_files([files[n] for n in names], points=3000, batch_size=2)
+    assert isinstance(gen, types.GeneratorType)
+    got = list(gen)
+    assert [f.input.path.stem for f in got] == ["s2", "broken", "s1", "cm"]
+    assert got[0].ok and got[2].ok and not got[1].ok and "broken.ply" in got[1].error
+    assert not got[3].ok and "cm" in got[3].error  # a cloud in centimetres read as metres: refused, not fitted
+    ref = {f.input.path.stem: f for f in fit_files([files["s1"], files["s2"]], BatchOptions(points=3000), pipeline=pipe,
+                                                   batch_size=2)}
+    with pytest.raises(ValueError, match="needs pipeline="):
+        next(fit_files([files["s1"]], BatchOptions(points=3000)))
+    for f in (got[0], got[2]):
+        d = np.abs(f.fit.vertices.double().numpy() - ref[f.input.path.stem].fit.vertices.double().numpy()).max()
+        assert d < 1e-4, (f.input.path.stem, d)
+    cm = next(pipe.fit_files([files["cm"]], units="cm", points=3000))
+    assert cm.ok and cm.summary["units"] == "cm", cm.error
 
 
 def test_rerun_reuses_only_what_matches(scans, tmp_path, capsys):

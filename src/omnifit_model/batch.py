@@ -82,7 +82,7 @@ class BatchOptions:
         units: the inputs' units (``m``, ``cm``, ``mm``).
         up: the world's up axis (3 floats), ``"auto"`` (found per scan from its principal axes and the fit,
             :mod:`omnifit_model.upright`: any upright convention) or None (+Y).
-        scale: ``"metric"``, ``"predict"`` or a factor (see :func:`omnifit_model.infer.parse_scale`).
+        scale: ``"metric"``, ``"predict"`` or a factor (see :func:`omnifit_model.settings.parse_scale`).
         yaw_retry, refine: the pipeline's modes.
         points: points sampled from a mesh (area-uniform, seed 0) or kept of a cloud.
         skip_extent_check: fit inputs whose extent is not one human's.
@@ -101,7 +101,7 @@ class BatchOptions:
     skip_extent_check: bool = False
 
     def __post_init__(self) -> None:
-        from omnifit_model.infer import parse_scale
+        from omnifit_model.settings import parse_scale
 
         if self.method not in ("omnifit", "icp"):
             raise ValueError(f"method must be 'omnifit' or 'icp', got {self.method!r}")
@@ -123,7 +123,7 @@ class BatchOptions:
 
         from omnifit_data.body.fileio import sha256_file
         from omnifit_data.body.registry import resolve_model_path
-        from omnifit_model.infer import checkpoint_path, scale_checkpoint_path
+        from omnifit_model.settings import checkpoint_path, scale_checkpoint_path
 
         d: dict[str, Any] = dataclasses.asdict(self)
         files = {}
@@ -348,7 +348,8 @@ def fit_files(files: Iterable[str | Path | ScanInput | PreparedScan], options: B
     :func:`prepare`).
 
     Memory stays flat: at most two batches of clouds are held at a time. ``pipeline``: an
-    :class:`~omnifit_model.infer.OmniFitPipeline` to use (default: built from ``options``); ``model``: the body
+    :class:`~omnifit_model.infer.OmniFitPipeline` to fit with (needed for ``method="omnifit"``:
+    ``OmniFitPipeline.from_options(options)``, or call its :meth:`~omnifit_model.infer.OmniFitPipeline.fit_files`); ``model``: the body
     model of ``method="icp"`` (default: ``options.model``); ``skip``: inputs for
     which it returns True are neither loaded nor yielded (a resumed run's finished scans); ``timings``: gets the
     seconds of each stage added in (``load``, ``network``, ``fit``, ``review``)."""
@@ -395,18 +396,12 @@ class _Fitter:
     def _setup(self) -> None:
         if self.model is not None and (self.pipe is not None or self.options.method == "icp"):
             return
+        if self.options.method == "omnifit":  # the pipeline is built above this module (it imports this one)
+            raise ValueError("fit_files: method 'omnifit' needs pipeline= (OmniFitPipeline.from_options(options)); "
+                             "or call OmniFitPipeline(...).fit_files(files)")
         from omnifit_data.body.registry import load_body_model
 
-        o = self.options
-        if o.method == "icp":
-            self.model = load_body_model(o.model)
-            return
-        from omnifit_model.infer import OmniFitPipeline
-
-        self.pipe = OmniFitPipeline.from_checkpoint(o.checkpoint, o.model, scale=o.scale,
-                                                    scale_checkpoint=o.scale_checkpoint, yaw_retry=o.yaw_retry,
-                                                    refine=o.refine, log=self.log)
-        self.model = self.pipe.body_model
+        self.model = load_body_model(self.options.model)
 
     def __call__(self, group: list[PreparedScan], timings: dict[str, float]) -> list[ScanFit]:
         self._setup()
@@ -458,7 +453,7 @@ def pipeline_fit(s: PreparedScan, res, b: int, options: BatchOptions, pipe, seco
     """The :class:`ScanFit` of cloud ``b`` of a pipeline call (``res``, a :class:`~omnifit_model.infer.PipelineResult`)
     on prepared scans: its summary (spread, yaw retry, up axis, refinement, not-a-human measures and warnings) and
     review arrays. ``seconds``: this scan's share of the call; ``report``: extra summary keys."""
-    from omnifit_model.infer import LOW_CONFIDENCE_SPREAD_M
+    from omnifit_model.settings import LOW_CONFIDENCE_SPREAD_M
 
     fit = _take(res.fit, b)
     factor = float(res.scale[b])

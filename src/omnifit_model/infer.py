@@ -78,6 +78,20 @@ from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
 from omnifit_model.net.landmark_net import LandmarkNet
 from omnifit_model.net.normalize import denormalize, normalize_cloud
 from omnifit_model.net.scale_net import ScaleNet
+from omnifit_model.settings import (  # the pipeline's settings, public here as before
+    ADAPTER_BASES,
+    ADAPTER_CHECKPOINTS,
+    CHECKPOINTS,
+    LOW_CONFIDENCE_SPREAD_M,
+    REFINE_MODES,
+    SCALE_CHECKPOINTS,
+    SCALE_MODES,
+    base_checkpoint,
+    check_refine,
+    checkpoint_path,
+    parse_scale,
+    scale_checkpoint_path,
+)
 from omnifit_model.upright import check_up, choice_score, gate_passes, up_candidates
 from omnifit_model.yaw_retry import (
     DEFAULT_YAWS,
@@ -90,70 +104,6 @@ from omnifit_model.yaw_retry import (
 __all__ = ["OmniFitPipeline", "PipelineResult", "REFINE_MODES", "CHECKPOINTS", "SCALE_CHECKPOINTS", "ADAPTER_CHECKPOINTS", "checkpoint_path",
            "scale_checkpoint_path", "base_checkpoint", "ADAPTER_BASES", "LOW_CONFIDENCE_SPREAD_M",
            "confidence_from_spread", "parse_scale", "predict_scale_factor", "SCALE_MODES"]
-
-CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-CHECKPOINTS = {"default": "compact-v2", "compact-v1": "compact-v1", "compact-v2": "compact-v2"}
-ADAPTER_CHECKPOINTS = {"default": "adapter-v3", "adapter-v1": "adapter-v1", "adapter-v2": "adapter-v2", "adapter-v3": "adapter-v3"}
-#: the landmark network each shipped adapter was trained on (an adapter refuses any other)
-ADAPTER_BASES = {"adapter-v1": "compact-v1", "adapter-v2": "compact-v2", "adapter-v3": "compact-v2"}
-SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
-SCALE_MODES = ("metric", "predict")
-
-
-def base_checkpoint(checkpoint: str | Path = "default", adapter: str | Path | None = None) -> str | Path:
-    """The landmark network to load: ``checkpoint``, except that ``"default"`` with a shipped adapter
-    name means that adapter's own base (:data:`ADAPTER_BASES`), which need not be the default network."""
-    if adapter is not None and str(checkpoint) == "default" and str(adapter) in ADAPTER_CHECKPOINTS:
-        return ADAPTER_BASES[ADAPTER_CHECKPOINTS[str(adapter)]]
-    return checkpoint
-
-
-def checkpoint_path(name: str | Path, shipped: dict[str, str] = CHECKPOINTS) -> Path:
-    """A shipped checkpoint's file (``"default"``, ``"compact-v2"``; the names of ``shipped``) or the given path."""
-    if str(name) in shipped:
-        p = CHECKPOINT_DIR / f"{shipped[str(name)]}.safetensors"
-        if not p.is_file():
-            raise FileNotFoundError(f"the shipped checkpoint {name!r} is not installed ({p} is missing)")
-        return p
-    p = Path(name)
-    if not p.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {p} (shipped names: {sorted(shipped)})")
-    return p
-
-
-def scale_checkpoint_path(name: str | Path) -> Path:
-    """A shipped scale predictor's file (``"default"``, ``"scale-v1"``) or the given path."""
-    return checkpoint_path(name, SCALE_CHECKPOINTS)
-
-
-def parse_scale(value, option: str = "scale") -> str | float:
-    """``"metric"``, ``"predict"`` or a positive finite factor (a number or its text); a one-line error naming
-    ``option`` otherwise."""
-    if isinstance(value, str):
-        text = value.strip().lower()
-        if text in SCALE_MODES:
-            return text
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"{option} must be 'predict', 'metric' or a positive factor, got {value!r}") from None
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ValueError(f"{option} must be 'predict', 'metric' or a positive factor, got {value!r}")
-    f = float(value)
-    if not (np.isfinite(f) and f > 0):
-        raise ValueError(f"{option} must be a finite factor > 0 (input units -> metres), got {value!r}")
-    return f
-
-
-#: ``"off"``: the landmark fit is the result; ``"cloud"``: refine it against the cloud (:mod:`omnifit_model.fitting.refine`)
-REFINE_MODES = ("off", "cloud")
-
-
-def check_refine(mode: str) -> str:
-    """A validated refinement mode (one of :data:`REFINE_MODES`)."""
-    if mode not in REFINE_MODES:
-        raise ValueError(f"refine must be one of {list(REFINE_MODES)}, got {mode!r}")
-    return mode
 
 
 def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.02) -> torch.Tensor:
@@ -170,11 +120,6 @@ def confidence_from_spread(spread: torch.Tensor, full_weight_spread: float = 0.0
     return (full_weight_spread / spread.clamp_min(1e-6)).clamp(max=1.0)
 
 
-#: a cloud whose landmarks' median predicted spread exceeds this (metres) gets ``PipelineResult.low_confidence``.
-#: Measured with compact-v2 on the pinned splits (200 clouds each): a typical cloud's median spread is 2.8-4.7 cm;
-#: above 10 cm lie 0 / 0 / 8 / 24 of the cape / cape-partial / 4ddress / 4ddress-partial clouds, among them
-#: 6 of the 7 that end above 15 cm V2V (the network itself wrong there, landmark errors of 27-60 cm).
-LOW_CONFIDENCE_SPREAD_M = 0.10
 
 
 @dataclasses.dataclass
@@ -426,6 +371,15 @@ class OmniFitPipeline:
             meta = {**meta, "adapter": {k: ameta.get(k) for k in ("name", "step", "train_config_hash", "val_cm", "base_checksum")}}
         return cls(net, lset, body, meta, scale=mode, bridge=bridge, **kwargs)
 
+    @classmethod
+    def from_options(cls, options, body_model: BodyModel | str | None = None, log=None) -> OmniFitPipeline:
+        """The pipeline of an :class:`omnifit_model.batch.BatchOptions` (what ``omnifit fit scan`` builds from its
+        options): its checkpoint, body model (``body_model`` overrides ``options.model``), scale mode and
+        predictor, yaw retries and refinement."""
+        return cls.from_checkpoint(options.checkpoint, body_model or options.model, scale=options.scale,
+                                   scale_checkpoint=options.scale_checkpoint, yaw_retry=options.yaw_retry,
+                                   refine=options.refine, log=log)
+
     @torch.no_grad()
     def predict_scale(self, points, up=None) -> torch.Tensor:
         """[B] float64 factors ``f`` with ``points * f`` metric, from the scale predictor (``up``: as :meth:`__call__`)."""
@@ -546,6 +500,25 @@ class OmniFitPipeline:
             res.timings["human"] = time.perf_counter() - t5
         return res
 
+    def fit_files(self, files, units: str = "m", up="auto", points: int = 20000, batch_size: int = 16,
+                  skip_extent_check: bool = False, log=None):
+        """Fit scan files (meshes or clouds, any format :func:`omnifit_data.scanprep.prepare_scan` reads), yielding
+        one :class:`omnifit_model.batch.ScanFit` per file, in input order, as its batch completes.
+
+        The same steps as ``omnifit fit scan FILES --out OUT`` without the writing (:mod:`omnifit_model.batch`):
+        files load in a background thread while the previous batch fits, at most two batches are held at a
+        time (memory stays flat for thousands of files), and a bad file is a ``ScanFit`` with its ``error``
+        (one line) instead of an exception. ``files``: paths, or the output of
+        :func:`omnifit_model.batch.find_scans` (folders and globs). ``units``: the files' units (``m``, ``cm``,
+        ``mm``); ``up``: ``"auto"`` (found per scan), 3 numbers or None (+Y); ``points``: sampled from a mesh or
+        kept of a cloud. Scale, yaw retries and refinement are this pipeline's. Each ``ScanFit`` holds the fit
+        (``.fit``, a batch of one, metres), ``.summary`` (as ``summary.json``) and ``.review`` arrays."""
+        from omnifit_model.batch import BatchOptions, fit_files
+
+        options = BatchOptions(units=units, up=up, points=points, scale=self.scale, yaw_retry=self.yaw_retry,
+                               refine=self.refine, skip_extent_check=skip_extent_check)
+        return fit_files(files, options, pipeline=self, batch_size=batch_size, log=log)
+
     def _fit(self, lm: torch.Tensor, spread: torch.Tensor, weights=None) -> tuple[torch.Tensor, FitResult]:
         """(confidences [B,M], the fit) of predicted landmarks and spreads."""
         conf = confidence_from_spread(spread) if self.use_confidence else torch.ones_like(spread)
@@ -606,7 +579,9 @@ class OmniFitPipeline:
                 tried[b] = k + 1
                 j += k
             look = look.merged(more, torch.tensor(dst, dtype=torch.long), torch.tensor(src, dtype=torch.long))
-        look.timings["up"] = time.perf_counter() - t0
+            for k, v in more.timings.items():  # the other candidates' scale, network and fit count as those stages
+                look.timings[k] = look.timings.get(k, 0.0) + v
+        look.timings["up"] = time.perf_counter() - t0 - (sum(more.timings.values()) if todo else 0.0)
         return look, up, dist, tried
 
     def _retry(self, res: PipelineResult, x: torch.Tensor, idx: torch.Tensor, weights, up, images, cameras,

@@ -402,10 +402,7 @@ def _fit_engine(options, log):
     from omnifit_model.infer import OmniFitPipeline
 
     log(f"landmark network: {options.checkpoint}")
-    pipe = OmniFitPipeline.from_checkpoint(options.checkpoint, load_model(options.model), scale=options.scale,
-                                           scale_checkpoint=options.scale_checkpoint, yaw_retry=options.yaw_retry,
-                                           refine=options.refine, log=log)
-    return pipe, None
+    return OmniFitPipeline.from_options(options, load_model(options.model), log=log), None
 
 
 def _run_batch(args, inputs, options) -> int:
