@@ -45,13 +45,12 @@ import numpy as np
 
 from omnifit_model.fitting.plausibility import (
     MIN_SCAN_POINTS,
-    RMS_LIMIT_M,
     UNIT_SCALE,
     check_count,
     check_extent,
     extent_m,
     metric_size_warning,
-    rms_m,
+    residual_summary,
 )
 
 __all__ = ["BatchOptions", "ScanInput", "PreparedScan", "ScanFit", "ROW_FIELDS", "FAR_M", "REVIEW_POINTS",
@@ -539,15 +538,8 @@ def scan_summary(s: PreparedScan, fit, options: BatchOptions, factor: float, war
                  report: dict[str, Any], seconds: float, up=None) -> dict[str, Any]:
     """The scan's ``summary.json`` (the single-file command's layout): input, preparation, scale, residuals,
     warnings, ``implausible`` and, for resuming, ``input_sha256`` and ``options_hash`` (set by the caller)."""
-    r = fit.residuals.detach().cpu().double().numpy()
-    rms = rms_m(r)
-    stats = fit.residual_stats(None)
-    limit = RMS_LIMIT_M["scan"]
-    warnings = list(warnings)
-    implausible = not (rms <= limit)
-    if implausible:
-        warnings.append(f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; check the "
-                        "units and the orientation (pass --up when the world's up axis is known)")
+    residuals, warning = residual_summary(fit, "scan")
+    warnings = [*warnings, warning] if warning else list(warnings)
     mode = options.scale
     return {
         "input": str(s.input.path), "kind": "scan", "units": options.units, "extent_m": round(s.extent_m, 4),
@@ -560,9 +552,7 @@ def scan_summary(s: PreparedScan, fit, options: BatchOptions, factor: float, war
         "bodies": fit.batch_size,
         "iterations": fit.iterations,
         "seconds": round(seconds, 3),
-        "residual_cm": {"rms": round(rms * 100, 4), **{k.removesuffix("_cm"): round(v, 4) for k, v in stats.items()}},
-        "rms_limit_cm": limit * 100,
-        "implausible": implausible,
+        **residuals,
         "warnings": warnings,
         "outputs": [*_OUTPUTS],
         "input_sha256": s.sha256,

@@ -31,7 +31,7 @@ from omnifit_model.fitting.plausibility import (
     check_count,
     check_extent,
     extent_m,
-    rms_m,
+    residual_summary,
 )
 
 __all__ = ["register", "SCAN_METHODS", "EXIT_IMPLAUSIBLE", "EXIT_FAILED"]
@@ -151,16 +151,8 @@ def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, 
     """Residual check, outputs and summary.json; returns the exit code."""
     from omnifit_data.body.fileio import write_json
 
-    r = res.residuals.detach().cpu().double().numpy()
-    rms = rms_m(r, weights)
-    stats = res.residual_stats(None if weights is None else _as_tensor(weights, r.shape))
-    limit = RMS_LIMIT_M[kind]
-    warnings = list(summary.pop("warnings", []))
-    implausible = not (rms <= limit)
-    if implausible:
-        hint = ("check the input's units, ids and coverage" if kind == "landmarks"
-                else "check the units and the orientation (pass --up when the world's up axis is known)")
-        warnings.append(f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; {hint}")
+    residuals, warning = residual_summary(res, kind, weights)
+    warnings = list(summary.pop("warnings", [])) + ([warning] if warning else [])
     _say(f"[{stage}] writing {args.out}")
     written = write_outputs(args.out, res, model.faces)
     summary.update({
@@ -168,26 +160,18 @@ def _finish(args, kind: str, res, model, summary: dict[str, Any], weights=None, 
         "bodies": res.batch_size,
         "iterations": res.iterations,
         "seconds": round(res.wall_time, 3),
-        "residual_cm": {"rms": round(rms * 100, 4), **{k.removesuffix("_cm"): round(v, 4) for k, v in stats.items()}},
-        "rms_limit_cm": limit * 100,
-        "implausible": implausible,
+        **residuals,
         "warnings": warnings,
         "outputs": [p.name for p in written] + ["summary.json"],
     })
     written.append(write_json(Path(args.out) / "summary.json", summary))
     _say(f"fit {kind} ({args.method}): {res.batch_size} body(ies), {res.iterations} iterations, {res.wall_time:.2f} s")
-    _say(f"  residual [cm]: rms {rms * 100:.4f}  mean {stats['mean_cm']:.4f}  median {stats['median_cm']:.4f}  "
-         f"max {stats['max_cm']:.4f}")
+    rc = residuals["residual_cm"]
+    _say(f"  residual [cm]: rms {rc['rms']:.4f}  mean {rc['mean']:.4f}  median {rc['median']:.4f}  max {rc['max']:.4f}")
     for w in warnings:
         _warn(w)
     _say("wrote " + ", ".join(str(p) for p in written))
-    return EXIT_IMPLAUSIBLE if implausible else 0
-
-
-def _as_tensor(weights, shape):
-    import torch
-
-    return torch.as_tensor(np.broadcast_to(np.asarray(weights, dtype=np.float64), shape).copy())
+    return EXIT_IMPLAUSIBLE if residuals["implausible"] else 0
 
 
 # ----------------------------------------------------------------------------- landmarks

@@ -37,7 +37,7 @@ from omnifit_data.scanprep import (
 )
 
 __all__ = ["UNIT_SCALE", "EXTENT_RANGE_M", "METRIC_SIDE_RANGE_M", "MIN_LANDMARKS", "MIN_SCAN_POINTS", "RMS_LIMIT_M",
-           "extent_m", "longest_side_m", "guess_units", "check_extent", "check_count", "rms_m", "metric_size_warning",
+           "extent_m", "longest_side_m", "guess_units", "check_extent", "check_count", "rms_m", "residual_summary", "metric_size_warning",
            "NOT_HUMAN_LIMITS", "SINGLE_VIEW_MAX_FULL", "FAR_M", "HEAD_COVER_M", "HULL_TOL_M", "HEAD_JOINTS", "LOWER_JOINTS",
            "body_part_masks", "convex_share", "single_view_share", "not_human_measures", "not_human_reasons"]
 
@@ -114,6 +114,30 @@ def rms_m(residuals: np.ndarray, weights: np.ndarray | None = None) -> float:
     if weights is not None:
         r = r[np.broadcast_to(np.asarray(weights), r.shape) > 0]
     return float(np.sqrt(np.mean(r * r))) if r.size else float("nan")
+
+
+#: what to check when a fit of that kind is implausible
+_IMPLAUSIBLE_HINT = {"landmarks": "check the input's units, ids and coverage",
+                     "scan": "check the units and the orientation (pass --up when the world's up axis is known)"}
+
+
+def residual_summary(fit, kind: str, weights=None) -> tuple[dict, str | None]:
+    """(the ``summary.json`` fields of a fit's residuals: ``residual_cm`` (rms, mean, median, max, ...),
+    ``rms_limit_cm`` and ``implausible``; the warning line when it is implausible, else None) for a fit of ``kind``
+    (``"landmarks"`` or ``"scan"``, :data:`RMS_LIMIT_M`). ``fit``: a batch-of-one
+    :class:`~omnifit_model.fitting.FitResult`; ``weights``: the targets' weights (those at 0 do not count)."""
+    import torch
+
+    r = fit.residuals.detach().cpu().double().numpy()
+    rms = rms_m(r, weights)
+    w = None if weights is None else torch.as_tensor(np.broadcast_to(np.asarray(weights, dtype=np.float64), r.shape).copy())
+    stats = fit.residual_stats(w)
+    limit = RMS_LIMIT_M[kind]
+    implausible = not (rms <= limit)
+    warning = (f"implausible fit: residual rms {rms * 100:.2f} cm exceeds {limit * 100:.0f} cm; {_IMPLAUSIBLE_HINT[kind]}"
+               if implausible else None)
+    return {"residual_cm": {"rms": round(rms * 100, 4), **{k.removesuffix("_cm"): round(v, 4) for k, v in stats.items()}},
+            "rms_limit_cm": limit * 100, "implausible": implausible}, warning
 
 
 # ----------------------------------------------------------------------------- not a human
