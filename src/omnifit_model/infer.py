@@ -42,17 +42,17 @@ Up axis (``up=``, on the pipeline or per call): the network sees every cloud upr
 pipeline's default): the input is Y-up; a 3-vector, or one per cloud ([B,3]): the input's up; ``"auto"``: found
 per cloud (:mod:`omnifit_model.upright`): the box axes ranked by the cloud's principal axes, the first kept where
 its fit is clearly good, else every candidate predicted and fitted and the one with the smallest landmark rms x
-cloud distance kept (``res.up``: the up used, ``res.up_tried``: the candidates fitted). Everything comes back in the
-input frame.
+cloud distance kept, on a full scan also weighed by the share of the fitted head that no cloud point covers
+(``res.up``: the up used, ``res.up_tried``: the candidates fitted). Everything comes back in the input frame.
 
-Not a human (on by default, ``check_human=False`` to skip; tens of ms per cloud): every fit gets the measures of
+Not a human (on by default, ``check_human=False`` to skip; tens of ms per cloud): every landmark fit (before
+any cloud refinement, which could wrap a body round an object) gets the measures of
 :func:`~omnifit_model.fitting.plausibility.not_human_measures` (``res.human``) and ``res.not_human`` [B], true where
 one exceeds its limit (a cylinder, a box, a chair, two people); ``res.not_human_reasons(b)`` names them.
 
-Cloud refinement (``refine="cloud"``, on the pipeline or per call; off by default, about 1 s per cloud on
-2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and surface together
-(:func:`~omnifit_model.fitting.refine.refine_to_cloud`); it gains most on full clouds in tight clothing
-(BENCHMARKS.md).
+Cloud refinement (``refine="cloud"``, on the pipeline or per call; off by default; tens of milliseconds per cloud
+on 2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and surface together, with a gate
+for loose clothing seen from one side (:func:`~omnifit_model.fitting.refine.refine_to_cloud`; BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -70,9 +70,12 @@ from omnifit_data.body.params import BodyParams
 from omnifit_data.body.skeleton import JOINT_NAMES
 from omnifit_model.fitting import FitResult, fit_to_landmarks
 from omnifit_model.fitting.plausibility import (
+    SINGLE_VIEW_MAX_FULL,
     body_part_masks,
+    head_uncovered,
     not_human_measures,
     not_human_reasons,
+    single_view_share,
 )
 from omnifit_model.fitting.refine import RefineOptions, refine_to_cloud
 from omnifit_model.net.landmark_net import LandmarkNet
@@ -484,13 +487,7 @@ class OmniFitPipeline:
             t3 = time.perf_counter()
             res = self._retry(res, x, torch.nonzero(todo).flatten(), weights, up, images, cameras, factor)
             res.timings["retry"] = time.perf_counter() - t3
-        if refine == "cloud":
-            t4 = time.perf_counter()
-            fit = refine_to_cloud(self.body_model, res.fit, res.landmarks, self.ids, res.confidence, x, self.refine_options,
-                                  seed=self.seed)
-            res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit)
-            res.timings["refine"] = time.perf_counter() - t4
-        if self.check_human:
+        if self.check_human:  # on the landmark fit, which the limits were calibrated on (before any refinement)
             t5 = time.perf_counter()
             rms = _rms(res.fit.residuals)
             found = [not_human_measures(x[b].double().numpy(), res.vertices[b].double().numpy(), self._head, self._upper,
@@ -498,6 +495,12 @@ class OmniFitPipeline:
             res.human = {k: torch.tensor([f[k] for f in found], dtype=torch.float64) for k in found[0]}
             res.not_human = torch.tensor([bool(not_human_reasons(f)) for f in found])
             res.timings["human"] = time.perf_counter() - t5
+        if refine == "cloud":
+            t4 = time.perf_counter()
+            fit = refine_to_cloud(self.body_model, res.fit, res.landmarks, self.ids, res.confidence, x, self.refine_options,
+                                  seed=self.seed)
+            res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit)
+            res.timings["refine"] = time.perf_counter() - t4
         return res
 
     def fit_files(self, files, units: str = "m", up="auto", points: int = 20000, batch_size: int = 16,
@@ -566,8 +569,17 @@ class OmniFitPipeline:
             more = self._look(x, rows, np.concatenate([cands[b].axes[1:] for b in todo]), scale, images, cameras, weights)
             rms2 = _rms(more.fit.residuals)
             dist2 = cloud_to_body_distance(more.x, more.fit.vertices, seed=self.seed)
-            score = choice_score(rms, dist, look.factor.numpy())
-            score2 = choice_score(rms2, dist2, more.factor.numpy())
+            full = {b: single_view_share(x[b].double().numpy()) < SINGLE_VIEW_MAX_FULL for b in todo}
+            head = np.full(B, np.nan)
+            head2 = np.full(len(rows), np.nan)
+            for b in todo:
+                if full[b]:
+                    head[b] = head_uncovered(look.x[b].double().numpy(), look.fit.vertices[b].double().numpy()[self._head])
+            for j, b in enumerate(rows.tolist()):
+                if full[b]:
+                    head2[j] = head_uncovered(more.x[j].double().numpy(), more.fit.vertices[j].double().numpy()[self._head])
+            score = choice_score(rms, dist, look.factor.numpy(), head)
+            score2 = choice_score(rms2, dist2, more.factor.numpy(), head2)
             dst, src, j = [], [], 0
             for b in todo:
                 k = len(cands[b].axes) - 1

@@ -18,9 +18,12 @@ first candidate, and keeps it where the cloud is not ambiguous and the fit is cl
 (:func:`gate_passes`: the landmark fit's residual rms below :data:`GATE_RMS_M` and the cloud's mean
 distance to the body below :data:`GATE_DISTANCE_M`): the cheap path of most upright clouds. Otherwise it
 predicts and fits every candidate and keeps the smallest :func:`choice_score`: the landmark fit's rms
-times the cloud-to-body distance (:func:`~omnifit_model.yaw_retry.cloud_to_body_distance`). A wrong axis
-gives landmarks that no body fits (rms) and a body that misses the cloud (distance); each alone chose a
-wrong axis on some pinned clouds where their product did not (``benchmarks/bench_upright.py``).
+times the cloud-to-body distance (:func:`~omnifit_model.yaw_retry.cloud_to_body_distance`), and on a full
+scan times a factor for the share of the fitted head that no cloud point covers. A wrong axis gives
+landmarks that no body fits (rms) and a body that misses the cloud (distance); each alone chose a wrong
+axis on some pinned clouds where their product did not, and the product alone chose a body upside down
+in a wide dress (its landmarks fit better that way) whose head then hung in empty space
+(``benchmarks/bench_upright.py``).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["AMBIGUOUS_RATIO", "TILT_DEG", "RAW_AXIS_DEG", "GATE_RMS_M", "GATE_DISTANCE_M", "UpCandidates",
+__all__ = ["AMBIGUOUS_RATIO", "TILT_DEG", "RAW_AXIS_DEG", "GATE_RMS_M", "GATE_DISTANCE_M", "HEAD_OPEN_SCALE", "UpCandidates",
            "principal_axes", "nearest_box_axes", "up_candidates", "choice_score", "gate_passes", "check_up"]
 
 #: second / first principal variance above which the major axis may not be the up (the pinned full clouds:
@@ -48,6 +51,11 @@ GATE_RMS_M = 0.025
 #: Measured on 67 clouds of each pinned split turned to every box axis: no wrong axis came within 1.69x of
 #: both limits; 45 % of the right ones passed (``benchmarks/bench_upright.py`` measures it on other clouds)
 GATE_DISTANCE_M = 0.025
+#: a full scan covers the fitted head when the up is right (0-1 % of the head's vertices without a cloud point
+#: within 5 cm) and leaves it in empty space when the body is upside down (16-82 %): the choice multiplies the
+#: score by ``1 + share / HEAD_OPEN_SCALE``, so an open head weighs against a candidate whatever its rms and
+#: distance (a wide dress fitted upside down can fit its landmarks better than the right way up)
+HEAD_OPEN_SCALE = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,12 +118,19 @@ def up_candidates(points: np.ndarray) -> UpCandidates:
     return UpCandidates(np.stack(axes), ratio, tilt, True)
 
 
-def choice_score(rms, distance, factor=1.0) -> np.ndarray:
+def choice_score(rms, distance, factor=1.0, head_open=None) -> np.ndarray:
     """The score a candidate is chosen by (smaller is better): the landmark fit's residual rms [m] times the
     cloud's distance to the body [m], divided by ``factor**2`` (the scale factor of that candidate, so that
-    candidates of one cloud compare in the input's units when the scale is predicted per candidate)."""
+    candidates of one cloud compare in the input's units when the scale is predicted per candidate), times
+    ``1 + head_open / HEAD_OPEN_SCALE`` on a full scan: ``head_open`` is the share of the fitted head with no
+    cloud point near it (:func:`omnifit_model.fitting.plausibility.head_uncovered`; NaN on a single-view
+    cloud, which sees one side of the head only: no factor)."""
     f = np.asarray(factor, dtype=np.float64)
-    return np.asarray(rms, dtype=np.float64) * np.asarray(distance, dtype=np.float64) / (f * f)
+    score = np.asarray(rms, dtype=np.float64) * np.asarray(distance, dtype=np.float64) / (f * f)
+    if head_open is not None:
+        h = np.asarray(head_open, dtype=np.float64)
+        score = score * np.where(np.isfinite(h), 1.0 + np.nan_to_num(h) / HEAD_OPEN_SCALE, 1.0)
+    return score
 
 
 def gate_passes(rms, distance) -> np.ndarray:

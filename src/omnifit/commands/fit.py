@@ -116,7 +116,8 @@ def register(subparsers) -> None:
                          "fit closest to the cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
     sc.add_argument("--refine", choices=("off", "cloud"), default=None,
                     help="with --method omnifit: refine the landmark fit against the cloud itself, landmarks and surface "
-                         "together (omnifit_model.fitting.refine; about 1 s more; best on tight clothing); default off")
+                         "together, with a gate for loose clothing seen from one side (omnifit_model.fitting.refine; tens of ms per "
+                         "scan); default off")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")

@@ -39,7 +39,7 @@ from omnifit_data.scanprep import (
 __all__ = ["UNIT_SCALE", "EXTENT_RANGE_M", "METRIC_SIDE_RANGE_M", "MIN_LANDMARKS", "MIN_SCAN_POINTS", "RMS_LIMIT_M",
            "extent_m", "longest_side_m", "guess_units", "check_extent", "check_count", "rms_m", "residual_summary", "metric_size_warning",
            "NOT_HUMAN_LIMITS", "SINGLE_VIEW_MAX_FULL", "FAR_M", "HEAD_COVER_M", "HULL_TOL_M", "HEAD_JOINTS", "LOWER_JOINTS",
-           "body_part_masks", "convex_share", "single_view_share", "not_human_measures", "not_human_reasons"]
+           "body_part_masks", "convex_share", "single_view_share", "head_uncovered", "not_human_measures", "not_human_reasons"]
 
 #: plausible bounding-box diagonal of one human, metres
 EXTENT_RANGE_M: tuple[float, float] = (0.3, 4.0)
@@ -238,12 +238,22 @@ def not_human_measures(points: np.ndarray, vertices: np.ndarray, head: np.ndarra
     probe = p if len(p) <= max_points else p[np.random.default_rng(seed).choice(len(p), max_points, replace=False)]
     d, nearest = cKDTree(v).query(probe)
     view = single_view_share(p)
-    head_open = float("nan")
-    if view < SINGLE_VIEW_MAX_FULL and bool(np.any(head)):
-        dh, _ = cKDTree(p).query(v[head])
-        head_open = float((dh > HEAD_COVER_M).mean())
+    head_open = head_uncovered(p, v[head]) if view < SINGLE_VIEW_MAX_FULL else float("nan")
     return {"convex_share": convex_share(p, probe=probe), "far_upper_share": float(((d > FAR_M) & upper[nearest]).mean()),
             "head_uncovered": head_open, "landmark_rms_m": float(landmark_rms_m), "single_view_share": view}
+
+
+def head_uncovered(points: np.ndarray, head_vertices: np.ndarray, tree=None) -> float:
+    """The share of a fitted body's head vertices [H,3] with no point of the cloud [N,3] within
+    :data:`HEAD_COVER_M` (metres); NaN without head vertices. ``tree``: a ``cKDTree`` of ``points`` to reuse."""
+    if len(head_vertices) == 0:
+        return float("nan")
+    if tree is None:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.asarray(points, dtype=np.float64))
+    dh, _ = tree.query(np.asarray(head_vertices, dtype=np.float64), distance_upper_bound=HEAD_COVER_M)
+    return float((~np.isfinite(dh)).mean())
 
 
 #: what each measure says when it exceeds its limit (for warnings)
