@@ -163,7 +163,7 @@ def test_rerun_reuses_only_what_matches(scans, tmp_path, capsys):
     assert "(2 already fitted under the same options: reused)" in capsys.readouterr().out
     assert all(r["reused"] for r in _rows(out).values())
     assert (out / "s1" / "params.npz").stat().st_mtime_ns == first
-    assert main([*args, "--refine", "cloud"]) == 0  # other options: fitted again
+    assert main([*args, "--refine", "off"]) == 0  # other options: fitted again
     assert not any(r["reused"] for r in _rows(out).values()) and (out / "s1" / "params.npz").stat().st_mtime_ns != first
 
 

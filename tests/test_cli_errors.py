@@ -141,7 +141,7 @@ def test_too_few_points(tmp_path, capsys, posed):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("option", [["--yaw-retry", "off"], ["--refine", "cloud"]])
+@pytest.mark.parametrize("option", [["--yaw-retry", "off"], ["--refine", "cloud"], ["--refine", "off"]])
 def test_network_options_need_the_landmark_network(tmp_path, capsys, posed, option):
     _, v, _ = posed
     np.save(tmp_path / "cloud.npy", v)

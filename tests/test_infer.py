@@ -125,14 +125,25 @@ def test_low_confidence_flags_a_cloud_that_is_no_body(open_model, tmp_path, caps
 
 
 def test_fit_scan_refine_records_itself(open_model, tmp_path):
-    """``fit scan --refine cloud`` refines the landmark fit against the cloud and says so in summary.json."""
+    """``fit scan`` refines the landmark fit against the cloud by default (``--refine off``: the landmark fit) and says
+    so in summary.json."""
     import json
+
+    import trimesh
 
     from omnifit.cli import main
 
     np.save(tmp_path / "body.npy", (_cloud(open_model, 5000) + np.array([0.0, 1.0, 0.0])).astype(np.float32))
+    seen = {}
     for mode in ("off", "cloud"):
-        args = ["fit", "scan", str(tmp_path / "body.npy"), "--out", str(tmp_path / mode)] + (["--refine", mode] if mode != "off" else [])
+        args = ["fit", "scan", str(tmp_path / "body.npy"), "--out", str(tmp_path / mode)] + (["--refine", mode] if mode == "off" else [])
         assert main(args) == 0
         summary = json.loads((tmp_path / mode / "summary.json").read_text())
         assert summary["refine"]["mode"] == mode and (summary["refine"]["seconds"] > 0) == (mode == "cloud")
+        seen[mode] = summary
+    # the residuals and measures judged are the landmark fit's, the same with and without the refinement
+    assert seen["cloud"]["residual_cm"] == seen["off"]["residual_cm"] and seen["cloud"]["human"] == seen["off"]["human"]
+    assert "refined_residual_rms_cm" not in seen["off"]["refine"]
+    assert 0 < seen["cloud"]["refine"]["refined_residual_rms_cm"] < 10
+    body = {m: np.asarray(trimesh.load(tmp_path / m / "body.obj", process=False).vertices) for m in seen}
+    assert np.abs(body["cloud"] - body["off"]).max() > 1e-3  # the refinement moved the body

@@ -51,6 +51,7 @@ from omnifit_model.fitting.plausibility import (
     extent_m,
     metric_size_warning,
     residual_summary,
+    rms_m,
 )
 
 __all__ = ["BatchOptions", "ScanInput", "PreparedScan", "ScanFit", "ROW_FIELDS", "FAR_M", "REVIEW_POINTS",
@@ -95,7 +96,7 @@ class BatchOptions:
     scale: str | float = "metric"
     scale_checkpoint: str = "default"
     yaw_retry: str = "auto"
-    refine: str = "off"
+    refine: str = "cloud"
     points: int = 20000
     skip_extent_check: bool = False
 
@@ -472,6 +473,10 @@ def pipeline_fit(s: PreparedScan, res, b: int, options: BatchOptions, pipe, seco
                     "used": up, "candidates_fitted": int(res.up_tried[b]) if res.up_tried is not None else 1},
         "refine": {"mode": options.refine, "seconds": round(res.timings["refine"] / len(res.scale), 3)},
     })
+    judged = None
+    if res.landmark_fit is not None:  # refined: the residuals judged are the landmark fit's, as for an unrefined fit
+        judged = _take(res.landmark_fit, b)
+        report["refine"]["refined_residual_rms_cm"] = round(rms_m(fit.residuals.detach().cpu().double().numpy()) * 100, 4)
     if retried:
         report["yaw_retry"]["cloud_distance_cm"] = round(float(res.cloud_distance[b]) * 100, 3)
     if bool(res.low_confidence[b]):
@@ -489,7 +494,7 @@ def pipeline_fit(s: PreparedScan, res, b: int, options: BatchOptions, pipe, seco
     report["not_human"] = not_human
     if pipe.bridge is not None:
         report["bridge"] = pipe.bridge.summary()
-    summary = scan_summary(s, fit, options, factor, warnings, report, seconds, up=up)
+    summary = scan_summary(s, fit, options, factor, warnings, report, seconds, up=up, judged=judged)
     if not_human:
         summary["implausible"] = True
     review = review_arrays(s.points * factor, fit.vertices[0], pipe.body_model.faces)
@@ -535,10 +540,12 @@ def write_outputs(out_dir: str | Path, result, faces: np.ndarray) -> list[Path]:
 
 
 def scan_summary(s: PreparedScan, fit, options: BatchOptions, factor: float, warnings: list[str],
-                 report: dict[str, Any], seconds: float, up=None) -> dict[str, Any]:
+                 report: dict[str, Any], seconds: float, up=None, judged=None) -> dict[str, Any]:
     """The scan's ``summary.json`` (the single-file command's layout): input, preparation, scale, residuals,
-    warnings, ``implausible`` and, for resuming, ``input_sha256`` and ``options_hash`` (set by the caller)."""
-    residuals, warning = residual_summary(fit, "scan")
+    warnings, ``implausible`` and, for resuming, ``input_sha256`` and ``options_hash`` (set by the caller).
+    ``judged``: the fit whose residuals are reported and judged (the landmark fit before a cloud refinement;
+    None: ``fit``)."""
+    residuals, warning = residual_summary(fit if judged is None else judged, "scan")
     warnings = [*warnings, warning] if warning else list(warnings)
     mode = options.scale
     return {

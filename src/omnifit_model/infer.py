@@ -50,9 +50,10 @@ any cloud refinement, which could wrap a body round an object) gets the measures
 :func:`~omnifit_model.fitting.plausibility.not_human_measures` (``res.human``) and ``res.not_human`` [B], true where
 one exceeds its limit (a cylinder, a box, a chair, two people); ``res.not_human_reasons(b)`` names them.
 
-Cloud refinement (``refine="cloud"``, on the pipeline or per call; off by default; tens of milliseconds per cloud
-on 2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and surface together, with a gate
-for loose clothing seen from one side (:func:`~omnifit_model.fitting.refine.refine_to_cloud`; BENCHMARKS.md).
+Cloud refinement (``refine="cloud"``, the default; ``refine="off"`` on the pipeline or per call keeps the landmark
+fit; about 40 ms per cloud on 2 CPU cores): the landmark fit is refined against the cloud itself, landmarks and
+surface together, with a gate for loose clothing seen from one side
+(:func:`~omnifit_model.fitting.refine.refine_to_cloud`; it gains 0.85-1.28 cm V2V on every pinned split, BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -152,6 +153,9 @@ class PipelineResult:
             name -> [B] float64 (``head_uncovered`` NaN where the cloud is not a full scan); None when not checked.
         not_human: [B] bools, a measure above its limit (:data:`~omnifit_model.fitting.plausibility.NOT_HUMAN_LIMITS`):
             the cloud is likely not one human (an object, two people); :meth:`not_human_reasons` says which.
+        landmark_fit: the landmark fit before the cloud refinement (its residuals are the network's landmarks
+            against the body that fits them best: what the plausibility checks read); None where the refinement
+            was off (``fit`` is the landmark fit).
     """
 
     params: BodyParams
@@ -170,6 +174,7 @@ class PipelineResult:
     up_tried: torch.Tensor | None = None
     human: dict[str, torch.Tensor] | None = None
     not_human: torch.Tensor | None = None
+    landmark_fit: FitResult | None = None
 
     def not_human_reasons(self, b: int = 0) -> list[str]:
         """Cloud ``b``'s not-a-human findings, one line per measure above its limit, each naming the measure
@@ -285,7 +290,7 @@ class OmniFitPipeline:
     def __init__(self, net: LandmarkNet, landmarks: LandmarkSet, body_model: BodyModel, meta: dict | None = None,
                  num_points: int = 5000, seed: int = 0, use_confidence: bool = True, fit_options=None,
                  scale: str | float = "metric", scale_net: ScaleNet | None = None, scale_points: int = 2048,
-                 adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS, refine: str = "off",
+                 adapter=None, yaw_retry: str = "auto", retry_yaws: int = DEFAULT_YAWS, refine: str = "cloud",
                  refine_options: RefineOptions | None = None, bridge=None, up=None, check_human: bool = True) -> None:
         if adapter is not None and adapter.base is not net:
             raise ValueError("adapter: its base must be the pipeline's landmark network (load_adapter(path, net))")
@@ -499,7 +504,8 @@ class OmniFitPipeline:
             t4 = time.perf_counter()
             fit = refine_to_cloud(self.body_model, res.fit, res.landmarks, self.ids, res.confidence, x, self.refine_options,
                                   seed=self.seed)
-            res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit)
+            res = dataclasses.replace(res, params=fit.params, vertices=fit.vertices, joints=fit.joints, fit=fit,
+                                      landmark_fit=res.fit)
             res.timings["refine"] = time.perf_counter() - t4
         return res
 

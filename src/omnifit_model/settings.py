@@ -69,7 +69,8 @@ def parse_scale(value, option: str = "scale") -> str | float:
     return f
 
 
-#: ``"off"``: the landmark fit is the result; ``"cloud"``: refine it against the cloud (:mod:`omnifit_model.fitting.refine`)
+#: ``"cloud"`` (the default): refine the landmark fit against the cloud (:mod:`omnifit_model.fitting.refine`);
+#: ``"off"``: the landmark fit is the result
 REFINE_MODES = ("off", "cloud")
 
 

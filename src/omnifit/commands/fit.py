@@ -116,8 +116,8 @@ def register(subparsers) -> None:
                          "fit closest to the cloud, for a cloud the network is unsure of (auto, the default), always, or never (off)")
     sc.add_argument("--refine", choices=("off", "cloud"), default=None,
                     help="with --method omnifit: refine the landmark fit against the cloud itself, landmarks and surface "
-                         "together, with a gate for loose clothing seen from one side (omnifit_model.fitting.refine; tens of ms per "
-                         "scan); default off")
+                         "together, with a gate for loose clothing seen from one side (omnifit_model.fitting.refine; about 40 ms per "
+                         "scan); default cloud (off: the landmark fit alone)")
     sc.add_argument("--points", type=int, default=20000,
                     help="points sampled from a mesh surface (area-uniform, seed 0) or kept of a cloud (default 20000)")
     _common(sc, "scan")
@@ -323,7 +323,7 @@ def _batch_options(args, up):
 
     return BatchOptions(method=args.method, checkpoint=args.checkpoint, model=args.model, units=args.units,
                         up=up if isinstance(up, str) else tuple(up), scale=args.scale, scale_checkpoint=args.scale_checkpoint,
-                        yaw_retry=args.yaw_retry or "auto", refine=args.refine or "off", points=args.points,
+                        yaw_retry=args.yaw_retry or "auto", refine=args.refine or ("cloud" if args.method == "omnifit" else "off"), points=args.points,
                         skip_extent_check=args.skip_extent_check)
 
 

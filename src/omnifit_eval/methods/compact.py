@@ -4,7 +4,8 @@ Variants by name suffix: ``+scale`` (the input is the normalised cloud and the p
 predictor restores metres: ``scale="predict"``; the prediction, in the frame ``X_norm * factor``, is
 placed at the sample's ``center``), ``+adapter`` (the image adapter, with the sample's front render),
 ``+multiview`` (all 4 rendered views) and ``+refine`` (the landmark fit refined against the cloud:
-``refine="cloud"``, :mod:`omnifit_model.fitting.refine`). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
+``refine="cloud"``, :mod:`omnifit_model.fitting.refine`, the pipeline's default; without it the method scores the
+landmark fit alone, ``refine="off"``). A variant the installed pipeline does not offer, a missing ``omnifit_model.infer``
 or a missing / mismatched default checkpoint makes the method *unavailable* with a one-line note: the run
 skips it; a checkpoint or adapter named in the options that cannot be used is an error.
 
@@ -64,8 +65,8 @@ class OmniFitCompact(Method):
                 if self._views_wanted():
                     extra["adapter"] = self.options.get("adapter", "default")
                 extra["yaw_retry"] = self.options.get("yaw_retry", "auto")
-                if "refine" in self.variants:
-                    extra["refine"] = "cloud"
+                # explicit, so that the name keeps its meaning whatever the pipeline's default
+                extra["refine"] = "cloud" if "refine" in self.variants else "off"
                 self._pipe = OmniFitPipeline.from_checkpoint(self.options.get("checkpoint", "default"), body_model=self.model,
                                                              **extra)
             except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
