@@ -53,7 +53,7 @@ from omnifit_model.fitting import (  # noqa: E402
     mpjpe,
     v2v,
 )
-from omnifit_model.fitting.testbodies import offset_surface_points, perturb_landmarks, random_bodies  # noqa: E402
+from omnifit_model.testing.bodies import offset_surface_points, perturb_landmarks, random_bodies  # noqa: E402
 
 CM = 100.0
 
@@ -115,7 +115,7 @@ if {threads!r} is not None:
 sys.path.insert(0, 'src')
 from omnifit_data.body import load_body_model
 from omnifit_model.fitting import fit_to_landmarks
-from omnifit_model.fitting.testbodies import random_bodies
+from omnifit_model.testing.bodies import random_bodies
 m = load_body_model('open'); ids = m.landmarks(600).indices
 p = random_bodies(m, {batch}, torch.Generator().manual_seed(5), eye_max_angle=0.0)
 with torch.no_grad():
@@ -282,11 +282,11 @@ def predicted_markdown(data: dict) -> tuple[str, dict]:
     wd, wp = data["workers"]["default"], data["workers"]["pinned"]
     lines = ["### Predicted landmarks: the plain solver (before) against the defaults (after)", "",
              f"{PRED_BODIES} test bodies, one batch of {PRED_BODIES}, the same bodies for every row; noise: N(0, sigma^2) per coordinate; "
-             "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testbodies.perturb_landmarks`). "
+             "outliers: that fraction of each body's landmarks moved 15 cm in a random direction (`testing.bodies.perturb_landmarks`). "
              "*Before*: the plain solver through options (`LMOptions(robust=\"none\", tol=1e-6, threads=None)`, no priors), in numpy "
              "(`OMNIFIT_COMPILED=0`: without the compiled kernels); "
              "*after*: the defaults (Geman-McClure IRLS at 5 cm, noise-scaled priors, stop at a relative decrease of 3e-2, one thread "
-             "scoped inside the call, the compiled kernels of `omnifit_model.fitting.compiled`). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
+             "scoped inside the call, the compiled kernels of `omnifit_model.fitting.kernels`). V2V / MPJPE: mean over bodies; iterations: the most any chunk of 16 bodies ran. "
              "Pinned: a process with `OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1`; default: a process with no thread "
              "variables (torch and OpenBLAS use every core). Times: median of the worker's repetitions; before and after each in a process of its own (neither sees the thread pools the other left).", "",
              "| input | V2V mean [cm] before | after | MPJPE mean [cm] before | after | iterations before | after | "

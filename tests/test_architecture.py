@@ -132,7 +132,7 @@ def _copy_sources(dst: Path) -> Path:
 def test_the_contracts_hold_on_this_tree(tmp_path):
     r = _lint(SRC, tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
-    assert "Contracts: 5 kept, 0 broken." in r.stdout
+    assert "Contracts: 6 kept, 0 broken." in r.stdout
 
 
 def test_the_contracts_fail_on_upward_imports(tmp_path):
@@ -145,7 +145,8 @@ def test_the_contracts_fail_on_upward_imports(tmp_path):
         "omnifit_data/body/regions.py": "\n\ndef _sideways():\n    from omnifit_data.shards import reader\n\n    return reader\n",
         "omnifit_model/net/blocks.py": "\nfrom omnifit_model.train import losses  # noqa: E402,F401\n",
         "omnifit_data/lazy.py": "\n\ndef _helper():\n    from omnifit_data import progress\n\n    return progress\n",
-        "omnifit_model/fitting/compiled.py": "\n\ndef _back():\n    from omnifit_model.fitting import api\n\n    return api\n",
+        "omnifit_model/fitting/kernels.py": "\n\ndef _back():\n    from omnifit_model.fitting import api\n\n    return api\n",
+        "omnifit_model/upright.py": "\n\ndef _demo():\n    from omnifit_model.testing import objects\n\n    return objects\n",
     }
     for rel, text in bad.items():
         with open(src / rel, "a") as f:
@@ -153,10 +154,11 @@ def test_the_contracts_fail_on_upward_imports(tmp_path):
     r = _lint(src, tmp_path)
     out = " ".join(r.stdout.split())
     assert r.returncode == 1, out[-3000:]
-    assert "Contracts: 0 kept, 5 broken." in out
+    assert "Contracts: 0 kept, 6 broken." in out
     assert "omnifit_data.paths -> omnifit_model.infer" in out  # the layers, function-local
     assert "omnifit_data.body.regions -> omnifit_data.shards.reader" in out  # body imports nothing else
     assert "omnifit_model.net.blocks -> omnifit_model.train.losses" in out  # net does not import train
     assert "omnifit_data.lazy -> omnifit_data.progress" in out  # the one module body may use stays alone
+    assert "omnifit_model.upright -> omnifit_model.testing.objects" in out  # the test support stays out of the library
     assert "No cycles are allowed in omnifit_model.fitting" in out  # a cycle: the kernels call back into the entry point
     assert "No cycles are allowed in omnifit_data." in out and "- .body -> .shards" in out  # and body <-> shards

@@ -14,7 +14,7 @@ from omnifit_data.body.geometry import vertex_normals
 from omnifit_model.fitting import cloudterm as ct
 from omnifit_model.fitting.jacobian import SubsetKinematics, pack_params, unpack_params
 from omnifit_model.fitting.so3 import left_jacobian_so3
-from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
+from omnifit_model.testing.bodies import offset_surface_points, random_bodies
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The compiled solver kernels (omnifit_model.fitting.compiled) against their numpy and torch references."""
+"""The compiled solver kernels (omnifit_model.fitting.kernels) against their numpy and torch references."""
 
 from __future__ import annotations
 
@@ -7,10 +7,9 @@ import pytest
 import torch
 
 from omnifit_data.body import load_body_model
-from omnifit_model.fitting import LMOptions, fit_to_landmarks, v2v
-from omnifit_model.fitting import compiled as kernels
+from omnifit_model.fitting import LMOptions, fit_to_landmarks, kernels, v2v
 from omnifit_model.fitting.jacobian import SubsetKinematics, pack_params, unpack_params
-from omnifit_model.fitting.testbodies import perturb_landmarks, random_bodies
+from omnifit_model.testing.bodies import perturb_landmarks, random_bodies
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 
@@ -129,12 +128,12 @@ def test_environment_switch_runs_the_numpy_solver():
     code = (
         "import torch\n"
         "from omnifit_data.body import load_body_model\n"
-        "from omnifit_model.fitting import compiled, fit_to_landmarks, so3\n"
+        "from omnifit_model.fitting import fit_to_landmarks, kernels, so3\n"
         "from omnifit_model.fitting.fixed_scale import _kinematics\n"
         "m = load_body_model('open'); ids = m.landmarks(600).indices\n"
         "lm = m(m.zero_params(1)).vertices[:, ids].detach()\n"
         "fit = fit_to_landmarks(m, lm, ids)\n"
-        "assert not compiled.AVAILABLE and not so3.COMPILED\n"
+        "assert not kernels.AVAILABLE and not so3.COMPILED\n"
         "assert not _kinematics(m, torch.as_tensor(ids)).compiled\n"
         "print(float(fit.residuals.mean()))\n"
     )

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from omnifit.cli import main
-from omnifit_model.fitting.testobjects import arms_down_body, cylinder_cloud
+from omnifit_model.testing.objects import arms_down_body, cylinder_cloud
 
 #: Y-up -> Z-up (x, y, z) -> (x, -z, y): a rotation, the body's up (+Y) goes to +Z
 Y_TO_Z = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

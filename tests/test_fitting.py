@@ -36,7 +36,7 @@ from omnifit_model.fitting.so3 import (
     skew,
 )
 from omnifit_model.fitting.starts import rigid_alignment, segment_init_with_state
-from omnifit_model.fitting.testbodies import offset_surface_points, random_bodies
+from omnifit_model.testing.bodies import offset_surface_points, random_bodies
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "fixtures" / "tiny_smplx.npz"

@@ -14,8 +14,8 @@ from omnifit_data.body import load_body_model
 from omnifit_model.fitting import LMOptions, Priors, ScanOptions, fit_to_landmarks, v2v
 from omnifit_model.fitting import robust as rk
 from omnifit_model.fitting.priors import COEF0, add_priors, noise_level, noise_precision
-from omnifit_model.fitting.testbodies import perturb_landmarks, random_bodies
 from omnifit_model.fitting.threads import scoped_threads
+from omnifit_model.testing.bodies import perturb_landmarks, random_bodies
 
 NO_PRIORS = Priors(noise_shape=0, noise_expression=0, noise_body=0, noise_face=0, noise_hands=0)
 

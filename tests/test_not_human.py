@@ -19,8 +19,8 @@ from omnifit_model.fitting.plausibility import (
     not_human_reasons,
     single_view_share,
 )
-from omnifit_model.fitting.testobjects import OBJECTS, arms_down_body, box_cloud, cylinder_cloud
 from omnifit_model.infer import OmniFitPipeline
+from omnifit_model.testing.objects import OBJECTS, arms_down_body, box_cloud, cylinder_cloud
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import torch
 
 from omnifit_model.fitting import RefineOptions, fit_to_landmarks, refine_to_cloud, v2v
 from omnifit_model.fitting.refine import cloud_cues
-from omnifit_model.fitting.testbodies import offset_surface_points, perturb_landmarks, random_bodies
+from omnifit_model.testing.bodies import offset_surface_points, perturb_landmarks, random_bodies
 
 
 @pytest.fixture(scope="module")

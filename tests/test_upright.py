@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from omnifit_data.synth.surface import sample_surface
-from omnifit_model.fitting.testobjects import arms_down_body
 from omnifit_model.infer import OmniFitPipeline, _to_y_up
+from omnifit_model.testing.objects import arms_down_body
 from omnifit_model.upright import (
     AMBIGUOUS_RATIO,
     GATE_DISTANCE_M,

@@ -40,7 +40,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from omnifit_model.fitting import compiled as kernels
+from omnifit_model.fitting import kernels
 
 __all__ = ["GRID_CELL", "MeshGraph", "RowsLayout", "match", "mesh_graph", "nearest_vertices", "plane_rows", "rows_layout"]
 

@@ -15,7 +15,7 @@ import torch
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyOutput, BodyParams
 from omnifit_data.body.surface import SurfacePoints, points_at
-from omnifit_model.fitting import compiled as kernels
+from omnifit_model.fitting import kernels
 from omnifit_model.fitting.inputs import check_landmark_inputs
 from omnifit_model.fitting.jacobian import NUM_JOINTS, PoseState, SubsetKinematics, unpack_params
 from omnifit_model.fitting.lm import LMOptions, levenberg_marquardt
@@ -87,7 +87,7 @@ def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, 
     """The FitResult of ``params``; with ``transforms`` (the solver's float64 forward kinematics of
     ``params``, ``LMOutput.transforms``) only the skinning runs on the full body: with ``kin`` and the
     packed ``x`` of a compiled solver (a model on the host without pose correctives), in the compiled
-    kernel of :mod:`~omnifit_model.fitting.compiled`."""
+    kernel of :mod:`~omnifit_model.fitting.kernels`."""
     params = params.to(dtype=model.dtype, device=model.device)
     targets = targets.to(model.device)
     with torch.no_grad():
@@ -104,7 +104,7 @@ def _finish(model: BodyModel, params: BodyParams, targets, ids, iterations, t0, 
 
 def _skin_compiled(model: BodyModel, x: torch.Tensor, transforms) -> BodyOutput:
     """``model.forward_with_transforms`` of packed parameters ``x`` [B,P] (the solver's layout) by
-    :func:`~omnifit_model.fitting.compiled.skin` (its layout cached on the model)."""
+    :func:`~omnifit_model.fitting.kernels.skin` (its layout cached on the model)."""
     lay = model.__dict__.get("_omnifit_skin_layout")
     if lay is None:
         lay = model._omnifit_skin_layout = kernels.skin_layout(*(a.detach().numpy() for a in (model.v_template, model.dirs, model.weights)))

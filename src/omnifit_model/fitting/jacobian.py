@@ -11,7 +11,7 @@ equality, and the Jacobian against forward-mode autodiff of the body model).
 
 The solver's side (:meth:`SubsetKinematics.pose_state`, :meth:`~SubsetKinematics.normal_equations_slots`,
 the step map) runs on the host, whatever the model's device: for models without pose
-correctives in the compiled kernels of :mod:`omnifit_model.fitting.compiled` (numba; one loop per
+correctives in the compiled kernels of :mod:`omnifit_model.fitting.kernels` (numba; one loop per
 body, where the numpy form below costs mostly the overhead of its few hundred operations on
 small arrays: about 5x faster per linearisation at batch 1), else in numpy, whose per-call cost
 is a fraction of torch's (the fit of one body is about 1.2x faster than the same code in torch).
@@ -47,7 +47,7 @@ from omnifit_data.body import lbs
 from omnifit_data.body.model import BodyModel
 from omnifit_data.body.params import BodyParams
 from omnifit_data.body.surface import SurfacePoints
-from omnifit_model.fitting import compiled as kernels
+from omnifit_model.fitting import kernels
 from omnifit_model.fitting.so3 import inverse_left_jacobian_so3, left_jacobian_so3, rodrigues, skew
 
 __all__ = ["SubsetKinematics", "SubsetState", "pack_params", "unpack_params"]
@@ -235,7 +235,7 @@ class SubsetKinematics:
         chunk: landmarks per chunk.
         max_explicit: explicit joints per chunk (a chunk is cut before it needs more).
         compiled: run the forward and the normal equations in the compiled kernels of
-            :mod:`~omnifit_model.fitting.compiled` (None: wherever numba is installed; False:
+            :mod:`~omnifit_model.fitting.kernels` (None: wherever numba is installed; False:
             the numpy reference). Models with pose correctives take the numpy forward and the
             dense Jacobian either way.
     """
@@ -645,7 +645,7 @@ class SubsetKinematics:
 
     def _normal_equations_host(self, x, targets_s, sw_s, st: PoseState):
         """:meth:`normal_equations_slots` without pose correctives, on the host: the compiled kernel of
-        :mod:`~omnifit_model.fitting.compiled` where numba is installed (``compiled``), else numpy."""
+        :mod:`~omnifit_model.fitting.kernels` where numba is installed (``compiled``), else numpy."""
         if not self.compiled:
             return self._normal_equations_numpy(x, targets_s, sw_s, st)
         cb = self._ne_buffers()

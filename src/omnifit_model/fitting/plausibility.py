@@ -25,7 +25,7 @@ A cloud counts as a full scan when no single viewing direction sees most of it
 almost all visible from its sensor (at least 0.76 on the pinned partial clouds, 0.87 on depth clouds), a
 full scan at most 0.68 from any direction. The limits hold on the 400 full pinned clouds with no flag, and on
 the 400 partial ones (``benchmarks/bench_upright.py`` measures both, with the objects of
-:mod:`omnifit_model.fitting.testobjects`).
+:mod:`omnifit_model.testing.objects`).
 """
 
 from __future__ import annotations

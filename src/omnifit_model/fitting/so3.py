@@ -4,7 +4,7 @@ Axis-angle <-> matrix (:func:`rodrigues`, :func:`matrix_to_axis_angle`), cross-p
 (:func:`skew`), the left Jacobian of the exponential and its inverse (:func:`left_jacobian_so3`,
 :func:`inverse_left_jacobian_so3`), and the closed-form best rotation of a cross-covariance
 (:func:`rotation_from_cov`; weighted Kabsch, :func:`kabsch`). Each takes numpy arrays or tensors where
-its docstring says so; the compiled kernels (:mod:`~omnifit_model.fitting.compiled`) are the only import.
+its docstring says so; the compiled kernels (:mod:`~omnifit_model.fitting.kernels`) are the only import.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from omnifit_model.fitting import compiled as kernels
+from omnifit_model.fitting import kernels
 
 __all__ = ["det3", "kabsch", "matrix_to_axis_angle", "rotation_from_cov", "rodrigues", "skew", "left_jacobian_so3",
            "inverse_left_jacobian_so3"]
@@ -61,7 +61,7 @@ def rotation_from_cov(cov):
 
     CPU tensors without gradient and numpy arrays are solved on the host (a fraction of torch's
     per-call cost on 3x3 matrices). Fewer than :data:`SMALL_BATCH` matrices: by the compiled
-    quaternion kernel of :mod:`~omnifit_model.fitting.compiled` (:data:`COMPILED`; about 4x faster on
+    quaternion kernel of :mod:`~omnifit_model.fitting.kernels` (:data:`COMPILED`; about 4x faster on
     the few dozen matrices of a start), else from numpy's batched SVD.
     More: with ``s_1 >= s_2 > 0`` the optimum maps the two leading right singular vectors onto the
     left ones and is proper, ``R = u_1 v_1^T + u_2 v_2^T + (u_1 x u_2)(v_1 x v_2)^T``, with

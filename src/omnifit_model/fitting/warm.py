@@ -1,6 +1,6 @@
 """Compile the fitter's kernels once after installing: ``python -m omnifit_model.fitting.warm`` (``make`` runs it).
 
-One fit on the open model runs every kernel of :mod:`~omnifit_model.fitting.compiled`, and numba
+One fit on the open model runs every kernel of :mod:`~omnifit_model.fitting.kernels`, and numba
 caches the machine code beside that module (or in the user's cache directory where that is
 read-only), so that the first fit after installing does not pay the compilation (tens of seconds).
 It sits above the entry points it calls (:mod:`~omnifit_model.fitting.api`); the kernels import nothing
@@ -31,7 +31,7 @@ def warm() -> float:
 
 
 if __name__ == "__main__":
-    from omnifit_model.fitting.compiled import AVAILABLE
+    from omnifit_model.fitting.kernels import AVAILABLE
 
     print(f"omnifit: the fitting kernels are compiled and cached ({warm():.1f} s)" if AVAILABLE
           else "omnifit: numba is not installed; the fitter runs in numpy")
