@@ -59,7 +59,7 @@ def naked_sample(seed: int, config, body_model):
 
 
 def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
-    from omnifit_data.generation import _context, load_config
+    from omnifit_data.generation import load_config, worker_context
     from omnifit_data.seeds import sample_seed
     from omnifit_data.shards.schema import sample_to_record
 
@@ -70,7 +70,7 @@ def _records(n: int, n_points: int, use_real: bool) -> tuple[list[dict], str]:
         cfg["generator"] = str(Path(__file__).resolve()) + ":naked_sample"
         source = ("make_sample's stages on the unclothed body (clothing was not finished when this ran: "
                   "real geometry, no garments)")
-    gen, synth, body = _context(cfg)
+    gen, synth, body = worker_context(cfg)
     recs = []
     for i in range(n):
         s = sample_seed(0, i)
@@ -241,10 +241,10 @@ def steady_rate(man: dict, key: str = "seconds") -> float:
 def per_core_rate(config_name: str, n: int, tmp: Path) -> dict:
     """Steady-state samples/s of one process for a shipped config: the generator context is built
     (and one sample made) first, then ``n`` samples are generated and written into a shard."""
-    from omnifit_data.generation import _context, generate_shard, load_config
+    from omnifit_data.generation import generate_shard, load_config, worker_context
 
     cfg = load_config(ROOT / "configs" / "data" / f"{config_name}.yaml", [f"num_samples={n}", f"samples_per_shard={n}"])
-    gen, synth, body = _context(cfg)
+    gen, synth, body = worker_context(cfg)
     gen(10**6, synth[0] if isinstance(synth, list) else synth, body)  # warm caches (renderer, BVH code paths)
     out = tmp / f"rate-{config_name}"
     out.mkdir(parents=True, exist_ok=True)
@@ -260,8 +260,8 @@ import json, os, sys, time
 sys.path.insert(0, {src!r})
 from omnifit_data.workers import SINGLE_THREAD_ENV
 os.environ.update(SINGLE_THREAD_ENV)
-from omnifit_data.generation import _context, load_config
-gen, synth, body = _context(load_config({cfg!r}))
+from omnifit_data.generation import worker_context, load_config
+gen, synth, body = worker_context(load_config({cfg!r}))
 for i in range(2):
     gen(10**6 + i, synth, body)
 print("ready", flush=True)
@@ -303,9 +303,9 @@ def generator_ceiling(n: int = 24) -> dict:
 
 def _real_generator_works() -> bool:
     try:
-        from omnifit_data.generation import _context, load_config
+        from omnifit_data.generation import load_config, worker_context
 
-        gen, synth, body = _context(load_config(ROOT / "configs" / "data" / "smoke.yaml"))
+        gen, synth, body = worker_context(load_config(ROOT / "configs" / "data" / "smoke.yaml"))
         gen(0, synth, body)
         return True
     except (NotImplementedError, ImportError) as e:

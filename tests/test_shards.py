@@ -240,3 +240,21 @@ def test_cli_verify_and_stats_and_inspect(fake_shards, tmp_path, capsys):
     flip_in_chunk(d / "shard-00000.h5", "points_full", 1)
     assert main(["data", "verify", str(d)]) == 1
     assert "shard-00000.h5 field 'points_full'" in capsys.readouterr().out
+
+
+def test_stored_fields_are_the_written_arrays(fake_shards):
+    """``ShardDataset.stored_fields``: a sample's arrays as written, from the shard that holds it."""
+    import h5py
+
+    from omnifit_data.shards.reader import ShardDataset
+
+    ds = ShardDataset(fake_shards, fields=("points", "landmarks"), num_points=16, allow_incomplete=True)
+    man = json.loads((fake_shards / "manifest.json").read_text())
+    last = man["shards"][-1]
+    got = ds.stored_fields(last["start"] + 1, ("points_full", "points_partial"))
+    with h5py.File(fake_shards / last["file"], "r") as f:
+        np.testing.assert_array_equal(got["points_full"], f["points_full"][1])
+        np.testing.assert_array_equal(got["points_partial"], f["points_partial"][1])
+    with pytest.raises(IndexError, match="outside 0..9"):
+        ds.stored_fields(10, ("points_full",))
+    ds.close()

@@ -18,7 +18,7 @@ A data config (YAML, see ``configs/data/``) holds::
 Shard *k* holds samples ``k*samples_per_shard ...``; each shard is made by one task from the
 seeds alone, so ``--workers 1``, ``--workers 16`` and Ray give byte-identical shards. Every
 worker process loads the body model, resolves the generator and builds its synthesis config
-once (:func:`_context`), and runs single-threaded (torch and BLAS) so that floating-point
+once (:func:`worker_context`), and runs single-threaded (torch and BLAS) so that floating-point
 results cannot depend on thread counts. Local pool workers are forked from a fork server
 that :mod:`omnifit_data.pool_preload` has warmed once (imports, body model, clothing caches),
 so a pool's start-up is paid once, not once per worker.
@@ -60,7 +60,7 @@ from omnifit_data.shards.manifest import (
 from omnifit_data.shards.schema import SCHEMA_VERSION, sample_to_record
 from omnifit_data.shards.writer import DEFAULT_FILTER, ShardWriter, filter_options, shard_name
 
-__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "generate_shard", "generate", "resolve_generator"]
+__all__ = ["DEFAULTS", "load_config", "resolve_config", "plan_shards", "generate_shard", "generate", "resolve_generator", "build_context", "worker_context"]
 
 DEFAULTS: dict[str, Any] = {
     "name": "unnamed",
@@ -217,7 +217,7 @@ def build_context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]
     """(generator, synth config — a list of them for a ``mix`` —, body model) of a resolved config.
 
     The driver calls it before it writes anything, so that a bad ``synth`` block, generator or
-    body model fails with nothing left behind; every worker builds it once (:func:`_context`).
+    body model fails with nothing left behind; every worker builds it once (:func:`worker_context`).
     """
     from omnifit_data.body import load_body_model
 
@@ -239,7 +239,7 @@ def build_context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]
     return gen, synth, body
 
 
-def _context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
+def worker_context(config: dict[str, Any]) -> tuple[Callable[..., Any], Any, Any]:
     """:func:`build_context`, once per process and config, single-threaded torch."""
     key = config_hash(config)
     if key not in _CTX:
@@ -260,7 +260,7 @@ def generate_shard(config: dict[str, Any], out: str | os.PathLike, shard: int,
         raise ValueError(f"shard {shard} does not exist (config has {len(plan)} shards)")
     _, start, count = plan[shard]
     t0, c0 = time.perf_counter(), time.process_time()
-    gen, synth, body = _context(config)
+    gen, synth, body = worker_context(config)
     root = int(config["seed"])
     weights = [c["weight"] for c in config["mix"]] if config.get("mix") else None
     attrs = {"shard": shard, "config_hash": config_hash(config)}

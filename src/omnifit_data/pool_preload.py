@@ -11,7 +11,7 @@ instead of N x ~2.5 s, and ``--workers 2`` is not penalised by two start-ups run
 
 What stays per worker: the OpenGL (OSMesa) context and the Embree device (it starts a thread), which
 must never cross a fork, and the
-config-specific context of :func:`omnifit_data.generation._context` (cheap once the caches are warm).
+config-specific context of :func:`omnifit_data.generation.worker_context` (cheap once the caches are warm).
 
 The warm-up is best effort: it never raises (a broken optional dependency must not take the
 fork server down; the worker then reports the real error when it builds its own context), and

@@ -33,11 +33,7 @@ def load_sample(root: str | os.PathLike, index: int):
     if not 0 <= index < len(ds):
         raise ValueError(f"{root}: --index {index} is outside 0..{len(ds) - 1}")
     d = ds[index]
-    k = next(i for i, s in enumerate(ds.shards) if s["start"] <= index < s["start"] + s["count"])
-    h = ds._shard(k)
-    j = index - ds.shards[k]["start"]
-    f = h["file"]
-    full = {name: f[name][j] for name in ("points_full", "normals_full", "colors_full", "points_partial")}
+    full = ds.stored_fields(index, ("points_full", "normals_full", "colors_full", "points_partial"))
     ds.close()
     return Sample(points_full=full["points_full"], normals_full=full["normals_full"], colors_full=full["colors_full"],
                   points_partial=full["points_partial"], view_dir=d["view_dir"].numpy(), image=d["image"].numpy(),

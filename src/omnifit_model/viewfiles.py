@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["read_image", "read_camera", "default_front_camera"]
+__all__ = ["read_image", "read_camera", "default_front_camera", "scan_views"]
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -82,3 +82,27 @@ def default_front_camera(points: np.ndarray, resolution: tuple[int, int]) -> dic
     from omnifit_data.synth.render import front_camera
 
     return front_camera(np.asarray(points, dtype=np.float64), np.array([0.0, 0.0, 1.0]), tuple(resolution))
+
+
+def scan_views(image_paths, camera_paths, points: np.ndarray, up, units: float) -> tuple[list, list]:
+    """(images, cameras) of a scan's ``--image`` / ``--camera`` files, one camera per image in order, the cameras
+    in metres like the ``points`` [N,3] (a camera file in the scan's units is scaled by ``units``, the factor to
+    metres). A single front image may go without its camera (:func:`default_front_camera`, for a Y-up scan:
+    ``up`` None or +Y); a one-line error otherwise, or for cameras without images."""
+    from omnifit_model.net.camera import check_camera, scaled_camera
+
+    images_in, cams_in = list(image_paths or []), list(camera_paths or [])
+    if not images_in:
+        raise ValueError(f"--camera given {len(cams_in)} time(s) without --image")
+    if cams_in and len(cams_in) != len(images_in):
+        raise ValueError(f"{len(images_in)} --image but {len(cams_in)} --camera: give one camera per image, in order")
+    if not cams_in and len(images_in) > 1:
+        raise ValueError(f"{len(images_in)} --image without --camera: only a single front image may go without its camera")
+    images = [read_image(p) for p in images_in]
+    if cams_in:
+        cameras = [scaled_camera(read_camera(p), units) if units != 1.0 else read_camera(p) for p in cams_in]
+    else:
+        if isinstance(up, tuple | list) and not np.allclose(np.asarray(up, float) / np.linalg.norm(up), [0.0, 1.0, 0.0]):
+            raise ValueError("--image without --camera assumes a Y-up scan facing +Z; give --camera for --up other than 0,1,0")
+        cameras = [check_camera(default_front_camera(points, images[0].shape[:2]), "default front camera")]
+    return images, cameras

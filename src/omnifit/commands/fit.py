@@ -232,29 +232,6 @@ def _run_landmarks(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- scan
 
 
-def _scan_views(args, pts: np.ndarray, up, units: float) -> tuple[list, list] | None:
-    """(images, cameras) of ``--image`` / ``--camera`` (cameras in metres, like the points), or None."""
-    from omnifit_model.net.camera import check_camera, scaled_camera
-    from omnifit_model.viewfiles import default_front_camera, read_camera, read_image
-
-    if not args.images:
-        if args.cameras:
-            raise ValueError(f"--camera given {len(args.cameras)} time(s) without --image")
-        return None
-    if args.cameras and len(args.cameras) != len(args.images):
-        raise ValueError(f"{len(args.images)} --image but {len(args.cameras)} --camera: give one camera per image, in order")
-    if not args.cameras and len(args.images) > 1:
-        raise ValueError(f"{len(args.images)} --image without --camera: only a single front image may go without its camera")
-    images = [read_image(p) for p in args.images]
-    if args.cameras:
-        cameras = [scaled_camera(read_camera(p), units) if units != 1.0 else read_camera(p) for p in args.cameras]
-    else:
-        if isinstance(up, tuple | list) and not np.allclose(np.asarray(up, float) / np.linalg.norm(up), [0.0, 1.0, 0.0]):
-            raise ValueError("--image without --camera assumes a Y-up scan facing +Z; give --camera for --up other than 0,1,0")
-        cameras = [check_camera(default_front_camera(pts, images[0].shape[:2]), "default front camera")]
-    return images, cameras
-
-
 #: scan fitting methods: the landmark network and the optimisation baseline (omnifit_model.fitting.icp)
 SCAN_METHODS = ("omnifit", "icp")
 
@@ -323,8 +300,8 @@ def _batch_options(args, up):
 
     return BatchOptions(method=args.method, checkpoint=args.checkpoint, model=args.model, units=args.units,
                         up=up if isinstance(up, str) else tuple(up), scale=args.scale, scale_checkpoint=args.scale_checkpoint,
-                        yaw_retry=args.yaw_retry or "auto", refine=args.refine or ("cloud" if args.method == "omnifit" else "off"), points=args.points,
-                        skip_extent_check=args.skip_extent_check)
+                        yaw_retry=args.yaw_retry or "auto", points=args.points, skip_extent_check=args.skip_extent_check,
+                        refine=args.refine or ("cloud" if args.method == "omnifit" else "off"))
 
 
 def _stage_logger(t0: float) -> Callable[[str], None]:
@@ -494,7 +471,9 @@ def _run_scan_views(args: argparse.Namespace, inp, options) -> int:
     scan = prepare(inp, options)
     _say(f"[2/4] {len(scan.points)} points ({'sampled from the cleaned mesh' if scan.points_from == 'mesh' else 'of the cloud'}), "
          f"extent {scan.extent_m:.3f} m ({options.units} -> m)")
-    images, cameras = _scan_views(args, scan.points, options.up, UNIT_SCALE[options.units])
+    from omnifit_model.viewfiles import scan_views
+
+    images, cameras = scan_views(args.images, args.cameras or [], scan.points, options.up, UNIT_SCALE[options.units])
     _say(f"[3/4] fitting ({options.method})")
     log = _stage_logger(t0)
     log(f"landmark network: {options.checkpoint}, image adapter: {args.adapter} ({len(images)} view(s))")

@@ -210,6 +210,16 @@ class ShardDataset(Dataset):
         state["_handles"] = {}
         return state
 
+    def stored_fields(self, index: int, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Sample ``index``'s stored arrays ``names`` as written (no point subset, no rotation, no
+        normalisation): for inspecting a sample, not for training."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"{self.root}: sample {index} is outside 0..{len(self) - 1}")
+        k = next(i for i, s in enumerate(self.shards) if s["start"] <= index < s["start"] + s["count"])
+        h = self._shard(k)
+        j = index - self.shards[k]["start"]
+        return {name: h["file"][name][j] for name in names}
+
     # -- shards
     def _shard(self, k: int) -> dict[str, Any]:
         if self._pid != os.getpid():  # forked: never share HDF5 handles across processes
