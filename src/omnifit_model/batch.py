@@ -352,7 +352,7 @@ def fit_files(files: Iterable[str | Path | ScanInput | PreparedScan], options: B
     ``OmniFitPipeline.from_options(options)``, or call its :meth:`~omnifit_model.infer.OmniFitPipeline.fit_files`); ``model``: the body
     model of ``method="icp"`` (default: ``options.model``); ``skip``: inputs for
     which it returns True are neither loaded nor yielded (a resumed run's finished scans); ``timings``: gets the
-    seconds of each stage added in (``load``, ``network``, ``fit``, ``review``)."""
+    seconds of each stage added in (``load``, ``network``, ``fit``, ``refine``, ``review``)."""
     options = options or BatchOptions()
     items = [f if isinstance(f, ScanInput | PreparedScan) else ScanInput(Path(f), Path(f).stem) for f in files]
     inputs = [f.input if isinstance(f, PreparedScan) else f for f in items]
@@ -360,7 +360,7 @@ def fit_files(files: Iterable[str | Path | ScanInput | PreparedScan], options: B
         keep = [not skip(i) for i in inputs]
         items, inputs = [f for f, k in zip(items, keep) if k], [i for i, k in zip(inputs, keep) if k]
     timings = {} if timings is None else timings
-    for k in ("load", "network", "fit", "review"):
+    for k in ("load", "network", "fit", "refine", "review"):
         timings.setdefault(k, 0.0)
     if not inputs:
         return
@@ -421,7 +421,8 @@ class _Fitter:
         res = self.pipe([s.points for s in group], up=self.options.up)
         wall = time.perf_counter() - t0
         timings["network"] += res.timings["network"] + res.timings["scale"] + res.timings["prepare"]
-        timings["fit"] += sum(v for k, v in res.timings.items() if k not in ("network", "scale", "prepare"))
+        timings["fit"] += sum(v for k, v in res.timings.items() if k not in ("network", "scale", "prepare", "refine"))
+        timings["refine"] += res.timings["refine"]
         out = []
         for b, s in enumerate(group):
             t1 = time.perf_counter()
