@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import machine, machine_line, rerender, write_result
+from common import RESULTS, machine, machine_line, rerender, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 OMNIFIT = Path(sys.executable).parent / "omnifit"
@@ -118,7 +119,7 @@ def check_equal(work: Path, rows: list[dict], count: int) -> dict:
 
 
 def memory_run(work: Path, n: int) -> dict:
-    """Peak RSS of one command over ``n`` small clouds (20,000-point ``.npy`` files of shifted open-model bodies)."""
+    """Peak RSS of one command over ``n`` small clouds (8,000-point ``.npy`` files of shifted open-model bodies)."""
     from omnifit_data.body import load_body_model
 
     folder = work / f"clouds_{n}"
@@ -131,6 +132,8 @@ def memory_run(work: Path, n: int) -> dict:
             pts = v[rng.choice(len(v), 8000)] + rng.normal(0, 0.004, (8000, 3)) + [0.001 * k, 0, 0]
             np.save(folder / f"c{k:05d}.npy", pts.astype(np.float32))
     out = work / f"out_{n}"
+    if out.exists():  # every cloud fitted in this one command (a resumed run would hold only the rest)
+        shutil.rmtree(out)
     res = run_command(["fit", "scan", str(folder), "--out", str(out), "--batch-size", "32"])
     rows = json.loads((out / "fits.json").read_text())["rows"]
     return {"clouds": n, "rc": res["rc"], "wall_s": res["wall_s"], "peak_rss_mb": res["peak_rss_mb"],
@@ -149,8 +152,8 @@ def render(data: dict) -> str:
         f"centimetres, one unreadable): **{s['wall_s']:.1f} s** end to end "
         f"({s['wall_s'] / s['scans'] * 1000:.0f} ms per scan), exit code {s['rc']} (some scans failed).",
         f"- Stages (seconds, summed over scans; loading runs in a background thread beside the fit): load and clean "
-        f"{st.get('load', 0):.1f}, network {st.get('network', 0):.1f}, fit {st.get('fit', 0):.1f}, review arrays "
-        f"{st.get('review', 0):.1f}.",
+        f"{st.get('load', 0):.1f}, network {st.get('network', 0):.1f}, fit {st.get('fit', 0):.1f}"
+        + (f", cloud refinement {st['refine']:.1f}" if "refine" in st else "") + f", review arrays {st.get('review', 0):.1f}.",
         f"- Rows: {s['fitted']} fitted, {s['failed']} failed: every centimetre file fails with "
         f"\"{s['cm_error_hint']}\" in its row, the unreadable one with \"{s['unreadable_error']}\".",
         f"- Peak RSS of the command: {s['peak_rss_mb']:.0f} MB.",
@@ -178,20 +181,16 @@ def main() -> None:
     ap.add_argument("--render", action="store_true", help="rewrite the Markdown from the recorded JSON")
     a = ap.parse_args()
     if a.render:
-        rerender("batch", render)
+        rerender("bench_batch", render)
         return
     if a.memory_only:
-        from common import RESULTS
-
-        data = json.loads((RESULTS / "batch.json").read_text())
+        data = json.loads((RESULTS / "bench_batch.json").read_text())
         data["memory"] = memory_run(a.work, a.memory)
-        write_result("batch", data, render(data))
+        write_result("bench_batch", data, render(data))
         return
     info = write_scans(a.work, a.scans, a.cm)
     out = a.work / "out"
     if out.exists():
-        import shutil
-
         shutil.rmtree(out)
     res = run_command(["fit", "scan", str(a.work / "scans"), "--out", str(out)])
     if res["rc"] != 4 or not (out / "fits.json").is_file():
@@ -214,7 +213,7 @@ def main() -> None:
                "max_vertex_diff_m": equal["max_vertex_diff_m"]}
     data = {"machine": machine(), "scans": info, "summary": summary, "equal": equal,
             "memory": memory_run(a.work, a.memory) if a.memory else None, "stdout_tail": res["stdout"][-2000:]}
-    write_result("batch", data, render(data))
+    write_result("bench_batch", data, render(data))
 
 
 if __name__ == "__main__":
