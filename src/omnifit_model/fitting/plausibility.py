@@ -143,8 +143,9 @@ def residual_summary(fit, kind: str, weights=None) -> tuple[dict, str | None]:
 # ----------------------------------------------------------------------------- not a human
 
 #: the limits of :func:`not_human_measures` (a fit is flagged where any measure exceeds its limit). On the 400 full
-#: pinned clouds the measures reach at most 0.44 / 0.084 / 0.145 / 0.081 m; on the 400 partial ones 0.70 / 0.095 /
-#: (not judged) / 0.097 m (``benchmarks/bench_upright.py``)
+#: pinned clouds (``benchmarks/bench_upright.py``, ``up="auto"``) the measures reach at most 0.44 / 0.086 / 0.145 /
+#: 0.081 m, and the four acceptance objects are flagged from 1.00 / 0.179 / 0.196 / 0.117; on the 400 partial clouds
+#: (an earlier run) 0.70 / 0.095 / (not judged) / 0.097 m
 NOT_HUMAN_LIMITS: dict[str, float] = {"convex_share": 0.9, "far_upper_share": 0.13, "head_uncovered": 0.17,
                                       "landmark_rms_m": 0.11}
 #: a cloud of which no viewing direction sees more than this share counts as a full scan (``head_uncovered`` is judged)
