@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import RESULTS, machine, machine_line, rerender, write_result
+from common import machine, machine_line, read_result, rerender, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 OMNIFIT = Path(sys.executable).parent / "omnifit"
@@ -184,7 +184,7 @@ def main() -> None:
         rerender("bench_batch", render)
         return
     if a.memory_only:
-        data = json.loads((RESULTS / "bench_batch.json").read_text())
+        data = read_result("bench_batch")
         data["memory"] = memory_run(a.work, a.memory)
         write_result("bench_batch", data, render(data))
         return

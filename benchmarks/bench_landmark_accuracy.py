@@ -20,13 +20,12 @@ the column beside it.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
 import numpy as np
 
-from common import RESULTS, machine, machine_line, paired_gain, rerender, write_result
+from common import machine, machine_line, paired_gain, read_result, rerender, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_eval.datasets import load_split, prepare_split
@@ -226,7 +225,7 @@ def main() -> None:
     model = load_body_model("open")
     pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model)
     if args.timing_only:
-        data = json.loads((RESULTS / "bench_landmark_accuracy.json").read_text())
+        data = read_result("bench_landmark_accuracy")
         data["timing"] = timing(pipe, args.timing_samples)
         write_result("bench_landmark_accuracy", data, render(data))
         return

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import RESULTS, machine, machine_line, paired_gain, write_result
+from common import machine, machine_line, paired_gain, read_result, write_result
 from omnifit_data.body import load_body_model
 from omnifit_data.body.regions import REGION_NAMES
 from omnifit_eval.datasets import load_split, prepare_split
@@ -206,11 +206,6 @@ def render(data: dict) -> str:
     return "\n".join(md)
 
 
-def _stored() -> dict:
-    p = RESULTS / "bench_refine.json"
-    return json.loads(p.read_text()) if p.exists() else {}
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint", default="default")
@@ -221,7 +216,7 @@ def main() -> None:
     ap.add_argument("--val-root", default="data/val_compact")
     ap.add_argument("--render", action="store_true", help="rewrite the Markdown from the recorded JSON")
     args = ap.parse_args()
-    data = _stored()
+    data = read_result("bench_refine")
     if args.render:
         write_result("bench_refine", data, render(data))
         return

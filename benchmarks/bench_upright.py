@@ -21,14 +21,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
 
 import numpy as np
 
-from common import RESULTS, machine, machine_line, rerender, write_result
+from common import machine, machine_line, read_result, rerender, write_result
 from omnifit_data.body import load_body_model
 from omnifit_eval.datasets import load_split
 from omnifit_model.fitting.plausibility import NOT_HUMAN_LIMITS, SINGLE_VIEW_MAX_FULL
@@ -191,7 +190,7 @@ def main() -> None:
         rerender("bench_upright", render)
         return
     if args.timing_only:
-        data = json.loads((RESULTS / "bench_upright.json").read_text())
+        data = read_result("bench_upright")
         pipe = OmniFitPipeline.from_checkpoint("default", load_body_model("open"))
         s = load_split(FAMILIES[0], verify="manifest")
         data["timing"] = timing(pipe, [s[i].points for i in range(32)])

@@ -101,11 +101,17 @@ def write_result(name: str, data: dict, markdown: str) -> None:
     print(json.dumps(data.get("summary", {}), indent=2))
 
 
+def read_result(name: str) -> dict:
+    """The recorded ``results/<name>.json`` ({} when there is none): what a bench's partial rerun
+    (``--timing-only``, ``--memory-only``) adds to."""
+    p = RESULTS / f"{name}.json"
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
 def rerender(name: str, render: Callable[[dict], str]) -> None:
     """Rewrite ``results/<name>.md`` from ``results/<name>.json`` with ``render`` (a bench's ``--render``: the
     section's text changes, its numbers stay those of the run that measured them)."""
-    data = json.loads((RESULTS / f"{name}.json").read_text())
-    write_result(name, data, render(data))
+    write_result(name, read_result(name), render(read_result(name)))
 
 
 def paired_gain(base: np.ndarray, new: np.ndarray, resamples: int = 4000, seed: int = 0) -> dict:
