@@ -125,7 +125,7 @@ def test_gate_levels(open_model, scene):
 def test_numpy_paths_agree(open_model, scene, monkeypatch):
     """Without numba (the matching, the rows, the skinning and the landmark normal equations in numpy) the refinement
     ends at the same body."""
-    from omnifit_model.fitting import cloudterm, compiled
+    from omnifit_model.fitting import cloudterm, kernels
 
     truth, ids, noisy, cloud = scene
     w = torch.ones(noisy.shape[:2], dtype=open_model.dtype)
@@ -134,7 +134,7 @@ def test_numpy_paths_agree(open_model, scene, monkeypatch):
     m = copy.deepcopy(open_model)
     for cached in ("_omnifit_refine", "_omnifit_fit_kin", "_omnifit_skin_layout"):
         m.__dict__.pop(cached, None)
-    monkeypatch.setattr(compiled, "AVAILABLE", False)
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
     monkeypatch.setattr(cloudterm, "_match_compiled", None)
     monkeypatch.setattr(cloudterm, "_rows_compiled", None)
     b = refine_to_cloud(m, fit, noisy[:2], ids, w[:2], cloud[:2])
