@@ -171,8 +171,8 @@ def test_pipeline_refine_mode(tiny_landmark_checkpoint, open_model):
     pipe = OmniFitPipeline.from_checkpoint(tiny_landmark_checkpoint, open_model, num_points=400)
     v = open_model(open_model.zero_params(1)).vertices[0].numpy()
     pts = v[np.random.default_rng(0).choice(len(v), 2000, replace=False)]
-    off = pipe(pts)
-    on = pipe(pts, refine="cloud", yaw_retry="off")
+    off = pipe(pts, refine="off")
+    on = pipe(pts, yaw_retry="off")  # refine="cloud" is the default
     assert off.timings["refine"] == 0.0 and on.timings["refine"] > 0.0 and on.fit.method == "fast+cloud"
     assert torch.equal(on.landmarks, off.landmarks) and not torch.equal(on.vertices, off.vertices)
     with pytest.raises(ValueError, match=r"refine must be one of \['off', 'cloud'\], got 'icp'"):

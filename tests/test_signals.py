@@ -149,6 +149,8 @@ def test_deferred_signals_hold_a_stop_request_until_the_block_ends():
     no queue lock is left held (a held lock made the pool's clean-up hang)."""
     from omnifit_data.workers import deferred_signals
 
+    # Python's own handler, whatever this process inherited (a shell's background job starts with SIGINT ignored)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     done = []
     with pytest.raises(KeyboardInterrupt):
         with deferred_signals():

@@ -65,8 +65,8 @@ def test_turned_predictions_come_back_in_the_input_frame(tiny_pipe, open_model):
 
 def test_always_keeps_the_fit_closest_to_the_cloud(tiny_pipe, open_model):
     clouds = np.stack([_cloud(open_model, 400, seed=s) for s in (0, 1)])
-    off = tiny_pipe(clouds, yaw_retry="off")
-    res = tiny_pipe(clouds, yaw_retry="always")
+    off = tiny_pipe(clouds, yaw_retry="off", refine="off")  # the distances the retries compare: landmark fits
+    res = tiny_pipe(clouds, yaw_retry="always", refine="off")
     assert res.retried.tolist() == [True, True] and not off.retried.any()
     assert torch.isnan(off.cloud_distance).all() and torch.equal(off.yaw, torch.zeros(2, dtype=torch.float64))
     x = torch.from_numpy(clouds)
