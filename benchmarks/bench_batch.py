@@ -87,10 +87,19 @@ _WRAP = ("import json, resource, subprocess, sys, time\n"
          " 'peak_rss_mb': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))")
 
 
+def _relative(arg: str) -> str:
+    """A path under the repository as relative to it (the command runs there: no machine's paths in the results)."""
+    try:
+        return str(Path(arg).resolve().relative_to(ROOT)) if Path(arg).is_absolute() else arg
+    except ValueError:
+        return arg
+
+
 def run_command(args: list[str]) -> dict:
-    """Run ``omnifit ARGS`` in a fresh default process: wall seconds, exit code, its peak RSS (MB), output."""
-    p = subprocess.run([sys.executable, "-c", _WRAP, str(OMNIFIT), *args], env=_env(), capture_output=True, text=True,
-                       check=True)
+    """Run ``omnifit ARGS`` in a fresh default process in the repository root (paths under it passed relative): wall
+    seconds, exit code, its peak RSS (MB), output."""
+    p = subprocess.run([sys.executable, "-c", _WRAP, str(OMNIFIT), *map(_relative, map(str, args))], env=_env(), cwd=ROOT,
+                       capture_output=True, text=True, check=True)
     res = json.loads(p.stdout)
     return {**res, "wall_s": round(res["wall_s"], 2), "peak_rss_mb": round(res["peak_rss_mb"], 1)}
 
@@ -150,7 +159,8 @@ def render(data: dict) -> str:
         f"- **{s['scans']} scan files** ({data['scans']['vertices']['min']:,}–{data['scans']['vertices']['max']:,} "
         f"vertices each, clothed humans of the synthetic generator, {len(data['scans']['cm_files'])} of them in "
         f"centimetres, one unreadable): **{s['wall_s']:.1f} s** end to end "
-        f"({s['wall_s'] / s['scans'] * 1000:.0f} ms per scan), exit code {s['rc']} (some scans failed).",
+        f"({s['wall_s'] / s['scans'] * 1000:.0f} ms per scan), exit code {s['rc']} (some scans failed)."
+        + "".join(f" Another run of the same command: {o['wall_s']:.1f} s ({o['note']})." for o in data.get("other_runs", [])),
         f"- Stages (seconds, summed over scans; loading runs in a background thread beside the fit): load and clean "
         f"{st.get('load', 0):.1f}, network {st.get('network', 0):.1f}, fit {st.get('fit', 0):.1f}"
         + (f", cloud refinement {st['refine']:.1f}" if "refine" in st else "") + f", review arrays {st.get('review', 0):.1f}.",
@@ -214,9 +224,11 @@ def main() -> None:
                "cm_error_hint": "pass `--units cm`", "unreadable_error": bad["error"].split(": ", 1)[-1],
                "rerun_wall_s": rerun["wall_s"], "rerun_reused": sum(bool(r["reused"]) for r in rerun_rows),
                "max_vertex_diff_m": equal["max_vertex_diff_m"]}
+    old = read_result("bench_batch")  # without --memory, the recorded memory runs stay
     data = {"machine": machine(), "scans": info, "summary": summary, "equal": equal,
-            "memory": memory_run(a.work, a.memory) if a.memory else None,
-            "memory_small": memory_run(a.work, a.memory // 10) if a.memory else None, "stdout_tail": res["stdout"][-2000:]}
+            "memory": memory_run(a.work, a.memory) if a.memory else old.get("memory"),
+            "memory_small": memory_run(a.work, a.memory // 10) if a.memory else old.get("memory_small"),
+            "stdout_tail": res["stdout"][-2000:]}
     write_result("bench_batch", data, render(data))
 
 

@@ -57,7 +57,7 @@ def check_page(chrome: str, page: Path, rows: list[dict]) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("out", type=lambda s: Path(s).resolve(), help="the batch command's --out folder (fits.json, one folder per scan)")
+    ap.add_argument("out", type=Path, help="the batch command's --out folder (fits.json, one folder per scan)")
     ap.add_argument("--shot", type=Path, default=Path("docs/review.png"), help="the screenshot to write")
     ap.add_argument("--size", default="1300x1600", help="browser window WIDTHxHEIGHT in pixels (the part shown)")
     ap.add_argument("--rebuild", action="store_true", help="rebuild review.html even when it is up to date")
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "shot.png"
         subprocess.run([chrome, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                        "--virtual-time-budget=20000", f"--screenshot={raw}", f"--window-size={w},{h}", page.as_uri()],
+                        "--virtual-time-budget=20000", f"--screenshot={raw}", f"--window-size={w},{h}", page.resolve().as_uri()],
                        capture_output=True, timeout=600, check=True)
         img = Image.open(raw).convert("RGB")
         img.load()
