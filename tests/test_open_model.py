@@ -132,6 +132,58 @@ def test_manifest_matches_the_shipped_file():
     assert (OPEN_MODEL_PATH.parent / "NOTICE").read_text().count("Apache") >= 1
 
 
+def test_children_bank_matches_its_manifest(open_model):
+    """The children's bank: its manifest's checksum, ages 4-17, statures down to about 1 m, no folded child."""
+    from omnifit_data.body.fileio import sha256_file
+    from omnifit_data.synth.shapes import WIDE_MAX_FLIPS, statures
+
+    path = OPEN_MODEL_PATH.parent / "children.npz"
+    manifest = json.loads((OPEN_MODEL_PATH.parent / "children.json").read_text())
+    assert manifest["sha256"] == sha256_file(path) and manifest["anny_version"] == "0.6.2"
+    z = np.load(path)
+    n = manifest["config"]["num_samples"]
+    assert z["betas"].shape == (n, open_model.num_betas) and z["age"].shape == (n,)
+    assert 4.0 <= z["age"].min() < 4.5 and 16.5 < z["age"].max() <= 17.0
+    assert z["stature_anny"].min() < 1.05 and np.mean(z["flipped_faces"] > WIDE_MAX_FLIPS) < 0.01
+    # the stored statures are the model's for the stored coefficients, within 6 mm of anny's children
+    np.testing.assert_allclose(statures(open_model, z["betas"].astype(np.float64)), z["stature_model"], atol=2e-4)
+    assert np.percentile(np.abs(z["stature_model"] - z["stature_anny"]), 95) < 0.008
+    assert np.median(z["mean_mm"]) < 12.0
+
+
+def test_projection_on_the_shape_space_recovers_known_coefficients(open_model):
+    from omnifit_data.body.open_model.children import project_on_shape_space
+
+    rng = np.random.default_rng(0)
+    b = rng.normal(0.0, 2.0, size=(3, open_model.num_betas))
+    t = rng.normal(0.0, 0.05, size=(3, 3))
+    T = open_model.v_template.numpy().astype(np.float64)
+    D = open_model.dirs.numpy().astype(np.float64)[:, :, : open_model.num_betas]
+    X = T[None] + np.einsum("vck,nk->nvc", D, b) + t[:, None]
+    got_b, got_t, dist = project_on_shape_space(X, T, D)
+    np.testing.assert_allclose(got_b, b, atol=1e-5)
+    np.testing.assert_allclose(got_t, t, atol=1e-6)
+    assert dist.max() < 1e-6
+    # the ridge pulls every coefficient but the first towards 0, and leaves an exact first coefficient's mesh alone
+    rb, _, rd = project_on_shape_space(X, T, D, ridge=1e-5)
+    assert np.all(np.abs(rb[:, 1:]).sum(1) < np.abs(b[:, 1:]).sum(1)) and rd.max() > 1e-4
+    only0 = T[None] + D[:, :, 0][None] * 3.0
+    b0, _, d0 = project_on_shape_space(only0, T, D, ridge=1e-5)
+    assert abs(b0[0, 0] - 3.0) < 1e-5 and d0.max() < 1e-6
+
+
+@pytest.mark.slow
+def test_children_bank_rebuild_reproduces_the_shipped_file(tmp_path):
+    pytest.importorskip("anny")
+    from omnifit_data.body.open_model.children import ChildConfig, write_children
+
+    cfg = json.loads((OPEN_MODEL_PATH.parent / "children.json").read_text())["config"]
+    cfg = ChildConfig(**{**cfg, "age_range": tuple(cfg["age_range"]), "shrink": tuple(tuple(x) for x in cfg["shrink"])})
+    new, old = np.load(write_children(tmp_path, cfg, progress=lambda *a: None)), np.load(OPEN_MODEL_PATH.parent / "children.npz")
+    for k in old.files:
+        np.testing.assert_allclose(new[k], old[k], atol=1e-4, rtol=0, err_msg=k)
+
+
 @pytest.mark.slow
 def test_rebuild_reproduces_the_shipped_arrays(tmp_path):
     pytest.importorskip("anny")

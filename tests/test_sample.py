@@ -65,7 +65,7 @@ def test_config_defaults_and_round_trip():
     [
         ({"preset": "bedlam"}, r"unknown preset 'bedlam'; valid: \['cape_like', '4ddress_like'\]"),
         ({"pose_preset": "yoga"}, r"valid: \['daily', 'diverse', 'hard'\]"),
-        ({"shape": "giant"}, r"unknown shape mode 'giant'; valid: \['adult', 'wide'\]"),
+        ({"shape": "giant"}, r"unknown shape mode 'giant'; valid: \['adult', 'wide', 'child'\]"),
         ({"num_points": 0}, r"num_points=0 is out of range; valid: \[500, 2000000\]"),
         ({"num_points": 1}, r"SynthConfig.num_points=1 is out of range; valid: \[500, 2000000\]"),
         ({"num_points": 1000, "num_partial": 499}, r"SynthConfig.num_partial=499 is out of range; valid: \[500, 1000000\]"),

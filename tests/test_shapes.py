@@ -75,5 +75,45 @@ def test_adult_mode_is_the_default_draw(open_model):
     for seed in range(5):
         assert np.array_equal(sample_betas(np.random.default_rng(seed), open_model),
                               sample_betas(np.random.default_rng(seed), open_model, mode="adult"))
-    with pytest.raises(ValueError, match="valid: \\['adult', 'wide'\\]"):
+    with pytest.raises(ValueError, match="valid: \\['adult', 'wide', 'child'\\]"):
         sample_betas(np.random.default_rng(0), open_model, mode="giant")
+
+
+def _head_share(model, B: np.ndarray) -> np.ndarray:
+    """(top of head - neck joint height) / rest stature, per shape: a child's head is a larger share."""
+    p = model.zero_params(len(B))
+    p.betas = torch.as_tensor(B, dtype=model.dtype)
+    with torch.no_grad():
+        v = model.rest_vertices(p).numpy().astype(np.float64)
+        j = model.rest_joints(model._coeffs(p)).numpy().astype(np.float64)
+    neck = model.joint_names.index("neck")
+    top, sole = v[:, :, 1].max(1), v[:, :, 1].min(1)
+    return (top - j[:, neck, 1]) / (top - sole)
+
+
+def test_child_mode_draws_children_proportions(open_model):
+    """``mode="child"``: children's statures and a child's larger head share."""
+    from omnifit_data.synth.shapes import WIDE_MAX_FLIPS, child_bank, flipped_faces
+
+    rng = np.random.default_rng(2)
+    C = np.stack([sample_betas(rng, open_model, mode="child") for _ in range(60)])
+    assert C.shape == (60, open_model.num_betas) and np.isfinite(C).all()
+    s = statures(open_model, C)
+    assert s.min() < 1.2 and s.max() > 1.6 and (s < STATURE_RANGE_M[0]).mean() > 0.4  # mostly below the adult range
+    assert max(flipped_faces(open_model, b) for b in C[:20]) <= WIDE_MAX_FLIPS
+    # a young child's head is a larger share of the stature than a typical adult's (about 0.175 against 0.148)
+    A = np.stack([sample_betas(np.random.default_rng(100 + i), open_model) for i in range(40)])
+    young = C[s < 1.3]
+    assert len(young) >= 8
+    assert np.median(_head_share(open_model, young)) > np.median(_head_share(open_model, A)) + 0.015
+    # a draw is a bank child plus jitter: near a bank row, not on it
+    bank = child_bank()
+    d = np.linalg.norm(bank[None] - C[:, None, : bank.shape[1]], axis=-1).min(1)
+    assert np.all(d > 1e-3) and np.median(d) < 0.5 * np.median(np.linalg.norm(bank - bank.mean(0), axis=1))
+    assert np.array_equal(sample_betas(np.random.default_rng(5), open_model, mode="child"),
+                          sample_betas(np.random.default_rng(5), open_model, mode="child"))
+
+
+def test_child_mode_needs_the_open_model(tiny_npz):
+    with pytest.raises(ValueError, match="shape mode 'child' needs the open body model"):
+        sample_betas(np.random.default_rng(0), load_body_model(tiny_npz), mode="child")

@@ -20,6 +20,12 @@ when extrapolated far (on the open model the feet and hips fold below about 1.25
 mesh has more than :data:`WIDE_MAX_FLIPS` faces turned against the mean shape's is redrawn, so the
 shortest statures are rarer than the uniform draw. ``mode="adult"`` is the default above and draws
 exactly what it always drew.
+
+``mode="child"`` (the open model only) draws children's proportions, which the adult PCA's N(0, I)
+never reaches (a larger head, shorter legs for the stature): a row of the children's bank
+(``children.npz`` beside the model, anny's calibrated children of ages 4-17 projected on the 16 shape
+components, :mod:`omnifit_data.body.open_model.children`) plus Gaussian jitter of :data:`CHILD_JITTER`
+times the bank's spread per coefficient, redrawn when the mesh folds as in ``wide`` mode.
 """
 
 from __future__ import annotations
@@ -28,17 +34,19 @@ import numpy as np
 import torch
 
 __all__ = ["CLIP", "STATURE_RANGE_M", "OPEN_MODEL_NAME", "SHAPE_MODES", "WIDE_STATURE_RANGE_M", "WIDE_SIGMA", "WIDE_CLIP",
-           "WIDE_MAX_FLIPS", "flipped_faces",
+           "WIDE_MAX_FLIPS", "CHILD_JITTER", "child_bank", "flipped_faces",
            "is_open_model", "sample_betas", "statures"]
 
 CLIP = 3.0
 STATURE_RANGE_M = (1.45, 2.05)
 OPEN_MODEL_NAME = "omnifit-open-smplx"
-SHAPE_MODES: tuple[str, ...] = ("adult", "wide")
+SHAPE_MODES: tuple[str, ...] = ("adult", "wide", "child")
 WIDE_STATURE_RANGE_M = (1.0, 2.3)
 WIDE_SIGMA = 1.5
 WIDE_CLIP = 4.5
 WIDE_MAX_FLIPS = 25
+#: the jitter added to a bank child, in units of the bank's standard deviation per coefficient
+CHILD_JITTER = 0.25
 #: the first coefficient's range in ``wide`` mode (the open model reaches 1.0 m at about -7, 2.3 m at about +6)
 _WIDE_B0 = 10.0
 
@@ -64,7 +72,8 @@ def sample_betas(rng: np.random.Generator, body_model, max_attempts: int = 20, m
     Args:
         rng: the generator (the only randomness).
         body_model: a :class:`~omnifit_data.body.BodyModel`.
-        mode: "adult" (the default distribution) or "wide" (statures 1.0-2.3 m, wider coefficients).
+        mode: "adult" (the default distribution), "wide" (statures 1.0-2.3 m, wider coefficients) or
+            "child" (children's proportions from the bank; the open model only).
     Returns:
         [num_betas] float64.
     """
@@ -75,6 +84,8 @@ def sample_betas(rng: np.random.Generator, body_model, max_attempts: int = 20, m
     n = int(body_model.num_betas)
     if mode == "wide":
         return _sample_wide(rng, body_model, n, max_attempts)
+    if mode == "child":
+        return _sample_child(rng, body_model, n, max_attempts)
     if not is_open_model(body_model):
         return rng.normal(0.0, 1.0, size=n)
     lo, hi = STATURE_RANGE_M
@@ -111,6 +122,41 @@ def _sample_wide(rng: np.random.Generator, body_model, n: int, max_attempts: int
         if abs(s - target) < 0.005 and flipped_faces(body_model, b) <= WIDE_MAX_FLIPS:
             return b
     return np.clip(b, -CLIP, CLIP) * 0.5  # practically unreachable; a milder shape of the same direction
+
+
+_CHILD_BANK: list[np.ndarray] = []
+
+
+def child_bank() -> np.ndarray:
+    """[N,16] float64: the children's bank's shape coefficients on the open model (read once), less the
+    few children whose own rest mesh folds more than :data:`WIDE_MAX_FLIPS` faces."""
+    if not _CHILD_BANK:
+        from omnifit_data.body.registry import OPEN_MODEL_PATH
+
+        path = OPEN_MODEL_PATH.parent / "children.npz"
+        with np.load(path) as z:
+            keep = np.asarray(z["flipped_faces"]) <= WIDE_MAX_FLIPS
+            _CHILD_BANK.append(np.asarray(z["betas"], dtype=np.float64)[keep])
+    return _CHILD_BANK[0]
+
+
+def _sample_child(rng: np.random.Generator, body_model, n: int, max_attempts: int) -> np.ndarray:
+    """``child`` mode (module docstring): a bank child plus jitter, redrawn when the mesh folds."""
+    if not is_open_model(body_model):
+        raise ValueError("shape mode 'child' needs the open body model: its children's bank holds the open "
+                         "model's shape coefficients")
+    bank = child_bank()
+    k = min(n, bank.shape[1])
+    spread = bank[:, :k].std(0)
+    b = np.zeros(n)
+    for _ in range(max_attempts):
+        row = bank[int(rng.integers(len(bank)))]
+        b = np.zeros(n)
+        b[:k] = row[:k] + rng.normal(0.0, CHILD_JITTER, size=k) * spread
+        if flipped_faces(body_model, b) <= WIDE_MAX_FLIPS:
+            return b
+    b[:k] = row[:k]  # practically unreachable: the bank child itself
+    return b
 
 
 _MEAN_NORMALS: dict[str, np.ndarray] = {}

@@ -146,7 +146,8 @@ def _load_anny():
 def sample_anny_shapes(model, torch, n: int, age_range: tuple[float, float], seed: int, shrink=()) -> dict[str, np.ndarray]:
     """Rest meshes of ``n`` adults from anny's calibrated sampler, anny frame.
 
-    Returns ``vertices [n,V,3]``, ``bone_heads [n,163,3]`` (float64) and the phenotypes.
+    Returns ``vertices [n,V,3]``, ``bone_heads [n,163,3]`` (float64), the phenotypes and ``age_years`` [n]
+    (the morphological age, anny's WHO-calibrated years).
     """
     from anny.shape_distribution import SimpleShapeDistribution
 
@@ -167,6 +168,7 @@ def sample_anny_shapes(model, torch, n: int, age_range: tuple[float, float], see
         "vertices": np.concatenate(verts),
         "bone_heads": np.concatenate(heads),
         "phenotypes": {k: v.numpy() for k, v in phen.items()},
+        "age_years": dist.morphological_age_mapping.anny_to_morphological_age(phen["age"]).numpy(),
     }
 
 
@@ -275,6 +277,33 @@ def pose_with_world_rotations(vertices: np.ndarray, joints: np.ndarray, weights:
     T = np.einsum("vk,nkc->nvc", weights, A).reshape(R.shape[0], -1, 3, 4)
     posed_v = np.einsum("nvij,nvj->nvi", T[..., :3], vertices) + T[..., 3]
     return posed_v, posed_j
+
+
+def skinning_weights(model) -> np.ndarray:
+    """Vx55 skinning weights of an anny model on the SMPL-X joints (:func:`merged_weights`)."""
+    joint_of, _ = map_skeleton(list(model.bone_labels), list(model.bone_parents))
+    return merged_weights(model.vertex_bone_indices.numpy(), model.vertex_bone_weights.double().numpy(), joint_of)
+
+
+def tposed_samples(model, torch, n: int, age_range: tuple[float, float], seed: int, shrink=()) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """``n`` anny bodies from the calibrated sampler (:func:`sample_anny_shapes`), T-posed in the SMPL-X frame.
+
+    Returns:
+        vertices [n,V,3] and joints [n,55,3] (metres, float64, not yet centred on a pelvis), and the
+        phenotypes (each [n], anny's [0, 1] units) with ``age_years`` [n].
+    """
+    labels = list(model.bone_labels)
+    joint_of, bones_of = map_skeleton(labels, list(model.bone_parents))
+    W = merged_weights(model.vertex_bone_indices.numpy(), model.vertex_bone_weights.double().numpy(), joint_of)
+    s = sample_anny_shapes(model, torch, n, age_range, seed, shrink)
+    verts = s["vertices"] @ TO_SMPLX.T
+    joints = joint_locations(s["bone_heads"] @ TO_SMPLX.T, labels, bones_of)
+    R = tpose_world_rotations(joints)
+    X = np.empty_like(verts)
+    Jt = np.empty_like(joints)
+    for a in range(0, n, 100):
+        X[a : a + 100], Jt[a : a + 100] = pose_with_world_rotations(verts[a : a + 100], joints[a : a + 100], W, R[a : a + 100])
+    return X, Jt, {**s["phenotypes"], "age_years": s["age_years"]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -457,23 +486,13 @@ def build_open_model(config: BuildConfig = BuildConfig(), progress=print) -> tup
     """Build the model arrays (SMPL-X layout + ``omnifit_*`` extras) and a quality report."""
     t0 = time.time()
     anny, torch, model = _load_anny()
-    labels, parents = list(model.bone_labels), list(model.bone_parents)
-    joint_of, bones_of = map_skeleton(labels, parents)
-    W = merged_weights(model.vertex_bone_indices.numpy(), model.vertex_bone_weights.double().numpy(), joint_of)
+    W = skinning_weights(model)
     faces = model.faces.numpy().astype(np.int64)
-    progress(f"skeleton mapped: {len(labels)} bones -> 55 joints")
+    progress(f"skeleton mapped: {len(model.bone_labels)} bones -> 55 joints")
 
     n_total = config.num_samples + config.num_heldout
-    s = sample_anny_shapes(model, torch, n_total, config.age_range, config.seed, config.shrink)
-    progress(f"sampled {n_total} adult phenotypes ({time.time() - t0:.0f} s)")
-    verts = s["vertices"] @ TO_SMPLX.T
-    joints = joint_locations(s["bone_heads"] @ TO_SMPLX.T, labels, bones_of)
-    R = tpose_world_rotations(joints)
-    X = np.empty_like(verts)
-    Jt = np.empty_like(joints)
-    for a in range(0, n_total, 100):
-        X[a : a + 100], Jt[a : a + 100] = pose_with_world_rotations(verts[a : a + 100], joints[a : a + 100], W, R[a : a + 100])
-    progress(f"T-pose baked ({time.time() - t0:.0f} s)")
+    X, Jt, _ = tposed_samples(model, torch, n_total, config.age_range, config.seed, config.shrink)
+    progress(f"sampled {n_total} adult phenotypes, T-pose baked ({time.time() - t0:.0f} s)")
 
     train, held = slice(0, config.num_samples), slice(config.num_samples, n_total)
     mean, shapedirs, ratio = shape_pca(X[train], config.num_betas)
