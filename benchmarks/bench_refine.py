@@ -41,7 +41,9 @@ BATCH = 16
 #: the validation search: one setting changed at a time from the defaults (RefineOptions fields)
 SEARCH = [{}, {"gate": False}, {"gate_scale": 0.02}, {"weight": 0.1, "anchor": 1e-4}, {"weight": 0.1}, {"anchor": 1e-4},
           {"iterations": 3}, {"iterations": 8}, {"points": 1000}, {"points": 3000}, {"scale": 0.02}, {"scale": 0.05},
-          {"offset": 0.0}, {"offset": 0.01}, {"loose": 0.015}, {"loose": 0.025}, {"one_sided": 0.4}]
+          {"offset": 0.0}, {"offset": 0.01}, {"loose": 0.015}, {"loose": 0.025}, {"one_sided": 0.4},
+          {"foot_offset": 0.005, "scalp_offset": 0.005}, {"foot_offset": 0.02}, {"foot_offset": 0.04}, {"scalp_offset": 0.005},
+          {"scalp_offset": 0.015}]
 
 
 @dataclasses.dataclass

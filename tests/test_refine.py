@@ -32,11 +32,16 @@ def test_refinement_pulls_a_noisy_landmark_fit_onto_the_cloud(open_model, scene)
     truth, ids, noisy, cloud = scene
     w = torch.ones(noisy.shape[:2], dtype=open_model.dtype)
     fit = fit_to_landmarks(open_model, noisy, ids, weights=w)
-    ref = refine_to_cloud(open_model, fit, noisy, ids, w, cloud)
+    # the scene's clothing is as thick on the soles and the scalp as elsewhere (no shoes, no hair): one offset
+    uniform = RefineOptions(foot_offset=RefineOptions().offset, scalp_offset=RefineOptions().offset)
+    ref = refine_to_cloud(open_model, fit, noisy, ids, w, cloud, uniform)
     before, after = v2v(fit.vertices, truth), v2v(ref.vertices, truth)  # [B] metres
     assert ref.method == "fast+cloud" and ref.vertices.shape == truth.shape and ref.residuals.shape == noisy.shape[:2]
     assert bool((after < before).all()), (before, after)
     assert float(after.mean()) < 0.7 * float(before.mean()), (before, after)  # measured: 1.22 -> 0.79 cm
+    # the defaults expect shoes and hair there: those points pull only from farther out (measured 1.22 -> 0.74 cm)
+    shod = v2v(refine_to_cloud(open_model, fit, noisy, ids, w, cloud).vertices, truth)
+    assert float(shod.mean()) < 0.8 * float(before.mean()), (before, shod)
     # hands and face keep the landmark fit's values; only root, translation, body pose and shape move
     for name in ("left_hand_pose", "right_hand_pose", "jaw_pose", "expression"):
         assert torch.equal(getattr(ref.params, name), getattr(fit.params, name))
@@ -177,3 +182,32 @@ def test_pipeline_refine_mode(tiny_landmark_checkpoint, open_model):
     assert torch.equal(on.landmarks, off.landmarks) and not torch.equal(on.vertices, off.vertices)
     with pytest.raises(ValueError, match=r"refine must be one of \['off', 'cloud'\], got 'icp'"):
         pipe(pts, refine="icp")
+
+
+def test_shoe_soles_do_not_pull_the_feet_down(open_model, scene):
+    """A tight cloud over shoes with 2 cm soles: with one expected offset everywhere the soles drag the body down
+    (it comes out taller); with the defaults' sole offset the feet stay on the body's own soles."""
+    from omnifit_data.body.geometry import vertex_normals
+    from omnifit_model.fitting.refine import offset_classes
+
+    truth, ids, _, _ = scene
+    exact = truth[:, ids]
+    w = torch.ones(exact.shape[:2], dtype=open_model.dtype)
+    fit = fit_to_landmarks(open_model, exact, ids, weights=w)
+    p = random_bodies(open_model, 4, torch.Generator().manual_seed(3), max_angle=math.pi / 6)
+    o = RefineOptions()
+    cloud = offset_surface_points(open_model, p, 3000, torch.Generator().manual_seed(0), offset=(o.offset, o.offset))
+    sole = np.flatnonzero(offset_classes(open_model) == 1)
+    soles = []
+    for b in range(truth.shape[0]):
+        v = truth[b].double().numpy()
+        n = vertex_normals(v, np.asarray(open_model.faces, dtype=np.int64))
+        soles.append(torch.from_numpy(v[sole] + 0.02 * n[sole]))
+    cloud = torch.cat([cloud.double(), torch.stack(soles)], 1)
+    uniform = RefineOptions(foot_offset=o.offset, scalp_offset=o.offset)
+    low = {}
+    for name, opts in (("uniform", uniform), ("defaults", o)):
+        ref = refine_to_cloud(open_model, fit, exact, ids, w, cloud, opts)
+        low[name] = (ref.vertices[:, sole].double() - truth[:, sole].double()).norm(dim=-1).mean(1)  # [B] metres
+    assert bool((low["defaults"] < 0.004).all()), low
+    assert bool((low["uniform"] > 2 * low["defaults"]).all()), low

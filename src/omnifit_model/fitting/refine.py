@@ -40,6 +40,16 @@ partial ones it takes for loose. The first setting (weight 0.1, anchor 1e-4) gai
 there, 3 iterations lost 0.07 on average and 8 gained 0.01 at 1.3x the time, 1,000 points lost 0.06 and 3,000
 gained 0.03, a kernel scale of 5 cm lost 0.17.
 
+**Shoes and hair.** With one expected offset everywhere (5 mm), the soles of the shoes pull the feet down and the
+hair pulls the scalp up: the refined bodies came out tall, by +1.9 / +3.2 cm of rest stature on the tight / loose
+full clouds of the validation shards (the landmark fit: -0.2 cm on typical adults). A point matched to a sole (a
+foot's downward-facing vertex) or to the top of the head costs nothing from ``offset`` out to its own offset
+(``foot_offset``, ``scalp_offset``), and pulls beyond it. Chosen on the same shards: the V2V mean over the four
+groups [cm], and for the first two the rest-stature bias tight full / loose full / tight partial / loose partial:
+5 mm everywhere 3.195 (+1.93 / +3.22 / +1.52 / -0.01); sole 3 cm and scalp 1 cm (the defaults) 3.104 (+0.23 / +1.80 /
++0.04 / -1.03); sole 1.5 / 2 / 4 / 5 cm with scalp 1 cm 3.133 / 3.114 / 3.115 / 3.126; scalp 0.5 / 1.5 cm with sole
+2 cm 3.117 / 3.120; sole 3 cm with scalp 1.5 cm 3.111, sole 4 cm with scalp 1.5 / 2 cm 3.125 / 3.133.
+
 **Measured** on the pinned held-out splits (200 clouds each, ``benchmarks/bench_refine.py``, BENCHMARKS.md), V2V median
 landmark fit -> refined [cm] and the paired mean gain with its 95 % bootstrap interval: synth-cape-v1 2.38 -> 1.30
 (+1.08 [+1.01, +1.15]), its partial clouds 3.44 -> 1.96 (+1.28 [+1.21, +1.36]), synth-4ddress-v1 3.78 -> 2.68
@@ -85,6 +95,8 @@ class RefineOptions:
         weight: the cloud term's weight against the landmark term (see the module doc).
         iterations: Gauss-Newton iterations (each one re-matches the points).
         offset: how far outside the body a cloud point is expected to lie (the clothing); it costs nothing there.
+        foot_offset: the same for points matched to a sole (the soles of shoes; :func:`offset_classes`).
+        scalp_offset: the same for points matched to the top of the head (hair).
         scale: the robust kernel's scale (points inside the body; outside it on tight clouds).
         gate: apply the gate (False: every cloud refined as a tight one).
         loose: median offset of the points above which a cloud counts as loose (the gate).
@@ -102,6 +114,8 @@ class RefineOptions:
     weight: float = 0.3
     iterations: int = 5
     offset: float = 0.005
+    foot_offset: float = 0.03
+    scalp_offset: float = 0.01
     scale: float = 0.03
     gate: bool = True
     loose: float = 0.02
@@ -116,7 +130,7 @@ class RefineOptions:
 
     def __post_init__(self) -> None:
         positive = ("scale", "loose_scale", "gate_scale", "tangent")
-        for name in ("weight", "offset", "loose", "one_sided", "anchor", "damping", *positive):
+        for name in ("weight", "offset", "foot_offset", "scalp_offset", "loose", "one_sided", "anchor", "damping", *positive):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0) or (name in positive and v == 0):
                 raise ValueError(f"RefineOptions.{name} must be a finite number {'> 0' if name in positive else '>= 0'}, got {v!r}")
@@ -153,10 +167,12 @@ class RefineInfo:
 
 @dataclasses.dataclass
 class _Model:
-    """Per-model buffers (cached on the model): the mesh's faces per vertex and the rows layout."""
+    """Per-model buffers (cached on the model): the mesh's faces per vertex, the rows layout, and each vertex's
+    clothing class for the expected offset (0 the body, 1 a foot, 2 the scalp; :func:`offset_classes`)."""
 
     graph: cloudterm.MeshGraph
     rows: cloudterm.RowsLayout
+    offset_class: np.ndarray
 
 
 def _buffers(model: BodyModel) -> _Model:
@@ -164,8 +180,30 @@ def _buffers(model: BodyModel) -> _Model:
     buf = model.__dict__.get("_omnifit_refine")
     if buf is None:
         buf = model._omnifit_refine = _Model(cloudterm.mesh_graph(np.asarray(model.faces), model.num_vertices),
-                                             cloudterm.rows_layout(model))
+                                             cloudterm.rows_layout(model), offset_classes(model))
     return buf
+
+
+#: joints whose vertices are a foot's (shoes), by the largest skinning weight
+FOOT_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")
+
+
+def offset_classes(model: BodyModel, sole_normal: float = -0.5, scalp_normal: float = 0.3) -> np.ndarray:
+    """[V] int8 per vertex: 1 a sole (largest weight on :data:`FOOT_JOINTS`, its rest-pose normal pointing down,
+    ``n_y < sole_normal``), 2 the scalp (largest weight on the head, above the eyes, its rest normal up,
+    ``n_y > scalp_normal``), else 0."""
+    from omnifit_data.body.geometry import vertex_normals
+
+    names = list(model.joint_names)
+    dom = np.asarray(model.weights.cpu()).argmax(1)
+    vt = np.asarray(model.v_template.cpu(), dtype=np.float64)
+    ny = vertex_normals(vt, np.asarray(model.faces, dtype=np.int64))[:, 1]
+    out = np.zeros(len(dom), np.int8)
+    out[np.isin(dom, [names.index(n) for n in FOOT_JOINTS]) & (ny < sole_normal)] = 1
+    eyes = [names.index(n) for n in ("left_eye_smplhf", "right_eye_smplhf") if n in names]
+    eye_y = float(np.asarray(model.J_template.cpu())[eyes, 1].mean()) if eyes else np.inf
+    out[(dom == names.index("head")) & (vt[:, 1] > eye_y) & (ny > scalp_normal)] = 2
+    return out
 
 
 def _pose(model: BodyModel, kin: SubsetKinematics, x: torch.Tensor):
@@ -266,9 +304,17 @@ def _solve(m: BodyModel, kin: SubsetKinematics, fit: FitResult, lm: torch.Tensor
         level = np.where(loose > o.loose, np.where(side > o.one_sided, 2, 1), 0)
     s_out = np.array([o.scale, o.loose_scale, o.gate_scale])[level]
 
-    def cloud_term(r, ok):
-        """Per body: cost [B], and per point the IRLS weight [B,n] and the residual [B,n] (n.(v - p) + offset)."""
-        e = r - o.offset  # beyond the expected clothing: > 0 outside
+    offsets = np.array([o.offset, o.foot_offset, o.scalp_offset])
+
+    def cloud_term(r, ok, j):
+        """Per body: cost [B], and per point the IRLS weight [B,n] and the residual [B,n] (n.(v - p) + offset).
+
+        A sole's or the scalp's point costs nothing anywhere from ``offset`` to its own offset outside the body
+        (a flat zone: no weight there); nearer than ``offset`` it costs as any point, beyond its own offset it pulls."""
+        hi = offsets[buf.offset_class[j]]
+        flat = (r > o.offset) & (r < hi)
+        ok = ok & ~flat
+        e = np.where(r > hi, r - hi, r - o.offset)  # beyond the expected clothing: > 0 outside
         s2 = np.where(e > 0, s_out[:, None], o.scale) ** 2
         e2 = e * e
         q = s2 / (s2 + e2)
@@ -277,7 +323,7 @@ def _solve(m: BodyModel, kin: SubsetKinematics, fit: FitResult, lm: torch.Tensor
     def total_cost(state, xx, cc):
         return (swl.numpy() ** 2 * kin.squared_residuals(state, tl)).sum(1) + cc + o.anchor * ((xx[:, pose_cols].numpy() - theta0) ** 2).sum(1)
 
-    cc, wt, res = cloud_term(r, ok)
+    cc, wt, res = cloud_term(r, ok, j)
     cost = total_cost(st, x, cc)
     cost_start = cost.copy()
     mu = np.full(B, o.damping)
@@ -293,7 +339,7 @@ def _solve(m: BodyModel, kin: SubsetKinematics, fit: FitResult, lm: torch.Tensor
         x_new = x + kin.params_step(torch.from_numpy(step), Minv)
         st_new, V_new = _pose(m, kin, x_new)
         j_new, nrm_new, r_new, ok_new = matched(V_new)
-        cc_new, wt_new, res_new = cloud_term(r_new, ok_new)
+        cc_new, wt_new, res_new = cloud_term(r_new, ok_new, j_new)
         cost_new = total_cost(st_new, x_new, cc_new)
         better = np.isfinite(cost_new) & (cost_new <= cost)
         mu = np.where(better, np.maximum(mu / 3.0, 1e-9), mu * 4.0)
