@@ -51,10 +51,10 @@ groups [cm], and for the first two the rest-stature bias tight full / loose full
 2 cm 3.117 / 3.120; sole 3 cm with scalp 1.5 cm 3.111, sole 4 cm with scalp 1.5 / 2 cm 3.125 / 3.133.
 
 **Measured** on the pinned held-out splits (200 clouds each, ``benchmarks/bench_refine.py``, BENCHMARKS.md), V2V median
-landmark fit -> refined [cm] and the paired mean gain with its 95 % bootstrap interval: synth-cape-v1 2.38 -> 1.30
-(+1.08 [+1.01, +1.15]), its partial clouds 3.44 -> 1.96 (+1.28 [+1.21, +1.36]), synth-4ddress-v1 3.78 -> 2.68
-(+0.91 [+0.82, +1.00]), its partial clouds 5.06 -> 4.13 (+0.85 [+0.76, +0.94]); 92-100 % of the clouds gain. At batch 1
-a cloud takes 37 ms (median; 90th percentile 51 ms) on 2 CPU cores.
+landmark fit -> refined [cm] and the paired mean gain with its 95 % bootstrap interval: synth-cape-v1 2.38 -> 1.17
+(+1.23 [+1.17, +1.30]), its partial clouds 3.44 -> 1.73 (+1.44 [+1.37, +1.52]), synth-4ddress-v1 3.78 -> 2.63
+(+0.94 [+0.85, +1.03]), its partial clouds 5.06 -> 4.07 (+0.90 [+0.81, +0.99]); 94-100 % of the clouds gain. At batch 1
+a cloud takes 31 ms (median; 90th percentile 44 ms) on 2 CPU cores.
 """
 
 from __future__ import annotations
