@@ -1,9 +1,9 @@
 """Bodies at the extremes: children, very short and very tall adults against typical adults.
 
 Held-out bodies made by the generator (tight clothing, daily poses, full clouds of 5,000 points, metric scale) in
-four groups: typical adults (``shape: adult``), short adults (``shape: wide`` with a rest stature under 1.45 m), tall
-adults (``wide``, over 2.05 m) and children (``shape: child``, anny's children of ages 4-17 projected on the open
-model). Seeds: ``2**63 + (16 + group) * 2**32 + i``, above every training seed (``< 2**63``) and apart from the
+five groups: typical adults (``shape: adult``), short adults (``shape: wide`` with a rest stature under 1.45 m), tall
+adults (``wide``, over 2.05 m), children (``shape: child``, anny's children of ages 4-17 projected on the open
+model) and typical adults with no garments (a bare body: no shoes, no hair). Seeds: ``2**63 + (16 + group) * 2**32 + i``, above every training seed (``< 2**63``) and apart from the
 pinned splits' (slots 0 and 1, ``omnifit_eval.datasets.synthetic``); the two ``wide`` groups take the first seeds
 whose drawn stature falls in their range.
 
@@ -32,9 +32,10 @@ from omnifit_eval.datasets.synthetic import EVAL_SEED_BASE
 from omnifit_eval.metrics import score_batch
 from omnifit_model.infer import OmniFitPipeline
 
-#: group -> (shape mode, rest-stature range in metres or None)
-GROUPS = {"typical adults": ("adult", None), "short adults (< 1.45 m)": ("wide", (0.0, 1.45)),
-          "tall adults (> 2.05 m)": ("wide", (2.05, 9.0)), "children (4-17 y)": ("child", None)}
+#: group -> (shape mode, rest-stature range in metres or None, garments: None for the preset's outfits, () bare)
+GROUPS = {"typical adults": ("adult", None, None), "short adults (< 1.45 m)": ("wide", (0.0, 1.45), None),
+          "tall adults (> 2.05 m)": ("wide", (2.05, 9.0), None), "children (4-17 y)": ("child", None, None),
+          "typical adults, bare": ("adult", None, ())}
 SLOT0 = 16
 POINTS = 5000
 BATCH = 16
@@ -56,8 +57,9 @@ def group_seeds(model, g: int, mode: str, stature_range, n: int) -> list[int]:
 
 
 def make_group(model, g: int, name: str, n: int) -> list:
-    mode, rng = GROUPS[name]
-    cfg = SynthConfig(preset="cape_like", shape=mode, num_points=POINTS, num_partial=500, render=False, num_landmarks=600)
+    mode, rng, garments = GROUPS[name]
+    cfg = SynthConfig(preset="cape_like", shape=mode, garments=garments, num_points=POINTS, num_partial=500, render=False,
+                      num_landmarks=600)
     return [make_sample(s, cfg, model) for s in group_seeds(model, g, mode, rng, n)]
 
 

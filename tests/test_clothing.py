@@ -226,3 +226,16 @@ def test_bun_sits_on_the_head(open_model):
     head_top = L.body_vertices[:, 1].max()
     assert bun.size > 100
     assert np.all(mesh.vertices[bun, 1] > head_top - 0.2)
+
+
+def test_an_outfit_of_no_garments_is_the_bare_body(open_model):
+    """``garments: []``: the dressed mesh is the body's own surface (a naked scan): skin faces only, no vertex off
+    the body by more than its refined topology's midpoints."""
+    from scipy.spatial import cKDTree
+
+    mesh = _dress(open_model, []).mesh
+    assert mesh.parts == () and np.all(mesh.face_part == 0)
+    with torch.no_grad():
+        body = open_model(_params(open_model, "stand_relaxed", 0)).vertices[0].double().numpy()
+    d, _ = cKDTree(body).query(mesh.vertices)
+    assert len(mesh.vertices) > 5000 and float(np.median(d)) < 0.005 and float(d.max()) < 0.03  # midpoints: ~3 mm median

@@ -286,7 +286,8 @@ def dress_layers(rng: np.random.Generator, outfit: Outfit, body_model, params) -
         sel = owner == gi
         if sel.any():
             col[sel] = pattern_colors(outfit.colors[g], coords[sel])
-    shade = 1.0 + 0.06 * np.tanh((offset - np.median(offset[owner > 0]) if (owner > 0).any() else 0.0) / 0.01)
+    # a garment's shade from its offset (an outfit of no garments: the bare body, unshaded)
+    shade = 1.0 + 0.06 * np.tanh((offset - np.median(offset[owner > 0]) if (owner > 0).any() else np.zeros_like(offset)) / 0.01)
     C_parts = [(col * shade[:, None])[used]]
     nv = int(used.sum())
     if tube is not None:
