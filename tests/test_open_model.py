@@ -152,7 +152,7 @@ def test_children_bank_matches_its_manifest(open_model):
 
 
 def test_projection_on_the_shape_space_recovers_known_coefficients(open_model):
-    from omnifit_data.body.open_model.children import project_on_shape_space
+    from omnifit_data.synth.children import project_on_shape_space
 
     rng = np.random.default_rng(0)
     b = rng.normal(0.0, 2.0, size=(3, open_model.num_betas))
@@ -175,7 +175,7 @@ def test_projection_on_the_shape_space_recovers_known_coefficients(open_model):
 @pytest.mark.slow
 def test_children_bank_rebuild_reproduces_the_shipped_file(tmp_path):
     pytest.importorskip("anny")
-    from omnifit_data.body.open_model.children import ChildConfig, write_children
+    from omnifit_data.synth.children import ChildConfig, write_children
 
     cfg = json.loads((OPEN_MODEL_PATH.parent / "children.json").read_text())["config"]
     cfg = ChildConfig(**{**cfg, "age_range": tuple(cfg["age_range"]), "shrink": tuple(tuple(x) for x in cfg["shrink"])})

@@ -24,7 +24,7 @@ exactly what it always drew.
 ``mode="child"`` (the open model only) draws children's proportions, which the adult PCA's N(0, I)
 never reaches (a larger head, shorter legs for the stature): a row of the children's bank
 (``children.npz`` beside the model, anny's calibrated children of ages 4-17 projected on the 16 shape
-components, :mod:`omnifit_data.body.open_model.children`) plus Gaussian jitter of :data:`CHILD_JITTER`
+components, :mod:`omnifit_data.synth.children`) plus Gaussian jitter of :data:`CHILD_JITTER`
 times the bank's spread per coefficient, redrawn when the mesh folds as in ``wide`` mode.
 """
 

@@ -7,12 +7,14 @@ components with a few millimetres of residual. This module samples children of a
 each onto ``v_template + shapedirs @ betas + t`` (least squares over every vertex, a free translation
 for the pelvis origin, a small ridge on every coefficient but the first: unregularised, the youngest
 children's minor coefficients reach 20-30 and fold the mesh) and writes the coefficients as ``children.npz`` beside the model, with a
-``children.json`` manifest (anny version, seed, quality). The generator's ``shape: child`` mode
+``children.json`` manifest (anny version, seed, quality), in the open model's folder
+(``omnifit_data/body/open_model/``). It lives in the synthesis layer because it measures the bank with
+:mod:`omnifit_data.synth.shapes` (the body layer imports nothing else of OmniFit). The generator's ``shape: child`` mode
 (:func:`omnifit_data.synth.shapes.sample_betas`) draws from this bank; nothing at run time needs anny.
 
 Needs the ``build`` extra (``pip install -e '.[build]'``, anny==0.6.2)::
 
-    python -m omnifit_data.body.open_model.children        # about 5 min on 2 cores
+    python -m omnifit_data.synth.children        # about 5 min on 2 cores
 
 Arrays of ``children.npz`` (N children):
 
@@ -156,7 +158,9 @@ def write_children(out_dir: str | Path, config: ChildConfig = ChildConfig(), pro
 
 
 def main(out_dir: str | Path | None = None) -> int:
-    write_children(Path(out_dir) if out_dir else Path(__file__).parent)
+    from omnifit_data.body.registry import OPEN_MODEL_PATH
+
+    write_children(Path(out_dir) if out_dir else OPEN_MODEL_PATH.parent)
     return 0
 
 
