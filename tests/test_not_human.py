@@ -56,20 +56,6 @@ def test_convex_share():
     assert convex_share(np.c_[rng.random((100, 2)), np.zeros(100)]) == 1.0  # flat: no inside
 
 
-def test_single_view_share_kernel_matches_numpy(body, monkeypatch):
-    """The compiled pass over the views and the numpy one give the same share, exactly."""
-    from omnifit_model.fitting import plausibility
-
-    if plausibility._front_shares_compiled is None:
-        pytest.skip("numba is not installed")
-    rng = np.random.default_rng(4)
-    full = body[0]
-    clouds = [full, full[full[:, 2] > np.median(full[:, 2])], rng.normal(size=(3000, 3)) * [0.2, 0.8, 0.15]]
-    fast = [single_view_share(c) for c in clouds]
-    monkeypatch.setattr(plausibility, "_front_shares_compiled", None)
-    assert [single_view_share(c) for c in clouds] == fast
-
-
 def test_single_view_share(body, open_model):
     full = body[0]
     part = visible_points(body[1], np.asarray(open_model.faces), np.array([0.0, 0.0, 1.0]), 5000, np.random.default_rng(2)).points

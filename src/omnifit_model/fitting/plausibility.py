@@ -207,51 +207,15 @@ def single_view_share(points: np.ndarray, directions: int = 42, pixel: float = 0
     b = np.cross(d, a)
     uv = np.floor(p @ np.concatenate([a, b]).T / pixel).astype(np.int64)  # [N, 2K] pixel coordinates
     uv -= uv.min(0)
-    depth = np.ascontiguousarray(p @ d.T)  # [N,K], larger: nearer a viewer far out along +d
+    depth = p @ d.T  # [N,K], larger: nearer a viewer far out along +d
     K = len(d)
-    cell = np.ascontiguousarray(uv[:, :K] * (uv[:, K:].max(0) + 1) + uv[:, K:])  # [N,K] each view's cell ids
-    size = cell.max(0) + 1
-    if _front_shares_compiled is not None:
-        out = np.empty(K)
-        _front_shares_compiled(cell, depth, size, float(depth_tol), np.empty(int(size.sum())), out)
-        return float(out.max())
-    return float(max(_front_share_numpy(cell[:, k], depth[:, k], int(size[k]), depth_tol) for k in range(K)))
-
-
-def _front_share_numpy(cell: np.ndarray, depth: np.ndarray, size: int, tol: float) -> float:
-    """One view of :func:`single_view_share`: the share of points within ``tol`` of their cell's front."""
-    front = np.full(size, -np.inf)
-    np.maximum.at(front, cell, depth)
-    return float((depth >= front[cell] - tol).mean())
-
-
-def _front_shares(cell, depth, size, tol, front, out):
-    """Every view of :func:`single_view_share` in one pass per view (numba): ``out[k]`` the share of points within
-    ``tol`` of their cell's front; ``front`` a scratch buffer of ``size.sum()`` cells."""
-    n, k_views = cell.shape
-    off = 0
-    for k in range(k_views):
-        for c in range(size[k]):
-            front[off + c] = -np.inf
-        for i in range(n):
-            c = off + cell[i, k]
-            if depth[i, k] > front[c]:
-                front[c] = depth[i, k]
-        count = 0
-        for i in range(n):
-            if depth[i, k] >= front[off + cell[i, k]] - tol:
-                count += 1
-        out[k] = count / n
-        off += size[k]
-
-
-def _compile_front_shares():
-    from omnifit_model.fitting import kernels
-
-    return kernels._jit(_front_shares) if kernels.AVAILABLE else None
-
-
-_front_shares_compiled = _compile_front_shares()
+    best = 0.0
+    for k in range(K):
+        cell = uv[:, k] * (int(uv[:, K + k].max()) + 1) + uv[:, K + k]
+        front = np.full(int(cell.max()) + 1, -np.inf)
+        np.maximum.at(front, cell, depth[:, k])
+        best = max(best, float((depth[:, k] >= front[cell] - depth_tol).mean()))
+    return best
 
 
 def not_human_measures(points: np.ndarray, vertices: np.ndarray, head: np.ndarray, upper: np.ndarray,

@@ -15,7 +15,7 @@ __all__ = ["warm"]
 
 
 def warm() -> float:
-    """Compile every kernel by one fit on the open model and one single-view test; returns the seconds it took."""
+    """Compile every kernel by one fit on the open model; returns the seconds it took."""
     import torch
 
     from omnifit_data.body import load_body_model
@@ -27,9 +27,6 @@ def warm() -> float:
     with torch.no_grad():
         lm = model(model.zero_params(1)).vertices[:, ids]
     fit_to_landmarks(model, lm, ids)
-    from omnifit_model.fitting.plausibility import single_view_share
-
-    single_view_share(lm[0].double().numpy())
     return time.perf_counter() - t
 
 
