@@ -1,16 +1,17 @@
 """Children's shapes in the open model's shape space, from anny's calibrated sampler.
 
-The open model's shape PCA is of adults (ages 18-70, :mod:`.build`), so N(0, I) draws adult
-proportions at every stature. anny's calibrated sampler also covers children; their T-posed rest
-meshes (the same skeleton mapping and T-pose as the build) project onto the model's 16 shape
-components with a few millimetres of residual. This module samples children of ages 4-17, projects
-each onto ``v_template + shapedirs @ betas + t`` (least squares over every vertex, a free translation
-for the pelvis origin, a small ridge on every coefficient but the first: unregularised, the youngest
-children's minor coefficients reach 20-30 and fold the mesh) and writes the coefficients as ``children.npz`` beside the model, with a
-``children.json`` manifest (anny version, seed, quality), in the open model's folder
-(``omnifit_data/body/open_model/``). It lives in the synthesis layer because it measures the bank with
-:mod:`omnifit_data.synth.shapes` (the body layer imports nothing else of OmniFit). The generator's ``shape: child`` mode
-(:func:`omnifit_data.synth.shapes.sample_betas`) draws from this bank; nothing at run time needs anny.
+The open model's shape PCA is of adults (ages 18-70, :mod:`omnifit_data.body.open_model.build`), so
+N(0, I) draws adult proportions at every stature. anny's calibrated sampler also covers children. This
+module samples children of ages 4-17, T-poses them as the build does
+(:func:`~omnifit_data.body.open_model.build.tposed_samples`), projects each onto ``v_template + shapedirs @ betas + t`` (least squares over every
+vertex, a free translation for the pelvis origin, a small ridge on every coefficient but the first:
+unregularised, the youngest children's minor coefficients reach 20-30 and fold the mesh) and writes the
+coefficients as :data:`~omnifit_data.synth.shapes.CHILD_BANK_FILE` with a ``children.json`` manifest (anny
+version, seed, quality) in the open model's folder. The 16 adult components hold a teenager to about 2 mm
+(mean vertex distance) and a 4-8 year old to about 11 mm (``children.json``). It lives in the synthesis layer
+because it measures the bank with :mod:`omnifit_data.synth.shapes` (the body layer imports nothing else of
+OmniFit). The generator's ``shape: child`` mode (:func:`omnifit_data.synth.shapes.sample_betas`) draws from
+this bank; nothing at run time needs anny.
 
 Needs the ``build`` extra (``pip install -e '.[build]'``, anny==0.6.2)::
 
@@ -41,9 +42,7 @@ from omnifit_data.body.fileio import sha256_file, write_json
 from omnifit_data.body.modelfile import write_model_npz
 from omnifit_data.body.open_model.build import ANNY_VERSION, BuildConfig, _load_anny, tposed_samples
 
-__all__ = ["ChildConfig", "BANK_FILE", "project_on_shape_space", "build_children", "write_children", "main"]
-
-BANK_FILE = "children.npz"
+__all__ = ["ChildConfig", "project_on_shape_space", "build_children", "write_children", "main"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,9 +141,11 @@ def build_children(config: ChildConfig = ChildConfig(), progress=print) -> tuple
 
 def write_children(out_dir: str | Path, config: ChildConfig = ChildConfig(), progress=print) -> Path:
     """Build and write ``children.npz`` + ``children.json`` into ``out_dir``."""
+    from omnifit_data.synth.shapes import CHILD_BANK_FILE
+
     out_dir = Path(out_dir)
     arrays, report = build_children(config, progress)
-    path = write_model_npz(out_dir / BANK_FILE, arrays)
+    path = write_model_npz(out_dir / CHILD_BANK_FILE, arrays)
     write_json(out_dir / "children.json", {
         "file": path.name,
         "sha256": sha256_file(path),

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 __all__ = ["CLIP", "STATURE_RANGE_M", "OPEN_MODEL_NAME", "SHAPE_MODES", "WIDE_STATURE_RANGE_M", "WIDE_SIGMA", "WIDE_CLIP",
-           "WIDE_MAX_FLIPS", "CHILD_JITTER", "child_bank", "flipped_faces",
+           "WIDE_MAX_FLIPS", "CHILD_JITTER", "CHILD_BANK_FILE", "child_bank", "flipped_faces",
            "is_open_model", "sample_betas", "statures"]
 
 CLIP = 3.0
@@ -47,6 +47,8 @@ WIDE_CLIP = 4.5
 WIDE_MAX_FLIPS = 25
 #: the jitter added to a bank child, in units of the bank's standard deviation per coefficient
 CHILD_JITTER = 0.25
+#: the children's bank, beside the open model (written by :mod:`omnifit_data.synth.children`)
+CHILD_BANK_FILE = "children.npz"
 #: the first coefficient's range in ``wide`` mode (the open model reaches 1.0 m at about -7, 2.3 m at about +6)
 _WIDE_B0 = 10.0
 
@@ -133,7 +135,7 @@ def child_bank() -> np.ndarray:
     if not _CHILD_BANK:
         from omnifit_data.body.registry import OPEN_MODEL_PATH
 
-        path = OPEN_MODEL_PATH.parent / "children.npz"
+        path = OPEN_MODEL_PATH.parent / CHILD_BANK_FILE
         with np.load(path) as z:
             keep = np.asarray(z["flipped_faces"]) <= WIDE_MAX_FLIPS
             _CHILD_BANK.append(np.asarray(z["betas"], dtype=np.float64)[keep])
@@ -149,13 +151,12 @@ def _sample_child(rng: np.random.Generator, body_model, n: int, max_attempts: in
     k = min(n, bank.shape[1])
     spread = bank[:, :k].std(0)
     b = np.zeros(n)
-    for _ in range(max_attempts):
+    for _ in range(max(1, max_attempts)):
         row = bank[int(rng.integers(len(bank)))]
-        b = np.zeros(n)
         b[:k] = row[:k] + rng.normal(0.0, CHILD_JITTER, size=k) * spread
         if flipped_faces(body_model, b) <= WIDE_MAX_FLIPS:
             return b
-    b[:k] = row[:k]  # practically unreachable: the bank child itself
+    b[:k] = row[:k]  # practically unreachable: the bank child itself (none of them folds)
     return b
 
 

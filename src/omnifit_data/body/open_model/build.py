@@ -293,8 +293,8 @@ def tposed_samples(model, torch, n: int, age_range: tuple[float, float], seed: i
         phenotypes (each [n], anny's [0, 1] units) with ``age_years`` [n].
     """
     labels = list(model.bone_labels)
-    joint_of, bones_of = map_skeleton(labels, list(model.bone_parents))
-    W = merged_weights(model.vertex_bone_indices.numpy(), model.vertex_bone_weights.double().numpy(), joint_of)
+    _, bones_of = map_skeleton(labels, list(model.bone_parents))
+    W = skinning_weights(model)
     s = sample_anny_shapes(model, torch, n, age_range, seed, shrink)
     verts = s["vertices"] @ TO_SMPLX.T
     joints = joint_locations(s["bone_heads"] @ TO_SMPLX.T, labels, bones_of)
