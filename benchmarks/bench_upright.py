@@ -13,7 +13,7 @@
    clouds) and per object (acceptance: 4 of 4), and each measure's largest value on the people against its
    limit and the objects' values.
 
-    python benchmarks/bench_upright.py [--samples 64] [--calibration 200] [--no-partial]
+    python benchmarks/bench_upright.py [--samples 64] [--calibration 200] [--no-partial] [--checkpoint default]
     python benchmarks/bench_upright.py --timing-only      # the cost part alone (the recorded accuracy kept)
     python benchmarks/bench_upright.py --render
 """
@@ -183,6 +183,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--calibration", type=int, default=200, help="clouds per split for the not-a-human calibration")
     ap.add_argument("--no-partial", action="store_true")
+    ap.add_argument("--checkpoint", default="default", help="the landmark network (a shipped name or a .safetensors file)")
     ap.add_argument("--timing-only", action="store_true", help="only the cost part (the recorded accuracy is kept)")
     ap.add_argument("--render", action="store_true", help="rewrite the Markdown from the recorded JSON")
     args = ap.parse_args()
@@ -191,7 +192,7 @@ def main() -> None:
         return
     if args.timing_only:
         data = read_result("bench_upright")
-        pipe = OmniFitPipeline.from_checkpoint("default", load_body_model("open"))
+        pipe = OmniFitPipeline.from_checkpoint(data.get("checkpoint", "default"), load_body_model("open"))
         s = load_split(FAMILIES[0], verify="manifest")
         data["timing"] = timing(pipe, [s[i].points for i in range(32)])
         write_result("bench_upright", data, render(data))
@@ -199,8 +200,9 @@ def main() -> None:
     m = machine()
     load0 = os.getloadavg()
     model = load_body_model("open")
-    pipe = OmniFitPipeline.from_checkpoint("default", model)
-    data = {"machine": m, "load_avg_start": list(load0), "limits": NOT_HUMAN_LIMITS, "single_view_max_full": SINGLE_VIEW_MAX_FULL,
+    pipe = OmniFitPipeline.from_checkpoint(args.checkpoint, model)
+    data = {"machine": m, "load_avg_start": list(load0), "checkpoint": args.checkpoint,
+            "network_step": int(pipe.meta.get("step", -1)), "limits": NOT_HUMAN_LIMITS, "single_view_max_full": SINGLE_VIEW_MAX_FULL,
             "splits": {}, "calibration": {}}
     ids = list(range(0, 3 * args.samples, 3))
     names = [f + v for f in FAMILIES for v in ("", "" if args.no_partial else "-partial") if not (args.no_partial and v)]
@@ -242,7 +244,9 @@ def render(data: dict) -> str:
     md = ["## Any upright convention and not-a-human (`bench_upright.py`)", "",
           f"Machine: {machine_line(m)}; load average {data['load_avg_start'][0]:.1f} at the start, "
           f"{data['load_avg_end'][0]:.1f} at the end (other jobs shared the cores: read the ms with care). "
-          "Checkpoint `default`, yaw retries `auto` (the default). V2V in cm, alignment none.", "",
+          f"Checkpoint `{data.get('checkpoint', 'default')}`"
+          + (f" (step {data['network_step']})" if data.get("network_step", -1) >= 0 else "")
+          + ", yaw retries `auto` (the default). V2V in cm, alignment none.", "",
           "### Up axis without `up` (`up=\"auto\"`)", "",
           "Reference: the upright clouds with the up given (+Y). The other rows: rotated copies of the same clouds, "
           "without the up; the ground truth rotated with them. *up exact*: the chosen up within 1 degree of the true one; "

@@ -417,3 +417,28 @@ def test_read_error_checkpoints_first():
         for b in _checkpoint_on_read_error(loader(), lambda: saved.append(len(got)), Path("data/x")):
             got.append(b)
     assert got == ["batch 1"] and saved == [1]
+
+
+def test_a_second_folder_joins_a_run(tmp_path):
+    """Two folders train as one set; a run on the first resumes on both (a new epoch, recorded) only with
+    allow_incomplete, and only with its own folder first."""
+    a = _tiny8(tmp_path / "a")
+    b = _tiny8(tmp_path / "b", seed=97, num_samples=4, samples_per_shard=4)
+    cfg = _cfg("schedule.steps=6", "optim.batch_size=2")
+    train(cfg, a, tmp_path / "r", stop_after=2, progress=False)
+    with pytest.raises(ValueError, match="allow_incomplete"):
+        train(cfg, [a, b], tmp_path / "r", progress=False)
+    with pytest.raises(ValueError, match="other data"):  # the run's own folder must come first
+        train(cfg, [b, a], tmp_path / "r", progress=False, allow_incomplete=True)
+    with pytest.raises(ValueError, match="given twice"):
+        train(cfg, [a, a], tmp_path / "r", progress=False)
+    res = train(cfg, [a, b], tmp_path / "r", progress=False, allow_incomplete=True)
+    st = load_state(tmp_path / "r" / "ckpt-last.pt")
+    assert res.step == 6 and st["data_samples"] == 12 and st["epoch"] == 1
+    assert st["meta"]["data_changes"] == [{"at_step": 2, "from_samples": 8, "to_samples": 12, "folders": [str(a), str(b)]}]
+    assert len(st["meta"]["data_config_hash"]) == 2 and len(st["meta"]["data_manifest_sha256"]) == 2
+    # the same two folders from the start: one data id, and an exact resume
+    train(cfg, [a, b], tmp_path / "r2", stop_after=3, progress=False)
+    res2 = train(cfg, [a, b], tmp_path / "r2", progress=False)
+    assert res2.step == 6
+    assert load_state(tmp_path / "r2" / "ckpt-last.pt")["meta"]["data_id"] == st["meta"]["data_id"]

@@ -37,7 +37,9 @@ def _train_parser(sub: argparse._SubParsersAction, name: str, what: str, config:
                                    "--out resumes exactly from its last checkpoint. Runs under torchrun for DDP "
                                    f"(`torchrun --nproc_per_node N -m omnifit train {name} ...`).")
     p.add_argument("--config", default=config, help=f"model/training YAML (default: {config})")
-    p.add_argument("--data", required=True, help="training shard folder (from `omnifit data generate`)")
+    p.add_argument("--data", required=True, action="append", metavar="FOLDER",
+                   help="training shard folder (from `omnifit data generate`); repeat it to train on several folders "
+                        "as one set (a resumed run may add folders after its own, with --allow-incomplete)")
     p.add_argument("--val", default=None, help=f"validation shard folder (optional; enables {val_what} and best.safetensors)")
     p.add_argument("--out", required=True, help="run folder: config copy, checkpoints, log.csv, val.csv, *.safetensors")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -49,7 +51,7 @@ def _train_parser(sub: argparse._SubParsersAction, name: str, what: str, config:
                    help="stop with a checkpoint after this many steps of this call (resumable chunks)")
     p.add_argument("--allow-incomplete", action="store_true",
                    help="train on the shards listed so far of a --data folder still being generated; a resumed run "
-                        "then takes the shards added since (a new epoch, recorded as data_changes)")
+                        "then takes the shards (or --data folders) added since (a new epoch, recorded as data_changes)")
     return p
 
 
@@ -58,7 +60,8 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
     if args.stop_after is not None and args.stop_after < 1:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
-    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
+    data = args.data[0] if len(args.data) == 1 else args.data
+    res = train(cfg, data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
                 allow_incomplete=args.allow_incomplete)
     if not res.interrupted:
         return 0

@@ -24,6 +24,10 @@ validation metrics. Everything below holds for both.
 * Growing data (``allow_incomplete``): a run may start on the shards listed so far of a folder still
   being generated, and resume on more of them (same config, every earlier shard still there); the
   resumed run starts a new epoch over the larger set, recorded as ``data_changes``.
+* Several folders (``data=[A, B]``, ``--data A --data B``): read as one set
+  (:class:`~omnifit_data.shards.concat.ShardConcat`); a run's data id covers all of them in order. With
+  ``allow_incomplete`` a resumed run may add folders after the ones it was trained on (each earlier folder
+  first, in its place, with every shard it had), again a new epoch recorded as ``data_changes``.
 * Logs: ``log.csv`` (every ``log_every`` steps), ``val.csv``, TensorBoard when installed,
   a progress line (terminal) or plain lines at least every 10 s (logs). Both CSVs carry ``cpu_s``:
   the process CPU seconds (all threads) of the run so far, summed over its resumed calls (the steps a
@@ -212,8 +216,23 @@ def _without_steps(d: dict[str, Any]) -> dict[str, Any]:
             "schedule": {k: v for k, v in d["schedule"].items() if k != "steps" and k not in _INTERVALS}}
 
 
-def _manifest_sha(root: Path) -> str:
-    return sha256_file(root / "manifest.json")
+def _manifest_sha(roots: list[Path]) -> str | list[str]:
+    """The manifest file's sha256 of one folder, or the list of them for several."""
+    shas = [sha256_file(r / "manifest.json") for r in roots]
+    return shas[0] if len(shas) == 1 else shas
+
+
+def _as_list(v) -> list:
+    return list(v) if isinstance(v, list | tuple) else [v]
+
+
+def _grown_from(st: dict, meta: dict, ds) -> bool:
+    """Whether a checkpoint's data is a subset of ``ds`` that ``allow_incomplete`` may resume on: its folders'
+    config hashes come first, in order, and every shard it trained on is still listed."""
+    old_hashes, new_hashes = _as_list(st["meta"].get("data_config_hash")), _as_list(meta["data_config_hash"])
+    old_shards = st.get("data_shards")
+    return (old_shards is not None and new_hashes[: len(old_hashes)] == old_hashes
+            and set(old_shards) <= {sh["sha256"] for sh in ds.manifest["shards"]})
 
 
 def data_id(manifest: dict[str, Any]) -> str:
@@ -240,7 +259,7 @@ def task_for(cfg):
     raise TypeError(f"no training task for a {type(cfg).__name__}")
 
 
-def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path, val: str | Path | None = None,
+def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path | list, out: str | Path, val: str | Path | None = None,
           stop_after: int | None = None, progress: bool = True, init: str | Path | None = None,
           allow_incomplete: bool = False) -> TrainResult:
     """Train (or resume, when ``out/ckpt-last.pt`` exists) the network of ``cfg``'s task.
@@ -248,7 +267,8 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     Args:
         cfg: the resolved config (its copy goes to ``out/config.yaml``): a :class:`TrainConfig` trains the
             landmark network, a :class:`ScaleTrainConfig` the scale predictor.
-        data, val: shard folders (``val`` optional).
+        data, val: shard folders (``val`` optional); ``data`` may be a list of folders read as one set
+            (module docstring).
         out: run folder.
         stop_after: stop (with a checkpoint) once this many steps have run in this call, as a kill
             would, for resumable chunks of a long run.
@@ -256,7 +276,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
             ``compact-v2`` weights); the optimizer starts fresh. Ignored when the run resumes. None: the
             config's ``init_from`` (landmark configs), if any.
         allow_incomplete: train on the shards listed so far of a folder still being generated, and
-            resume on a larger set of the same folder (module docstring).
+            resume on a larger set of the same folder, or on more folders (module docstring).
     """
     import yaml
 
@@ -267,16 +287,29 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     rank, world, device = _dist()
     main_proc = rank == 0
     out = Path(out)
-    data = Path(data)
+    folders = [Path(d) for d in _as_list(data)]
+    if not folders:
+        raise ValueError("data: no training folder given")
+    if len({f.resolve() for f in folders}) != len(folders):
+        raise ValueError(f"--data: a folder is given twice ({', '.join(map(str, folders))})")
+    data = folders[0] if len(folders) == 1 else Path(" + ".join(map(str, folders)))  # the name in messages
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     if cfg.optim.batch_size % 1:
         raise ValueError("optim.batch_size must be an integer")
-    ds = task.dataset(data, allow_incomplete=True) if allow_incomplete else task.dataset(data)
+    parts = [task.dataset(f, allow_incomplete=True) if allow_incomplete else task.dataset(f) for f in folders]
+    if len(parts) == 1:
+        ds = parts[0]
+    else:
+        from omnifit_data.shards.concat import ShardConcat
+
+        ds = ShardConcat(parts)
     if init is None:
         init = getattr(cfg, "init_from", None)
-    if main_proc and getattr(ds, "manifest", None) is not None:  # every shard's checksum before step 1: a damaged
-        _check_shards(data, ds.manifest)  # file is found now, not hours into the run
+    if main_proc:  # every shard's checksum before step 1: a damaged file is found now, not hours into the run
+        for f, p in zip(folders, parts):
+            if getattr(p, "manifest", None) is not None:
+                _check_shards(f, p.manifest)
     gbatch = cfg.optim.batch_size * world
     if len(ds) < gbatch:
         raise ValueError(f"{data}: {len(ds)} samples, fewer than one global batch of {gbatch}")
@@ -287,7 +320,9 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=cfg.optim.lr, betas=cfg.optim.betas)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, cfg))
-    meta = task.provenance(data_manifest_sha256=_manifest_sha(data), data_id=data_id(ds.manifest),
+    from omnifit_data.shards.concat import concat_data_id
+
+    meta = task.provenance(data_manifest_sha256=_manifest_sha(folders), data_id=concat_data_id([data_id(p.manifest) for p in parts]),
                       data_config_hash=ds.manifest.get("config_hash"),
                       train_config_hash=cfg.hash(), name=cfg.name)
     step, epoch, batch_in_epoch, best, seen = 0, 0, 0, float("inf"), 0
@@ -324,14 +359,15 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path, out: str | Path
         key = "data_id" if "data_id" in st["meta"] else "data_manifest_sha256"
         grown = False
         if st["meta"][key] != meta[key]:
-            old_shards = st.get("data_shards")
-            if not (allow_incomplete and old_shards is not None and st["meta"].get("data_config_hash") == meta["data_config_hash"]
-                    and set(old_shards) <= {sh["sha256"] for sh in ds.manifest["shards"]}):
-                raise ValueError(f"{last}: was trained on other data (its shards' sha256s differ from {data / 'manifest.json'}'s"
-                                 + ("" if allow_incomplete else "; a folder that has grown since needs allow_incomplete") + ")")
+            if not (allow_incomplete and _grown_from(st, meta, ds)):
+                where = " and ".join(str(f / "manifest.json") for f in folders)
+                raise ValueError(f"{last}: was trained on other data (its shards' sha256s differ from {where}'s"
+                                 + ("" if allow_incomplete else "; a folder that has grown since, or an added folder, needs "
+                                    "allow_incomplete") + ")")
             grown = True
             meta["data_changes"] = [*st["meta"].get("data_changes", []),
-                                    {"at_step": st["step"], "from_samples": int(st.get("data_samples", -1)), "to_samples": len(ds)}]
+                                    {"at_step": st["step"], "from_samples": int(st.get("data_samples", -1)), "to_samples": len(ds),
+                                     **({"folders": [str(f) for f in folders]} if len(folders) > 1 else {})}]
             if main_proc:
                 print(f"the data grew from {st.get('data_samples')} to {len(ds)} samples at step {st['step']}: "
                       "a new epoch starts over the larger set (recorded in the checkpoint)", flush=True)

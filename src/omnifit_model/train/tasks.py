@@ -68,6 +68,7 @@ class LandmarkTask:
         from omnifit_model.train.augment import extremity_landmarks
 
         cfg = self.cfg
+        earlier = self.__dict__.get("ids", False)  # a second folder of the same run must give the same targets
         self.body = body = load_body_model(cfg.body_model)
         self.lset = lset = body.landmarks(cfg.landmarks.count, cfg.landmarks.allocation, cfg.landmarks.seed)
         self.extremities = extremity_landmarks(body, lset.indices)
@@ -83,6 +84,10 @@ class LandmarkTask:
             ds = open_shards(data, ("points", "vertices"), cfg, cfg.data.num_points, cfg.schedule.seed,
                          allow_incomplete=allow_incomplete)
             self.ids = torch.as_tensor(lset.indices, dtype=torch.long)
+        if earlier is not False and (earlier is None) != (self.ids is None):
+            raise ValueError(f"{data / 'manifest.json'}: field 'config.synth.num_landmarks' {stored}: its landmark targets "
+                             "differ in kind from the first training folder's (stored landmarks against vertices); "
+                             "the folders of one run must store the same landmark set")
         return ds
 
     def val_dataset(self, val):
