@@ -442,3 +442,14 @@ def test_a_second_folder_joins_a_run(tmp_path):
     res2 = train(cfg, [a, b], tmp_path / "r2", progress=False)
     assert res2.step == 6
     assert load_state(tmp_path / "r2" / "ckpt-last.pt")["meta"]["data_id"] == st["meta"]["data_id"]
+    # the command line takes --data twice; the exported weights carry both folders' provenance
+    from omnifit.cli import main
+    from omnifit_model.infer import OmniFitPipeline
+
+    cfg_file = tmp_path / "tiny.yaml"
+    cfg_file.write_text(yaml.safe_dump(_cfg("schedule.steps=1", "optim.batch_size=2").to_dict()))
+    assert main(["train", "landmarks", "--config", str(cfg_file), "--data", str(a), "--data", str(b),
+                 "--out", str(tmp_path / "r3")]) == 0
+    assert main(["train", "export", str(tmp_path / "r3"), "--out", str(tmp_path / "w.safetensors")]) == 0
+    meta = OmniFitPipeline.from_checkpoint(tmp_path / "w.safetensors").meta
+    assert len(meta["data_config_hash"]) == 2 and meta["data_id"] == st["meta"]["data_id"]
