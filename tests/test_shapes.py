@@ -117,3 +117,15 @@ def test_child_mode_draws_children_proportions(open_model):
 def test_child_mode_needs_the_open_model(tiny_npz):
     with pytest.raises(ValueError, match="shape mode 'child' needs the open body model"):
         sample_betas(np.random.default_rng(0), load_body_model(tiny_npz), mode="child")
+
+
+def test_the_shard_schema_takes_the_childrens_coefficients():
+    """Bank children (shape: child) reach coefficients of 10-11 with their jitter: `omnifit data verify` must take
+    them (a range of +-10, the axis-angle one, failed 3 of 16 shards of a generated set)."""
+    from omnifit_data.shards.schema import FIELDS
+    from omnifit_data.synth.shapes import CHILD_JITTER, child_bank
+
+    kind, lo, hi = next(f for f in FIELDS if f.name == "params/betas").check
+    bank = child_bank()
+    reach = np.abs(bank).max() + 6 * CHILD_JITTER * bank.std(0).max()  # six sigma of jitter beyond the bank
+    assert kind == "range" and -lo == hi and hi > reach and np.abs(bank).max() > 10

@@ -107,6 +107,8 @@ class Field:
 
 _POS = ("range", -20.0, 20.0)  # metres: anything outside is a broken sample, not a person
 _POSE = ("range", -10.0, 10.0)  # axis-angle components, radians
+# shape coefficients, in standard deviations of the shape space: the children's bank (shape: child) reaches 10-11
+_SHAPE = ("range", -30.0, 30.0)
 FIELDS: tuple[Field, ...] = (
     Field("index", "int64", (), None, "global sample index i (the seed derives from (root seed, i))"),
     Field("seed", "uint64", (), None, "the sample's seed, from the manifest's seed rule"),
@@ -122,7 +124,7 @@ FIELDS: tuple[Field, ...] = (
     Field("vertices", "float32", ("V", 3), _POS, "posed body vertices, metres"),
     Field("norm_center", "float32", (3,), _POS, "centre of the [-0.9, 0.9] normalisation, metres"),
     Field("norm_scale", "float32", (), "positive", "factor S restoring metric size: X = X_norm * S + norm_center"),
-    Field("params/betas", "float32", ("S",), _POSE, "shape coefficients"),
+    Field("params/betas", "float32", ("S",), _SHAPE, "shape coefficients (standard deviations of the shape space)"),
     Field("params/global_orient", "float32", (3,), _POSE, "root orientation, axis-angle radians"),
     Field("params/body_pose", "float32", (63,), _POSE, "21 body joints, axis-angle radians"),
     Field("params/left_hand_pose", "float32", (45,), _POSE, "15 left-hand joints, axis-angle radians"),
