@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from omnifit_data.body.landmarks import fps_start
+
 __all__ = ["farthest_point_sampling_grid"]
 
 def farthest_point_sampling_grid(points: np.ndarray, count: int, seed: int = 0,
@@ -29,15 +31,10 @@ def farthest_point_sampling_grid(points: np.ndarray, count: int, seed: int = 0,
         seed: chooses the first point.
         points_per_cell: the grid's mean occupancy over the bounding box (a speed knob only).
     """
-    n = len(points)
-    if count > n:
-        raise ValueError(f"cannot pick {count} points out of {n}")
+    pts, chosen = fps_start(points, count, seed)
     if count == 0:
-        return np.zeros(0, dtype=np.int64)
-    pts = np.asarray(points, dtype=np.float64)
-    first = int(np.random.default_rng(seed).integers(n))
-    chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = first
+        return chosen
+    n, first = len(pts), int(chosen[0])
 
     lo = pts.min(0)
     ext = pts.max(0) - lo

@@ -29,6 +29,7 @@ __all__ = [
     "LandmarkModel",
     "LandmarkSet",
     "farthest_point_sampling",
+    "fps_start",
     "model_outer_mask",
     "fibonacci_sphere",
     "outer_surface_mask",
@@ -68,6 +69,18 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
 
 
+def fps_start(points: np.ndarray, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The start every farthest-point sampler shares: (``points`` as float64 [N,3], the [count] int64 picks with the
+    first one drawn from ``seed``, the rest unset); ``count`` above N is an error."""
+    n = len(points)
+    if count > n:
+        raise ValueError(f"cannot pick {count} points out of {n}")
+    chosen = np.empty(count, dtype=np.int64)
+    if count:
+        chosen[0] = int(np.random.default_rng(seed).integers(n))
+    return np.asarray(points, dtype=np.float64), chosen
+
+
 def farthest_point_sampling(points: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
     """Indices of ``count`` points chosen by FPS, starting from a seeded random point.
 
@@ -78,16 +91,10 @@ def farthest_point_sampling(points: np.ndarray, count: int, seed: int = 0) -> np
     Returns:
         count int64 indices into ``points``, in selection order.
     """
-    n = len(points)
-    if count > n:
-        raise ValueError(f"cannot pick {count} points out of {n}")
+    pts, chosen = fps_start(points, count, seed)
     if count == 0:
-        return np.zeros(0, dtype=np.int64)
-    pts = np.asarray(points, dtype=np.float64)
-    first = int(np.random.default_rng(seed).integers(n))
-    chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = first
-    dist = np.linalg.norm(pts - pts[first], axis=1)
+        return chosen
+    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
     for k in range(1, count):
         nxt = int(np.argmax(dist))
         chosen[k] = nxt
