@@ -16,7 +16,8 @@ from __future__ import annotations
 import bisect
 import hashlib
 import json
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from torch.utils.data import Dataset
 
