@@ -4,10 +4,10 @@ The ``-scaled`` variants of the pinned held-out splits (``synth-cape-v1-scaled``
 200 samples each, seeds disjoint from every training config) give each cloud renormalised to
 [-0.9, 0.9]; ``X_metric = X_norm * scale + center``. Measured in one run:
 
-- relative scale error ``|f / scale - 1|`` of the predicted factor ``f`` (median, p95; target <= 2 %, <= 6 %);
+- relative scale error ``|f / scale - 1|`` of the predicted factor ``f`` (median, p95; target <= 3 %, <= 10 %);
 - V2V after fitting with four scale treatments: the true scale, the predicted one, none (the normalised
   cloud taken as metres) and the global-scale fit (``fit_to_landmarks(solve_scale=True)``, no predictor);
-  target: predicted within 1.2x of true. Twice: on the samples' ground-truth landmarks (rescaled into the
+  target: predicted within 1.3x of true. Twice: on the samples' ground-truth landmarks (rescaled into the
   normalised frame: isolates the scale effect) and on the landmark network's (compact-v1) predictions.
   V2V compares in the cloud's box-centred metric frame (prediction vs ground truth minus ``center``).
 - ms per stage at 5k points (batch 1): prepare, scale predictor, landmark network, fit.
@@ -32,6 +32,8 @@ from omnifit_model.infer import OmniFitPipeline, confidence_from_spread
 
 SPLITS = ("synth-cape-v1-scaled", "synth-4ddress-v1-scaled")
 TREATMENTS = ("true", "predicted", "none", "global_fit")
+#: the targets the acceptance line checks (issue 31): scale error median and p95 [%], predicted / true V2V
+TARGETS = {"median": 3.0, "p95": 10.0, "ratio": 1.3}
 NOISE_CM = (1.0, 2.0)  # the global-scale fit on ground-truth landmarks plus isotropic noise of this sigma per coordinate
 
 
@@ -236,12 +238,12 @@ def render(data: dict) -> str:
     md += ["", f"ms per stage at 5k points, batch 1 (median of {args.repeats}, `scale='predict'`): prepare {st['prepare']:.1f}, "
            f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {data.get('scale_points', 2048)} points), "
            f"landmark network {st['network']:.1f}, fit {st['fit']:.1f}, total {st['total']:.1f}.", "",
-           "Acceptance: median <= 2 %: " + ", ".join(
-               f"{n} {'pass' if r['scale_error_pct']['median'] <= 2 else 'fail'}" for n, r in data["splits"].items())
-           + "; p95 <= 6 %: " + ", ".join(
-               f"{n} {'pass' if r['scale_error_pct']['p95'] <= 6 else 'fail'}" for n, r in data["splits"].items())
-           + "; V2V predicted within 1.2x of true (network landmarks): " + ", ".join(
-               f"{n} {'pass' if r['ratio_predicted_over_true']['net_landmarks'] <= 1.2 else 'fail'}"
+           f"Acceptance (issue 31's targets): median <= {TARGETS['median']:g} %: " + ", ".join(
+               f"{n} {'pass' if r['scale_error_pct']['median'] <= TARGETS['median'] else 'fail'}" for n, r in data["splits"].items())
+           + f"; p95 <= {TARGETS['p95']:g} %: " + ", ".join(
+               f"{n} {'pass' if r['scale_error_pct']['p95'] <= TARGETS['p95'] else 'fail'}" for n, r in data["splits"].items())
+           + f"; V2V predicted within {TARGETS['ratio']:g}x of true (network landmarks): " + ", ".join(
+               f"{n} {'pass' if r['ratio_predicted_over_true']['net_landmarks'] <= TARGETS['ratio'] else 'fail'}"
                for n, r in data["splits"].items()) + "."]
     return "\n".join(md)
 

@@ -226,12 +226,13 @@ def test_eval_method_compact_plus_scale(ckpts, open_model):
 
 
 def test_shipped_scale_predictor(open_model):
-    """scale-v1 is installed, loads through from_checkpoint(scale="predict") and sizes the metric mean body
+    """The default scale predictor (scale-v2; scale-v1 kept) is installed, loads through from_checkpoint(scale="predict") and sizes the metric mean body
     (a rest-pose cloud of the template vertices, not the clothed training distribution) within 10 %, in any units."""
     from omnifit_model.infer import SCALE_CHECKPOINTS, scale_checkpoint_path
     from omnifit_model.net.scale_build import load_scale_net
 
-    assert scale_checkpoint_path("default").name == f"{SCALE_CHECKPOINTS['default']}.safetensors"
+    assert scale_checkpoint_path("default").name == f"{SCALE_CHECKPOINTS['default']}.safetensors" == "scale-v2.safetensors"
+    assert scale_checkpoint_path("scale-v1").is_file()
     assert scale_checkpoint_path("default").stat().st_size < 10 * 2**20
     net, meta = load_scale_net(scale_checkpoint_path("default"))
     assert meta["task"] == "scale" and meta["input_points"] > 0

@@ -15,7 +15,7 @@ res.vertices                                             # in the metric frame (
 
 Scale (``scale=``, on the pipeline or per call): ``"metric"`` (default: the input is in metres,
 factor 1), a positive float (the input times this factor is metric, e.g. 0.01 for centimetres) or
-``"predict"``: the shipped scale predictor (``scale-v1``, :mod:`omnifit_model.net.scale_net`) reads
+``"predict"``: the shipped scale predictor (``scale-v2``, :mod:`omnifit_model.net.scale_net`) reads
 the cloud normalised to [-0.9, 0.9] by its own box and predicts the box's metric size S; the factor
 is ``S / s_box`` (``s_box``: the box size in the input's units), so ``X_metric = X_norm * S``. Every
 output (landmarks, spread, vertices, joints) is in the metric frame; divide by ``res.scale`` for the
@@ -339,7 +339,7 @@ class OmniFitPipeline:
         A ``log=`` callable receives the bridge's progress lines.
 
         ``scale``: the default scale mode of its calls (see the module docstring); with ``"predict"`` the scale
-        predictor ``scale_checkpoint`` (a shipped name, default ``scale-v1``, or a path) is loaded too.
+        predictor ``scale_checkpoint`` (a shipped name, default ``scale-v2``, or a path) is loaded too.
         ``adapter``: an image adapter for this landmark network (a shipped name, ``"default"`` = ``adapter-v3``,
         or a path; None: no images); it refuses a landmark network other than its base. With a shipped adapter
         name, ``checkpoint="default"`` loads that adapter's base (:func:`base_checkpoint`).

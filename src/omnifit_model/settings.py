@@ -20,7 +20,7 @@ CHECKPOINTS = {"default": "compact-v2", "compact-v1": "compact-v1", "compact-v2"
 ADAPTER_CHECKPOINTS = {"default": "adapter-v3", "adapter-v1": "adapter-v1", "adapter-v2": "adapter-v2", "adapter-v3": "adapter-v3"}
 #: the landmark network each shipped adapter was trained on (an adapter refuses any other)
 ADAPTER_BASES = {"adapter-v1": "compact-v1", "adapter-v2": "compact-v2", "adapter-v3": "compact-v2"}
-SCALE_CHECKPOINTS = {"default": "scale-v1", "scale-v1": "scale-v1"}
+SCALE_CHECKPOINTS = {"default": "scale-v2", "scale-v1": "scale-v1", "scale-v2": "scale-v2"}
 SCALE_MODES = ("metric", "predict")
 
 
@@ -46,7 +46,7 @@ def checkpoint_path(name: str | Path, shipped: dict[str, str] = CHECKPOINTS) -> 
 
 
 def scale_checkpoint_path(name: str | Path) -> Path:
-    """A shipped scale predictor's file (``"default"``, ``"scale-v1"``) or the given path."""
+    """A shipped scale predictor's file (``"default"``, ``"scale-v1"``, ``"scale-v2"``) or the given path."""
     return checkpoint_path(name, SCALE_CHECKPOINTS)
 
 

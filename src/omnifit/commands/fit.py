@@ -97,11 +97,11 @@ def register(subparsers) -> None:
                          "axes propose, the network and the fit to the cloud choose; omnifit_model.upright)")
     sc.add_argument("--scale", default="metric", metavar="predict|metric|FACTOR",
                     help="size of the input: metric (default: metres after --units), predict (the shipped scale "
-                         "predictor scale-v1 estimates the metric size: for clouds of unknown size or units, e.g. "
+                         "predictor scale-v2 estimates the metric size: for clouds of unknown size or units, e.g. "
                          "normalised or generated ones) or FACTOR > 0 (input x FACTOR is metres, after --units); "
                          "the outputs are metric")
     sc.add_argument("--scale-checkpoint", default="default", metavar="PATH",
-                    help="scale predictor for --scale predict: a .safetensors file or a shipped name (default: scale-v1)")
+                    help="scale predictor for --scale predict: a .safetensors file or a shipped name (default: scale-v2; scale-v1 kept)")
     sc.add_argument("--image", dest="images", action="append", default=[], metavar="PNG",
                     help="an RGB view of the scan for the image adapter (repeatable: K views, e.g. --image front.png "
                          "--image side.png); implies --method omnifit")
