@@ -32,7 +32,7 @@ from omnifit_model.infer import OmniFitPipeline, confidence_from_spread
 
 SPLITS = ("synth-cape-v1-scaled", "synth-4ddress-v1-scaled")
 TREATMENTS = ("true", "predicted", "none", "global_fit")
-#: the targets the acceptance line checks (issue 31): scale error median and p95 [%], predicted / true V2V
+#: the targets the acceptance line checks: scale error median and p95 [%], predicted / true V2V
 TARGETS = {"median": 3.0, "p95": 10.0, "ratio": 1.3}
 NOISE_CM = (1.0, 2.0)  # the global-scale fit on ground-truth landmarks plus isotropic noise of this sigma per coordinate
 
@@ -238,7 +238,7 @@ def render(data: dict) -> str:
     md += ["", f"ms per stage at 5k points, batch 1 (median of {args.repeats}, `scale='predict'`): prepare {st['prepare']:.1f}, "
            f"scale predictor {st['scale']:.1f} (network alone {st['scale_network_only']:.1f} on {data.get('scale_points', 2048)} points), "
            f"landmark network {st['network']:.1f}, fit {st['fit']:.1f}, total {st['total']:.1f}.", "",
-           f"Acceptance (issue 31's targets): median <= {TARGETS['median']:g} %: " + ", ".join(
+           f"Acceptance: median <= {TARGETS['median']:g} %: " + ", ".join(
                f"{n} {'pass' if r['scale_error_pct']['median'] <= TARGETS['median'] else 'fail'}" for n, r in data["splits"].items())
            + f"; p95 <= {TARGETS['p95']:g} %: " + ", ".join(
                f"{n} {'pass' if r['scale_error_pct']['p95'] <= TARGETS['p95'] else 'fail'}" for n, r in data["splits"].items())
