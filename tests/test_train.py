@@ -413,10 +413,14 @@ def test_read_error_checkpoints_first():
 
     saved = []
     got = []
-    with pytest.raises(ValueError, match=r"data/x: reading a training batch failed \(OSError: Can't read data"):
-        for b in _checkpoint_on_read_error(loader(), lambda: saved.append(len(got)), Path("data/x")):
+    with pytest.raises(ValueError, match=r"data/x: reading a training batch failed \(OSError: Can't read data.*"
+                                         r"`omnifit data verify data/x`"):
+        for b in _checkpoint_on_read_error(loader(), lambda: saved.append(len(got)), [Path("data/x")]):
             got.append(b)
     assert got == ["batch 1"] and saved == [1]
+    with pytest.raises(ValueError, match=r"^data/x and data/y: reading .*`omnifit data verify data/x` and "
+                                         r"`omnifit data verify data/y`"):
+        list(_checkpoint_on_read_error(loader(), lambda: None, [Path("data/x"), Path("data/y")]))
 
 
 def test_a_second_folder_joins_a_run(tmp_path):

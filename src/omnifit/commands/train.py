@@ -60,8 +60,7 @@ def _run(args: argparse.Namespace, cfg) -> int:
 
     if args.stop_after is not None and args.stop_after < 1:
         raise ValueError(f"--stop-after must be >= 1, got {args.stop_after}")
-    data = args.data[0] if len(args.data) == 1 else args.data
-    res = train(cfg, data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
+    res = train(cfg, args.data, args.out, val=args.val, stop_after=args.stop_after, init=args.init,
                 allow_incomplete=args.allow_incomplete)
     if not res.interrupted:
         return 0

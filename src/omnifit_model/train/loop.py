@@ -83,9 +83,9 @@ def _check_shards(root: Path, manifest: dict) -> None:
                          + f" (details: `omnifit data verify {root}`; regenerate with the same `omnifit data generate` command)")
 
 
-def _checkpoint_on_read_error(loader, checkpoint, data: Path):
+def _checkpoint_on_read_error(loader, checkpoint, folders: list[Path]):
     """The loader's batches; a read error (a shard damaged during the run) checkpoints the last finished step before it
-    propagates, named with the data folder, so the run resumes there once the file is regenerated."""
+    propagates, named with the data folders, so the run resumes there once the file is regenerated."""
     it = iter(loader)
     while True:
         try:
@@ -94,8 +94,10 @@ def _checkpoint_on_read_error(loader, checkpoint, data: Path):
             return
         except (OSError, KeyError, RuntimeError, ValueError) as e:
             checkpoint()
-            raise ValueError(f"{data}: reading a training batch failed ({type(e).__name__}: {str(e).splitlines()[0][:300]}); "
-                             f"the run is checkpointed at its last finished step (details: `omnifit data verify {data}`)") from e
+            verify = " and ".join(f"`omnifit data verify {f}`" for f in folders)
+            raise ValueError(f"{' and '.join(map(str, folders))}: reading a training batch failed ({type(e).__name__}: "
+                             f"{str(e).splitlines()[0][:300]}); the run is checkpointed at its last finished step (details: "
+                             f"{verify})") from e
         yield batch
 
 
@@ -280,6 +282,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path | list, out: str
     """
     import yaml
 
+    from omnifit_data.shards.concat import ShardConcat, concat_data_id
     from omnifit_data.shards.reader import ShardBatchSampler, collate
 
     task = task_for(cfg)
@@ -292,18 +295,13 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path | list, out: str
         raise ValueError("data: no training folder given")
     if len({f.resolve() for f in folders}) != len(folders):
         raise ValueError(f"--data: a folder is given twice ({', '.join(map(str, folders))})")
-    data = folders[0] if len(folders) == 1 else Path(" + ".join(map(str, folders)))  # the name in messages
+    data = str(folders[0]) if len(folders) == 1 else " and ".join(map(str, folders))  # the name in messages
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     if cfg.optim.batch_size % 1:
         raise ValueError("optim.batch_size must be an integer")
     parts = [task.dataset(f, allow_incomplete=True) if allow_incomplete else task.dataset(f) for f in folders]
-    if len(parts) == 1:
-        ds = parts[0]
-    else:
-        from omnifit_data.shards.concat import ShardConcat
-
-        ds = ShardConcat(parts)
+    ds = parts[0] if len(parts) == 1 else ShardConcat(parts)
     if init is None:
         init = getattr(cfg, "init_from", None)
     if main_proc:  # every shard's checksum before step 1: a damaged file is found now, not hours into the run
@@ -320,8 +318,6 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path | list, out: str
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=cfg.optim.lr, betas=cfg.optim.betas)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_at(s, cfg))
-    from omnifit_data.shards.concat import concat_data_id
-
     meta = task.provenance(data_manifest_sha256=_manifest_sha(folders), data_id=concat_data_id([data_id(p.manifest) for p in parts]),
                       data_config_hash=ds.manifest.get("config_hash"),
                       train_config_hash=cfg.hash(), name=cfg.name)
@@ -441,7 +437,7 @@ def train(cfg: TrainConfig | ScaleTrainConfig, data: str | Path | list, out: str
             loader = torch.utils.data.DataLoader(ds, batch_sampler=_RankBatches(base, rank, world, batch_in_epoch),
                                                  num_workers=cfg.data.num_workers, collate_fn=collate,
                                                  persistent_workers=False)
-            for batch in _checkpoint_on_read_error(loader, checkpoint, data):
+            for batch in _checkpoint_on_read_error(loader, checkpoint, folders):
                 t0 = time.perf_counter()
                 x, y = task.batch(batch, device)
                 with amp:
